@@ -1,0 +1,40 @@
+"""t2m: online deformable stereo SLAM for robot-assisted surgery (Track2Map).
+
+Install with `make setup` (it installs the CPU torch wheel first); the ranges
+below are the ones verified on the project's machines (Python 3.11, 2026-12).
+"""
+
+from setuptools import find_packages, setup
+
+setup(
+    name="t2m",
+    version="0.1.0",
+    description="Online deformable stereo SLAM (Track2Map) for robot-assisted surgery",
+    long_description=open("README.md", encoding="utf-8").read(),
+    long_description_content_type="text/markdown",
+    python_requires=">=3.10",
+    packages=find_packages(include=["t2m", "t2m.*"]),
+    include_package_data=True,
+    package_data={"t2m": ["py.typed"]},
+    install_requires=[
+        # torch is installed first, pinned (see Makefile): a range that 2.13.0 satisfies adds nothing
+        "torch>=2.13,<2.15",
+        "numpy>=2.0,<2.5",
+        "scipy>=1.13,<1.18",
+        "open3d>=0.20,<0.21",
+        "opencv-contrib-python-headless>=5.1,<5.2",
+        "gtsam>=4.3,<4.4",
+        "pycolmap>=4.2,<4.3",
+        "PyYAML>=6.0,<7",
+        "tqdm>=4.66,<5",
+        "matplotlib>=3.8,<3.12",
+    ],
+    extras_require={
+        "dev": [
+            "pytest>=8,<10",
+            "evo>=1.38,<1.39",  # independent ATE/RPE and trajectory-file cross-checks
+            "scikit-image>=0.26,<0.27",  # ships the Middlebury 2014 Motorcycle stereo pair
+        ],
+    },
+    entry_points={"console_scripts": ["t2m=t2m.cli.main:main"]},
+)

@@ -1,0 +1,188 @@
+"""Typed configuration: dataclasses with a comment on every field, YAML in and out.
+
+A run's configuration is :class:`Config`, built from defaults, then an optional
+YAML file (``--config FILE``), then ``--set section.key=value`` overrides, and
+saved beside the outputs so a run can be repeated from its folder. Unknown
+sections or keys and values of the wrong type are :class:`ConfigError` s that
+name the file or the override.
+
+Later stages add their own section dataclass here and a field on ``Config``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from t2m.errors import ConfigError
+
+DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "configs" / "default.yaml"
+
+DEFORM_MODES = ("none", "breathing", "tool")
+MOTION_MODES = ("static", "moving", "intermittent")
+
+
+@dataclass
+class SynthConfig:
+    """Analytic synthetic scene (``t2m synth``); lengths in metres."""
+
+    frames: int = 60  # number of stereo frames
+    width: int = 320  # image width, px
+    height: int = 256  # image height, px
+    fov_x_deg: float = 70.0  # horizontal field of view of the left camera, degrees
+    baseline: float = 0.005  # stereo baseline, m (StereoMIS-like ~5 mm)
+    distance: float = 0.06  # camera-to-tissue distance at rest, m
+    deform: str = "tool"  # none | breathing | tool
+    motion: str = "intermittent"  # static | moving | intermittent
+    breathing_amplitude: float = 0.002  # peak breathing displacement, m
+    breathing_period: float = 40.0  # breathing period, frames
+    dent_depth: float = 0.004  # maximum depth of the tool dent, m
+    dent_radius: float = 0.008  # Gaussian radius of the dent, m
+    segment_frames: int = 10  # frames per static / moving segment (intermittent)
+    speed: float = 0.0006  # camera speed while moving, m per frame
+    noise_sigma: float = 2.0 / 255.0  # image noise std on written frames (0 = none)
+    seed: int = 0  # seed of the texture, the trajectory and the noise
+    distort: bool = False  # lens distortion + small inter-camera rotation (unrectified rig)
+    pngs: bool = False  # write video_frames/*.png instead of an .mp4
+
+
+@dataclass
+class LoggingConfig:
+    """Console output."""
+
+    level: str = "INFO"  # DEBUG | INFO | WARNING | ERROR
+    progress: bool = True  # tqdm progress bars (off anyway when not a terminal)
+
+
+@dataclass
+class Config:
+    """Everything a t2m run reads; one section per stage."""
+
+    synth: SynthConfig = field(default_factory=SynthConfig)
+    logging: LoggingConfig = field(default_factory=LoggingConfig)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    def validate(self) -> "Config":
+        """Check values that a type alone cannot; raise ConfigError."""
+        s = self.synth
+        if s.deform not in DEFORM_MODES:
+            raise ConfigError(f"synth.deform: expected one of {DEFORM_MODES}, got {s.deform!r}")
+        if s.motion not in MOTION_MODES:
+            raise ConfigError(f"synth.motion: expected one of {MOTION_MODES}, got {s.motion!r}")
+        if s.frames < 1 or s.width < 16 or s.height < 16:
+            raise ConfigError(
+                f"synth: need frames >= 1 and a size of at least 16x16, got "
+                f"{s.frames} frames of {s.width}x{s.height}"
+            )
+        if s.width % 2 or s.height % 2:
+            raise ConfigError(f"synth: width and height must be even, got {s.width}x{s.height}")
+        if s.baseline <= 0 or s.distance <= 0:
+            raise ConfigError("synth: baseline and distance must be positive")
+        if self.logging.level.upper() not in ("DEBUG", "INFO", "WARNING", "ERROR"):
+            raise ConfigError(f"logging.level: unknown level {self.logging.level!r}")
+        return self
+
+
+def _coerce(value: Any, typ: Any, where: str) -> Any:
+    """Convert a YAML/CLI value to a field type, or raise ConfigError naming ``where``."""
+    if typ is bool:
+        if isinstance(value, bool):
+            return value
+        if isinstance(value, str) and value.lower() in ("true", "yes", "on", "1", "false", "no", "off", "0"):
+            return value.lower() in ("true", "yes", "on", "1")
+        raise ConfigError(f"{where}: expected true/false, got {value!r}")
+    if typ is int:
+        if isinstance(value, bool):
+            raise ConfigError(f"{where}: expected an integer, got {value!r}")
+        try:
+            if isinstance(value, float) and not value.is_integer():
+                raise ValueError
+            return int(value)
+        except (TypeError, ValueError):
+            raise ConfigError(f"{where}: expected an integer, got {value!r}") from None
+    if typ is float:
+        if isinstance(value, bool):
+            raise ConfigError(f"{where}: expected a number, got {value!r}")
+        try:
+            return float(value)
+        except (TypeError, ValueError):
+            raise ConfigError(f"{where}: expected a number, got {value!r}") from None
+    if typ is str:
+        if isinstance(value, (dict, list)):
+            raise ConfigError(f"{where}: expected a string, got {value!r}")
+        return str(value)
+    return value
+
+
+def _apply(section_obj: Any, updates: dict[str, Any], where: str) -> None:
+    hints = typing.get_type_hints(type(section_obj))
+    names = {f.name for f in dataclasses.fields(section_obj)}
+    for key, value in updates.items():
+        if key not in names:
+            raise ConfigError(f"{where}: unknown key {key!r} (known: {', '.join(sorted(names))})")
+        typ = hints[key]
+        if dataclasses.is_dataclass(typ):
+            if not isinstance(value, dict):
+                raise ConfigError(f"{where}.{key}: expected a mapping")
+            _apply(getattr(section_obj, key), value, f"{where}.{key}")
+        else:
+            setattr(section_obj, key, _coerce(value, typ, f"{where}.{key}"))
+
+
+def update_from_dict(cfg: Config, data: dict[str, Any], where: str = "config") -> Config:
+    """Apply a nested mapping of overrides to ``cfg`` in place and return it."""
+    if not isinstance(data, dict):
+        raise ConfigError(f"{where}: expected a mapping of sections")
+    _apply(cfg, data, where)
+    return cfg
+
+
+def load_config(path: str | Path | None = None, overrides: typing.Sequence[str] = ()) -> Config:
+    """Defaults, then ``configs/default.yaml`` (if shipped), then ``path``, then overrides.
+
+    Args:
+        path: a YAML file with a subset of the sections, or None.
+        overrides: ``"section.key=value"`` strings (values parsed as YAML scalars).
+    """
+    cfg = Config()
+    for p in [DEFAULT_CONFIG if DEFAULT_CONFIG.exists() else None, path]:
+        if p is None:
+            continue
+        p = Path(p)
+        if not p.is_file():
+            raise ConfigError(f"{p}: configuration file not found")
+        try:
+            data = yaml.safe_load(p.read_text()) or {}
+        except yaml.YAMLError as exc:
+            raise ConfigError(f"{p}: not valid YAML ({exc.__class__.__name__})") from None
+        update_from_dict(cfg, data, where=str(p))
+    for item in overrides:
+        if "=" not in item or "." not in item.split("=", 1)[0]:
+            raise ConfigError(f"--set {item!r}: expected section.key=value")
+        dotted, raw = item.split("=", 1)
+        try:
+            value = yaml.safe_load(raw) if raw != "" else ""
+        except yaml.YAMLError:
+            value = raw
+        nested: dict[str, Any] = {}
+        cur = nested
+        parts = dotted.split(".")
+        for part in parts[:-1]:
+            cur = cur.setdefault(part, {})
+        cur[parts[-1]] = value
+        update_from_dict(cfg, nested, where=f"--set {dotted}")
+    return cfg.validate()
+
+
+def save_config(cfg: Config, path: str | Path) -> None:
+    """Write the resolved configuration as YAML (atomically)."""
+    from t2m.io.workspace import atomic_write_text
+
+    atomic_write_text(path, yaml.safe_dump(cfg.to_dict(), sort_keys=False))
