@@ -6,15 +6,52 @@ Formats (see ``docs/formats.md``):
   ``[StereoRight]`` with ``res_x res_y fc_x fc_y cc_x cc_y kc_0..kc_7``; the
   right section adds ``R_0..R_8`` (row-major) and ``T_0..T_2`` in millimetres,
   OpenCV ``stereoCalibrate`` convention ``X_right = R @ X_left + T``.
-* OpenCV FileStorage YAML/XML with ``M1 D1 M2 D2 R T`` and the image size.
+  ``kc_0..kc_7`` are OpenCV's ``(k1, k2, p1, p2, k3, k4, k5, k6)``, in that
+  order (aimi-lab/robust-pose-estimator passes them to OpenCV unchanged).
+* OpenCV FileStorage YAML/XML with ``M1 D1 M2 D2 R T`` and the image size
+  (as SCARED's ``endoscope_calibration.yaml``). ``T`` is read in millimetres
+  unless ``units="m"`` is passed (SCARED's is in mm).
+
+Every reader validates what it returns (finite values, positive focal lengths,
+3x3 shapes, ``R`` a rotation) and raises :class:`~t2m.errors.CalibrationError`
+with a message that names the file and the bad key or section.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import configparser
+import logging
+from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+
+from t2m.errors import CalibrationError, InputError
+from t2m.io.workspace import atomic_write_text
+
+log = logging.getLogger(__name__)
+
+#: Largest accepted ``max|R^T R - I|`` (files store R with a few digits only).
+ROTATION_ORTHO_TOL = 1e-4
+#: ``R`` closer than this to the identity (max abs entry difference) and no
+#: distortion make a rig "rectified-looking".
+RECTIFIED_R_TOL = 1e-6
+#: Names tried, in order, when a sequence folder is searched for its calibration.
+CALIBRATION_NAMES = (
+    "StereoCalibration.ini",
+    "stereo_calibration.ini",
+    "endoscope_calibration.yaml",
+    "calibration.yaml",
+    "calibration.yml",
+    "calibration.xml",
+    "stereo_calibration.yaml",
+    "stereo_calibration.yml",
+    "stereo_calibration.xml",
+)
+_LENGTH_UNITS = {"mm": 1e-3, "m": 1.0}
+_INI_SECTIONS = ("StereoLeft", "StereoRight")
+_N_KC = 8
 
 
 @dataclass(frozen=True)
@@ -54,3 +91,530 @@ class StereoCalibration:
         T[:3, :3] = self.R
         T[:3, 3] = self.T
         return T
+
+    @property
+    def has_distortion(self) -> bool:
+        """True when any distortion coefficient of either camera is nonzero."""
+        return bool(np.any(np.asarray(self.dist_left) != 0) or np.any(np.asarray(self.dist_right) != 0))
+
+    @property
+    def looks_rectified(self) -> bool:
+        """True when ``R`` is the identity (to :data:`RECTIFIED_R_TOL`) and there is no distortion.
+
+        Such a rig needs no rectification maps beyond an identity remap.
+        """
+        return bool(np.max(np.abs(np.asarray(self.R) - np.eye(3))) <= RECTIFIED_R_TOL and not self.has_distortion)
+
+    def resized(self, width: int, height: int) -> "StereoCalibration":
+        """The same rig seen through images resized to ``width`` x ``height`` pixels.
+
+        Intrinsics scale about pixel corners, with the OpenCV pixel-centre
+        convention (a pixel's centre at integer coordinates):
+        ``x' = s_x (x + 0.5) - 0.5``, ``f_x' = s_x f_x`` (same in y).
+        Distortion (in normalised coordinates) and extrinsics are unchanged.
+
+        Args:
+            width: new image width, px (> 0).
+            height: new image height, px (> 0).
+
+        Returns:
+            A new :class:`StereoCalibration` with ``image_size == (width, height)``.
+
+        Example:
+            >>> c = make_calibration((640, 480), fx=500.0, baseline=0.005)
+            >>> float(c.resized(320, 240).K_left[0, 2])  # the image centre stays the centre
+            159.5
+        """
+        width, height = int(width), int(height)
+        if width <= 0 or height <= 0:
+            raise InputError(f"resized: width and height must be positive, got {width}x{height}")
+        w0, h0 = self.image_size
+        sx, sy = width / w0, height / h0
+
+        def scale(K: np.ndarray) -> np.ndarray:
+            K2 = np.array(K, dtype=np.float64, copy=True)
+            K2[0, 0] *= sx
+            K2[0, 1] *= sx
+            K2[1, 1] *= sy
+            K2[0, 2] = sx * (K[0, 2] + 0.5) - 0.5
+            K2[1, 2] = sy * (K[1, 2] + 0.5) - 0.5
+            return K2
+
+        return replace(self, image_size=(width, height), K_left=scale(self.K_left), K_right=scale(self.K_right))
+
+    def summary(self) -> dict[str, Any]:
+        """A JSON-ready description of the rig (left camera intrinsics).
+
+        Returns:
+            dict with ``width``, ``height`` (px), ``fx``, ``fy``, ``cx``, ``cy``
+            (px, left camera), ``baseline_m`` (m), ``fB_px_m`` (f_x times the
+            baseline, px·m: disparity d px is depth ``fB_px_m / d`` m on a
+            rectified rig), ``distortion`` (bool), ``rectified_like`` (bool,
+            see :attr:`looks_rectified`) and ``source`` (str or None).
+        """
+        K = self.K_left
+        return {
+            "width": int(self.image_size[0]),
+            "height": int(self.image_size[1]),
+            "fx": float(K[0, 0]),
+            "fy": float(K[1, 1]),
+            "cx": float(K[0, 2]),
+            "cy": float(K[1, 2]),
+            "baseline_m": self.baseline,
+            "fB_px_m": float(K[0, 0]) * self.baseline,
+            "distortion": self.has_distortion,
+            "rectified_like": self.looks_rectified,
+            "source": None if self.source is None else str(self.source),
+        }
+
+
+def make_calibration(
+    image_size: tuple[int, int],
+    fx: float,
+    baseline: float,
+    fy: float | None = None,
+    cx: float | None = None,
+    cy: float | None = None,
+) -> StereoCalibration:
+    """An ideal rectified rig: identical pinhole cameras, no distortion, right camera at +x.
+
+    Args:
+        image_size: (width, height), px.
+        fx: focal length, px; ``fy`` defaults to ``fx``.
+        baseline: metres (> 0); ``T = (-baseline, 0, 0)`` (OpenCV convention).
+        cx, cy: principal point, px; default the image centre ``(w - 1) / 2``.
+    """
+    w, h = int(image_size[0]), int(image_size[1])
+    fy = fx if fy is None else fy
+    cx = (w - 1) / 2.0 if cx is None else cx
+    cy = (h - 1) / 2.0 if cy is None else cy
+    K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+    calib = StereoCalibration(
+        image_size=(w, h),
+        K_left=K,
+        dist_left=np.zeros(5),
+        K_right=K.copy(),
+        dist_right=np.zeros(5),
+        R=np.eye(3),
+        T=np.array([-float(baseline), 0.0, 0.0]),
+    )
+    return validate_calibration(calib, "make_calibration")
+
+
+def validate_calibration(calib: StereoCalibration, where: str | Path | None = None) -> StereoCalibration:
+    """Check a calibration's contract and return it with float64 arrays.
+
+    Args:
+        calib: the calibration to check.
+        where: the file (or argument) named in error messages; defaults to
+            ``calib.source``.
+
+    Raises:
+        CalibrationError: non-positive size or focal length, non-finite
+            values, wrong shapes, or ``R`` not a rotation.
+    """
+    where = where if where is not None else (calib.source if calib.source is not None else "calibration")
+
+    def bad(problem: str) -> CalibrationError:
+        return CalibrationError(f"{where}: {problem}")
+
+    try:
+        w, h = (int(v) for v in calib.image_size)
+    except (TypeError, ValueError):
+        raise bad(f"image size must be (width, height), got {calib.image_size!r}") from None
+    if w <= 0 or h <= 0:
+        raise bad(f"image size must be positive, got {w}x{h}")
+    arrays = {}
+    for name, shape in (("K_left", (3, 3)), ("K_right", (3, 3)), ("R", (3, 3)), ("T", (3,))):
+        a = np.asarray(getattr(calib, name), dtype=np.float64)
+        if name == "T":
+            a = a.reshape(-1) if a.size == 3 else a
+        if a.shape != shape:
+            raise bad(f"{name} must have shape {shape}, got {a.shape}")
+        if not np.all(np.isfinite(a)):
+            raise bad(f"{name} has non-finite values")
+        arrays[name] = a
+    for name in ("dist_left", "dist_right"):
+        d = np.asarray(getattr(calib, name), dtype=np.float64).reshape(-1)
+        if d.size not in (0, 4, 5, 8, 12, 14):
+            raise bad(f"{name} must have 4, 5, 8, 12 or 14 coefficients (OpenCV), got {d.size}")
+        if not np.all(np.isfinite(d)):
+            raise bad(f"{name} has non-finite values")
+        arrays[name] = d
+    for name in ("K_left", "K_right"):
+        K = arrays[name]
+        if K[0, 0] <= 0 or K[1, 1] <= 0:
+            raise bad(f"{name}: focal lengths must be positive, got fx={K[0, 0]}, fy={K[1, 1]}")
+        if not np.allclose(K[2], [0.0, 0.0, 1.0]) or K[1, 0] != 0:
+            raise bad(f"{name} must be upper triangular with last row [0, 0, 1], got {K.tolist()}")
+    R = arrays["R"]
+    ortho = float(np.max(np.abs(R.T @ R - np.eye(3))))
+    if ortho > ROTATION_ORTHO_TOL:
+        raise bad(f"R is not orthonormal (max |R^T R - I| = {ortho:.3g} > {ROTATION_ORTHO_TOL:g})")
+    if np.linalg.det(R) <= 0:
+        raise bad(f"R is a reflection, not a rotation (det R = {np.linalg.det(R):.6g})")
+    if np.linalg.norm(arrays["T"]) == 0:
+        raise bad("T is zero: the two cameras coincide (baseline 0)")
+    return replace(calib, image_size=(w, h), **arrays)
+
+
+# --------------------------------------------------------------------------- StereoMIS .ini
+
+
+def read_stereomis_ini(path: str | Path) -> StereoCalibration:
+    """Read a StereoMIS ``StereoCalibration.ini``.
+
+    Args:
+        path: the ``.ini`` file.
+
+    Returns:
+        The calibration; ``T`` converted from the file's millimetres to metres,
+        ``dist_*`` the 8 coefficients ``kc_0..kc_7`` (OpenCV order
+        k1 k2 p1 p2 k3 k4 k5 k6).
+
+    Raises:
+        CalibrationError: the file is missing or unparsable, a section or key
+            is missing (``calib.ini: [StereoRight] is missing key T_2``), a
+            value is not a finite number, or the values fail
+            :func:`validate_calibration`.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise CalibrationError(f"{path}: calibration file not found")
+    parser = configparser.ConfigParser(interpolation=None)
+    parser.optionxform = str  # keys are case-sensitive names
+    try:
+        with open(path, encoding="utf-8-sig") as f:
+            parser.read_file(f)
+    except (configparser.Error, UnicodeDecodeError) as exc:
+        first = str(exc).strip().splitlines()[0]
+        raise CalibrationError(f"{path}: not a valid INI file ({first})") from None
+    for sec in _INI_SECTIONS:
+        if not parser.has_section(sec):
+            raise CalibrationError(f"{path}: missing section [{sec}] (found: {', '.join(parser.sections()) or 'none'})")
+
+    def num(sec: str, key: str) -> float:
+        if not parser.has_option(sec, key):
+            raise CalibrationError(f"{path}: [{sec}] is missing key {key}")
+        raw = parser.get(sec, key).strip()
+        try:
+            v = float(raw)
+        except ValueError:
+            raise CalibrationError(f"{path}: [{sec}] {key} is not a number: {raw!r}") from None
+        if not np.isfinite(v):
+            raise CalibrationError(f"{path}: [{sec}] {key} is not finite: {raw!r}")
+        return v
+
+    def size(sec: str) -> tuple[int, int]:
+        out = []
+        for key in ("res_x", "res_y"):
+            v = num(sec, key)
+            if v != int(v) or v <= 0:
+                raise CalibrationError(f"{path}: [{sec}] {key} must be a positive whole number of pixels, got {v}")
+            out.append(int(v))
+        return out[0], out[1]
+
+    def intrinsics(sec: str) -> tuple[np.ndarray, np.ndarray]:
+        fx, fy, cx, cy = (num(sec, k) for k in ("fc_x", "fc_y", "cc_x", "cc_y"))
+        for key, v in (("fc_x", fx), ("fc_y", fy)):
+            if v <= 0:
+                raise CalibrationError(f"{path}: [{sec}] {key} must be a positive focal length in px, got {v}")
+        K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+        dist = np.array([num(sec, f"kc_{i}") for i in range(_N_KC)])
+        return K, dist
+
+    size_left, size_right = size("StereoLeft"), size("StereoRight")
+    if size_left != size_right:
+        raise CalibrationError(
+            f"{path}: [StereoLeft] res {size_left[0]}x{size_left[1]} differs from "
+            f"[StereoRight] res {size_right[0]}x{size_right[1]}"
+        )
+    K_left, dist_left = intrinsics("StereoLeft")
+    K_right, dist_right = intrinsics("StereoRight")
+    R = np.array([num("StereoRight", f"R_{i}") for i in range(9)]).reshape(3, 3)
+    T_mm = np.array([num("StereoRight", f"T_{i}") for i in range(3)])
+    calib = StereoCalibration(
+        image_size=size_left,
+        K_left=K_left,
+        dist_left=dist_left,
+        K_right=K_right,
+        dist_right=dist_right,
+        R=R,
+        T=T_mm * _LENGTH_UNITS["mm"],
+        source=path,
+    )
+    return validate_calibration(calib, path)
+
+
+def write_stereomis_ini(path: str | Path, calib: StereoCalibration) -> None:
+    """Write ``calib`` as a StereoMIS ``StereoCalibration.ini`` (atomically).
+
+    The inverse of :func:`read_stereomis_ini`: ``T`` is written in mm,
+    distortion padded with zeros to the 8 coefficients ``kc_0..kc_7``; numbers
+    are written with ``repr`` so they read back exactly (``T`` to rounding of
+    the mm conversion).
+
+    Args:
+        path: the file to write.
+        calib: a valid calibration with at most 8 distortion coefficients per camera.
+
+    Raises:
+        CalibrationError: ``calib`` is invalid or has more than 8 nonzero-able
+            distortion coefficients (thin-prism / tilt models have no ini keys).
+    """
+    path = Path(path)
+    calib = validate_calibration(calib, f"write_stereomis_ini({path})")
+
+    def kc(d: np.ndarray, side: str) -> np.ndarray:
+        d = np.asarray(d, dtype=np.float64).reshape(-1)
+        if d.size > _N_KC:
+            if np.any(d[_N_KC:] != 0):
+                raise CalibrationError(
+                    f"{path}: dist_{side} has {d.size} coefficients; the StereoMIS ini stores only kc_0..kc_7"
+                )
+            d = d[:_N_KC]
+        return np.concatenate([d, np.zeros(_N_KC - d.size)])
+
+    def fmt(v: float) -> str:
+        return repr(float(v))
+
+    lines: list[str] = []
+    T_mm = np.asarray(calib.T, dtype=np.float64) / _LENGTH_UNITS["mm"]
+    for sec, K, d in (
+        ("StereoLeft", calib.K_left, kc(calib.dist_left, "left")),
+        ("StereoRight", calib.K_right, kc(calib.dist_right, "right")),
+    ):
+        lines.append(f"[{sec}]")
+        lines.append(f"res_x={calib.image_size[0]}")
+        lines.append(f"res_y={calib.image_size[1]}")
+        lines += [f"fc_x={fmt(K[0, 0])}", f"fc_y={fmt(K[1, 1])}", f"cc_x={fmt(K[0, 2])}", f"cc_y={fmt(K[1, 2])}"]
+        lines += [f"kc_{i}={fmt(v)}" for i, v in enumerate(d)]
+        if sec == "StereoRight":
+            lines += [f"R_{i}={fmt(v)}" for i, v in enumerate(np.asarray(calib.R).reshape(-1))]
+            lines += [f"T_{i}={fmt(v)}" for i, v in enumerate(T_mm)]
+        lines.append("")
+    atomic_write_text(path, "\n".join(lines))
+
+
+# --------------------------------------------------------------------------- OpenCV FileStorage
+
+# Image-size spellings seen in calibration files: one node holding (w, h) ...
+_SIZE_NODES = ("image_size", "imageSize", "ImageSize", "img_size", "size", "Size", "resolution")
+# ... or a pair of scalar nodes.
+_SIZE_PAIRS = (
+    ("width", "height"),
+    ("image_width", "image_height"),
+    ("imageWidth", "imageHeight"),
+    ("img_width", "img_height"),
+    ("Camera.width", "Camera.height"),
+    ("res_x", "res_y"),
+)
+
+
+def _fs_array(fs: Any, key: str) -> np.ndarray | None:
+    """A FileStorage node as a float64 array: a matrix, a sequence or a scalar; None when absent."""
+    node = fs.getNode(key)
+    if node is None or node.empty() or node.isNone():
+        return None
+    if node.isMap():
+        m = node.mat()
+        return None if m is None else np.asarray(m, dtype=np.float64)
+    if node.isSeq():
+        vals = []
+        for i in range(node.size()):
+            item = node.at(i)
+            if not item.isReal() and not item.isInt():
+                return np.array([np.nan])
+            vals.append(item.real())
+        return np.asarray(vals, dtype=np.float64)
+    if node.isReal() or node.isInt():
+        return np.array([node.real()], dtype=np.float64)
+    if node.isString():
+        try:
+            return np.array([float(node.string())])
+        except ValueError:
+            return np.array([np.nan])
+    return None
+
+
+def read_opencv_calibration(
+    path: str | Path, units: str = "mm", image_size: tuple[int, int] | None = None
+) -> StereoCalibration:
+    """Read an OpenCV FileStorage YAML/XML stereo calibration (``M1 D1 M2 D2 R T``).
+
+    The image size is read from the first node found among ``image_size``,
+    ``imageSize``, ``size`` (a 2-vector, width first), or the pairs
+    ``width``/``height``, ``image_width``/``image_height``,
+    ``Camera.width``/``Camera.height``; SCARED's ``endoscope_calibration.yaml``
+    may have none, so pass ``image_size`` (``open_sequence`` passes the frame size).
+
+    Units rule: ``T`` is in millimetres unless ``units="m"``: OpenCV stores it in
+    whatever unit the calibration target was measured in, and the endoscope
+    datasets we read (SCARED, StereoMIS) use mm. A baseline under 0.5 "mm" is
+    logged as a warning that the file is probably in metres.
+
+    Args:
+        path: ``.yaml``, ``.yml`` or ``.xml`` file.
+        units: ``"mm"`` or ``"m"``, the unit of ``T`` in the file.
+        image_size: (width, height) px, used when the file has no size (a size
+            in the file wins, and a different one is an error).
+
+    Returns:
+        The calibration with ``T`` in metres.
+
+    Raises:
+        CalibrationError: unreadable file, a missing or malformed node, or
+            values that fail :func:`validate_calibration`.
+    """
+    import cv2
+
+    path = Path(path)
+    if units not in _LENGTH_UNITS:
+        raise InputError(f"read_opencv_calibration: units must be one of {sorted(_LENGTH_UNITS)}, got {units!r}")
+    if not path.is_file():
+        raise CalibrationError(f"{path}: calibration file not found")
+    try:
+        fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
+    except (cv2.error, SystemError) as exc:  # a parse error surfaces as either, by OpenCV build
+        cause = exc.__cause__ or exc.__context__ or exc
+        lines = [ln.strip() for ln in str(cause).splitlines() if ln.strip()]
+        msg = lines[-1] if lines else "parse error"
+        raise CalibrationError(f"{path}: not a valid OpenCV FileStorage YAML/XML file ({msg})") from None
+    if not fs.isOpened():
+        raise CalibrationError(f"{path}: OpenCV could not open it as FileStorage YAML/XML")
+    try:
+        arrays = {}
+        for key, sizes in (("M1", (9,)), ("M2", (9,)), ("D1", None), ("D2", None), ("R", (9,)), ("T", (3,))):
+            a = _fs_array(fs, key)
+            if a is None:
+                raise CalibrationError(f"{path}: missing node {key} (expected M1 D1 M2 D2 R T)")
+            if not np.all(np.isfinite(a)):
+                raise CalibrationError(f"{path}: node {key} has non-numeric or non-finite values")
+            if sizes is not None and a.size not in sizes:
+                want = "3x3" if sizes == (9,) else "3 values"
+                raise CalibrationError(f"{path}: node {key} must be {want}, got shape {a.shape}")
+            arrays[key] = a
+        size = None
+        for key in _SIZE_NODES:
+            a = _fs_array(fs, key)
+            if a is not None:
+                if a.size != 2 or not np.all(np.isfinite(a)):
+                    raise CalibrationError(f"{path}: node {key} must hold (width, height), got {a.reshape(-1).tolist()}")
+                size = (a.reshape(-1)[0], a.reshape(-1)[1])
+                break
+        if size is None:
+            for kw, kh in _SIZE_PAIRS:
+                aw, ah = _fs_array(fs, kw), _fs_array(fs, kh)
+                if aw is not None and ah is not None:
+                    size = (aw.reshape(-1)[0], ah.reshape(-1)[0])
+                    break
+    finally:
+        fs.release()
+    if size is not None:
+        if not all(np.isfinite(v) and v > 0 and v == int(v) for v in size):
+            raise CalibrationError(f"{path}: image size must be positive whole pixels, got {size}")
+        size = (int(size[0]), int(size[1]))
+        if image_size is not None and tuple(int(v) for v in image_size) != size:
+            raise CalibrationError(
+                f"{path}: image size {size[0]}x{size[1]} in the file differs from the frames' "
+                f"{int(image_size[0])}x{int(image_size[1])}"
+            )
+    elif image_size is not None:
+        size = (int(image_size[0]), int(image_size[1]))
+    else:
+        raise CalibrationError(
+            f"{path}: no image size (expected one of {', '.join(_SIZE_NODES)} "
+            f"or a width/height pair such as {', '.join('/'.join(p) for p in _SIZE_PAIRS)})"
+        )
+    T = arrays["T"].reshape(3) * _LENGTH_UNITS[units]
+    if units == "mm" and np.linalg.norm(T) < 0.5e-3:
+        log.warning("%s: baseline %.3g mm is implausibly small; is T in metres? (pass units='m')", path, 1e3 * np.linalg.norm(T))
+    calib = StereoCalibration(
+        image_size=size,
+        K_left=arrays["M1"].reshape(3, 3),
+        dist_left=arrays["D1"].reshape(-1),
+        K_right=arrays["M2"].reshape(3, 3),
+        dist_right=arrays["D2"].reshape(-1),
+        R=arrays["R"].reshape(3, 3),
+        T=T,
+        source=path,
+    )
+    return validate_calibration(calib, path)
+
+
+def write_opencv_calibration(path: str | Path, calib: StereoCalibration, units: str = "mm") -> None:
+    """Write ``calib`` as OpenCV FileStorage (``.yaml``/``.yml``/``.xml`` by extension), atomically.
+
+    Writes ``image_width``/``image_height`` and ``M1 D1 M2 D2 R T`` with ``T``
+    in ``units``; :func:`read_opencv_calibration` with the same ``units`` reads it back.
+    """
+    import cv2
+
+    path = Path(path)
+    if units not in _LENGTH_UNITS:
+        raise InputError(f"write_opencv_calibration: units must be one of {sorted(_LENGTH_UNITS)}, got {units!r}")
+    calib = validate_calibration(calib, f"write_opencv_calibration({path})")
+    fs = cv2.FileStorage(f"{path.suffix}", cv2.FILE_STORAGE_WRITE | cv2.FILE_STORAGE_MEMORY)
+    fs.write("image_width", int(calib.image_size[0]))
+    fs.write("image_height", int(calib.image_size[1]))
+    fs.write("M1", np.asarray(calib.K_left, dtype=np.float64))
+    fs.write("D1", np.asarray(calib.dist_left, dtype=np.float64).reshape(1, -1))
+    fs.write("M2", np.asarray(calib.K_right, dtype=np.float64))
+    fs.write("D2", np.asarray(calib.dist_right, dtype=np.float64).reshape(1, -1))
+    fs.write("R", np.asarray(calib.R, dtype=np.float64))
+    fs.write("T", (np.asarray(calib.T, dtype=np.float64) / _LENGTH_UNITS[units]).reshape(3, 1))
+    atomic_write_text(path, fs.releaseAndGetString())
+
+
+# --------------------------------------------------------------------------- dispatch
+
+
+def read_calibration(
+    path: str | Path, units: str = "mm", image_size: tuple[int, int] | None = None
+) -> StereoCalibration:
+    """Read a stereo calibration in any supported format.
+
+    Dispatches on the extension (``.ini`` → StereoMIS; ``.yaml .yml .xml`` →
+    OpenCV FileStorage), else on the content (``[StereoLeft]`` → StereoMIS,
+    ``%YAML`` or ``<?xml`` → OpenCV).
+
+    Args:
+        path: the calibration file.
+        units: unit of ``T`` in an OpenCV file (see :func:`read_opencv_calibration`).
+        image_size: (width, height) fallback for an OpenCV file without a size.
+
+    Raises:
+        CalibrationError: missing file, unknown format, or any reader error.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise CalibrationError(f"{path}: calibration file not found")
+    ext = path.suffix.lower()
+    if ext == ".ini":
+        return read_stereomis_ini(path)
+    if ext in (".yaml", ".yml", ".xml"):
+        return read_opencv_calibration(path, units=units, image_size=image_size)
+    head = path.read_bytes()[:4096].decode("utf-8", errors="replace")
+    if "[StereoLeft]" in head or "[StereoRight]" in head:
+        return read_stereomis_ini(path)
+    if head.lstrip().startswith(("%YAML", "<?xml", "<opencv_storage")):
+        return read_opencv_calibration(path, units=units, image_size=image_size)
+    raise CalibrationError(
+        f"{path}: unknown calibration format (expected a StereoMIS .ini or an OpenCV FileStorage .yaml/.xml)"
+    )
+
+
+def find_calibration(folder: str | Path) -> Path:
+    """The calibration file of a sequence folder, by the names in :data:`CALIBRATION_NAMES`.
+
+    Raises:
+        CalibrationError: none of them exists; the message names the folder.
+    """
+    folder = Path(folder)
+    for name in CALIBRATION_NAMES:
+        p = folder / name
+        if p.is_file():
+            return p
+    raise CalibrationError(
+        f"{folder}: no calibration file found (looked for {', '.join(CALIBRATION_NAMES[:4])}, ...)"
+    )

@@ -1,0 +1,240 @@
+"""Calibration readers: StereoMIS .ini and OpenCV YAML/XML parse, round-trip, and reject malformed files."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from t2m.errors import CalibrationError
+from t2m.io.calibration import (
+    StereoCalibration,
+    find_calibration,
+    make_calibration,
+    read_calibration,
+    read_opencv_calibration,
+    read_stereomis_ini,
+    write_opencv_calibration,
+    write_stereomis_ini,
+)
+
+EXACT = 1e-12
+
+
+def test_stereomis_ini_parses_hand_written_fixture(tmp_path: Path, kit):
+    path = kit.write_ini(tmp_path / "StereoCalibration.ini")
+    c = read_stereomis_ini(path)
+    assert c.image_size == (32, 24)
+    np.testing.assert_array_equal(c.K_left, [[40.5, 0, 15.75], [0, 41.25, 11.5], [0, 0, 1]])
+    np.testing.assert_array_equal(c.K_right, [[40.0, 0, 16.25], [0, 40.75, 12.0], [0, 0, 1]])
+    # kc_0..kc_7 are OpenCV's k1 k2 p1 p2 k3 k4 k5 k6, in file order
+    np.testing.assert_array_equal(c.dist_left, [-0.1, 0.02, 0.001, -0.002, 0.003, 0, 0, 0])
+    np.testing.assert_array_equal(c.dist_right, [-0.09, 0.01, 0, 0, 0, 0.004, 0, 0])
+    np.testing.assert_allclose(c.R, kit.INI_R, atol=EXACT)
+    np.testing.assert_allclose(c.T, kit.INI_T_MM * 1e-3, atol=EXACT)  # mm in the file, m inside
+    assert c.baseline == pytest.approx(np.linalg.norm(kit.INI_T_MM) * 1e-3, rel=1e-12)
+    assert c.source == path and c.has_distortion and not c.looks_rectified
+
+
+def test_stereomis_round_trip(tmp_path: Path, kit):
+    c = read_stereomis_ini(kit.write_ini(tmp_path / "a.ini"))
+    write_stereomis_ini(tmp_path / "b.ini", c)
+    c2 = read_stereomis_ini(tmp_path / "b.ini")
+    assert c2.image_size == c.image_size
+    for name in ("K_left", "K_right", "dist_left", "dist_right", "R"):
+        np.testing.assert_array_equal(getattr(c2, name), getattr(c, name))
+    np.testing.assert_allclose(c2.T, c.T, rtol=0, atol=1e-15)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.ini", "b.ini"]  # atomic: no temporaries left
+
+
+def test_write_ini_pads_five_coefficients_to_eight(tmp_path: Path):
+    c = make_calibration((64, 48), fx=50.0, baseline=0.004)
+    write_stereomis_ini(tmp_path / "c.ini", c)
+    c2 = read_stereomis_ini(tmp_path / "c.ini")
+    assert c2.dist_left.shape == (8,) and not c2.has_distortion and c2.looks_rectified
+    np.testing.assert_allclose(c2.T, [-0.004, 0, 0], atol=1e-15)
+
+
+@pytest.mark.parametrize(
+    "kwargs, expected",
+    [
+        ({"drop": [("StereoRight", "T_2")]}, "[StereoRight] is missing key T_2"),
+        ({"drop": [("StereoLeft", "kc_7")]}, "[StereoLeft] is missing key kc_7"),
+        ({"drop": ["StereoRight"]}, "missing section [StereoRight]"),
+        ({"override": {("StereoLeft", "fc_x"): "forty"}}, "[StereoLeft] fc_x is not a number: 'forty'"),
+        ({"override": {("StereoLeft", "fc_y"): "nan"}}, "[StereoLeft] fc_y is not finite"),
+        ({"override": {("StereoRight", "fc_x"): "-40"}}, "[StereoRight] fc_x must be a positive focal length"),
+        ({"override": {("StereoRight", "res_x"): "33"}}, "differs from [StereoRight] res 33x24"),
+        ({"R": np.diag([1.0, 1.0, 1.1])}, "R is not orthonormal"),
+        ({"R": np.diag([1.0, 1.0, -1.0])}, "R is a reflection"),
+    ],
+)
+def test_stereomis_rejects_malformed(tmp_path: Path, kit, kwargs, expected):
+    path = kit.write_ini(tmp_path / "calib.ini", **kwargs)
+    with pytest.raises(CalibrationError) as exc:
+        read_stereomis_ini(path)
+    msg = str(exc.value)
+    assert msg.startswith(f"{path}: ") and expected in msg
+
+
+def test_stereomis_rejects_non_ini_and_missing(tmp_path: Path):
+    bad = tmp_path / "calib.ini"
+    bad.write_text("fc_x = 1\n")  # no section header
+    with pytest.raises(CalibrationError, match=r"calib\.ini: not a valid INI file"):
+        read_stereomis_ini(bad)
+    with pytest.raises(CalibrationError, match="calibration file not found"):
+        read_stereomis_ini(tmp_path / "nope.ini")
+
+
+def _write_fs(path: Path, size_nodes: dict, T_scale: float = 1.0, drop=(), R=None):
+    """An OpenCV FileStorage stereo calibration, written with cv2 itself."""
+    fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_WRITE)
+    for k, v in size_nodes.items():
+        fs.write(k, v)
+    nodes = {
+        "M1": np.array([[500.0, 0, 319.5], [0, 502.0, 239.5], [0, 0, 1]]),
+        "D1": np.array([[-0.2, 0.05, 0.001, 0.0, 0.01]]),
+        "M2": np.array([[505.0, 0, 322.0], [0, 506.0, 241.0], [0, 0, 1]]),
+        "D2": np.array([[-0.21, 0.04, 0.0, 0.001, 0.0]]),
+        "R": np.eye(3) if R is None else R,
+        "T": np.array([[-4.5], [0.02], [0.1]]) * T_scale,
+    }
+    for k, v in nodes.items():
+        if k not in drop:
+            fs.write(k, v)
+    fs.release()
+    return nodes
+
+
+@pytest.mark.parametrize("ext", [".yaml", ".xml"])
+@pytest.mark.parametrize(
+    "size_nodes",
+    [
+        {"image_width": 640, "image_height": 480},
+        {"width": 640, "height": 480},
+        {"image_size": np.array([[640.0, 480.0]])},
+        {"imageSize": np.array([640, 480], np.int32).reshape(1, 2)},
+    ],
+    ids=["image_width", "width", "image_size", "imageSize"],
+)
+def test_opencv_parses_cv2_written_fixture(tmp_path: Path, ext, size_nodes):
+    path = tmp_path / f"endoscope_calibration{ext}"
+    nodes = _write_fs(path, size_nodes)
+    c = read_calibration(path)  # dispatch on the extension
+    assert c.image_size == (640, 480)
+    np.testing.assert_array_equal(c.K_left, nodes["M1"])
+    np.testing.assert_array_equal(c.K_right, nodes["M2"])
+    np.testing.assert_array_equal(c.dist_left, nodes["D1"].ravel())
+    np.testing.assert_array_equal(c.dist_right, nodes["D2"].ravel())
+    np.testing.assert_allclose(c.T, nodes["T"].ravel() * 1e-3, atol=EXACT)  # default: T in mm
+
+
+def test_opencv_size_sequence_and_units(tmp_path: Path):
+    path = tmp_path / "calibration.yaml"
+    path.write_text(
+        "%YAML:1.0\n---\nsize: [64, 48]\n"
+        "M1: !!opencv-matrix\n   rows: 3\n   cols: 3\n   dt: d\n   data: [ 50., 0., 31.5, 0., 50., 23.5, 0., 0., 1. ]\n"
+        "D1: !!opencv-matrix\n   rows: 1\n   cols: 4\n   dt: d\n   data: [ 0., 0., 0., 0. ]\n"
+        "M2: !!opencv-matrix\n   rows: 3\n   cols: 3\n   dt: d\n   data: [ 50., 0., 31.5, 0., 50., 23.5, 0., 0., 1. ]\n"
+        "D2: !!opencv-matrix\n   rows: 1\n   cols: 4\n   dt: d\n   data: [ 0., 0., 0., 0. ]\n"
+        "R: !!opencv-matrix\n   rows: 3\n   cols: 3\n   dt: d\n   data: [ 1., 0., 0., 0., 1., 0., 0., 0., 1. ]\n"
+        "T: !!opencv-matrix\n   rows: 3\n   cols: 1\n   dt: d\n   data: [ -0.005, 0., 0. ]\n"
+    )
+    c = read_opencv_calibration(path, units="m")
+    assert c.image_size == (64, 48) and c.baseline == pytest.approx(0.005, rel=1e-12)
+    assert c.looks_rectified
+    assert read_opencv_calibration(path, units="mm").baseline == pytest.approx(5e-6, rel=1e-12)
+
+
+def test_opencv_without_size_takes_the_given_size(tmp_path: Path):
+    path = tmp_path / "endoscope_calibration.yaml"
+    _write_fs(path, {})
+    with pytest.raises(CalibrationError, match=r"endoscope_calibration\.yaml: no image size"):
+        read_opencv_calibration(path)
+    assert read_opencv_calibration(path, image_size=(1280, 1024)).image_size == (1280, 1024)
+
+
+def test_opencv_write_read_round_trip(tmp_path: Path, kit):
+    c = read_stereomis_ini(kit.write_ini(tmp_path / "a.ini"))
+    for ext in (".yaml", ".xml"):
+        write_opencv_calibration(tmp_path / f"c{ext}", c)
+        c2 = read_opencv_calibration(tmp_path / f"c{ext}")
+        assert c2.image_size == c.image_size
+        for name in ("K_left", "K_right", "dist_left", "dist_right", "R"):
+            np.testing.assert_allclose(getattr(c2, name), getattr(c, name), rtol=0, atol=EXACT)
+        np.testing.assert_allclose(c2.T, c.T, rtol=0, atol=1e-15)
+
+
+@pytest.mark.parametrize(
+    "kwargs, expected",
+    [
+        ({"drop": ["T"]}, "missing node T"),
+        ({"drop": ["M2"]}, "missing node M2"),
+        ({"R": np.diag([1.0, 0.5, 1.0])}, "R is not orthonormal"),
+        ({"R": np.eye(2)}, "node R must be 3x3"),
+    ],
+)
+def test_opencv_rejects_malformed(tmp_path: Path, kwargs, expected):
+    path = tmp_path / "bad.yaml"
+    _write_fs(path, {"width": 640, "height": 480}, **kwargs)
+    with pytest.raises(CalibrationError) as exc:
+        read_opencv_calibration(path)
+    assert str(exc.value).startswith(f"{path}: ") and expected in str(exc.value)
+
+
+def test_opencv_rejects_non_numeric_and_garbage(tmp_path: Path):
+    path = tmp_path / "bad.yaml"
+    path.write_text("%YAML:1.0\n---\nwidth: 64\nheight: 48\nM1: [1, 2, x]\n")
+    with pytest.raises(CalibrationError, match=r"bad\.yaml: .*M1"):
+        read_opencv_calibration(path)
+    garbage = tmp_path / "garbage.xml"
+    garbage.write_text("<?xml version='1.0'?><opencv_storage><M1>")
+    with pytest.raises(CalibrationError, match=r"garbage\.xml: "):
+        read_calibration(garbage)
+    unknown = tmp_path / "calib.txt"
+    unknown.write_text("hello\n")
+    with pytest.raises(CalibrationError, match=r"calib\.txt: unknown calibration format"):
+        read_calibration(unknown)
+
+
+def test_find_calibration_names_the_folder(tmp_path: Path, kit):
+    with pytest.raises(CalibrationError, match=f"{tmp_path}: no calibration file found"):
+        find_calibration(tmp_path)
+    _write_fs(tmp_path / "endoscope_calibration.yaml", {"width": 640, "height": 480})
+    assert find_calibration(tmp_path).name == "endoscope_calibration.yaml"
+    kit.write_ini(tmp_path / "StereoCalibration.ini")
+    assert find_calibration(tmp_path).name == "StereoCalibration.ini"  # StereoMIS first
+
+
+def test_resized_keeps_pixel_centre_convention():
+    c = make_calibration((640, 512), fx=400.0, baseline=0.005, cx=300.0, cy=250.0)
+    r = c.resized(320, 256)
+    assert r.image_size == (320, 256)
+    # x' = s (x + 0.5) - 0.5, f' = s f
+    np.testing.assert_allclose(r.K_left, [[200.0, 0, 0.5 * 300.5 - 0.5], [0, 200.0, 0.5 * 250.5 - 0.5], [0, 0, 1]])
+    # the image centre maps to the image centre, and a round trip restores K
+    centre = make_calibration((640, 512), fx=400.0, baseline=0.005).resized(320, 256)
+    assert centre.K_left[0, 2] == pytest.approx((320 - 1) / 2) and centre.K_left[1, 2] == pytest.approx((256 - 1) / 2)
+    np.testing.assert_allclose(r.resized(640, 512).K_left, c.K_left, atol=EXACT)
+    np.testing.assert_array_equal(r.T, c.T)
+
+
+def test_summary_values(tmp_path: Path, kit):
+    c = read_stereomis_ini(kit.write_ini(tmp_path / "calib.ini"))
+    s = c.summary()
+    assert (s["width"], s["height"], s["fx"], s["fy"], s["cx"], s["cy"]) == (32, 24, 40.5, 41.25, 15.75, 11.5)
+    assert s["baseline_m"] == pytest.approx(np.linalg.norm(kit.INI_T_MM) * 1e-3)
+    assert s["fB_px_m"] == pytest.approx(40.5 * s["baseline_m"])
+    assert s["distortion"] is True and s["rectified_like"] is False and s["source"] == str(tmp_path / "calib.ini")
+
+
+def test_validation_of_constructed_calibration():
+    from t2m.io.calibration import validate_calibration
+
+    good = make_calibration((64, 48), fx=50.0, baseline=0.005)
+    with pytest.raises(CalibrationError, match="K_left: focal lengths must be positive"):
+        validate_calibration(StereoCalibration(**{**good.__dict__, "K_left": np.diag([0.0, 50.0, 1.0])}))
+    with pytest.raises(CalibrationError, match="T must have shape"):
+        validate_calibration(StereoCalibration(**{**good.__dict__, "T": np.zeros(2)}))
