@@ -28,6 +28,7 @@ setup(
         "PyYAML>=6.0,<7",
         "tqdm>=4.66,<5",
         "matplotlib>=3.8,<3.12",
+        "ninja>=1.11,<2",  # torch.utils.cpp_extension builds the CPU rasterizer with it
     ],
     extras_require={
         "dev": [
