@@ -15,12 +15,18 @@ synth:
   breathing_period: 40.0    # frames
   dent_depth: 0.004         # maximum tool dent depth, m
   dent_radius: 0.008        # dent radius, m
+  dent_period: 30.0         # period of the dent depth oscillation, frames
+  relief: 0.003             # amplitude of the largest surface bump, m
+  shading: 0.25             # world-fixed diffuse shading strength (0 = albedo only)
+  texture_wavelength_px: 6.0  # shortest texture wavelength at rest, px
+  track_step_px: 16.0       # GT track grid spacing at rest, px
   segment_frames: 10        # frames per static / moving segment
   speed: 0.0006             # camera speed while moving, m per frame
   noise_sigma: 0.00784313725490196  # image noise std on written frames (2/255)
   seed: 0
   distort: false
   pngs: false
+  fps: 25.0                 # frame rate written into the .mp4
 
 logging:
   level: INFO

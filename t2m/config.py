@@ -43,6 +43,12 @@ class SynthConfig:
     breathing_period: float = 40.0  # breathing period, frames
     dent_depth: float = 0.004  # maximum depth of the tool dent, m
     dent_radius: float = 0.008  # Gaussian radius of the dent, m
+    dent_period: float = 30.0  # period of the dent depth oscillation (0.2..1 x dent_depth), frames
+    relief: float = 0.003  # amplitude of the smooth bumps of the rest surface, m
+    shading: float = 0.25  # strength of the world-fixed diffuse term (0 = albedo only)
+    texture_wavelength_px: float = 6.0  # shortest texture wavelength at rest distance, px (>= 3: no aliasing)
+    track_step_px: float = 16.0  # spacing of the GT track grid at rest distance, px
+    fps: float = 25.0  # frame rate written into the .mp4
     segment_frames: int = 10  # frames per static / moving segment (intermittent)
     speed: float = 0.0006  # camera speed while moving, m per frame
     noise_sigma: float = 2.0 / 255.0  # image noise std on written frames (0 = none)
@@ -85,6 +91,20 @@ class Config:
             raise ConfigError(f"synth: width and height must be even, got {s.width}x{s.height}")
         if s.baseline <= 0 or s.distance <= 0:
             raise ConfigError("synth: baseline and distance must be positive")
+        if not 10.0 <= s.fov_x_deg <= 120.0:
+            raise ConfigError(f"synth.fov_x_deg: expected 10..120 degrees, got {s.fov_x_deg}")
+        for name in ("breathing_period", "dent_period", "dent_radius", "fps", "track_step_px"):
+            if getattr(s, name) <= 0:
+                raise ConfigError(f"synth.{name}: must be positive, got {getattr(s, name)}")
+        for name in ("breathing_amplitude", "dent_depth", "relief", "speed", "noise_sigma"):
+            if getattr(s, name) < 0:
+                raise ConfigError(f"synth.{name}: must be >= 0, got {getattr(s, name)}")
+        if s.segment_frames < 1:
+            raise ConfigError(f"synth.segment_frames: must be >= 1, got {s.segment_frames}")
+        if not 0.0 <= s.shading <= 1.0:
+            raise ConfigError(f"synth.shading: expected 0..1, got {s.shading}")
+        if s.texture_wavelength_px < 3.0:
+            raise ConfigError(f"synth.texture_wavelength_px: must be >= 3 px (aliasing below), got {s.texture_wavelength_px}")
         if self.logging.level.upper() not in ("DEBUG", "INFO", "WARNING", "ERROR"):
             raise ConfigError(f"logging.level: unknown level {self.logging.level!r}")
         return self
