@@ -9,5 +9,5 @@
 See ``docs/synthetic.md``.
 """
 
-from t2m.synthetic.scene import StereoFrame, StereoRig, SyntheticScene, make_rig  # noqa: F401
+from t2m.synthetic.scene import StereoFrame, SyntheticScene, make_rig  # noqa: F401
 from t2m.synthetic.writer import SynthResult, write_sequence  # noqa: F401

@@ -138,53 +138,7 @@ def undistort_normalized(xy_d: np.ndarray, dist: np.ndarray, iters: int = 50) ->
     return xy
 
 
-@dataclass(frozen=True)
-class StereoRig:
-    """The synthetic stereo camera pair.
-
-    Attributes:
-        image_size: (width, height), px.
-        K_left, K_right: (3, 3) float64 intrinsics.
-        dist_left, dist_right: (5,) float64 OpenCV distortion ``k1 k2 p1 p2 k3``.
-        R: (3, 3) float64 rotation left -> right, ``X_right = R X_left + T``.
-        T: (3,) float64 translation, metres.
-    """
-
-    image_size: tuple[int, int]
-    K_left: np.ndarray
-    dist_left: np.ndarray
-    K_right: np.ndarray
-    dist_right: np.ndarray
-    R: np.ndarray
-    T: np.ndarray
-
-    @property
-    def T_r_l(self) -> np.ndarray:
-        """(4, 4) float64 pose mapping left-camera points to the right camera."""
-        M = np.eye(4)
-        M[:3, :3] = self.R
-        M[:3, 3] = self.T
-        return M
-
-    @property
-    def baseline(self) -> float:
-        """Distance between the optical centres, metres."""
-        return float(np.linalg.norm(self.T))
-
-    def calibration(self) -> StereoCalibration:
-        """The rig as a :class:`~t2m.io.calibration.StereoCalibration`."""
-        return StereoCalibration(
-            image_size=self.image_size,
-            K_left=self.K_left.copy(),
-            dist_left=self.dist_left.copy(),
-            K_right=self.K_right.copy(),
-            dist_right=self.dist_right.copy(),
-            R=self.R.copy(),
-            T=self.T.copy(),
-        )
-
-
-def make_rig(cfg: SynthConfig) -> StereoRig:
+def make_rig(cfg: SynthConfig) -> StereoCalibration:
     """Intrinsics from the field of view; rectified rig, or the ``distort`` one.
 
     ``fx = fy = (W / 2) / tan(fov_x / 2)``, ``cx = (W - 1) / 2``, ``cy = (H - 1) / 2``
@@ -198,14 +152,14 @@ def make_rig(cfg: SynthConfig) -> StereoRig:
     f = (W / 2.0) / np.tan(np.deg2rad(cfg.fov_x_deg) / 2.0)
     K = np.array([[f, 0.0, (W - 1) / 2.0], [0.0, f, (H - 1) / 2.0], [0.0, 0.0, 1.0]])
     if not cfg.distort:
-        return StereoRig((W, H), K, np.zeros(5), K.copy(), np.zeros(5), np.eye(3), np.array([-cfg.baseline, 0.0, 0.0]))
+        return StereoCalibration((W, H), K, np.zeros(5), K.copy(), np.zeros(5), np.eye(3), np.array([-cfg.baseline, 0.0, 0.0]))
     K_r = K.copy()
     K_r[0, 0] *= RIGHT_FOCAL_SCALE
     K_r[1, 1] *= RIGHT_FOCAL_SCALE
     K_r[:2, 2] += RIGHT_PRINCIPAL_SHIFT_PX * (W / 320.0)
     R = Rotation.from_rotvec(np.deg2rad(RIG_ROTVEC_DEG)).as_matrix()
     C_r = np.array([cfg.baseline, 0.0, 0.0])  # right optical centre in the left camera
-    return StereoRig((W, H), K, DIST_LEFT.copy(), K_r, DIST_RIGHT.copy(), R, -R @ C_r)
+    return StereoCalibration((W, H), K, DIST_LEFT.copy(), K_r, DIST_RIGHT.copy(), R, -R @ C_r)
 
 
 def pixel_rays(K: np.ndarray, dist: np.ndarray, width: int, height: int) -> np.ndarray:
@@ -359,7 +313,7 @@ class SyntheticScene:
         else:
             n = int(np.ceil(self._path_length / PATCH_PATH_STEP)) + 1
             poses = self._curve.poses(np.arange(n) * PATCH_PATH_STEP)
-        T_l_r = np.linalg.inv(self.rig.T_r_l)
+        T_l_r = np.linalg.inv(self.rig.T_right_left)
         D = cfg.distance + 2.0 * float(np.sum(self._relief_amp)) + cfg.breathing_amplitude
         k = CURVATURE
         reach = np.zeros(2)
@@ -441,8 +395,8 @@ class SyntheticScene:
         return self._T_w_c[self._check_t(t)].copy()
 
     def pose_right(self, t: int) -> np.ndarray:
-        """(4, 4) float64 ``T_w_cr`` of the right camera: ``T_w_c @ inv(T_r_l)``."""
-        return self.pose_left(t) @ np.linalg.inv(self.rig.T_r_l)
+        """(4, 4) float64 ``T_w_cr`` of the right camera: ``T_w_c @ inv(T_right_left)``."""
+        return self.pose_left(t) @ np.linalg.inv(self.rig.T_right_left)
 
     def camera_moving(self) -> np.ndarray:
         """(T,) bool: frame t moves iff its pose differs from frame t-1 (frame 0: False)."""

@@ -180,7 +180,7 @@ def write_sequence(
     _prepare_out(out, overwrite)
     W, H, T = cfg.width, cfg.height, cfg.frames
 
-    write_stereomis_ini(out / "StereoCalibration.ini", scene.rig.calibration())
+    write_stereomis_ini(out / "StereoCalibration.ini", scene.rig)
     T_w_c = np.array(scene.poses_left())
     write_tum(out / "groundtruth.txt", T_w_c, timestamps=np.arange(T, dtype=np.float64))
     atomic_save_npy(out / "gt" / "poses_left.npy", T_w_c)
