@@ -31,3 +31,71 @@ synth:
 logging:
   level: INFO
   progress: true
+
+tracking:
+  window: 8                 # frames in the sliding window (paper: CoTracker3 online)
+  cell_px: 16               # seeding grid cell, px
+  grid_queries: true        # seed a cell centre when it has no corner
+  corner_quality: 0.01      # corner min-eigenvalue >= this x the strongest
+  corner_block: 3           # structure-tensor block, px
+  win_size: 21              # LK window, px (odd)
+  pyramid_levels: 3         # LK pyramid levels
+  min_eig: 0.0001           # LK minEigThreshold
+  fb_max_px: 1.0            # forward-backward error that kills a track, px
+  fb_scale_px: 0.5          # confidence exp(-0.5 (e_fb / scale)^2)
+  photo_max: 0.1            # LK intensity residual that kills a track (grey 0..1)
+  photo_scale: 0.05         # confidence exp(-e_photo / scale)
+  mask_dilate_px: 3         # tool mask growth before rejecting points, px
+  border_px: 4              # image border without tracks, px
+
+gate:
+  tau: 0.38                 # g_t = [sigma_theta <= tau] (paper eq. 1)
+  weighting: uniform        # uniform | magnitude | confidence | magnitude_confidence
+  min_flow_px: 0.1          # median flow below this: camera static, px
+  min_tracks: 10            # fewer correspondences: gate closed, pose held
+
+align:
+  threshold: 0.002          # inlier distance, m
+  max_iterations: 1000      # RANSAC hypotheses cap
+  confidence_level: 0.999   # adaptive RANSAC confidence
+  kernel: huber             # huber | cauchy | none
+  irls_iterations: 10       # IRLS rounds
+  min_inliers: 12           # fewer inliers: degenerate
+  sampler: ransac           # ransac | pycolmap
+  min_depth: 0.005          # m
+  max_depth: 0.5            # m
+  max_depth_jump: 0.05      # relative 2x2 depth spread marking an edge
+
+posegraph:
+  anchor_sigma: 1.0e-06     # first-frame prior, m and rad
+  static_sigma: 1.0e-06     # zero-motion factor when g_t = 0, m and rad
+  odometry_kernel: huber    # huber | cauchy | none
+  odometry_kernel_k: 1.345  # whitened units
+  min_sigma_trans: 1.0e-05  # odometry sigma floor, m
+  min_sigma_rot: 0.0001     # odometry sigma floor, rad
+  prior_sigma_trans: 0.001  # pose-prior sigma, m
+  prior_sigma_rot: 0.01     # pose-prior sigma, rad
+  prior_kernel: huber       # huber | cauchy | none
+  prior_kernel_k: 1.345     # whitened units
+  relinearize_threshold: 0.001  # iSAM2
+  relinearize_skip: 1       # iSAM2
+
+rectify:
+  alpha: 0.0                # stereoRectify free scaling: 0 = only valid pixels, 1 = all source pixels
+
+depth:
+  min_depth: 0.03           # nearest depth searched and kept, m
+  max_depth: 0.2            # farthest depth kept, m
+  block_size: 5             # SGBM block side, px (odd)
+  p1: 8.0                   # SGBM P1 per block pixel
+  p2: 32.0                  # SGBM P2 per block pixel
+  uniqueness: 5             # SGBM uniqueness ratio, %
+  speckle_window: 100       # largest speckle removed, px
+  speckle_range: 2          # disparity spread in a speckle, px
+  pre_filter_cap: 63        # SGBM derivative clip
+  mode: sgbm_3way           # sgbm | sgbm_3way | hh | hh4
+  lr_check: right           # right (right-view matcher) | internal (SGBM disp12MaxDiff) | off
+  lr_max_diff: 1.0          # px
+  wls: true                 # WLS disparity filter
+  wls_lambda: 1000.0        # WLS smoothness
+  wls_sigma: 1.0            # WLS colour sensitivity

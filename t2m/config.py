@@ -66,11 +66,138 @@ class LoggingConfig:
 
 
 @dataclass
+class TrackingConfig:
+    """Sliding-window Lucas–Kanade point tracker (``t2m/frontend/tracking.py``)."""
+
+    window: int = 8  # frames in the sliding window of tracks (the paper's CoTracker3 online setting)
+    cell_px: int = 16  # seeding grid cell, px: cells without a live track get a new point
+    grid_queries: bool = True  # seed a cell's centre when it has no Shi-Tomasi corner
+    corner_quality: float = 0.01  # a corner needs min-eigenvalue >= this x the frame's strongest
+    corner_block: int = 3  # block size of the structure tensor for corners, px
+    win_size: int = 21  # LK window, px (odd)
+    pyramid_levels: int = 3  # LK pyramid levels above the full image
+    min_eig: float = 0.0001  # LK minimum eigenvalue threshold (OpenCV minEigThreshold)
+    fb_max_px: float = 1.0  # forward-backward error above this kills a track, px
+    fb_scale_px: float = 0.5  # confidence factor exp(-0.5 (e_fb / fb_scale_px)^2)
+    photo_max: float = 0.1  # LK mean |intensity residual| above this kills a track (grey 0..1)
+    photo_scale: float = 0.05  # confidence factor exp(-e_photo / photo_scale)
+    mask_dilate_px: int = 3  # the tool mask is grown by this many px before rejecting points
+    border_px: int = 4  # points closer than this to the image edge are dropped, px
+
+
+@dataclass
+class GateConfig:
+    """Motion gate, paper eq. 1 (``t2m/frontend/gate.py``)."""
+
+    tau: float = 0.38  # g_t = [sigma_theta <= tau], rad (paper default)
+    weighting: str = "uniform"  # uniform (eq. 1 as printed) | magnitude | confidence | magnitude_confidence
+    min_flow_px: float = 0.1  # median flow below this: directions undefined, camera static (gate closed), px
+    min_tracks: int = 10  # fewer correspondences than this: gate closed (pose held, warning)
+
+
+@dataclass
+class AlignConfig:
+    """RANSAC + robust Umeyama alignment of lifted tracks, paper eq. 2 (``t2m/geometry/align.py``)."""
+
+    threshold: float = 0.002  # inlier distance, m
+    max_iterations: int = 1000  # cap on RANSAC hypotheses
+    confidence_level: float = 0.999  # probability of drawing one all-inlier sample (adaptive count)
+    kernel: str = "huber"  # huber | cauchy | none (IRLS kernel on the inliers)
+    irls_iterations: int = 10  # IRLS rounds
+    min_inliers: int = 12  # fewer inliers: degenerate (pose held)
+    sampler: str = "ransac"  # ransac (t2m, vectorised) | pycolmap (COLMAP LO-RANSAC)
+    min_depth: float = 0.005  # lifted points nearer than this are invalid, m
+    max_depth: float = 0.5  # lifted points farther than this are invalid, m
+    max_depth_jump: float = 0.05  # relative depth spread of the 2x2 neighbourhood above this: edge, invalid
+
+
+@dataclass
+class PoseGraphConfig:
+    """GTSAM iSAM2 pose graph (``t2m/frontend/posegraph.py``); sigmas in m and rad."""
+
+    anchor_sigma: float = 1.0e-6  # prior on the first frame (m and rad)
+    static_sigma: float = 1.0e-6  # zero-motion between-factor when g_t = 0 (m and rad)
+    odometry_kernel: str = "huber"  # huber | cauchy | none, on whitened odometry residuals
+    odometry_kernel_k: float = 1.345  # kernel threshold, whitened units
+    min_sigma_trans: float = 1.0e-5  # floor on odometry translation sigmas, m
+    min_sigma_rot: float = 1.0e-4  # floor on odometry rotation sigmas, rad
+    prior_sigma_trans: float = 0.001  # pose-prior translation sigma, m
+    prior_sigma_rot: float = 0.01  # pose-prior rotation sigma, rad
+    prior_kernel: str = "huber"  # huber | cauchy | none, on whitened prior residuals
+    prior_kernel_k: float = 1.345  # kernel threshold, whitened units
+    relinearize_threshold: float = 0.001  # iSAM2 relinearisation threshold
+    relinearize_skip: int = 1  # iSAM2: relinearise every this many updates
+
+
+@dataclass
+class RectifyConfig:
+    """Stereo rectification (``t2m rectify``, ``t2m/frontend/rectify.py``)."""
+
+    alpha: float = 0.0  # cv2.stereoRectify free scaling: 0 = only valid pixels (zoomed), 1 = every source pixel kept
+
+    def validate(self) -> "RectifyConfig":
+        if not 0.0 <= self.alpha <= 1.0:
+            raise ConfigError(f"rectify.alpha: expected 0..1, got {self.alpha}")
+        return self
+
+
+DEPTH_MODES = ("sgbm", "sgbm_3way", "hh", "hh4")
+LR_CHECKS = ("right", "internal", "off")
+
+
+@dataclass
+class DepthConfig:
+    """Stereo depth: SGBM + left-right check + WLS filter (``t2m depth``, ``t2m/frontend/depth.py``)."""
+
+    min_depth: float = 0.03  # nearest depth searched and kept, m (sets the largest disparity)
+    max_depth: float = 0.20  # farthest depth kept, m (sets the smallest disparity)
+    block_size: int = 5  # SGBM matching block side, px (odd)
+    p1: float = 8.0  # SGBM P1 per block pixel (P1 = p1 * block_size^2): penalty of +-1 px disparity steps
+    p2: float = 32.0  # SGBM P2 per block pixel: penalty of larger jumps (> p1)
+    uniqueness: int = 5  # SGBM uniqueness ratio, % (best cost must beat the second by this)
+    speckle_window: int = 100  # largest disparity speckle removed, px (0 = off)
+    speckle_range: int = 2  # disparity spread inside one speckle region, px
+    pre_filter_cap: int = 63  # SGBM x-derivative clip (1..63)
+    mode: str = "sgbm_3way"  # sgbm | sgbm_3way (fastest, parallel) | hh | hh4
+    lr_check: str = "right"  # left-right check: right (right-view matcher, ~2x the time) | internal (SGBM disp12MaxDiff) | off
+    lr_max_diff: float = 1.0  # largest |d_left(x) - d_right(x - d)| kept, px (rounded up for internal)
+    wls: bool = True  # ximgproc DisparityWLSFilter (edge-aware smoothing of the disparity)
+    wls_lambda: float = 1000.0  # WLS smoothness weight (larger = smoother)
+    wls_sigma: float = 1.0  # WLS colour sensitivity (smaller = stops at weaker edges)
+
+    def validate(self) -> "DepthConfig":
+        if not 0.0 < self.min_depth < self.max_depth:
+            raise ConfigError(f"depth: need 0 < min_depth < max_depth, got {self.min_depth}, {self.max_depth}")
+        if self.block_size < 1 or self.block_size % 2 == 0 or self.block_size > 25:
+            raise ConfigError(f"depth.block_size: expected an odd number 1..25, got {self.block_size}")
+        if not 0.0 <= self.p1 < self.p2:
+            raise ConfigError(f"depth: need 0 <= p1 < p2, got p1={self.p1}, p2={self.p2}")
+        if self.lr_check not in LR_CHECKS:
+            raise ConfigError(f"depth.lr_check: expected one of {LR_CHECKS}, got {self.lr_check!r}")
+        if self.mode not in DEPTH_MODES:
+            raise ConfigError(f"depth.mode: expected one of {DEPTH_MODES}, got {self.mode!r}")
+        if not 1 <= self.pre_filter_cap <= 63:
+            raise ConfigError(f"depth.pre_filter_cap: expected 1..63, got {self.pre_filter_cap}")
+        for name in ("uniqueness", "speckle_window", "speckle_range"):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"depth.{name}: must be >= 0, got {getattr(self, name)}")
+        if self.lr_max_diff < 0 or self.wls_lambda < 0 or self.wls_sigma <= 0:
+            raise ConfigError("depth: lr_max_diff and wls_lambda must be >= 0 and wls_sigma > 0")
+        return self
+
+
+@dataclass
 class Config:
     """Everything a t2m run reads; one section per stage."""
 
     synth: SynthConfig = field(default_factory=SynthConfig)
     logging: LoggingConfig = field(default_factory=LoggingConfig)
+    tracking: TrackingConfig = field(default_factory=TrackingConfig)
+    gate: GateConfig = field(default_factory=GateConfig)
+    align: AlignConfig = field(default_factory=AlignConfig)
+    posegraph: PoseGraphConfig = field(default_factory=PoseGraphConfig)
+    rectify: RectifyConfig = field(default_factory=RectifyConfig)
+    depth: DepthConfig = field(default_factory=DepthConfig)
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -105,6 +232,8 @@ class Config:
             raise ConfigError(f"synth.shading: expected 0..1, got {s.shading}")
         if s.texture_wavelength_px < 3.0:
             raise ConfigError(f"synth.texture_wavelength_px: must be >= 3 px (aliasing below), got {s.texture_wavelength_px}")
+        self.rectify.validate()
+        self.depth.validate()
         if self.logging.level.upper() not in ("DEBUG", "INFO", "WARNING", "ERROR"):
             raise ConfigError(f"logging.level: unknown level {self.logging.level!r}")
         return self

@@ -39,6 +39,9 @@ log = logging.getLogger(__name__)
 VIDEO_EXTENSIONS = (".mp4", ".avi", ".mkv", ".mov", ".m4v")
 IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".ppm", ".pgm")
 _FRAME_RE = re.compile(r"^(\d+)([lr])$")
+#: Largest |calibration width x (frame height / calibration height) - frame width|, px,
+#: for which a calibration at another size is rescaled rather than refused.
+ASPECT_TOL_PX = 1.0
 
 
 @dataclass(frozen=True)
@@ -110,6 +113,44 @@ def read_mask(path: str | Path) -> np.ndarray:
     return m != 0
 
 
+def calibration_for_frames(
+    calibration: StereoCalibration, frame_size: tuple[int, int], where_frames: str | Path = "the frames"
+) -> StereoCalibration:
+    """The calibration at the frames' size: unchanged, rescaled, or a clear error.
+
+    A calibration made at another resolution of the same sensor (StereoMIS
+    calibrated at 1280x1024, frames exported at 640x512) has the same aspect
+    ratio: its intrinsics are rescaled (:meth:`StereoCalibration.resized`) with a
+    warning. A different aspect ratio means a crop or the wrong file, which no
+    scaling can fix.
+
+    Args:
+        calibration: the rig as read from its file.
+        frame_size: (width, height) of the frames, px.
+        where_frames: the frames' path, named in messages.
+
+    Raises:
+        SequenceError: the aspect ratios differ by more than
+            :data:`ASPECT_TOL_PX` (width predicted from the height scale).
+    """
+    cw, ch = (int(v) for v in calibration.image_size)
+    fw, fh = (int(v) for v in frame_size)
+    if (cw, ch) == (fw, fh):
+        return calibration
+    where = calibration.source if calibration.source is not None else "calibration"
+    if abs(cw * fh / ch - fw) > ASPECT_TOL_PX:
+        raise SequenceError(
+            f"{where}: calibration is for {cw}x{ch} images but the frames in {where_frames} are {fw}x{fh}, "
+            f"a different aspect ratio ({cw / ch:.4f} vs {fw / fh:.4f}); intrinsics cannot be rescaled "
+            "across a crop: use the calibration of these frames"
+        )
+    log.warning(
+        "%s: calibration is for %dx%d images, the frames in %s are %dx%d: intrinsics rescaled by %.4g x %.4g",
+        where, cw, ch, where_frames, fw, fh, fw / cw, fh / ch,
+    )
+    return calibration.resized(fw, fh)
+
+
 class FrameSource(abc.ABC):
     """A stereo sequence: frames, calibration, and optional masks and ground-truth poses.
 
@@ -118,7 +159,8 @@ class FrameSource(abc.ABC):
 
     Args:
         path: the sequence folder (or video file) this source reads.
-        calibration: the rig; its image size must equal the frame size.
+        calibration: the rig; at the frame size, or at another size of the same
+            aspect ratio (then rescaled, see :func:`calibration_for_frames`).
         mask_paths: one mask file per frame (``None``: no masks).
         groundtruth: a ``groundtruth.txt`` with one pose per frame, or None.
         size: (width, height) to resize frames (and masks, and the calibration)
@@ -141,12 +183,7 @@ class FrameSource(abc.ABC):
         self._path = Path(path)
         self._mask_paths = mask_paths
         native = self.native_size
-        if tuple(calibration.image_size) != tuple(native):
-            where = calibration.source if calibration.source is not None else "calibration"
-            raise SequenceError(
-                f"{where}: calibration is for {calibration.image_size[0]}x{calibration.image_size[1]} "
-                f"images but the frames in {self._path} are {native[0]}x{native[1]}"
-            )
+        calibration = calibration_for_frames(calibration, native, self._path)
         if size is not None:
             size = (int(size[0]), int(size[1]))
             if size[0] <= 0 or size[1] <= 0:
@@ -282,7 +319,7 @@ class StereoMISVideoSource(FrameSource):
 
     Args:
         video: the ``.mp4``/``.avi`` file.
-        calibration: the rig; its size must be (video width, video height / 2).
+        calibration: the rig at (video width, video height / 2), or rescalable to it.
         mask_paths, groundtruth, size: as :class:`FrameSource`.
 
     Raises:
@@ -566,7 +603,9 @@ def open_sequence(
         CalibrationError: no calibration file in the folder (the message names
             the folder) or a malformed one.
         SequenceError: no known layout, unpaired frames, an odd video height,
-            missing masks, a pose count that differs from the frame count.
+            missing masks, a pose count that differs from the frame count, a
+            calibration of another aspect ratio than the frames (one of the same
+            aspect ratio is rescaled, with a warning).
         TrajectoryError: a malformed ``groundtruth.txt``.
     """
     layout, frames_path = detect_layout(path)

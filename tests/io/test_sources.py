@@ -191,9 +191,25 @@ def test_calibration_missing_or_wrong_size(tmp_path: Path, kit):
     (seq / "StereoCalibration.ini").unlink()
     with pytest.raises(CalibrationError, match=f"^{seq}: no calibration file found"):
         open_sequence(seq)
-    kit.write_ideal_ini(seq, 64, 48)
-    with pytest.raises(SequenceError, match=r"calibration is for 64x48 images but the frames .* are 32x24"):
+    kit.write_ideal_ini(seq, 64, 40)
+    with pytest.raises(SequenceError, match=r"calibration is for 64x40 images but the frames .* are 32x24, a different aspect ratio"):
         open_sequence(seq)
+
+
+def test_calibration_same_aspect_is_rescaled(tmp_path: Path, kit, caplog):
+    seq = kit.make_frames_seq(tmp_path / "seq", n=2)
+    kit.write_ideal_ini(seq, 64, 48, fx=60.0, baseline_mm=5.0)  # the frames are 32x24: half the size
+    with caplog.at_level("WARNING", logger="t2m.io.sources"):
+        src = open_sequence(seq)
+    assert "intrinsics rescaled" in caplog.text
+    c = src.calibration
+    assert c.image_size == (32, 24) and src.size == (32, 24)
+    assert c.K_left[0, 0] == pytest.approx(30.0) and c.K_left[1, 1] == pytest.approx(30.0)
+    assert c.K_left[0, 2] == pytest.approx(0.5 * (31.5 + 0.5) - 0.5)  # the centre stays the centre
+    assert c.baseline == pytest.approx(0.005)
+    # and --size on top of it scales from the frames' size
+    src = open_sequence(seq, size=(16, 12))
+    assert src.calibration.image_size == (16, 12) and src.calibration.K_left[0, 0] == pytest.approx(15.0)
 
 
 def test_opencv_yaml_without_size_takes_frame_size(tmp_path: Path, kit):

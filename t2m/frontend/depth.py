@@ -1,0 +1,370 @@
+"""Metric depth from a rectified stereo pair, behind a small estimator interface.
+
+* :class:`DepthEstimator` — the interface: ``estimate(left, right, mask)`` →
+  :class:`DepthResult`; a learned stereo model plugs in by subclassing it.
+* :class:`SGBMDepth` — OpenCV semi-global matching (``cv2.StereoSGBM``) with a
+  right-view matcher and ``cv2.ximgproc.DisparityWLSFilter`` (opencv-contrib),
+  a left-right consistency check, sub-pixel disparity (1/16 px) and metric depth
+  ``z = fB / d`` with ``fB`` from the rectified projection matrices.
+* :class:`PrecomputedDepth` — depth maps a user brings: a folder of
+  ``NNNNNN.npy`` (float, **metres**) or ``NNNNNN.png`` (16-bit, **millimetres**).
+
+Depth follows DESIGN.md: (H, W) float32 metres in the rectified left camera,
+0 = invalid. A pixel is valid when the matcher found a disparity, it passes the
+left-right check, its depth lies in ``[min_depth, max_depth]`` and the tool mask
+(if any) says tissue.
+"""
+
+from __future__ import annotations
+
+import abc
+import logging
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from t2m.config import DepthConfig
+from t2m.errors import InputError
+
+log = logging.getLogger(__name__)
+
+#: cv2.StereoSGBM modes by config name.
+SGBM_MODES = {
+    "sgbm": cv2.STEREO_SGBM_MODE_SGBM,
+    "sgbm_3way": cv2.STEREO_SGBM_MODE_SGBM_3WAY,
+    "hh": cv2.STEREO_SGBM_MODE_HH,
+    "hh4": cv2.STEREO_SGBM_MODE_HH4,
+}
+#: OpenCV disparities are fixed point with this many steps per pixel.
+DISP_SCALE = 16
+#: Depth per unit of a 16-bit PNG depth map, metres (the files hold millimetres).
+PNG_DEPTH_UNIT_M = 1e-3
+#: A ``.npy`` depth map whose median valid value exceeds this (m) is taken for millimetres and refused.
+NPY_IMPLAUSIBLE_M = 10.0
+
+
+@dataclass(frozen=True)
+class DepthResult:
+    """Depth of one frame in the rectified left camera.
+
+    Attributes:
+        depth: (H, W) float32 metres, 0 = invalid.
+        disparity: (H, W) float32 px (left x minus right x), 0 where the
+            matcher found none; may be nonzero where ``depth`` is invalid
+            (failed the left-right, range or mask test).
+        valid: (H, W) bool, ``depth > 0``.
+    """
+
+    depth: np.ndarray
+    disparity: np.ndarray
+    valid: np.ndarray
+
+    @property
+    def coverage(self) -> float:
+        """Fraction of valid pixels."""
+        return float(self.valid.mean()) if self.valid.size else 0.0
+
+
+class DepthEstimator(abc.ABC):
+    """Depth from a rectified stereo pair. Subclasses implement :meth:`estimate`."""
+
+    @abc.abstractmethod
+    def estimate(self, left: np.ndarray, right: np.ndarray, mask: np.ndarray | None = None) -> DepthResult:
+        """Depth of the left view.
+
+        Args:
+            left, right: (H, W, 3) float32 RGB in [0, 1] (or uint8), rectified.
+            mask: (H, W) bool, True = tissue; False pixels are invalid.
+        """
+
+    def estimate_frame(self, frame: Any) -> DepthResult:
+        """Depth of a :class:`~t2m.io.sources.Frame` (rectified); by default :meth:`estimate`."""
+        return self.estimate(frame.left, frame.right, frame.mask)
+
+
+def _grey_u8(img: Any, name: str) -> np.ndarray:
+    a = np.asarray(img)
+    if a.ndim == 3 and a.shape[2] == 3:
+        a = cv2.cvtColor(a if a.dtype in (np.uint8, np.float32) else a.astype(np.float32), cv2.COLOR_RGB2GRAY)
+    elif a.ndim == 3 and a.shape[2] == 1:
+        a = a[..., 0]
+    elif a.ndim != 2:
+        raise InputError(f"estimate: {name} must be (H, W, 3) RGB or (H, W) grey, got shape {a.shape}")
+    if a.dtype == np.uint8:
+        return np.ascontiguousarray(a)
+    if not np.issubdtype(a.dtype, np.floating):
+        raise InputError(f"estimate: {name} must be float in [0, 1] or uint8, got {a.dtype}")
+    return cv2.convertScaleAbs(a, alpha=255.0)  # rounds and saturates to uint8
+
+
+def _check_mask(mask: Any, shape: tuple[int, int], fn: str) -> np.ndarray | None:
+    if mask is None:
+        return None
+    m = np.asarray(mask)
+    if m.shape != shape:
+        raise InputError(f"{fn}: mask must have shape {shape}, got {m.shape}")
+    return m.astype(bool, copy=False)
+
+
+def disparity_range(fB: float, min_depth: float, max_depth: float) -> tuple[int, int]:
+    """SGBM ``(minDisparity, numDisparities)`` covering depths ``[min_depth, max_depth]``.
+
+    ``minDisparity = floor(fB / max_depth)``; the largest disparity is
+    ``ceil(fB / min_depth)``; ``numDisparities`` is rounded up to a multiple of 16.
+
+    >>> disparity_range(1.1425, 0.03, 0.20)
+    (5, 48)
+    """
+    if not (fB > 0 and 0 < min_depth < max_depth):
+        raise InputError(f"disparity_range: need fB > 0 and 0 < min_depth < max_depth, got {fB}, {min_depth}, {max_depth}")
+    d_min = int(math.floor(fB / max_depth))
+    d_max = int(math.ceil(fB / min_depth))
+    n = max(DISP_SCALE, int(math.ceil((d_max - d_min + 1) / DISP_SCALE)) * DISP_SCALE)
+    return d_min, n
+
+
+class SGBMDepth(DepthEstimator):
+    """Semi-global matching, left-right check, WLS filter; built once, reused per frame.
+
+    Args:
+        fB: focal length times baseline of the rectified rig, px·m
+            (:attr:`~t2m.frontend.rectify.StereoRectifier.fB`).
+        config: the ``depth`` section (:class:`~t2m.config.DepthConfig`).
+
+    The disparity search range follows from ``fB`` and the depth range
+    (:func:`disparity_range`). Images are padded by the search range (left for
+    the left matcher, right for the right one) so that pixels near the border,
+    whose match is inside the other view, still get a disparity.
+
+    Example:
+        >>> est = SGBMDepth(1.14)
+        >>> est.disparity_range
+        (5, 48)
+    """
+
+    def __init__(self, fB: float, config: DepthConfig | None = None):
+        cfg = config if config is not None else DepthConfig()
+        cfg.validate()
+        fB = float(fB)
+        if not (np.isfinite(fB) and fB > 0):
+            raise InputError(f"SGBMDepth: fB must be a positive number (px·m), got {fB}")
+        self.fB = fB
+        self.config = cfg
+        self.disparity_range = disparity_range(fB, cfg.min_depth, cfg.max_depth)
+        d_min, n = self.disparity_range
+        self._pad = d_min + n
+        bs = cfg.block_size
+        self._left = cv2.StereoSGBM.create(
+            minDisparity=d_min,
+            numDisparities=n,
+            blockSize=bs,
+            P1=int(round(cfg.p1 * bs * bs)),
+            P2=int(round(cfg.p2 * bs * bs)),
+            # "right": the explicit check below replaces SGBM's internal one.
+            disp12MaxDiff=int(math.ceil(cfg.lr_max_diff)) if cfg.lr_check == "internal" else -1,
+            preFilterCap=cfg.pre_filter_cap,
+            uniquenessRatio=cfg.uniqueness,
+            speckleWindowSize=cfg.speckle_window,
+            speckleRange=cfg.speckle_range,
+            mode=SGBM_MODES[cfg.mode],
+        )
+        self._right = cv2.ximgproc.createRightMatcher(self._left) if cfg.lr_check == "right" else None
+        self._wls = None
+        if cfg.wls:
+            # With a right view the filter also builds a left-right confidence map; without one
+            # it must be the generic (confidence-free) variant.
+            self._wls = (
+                cv2.ximgproc.createDisparityWLSFilter(self._left)
+                if self._right is not None
+                else cv2.ximgproc.createDisparityWLSFilterGeneric(False)
+            )
+            self._wls.setLambda(cfg.wls_lambda)
+            self._wls.setSigmaColor(cfg.wls_sigma)
+        self._invalid = (d_min - 1) * DISP_SCALE  # what OpenCV writes where it finds no disparity
+        self._invalid_right = (self._right.getMinDisparity() - 1) * DISP_SCALE if self._right is not None else None
+
+    @classmethod
+    def from_rectifier(cls, rectifier: Any, config: DepthConfig | None = None) -> "SGBMDepth":
+        """An estimator for the rig of a :class:`~t2m.frontend.rectify.StereoRectifier` (its ``fB``)."""
+        return cls(rectifier.fB, config)
+
+    def disparity(self, left: Any, right: Any) -> tuple[np.ndarray, np.ndarray]:
+        """Sub-pixel disparity of the left view and the left-right consistency mask.
+
+        Args:
+            left, right: rectified views, (H, W, 3) float32 RGB in [0, 1] or uint8 (or grey).
+
+        Returns:
+            ``(disparity, consistent)``: (H, W) float32 px (WLS-filtered when
+            enabled; 0 where the matcher found none) and (H, W) bool, where the
+            raw left disparity exists and agrees with the right view's to
+            ``lr_max_diff`` px (``lr_check = "right"``); with ``"internal"`` SGBM
+            has already dropped inconsistent pixels, with ``"off"`` every found
+            disparity counts.
+        """
+        gl, gr = _grey_u8(left, "left"), _grey_u8(right, "right")
+        if gl.shape != gr.shape:
+            raise InputError(f"estimate: left {gl.shape[::-1]} and right {gr.shape[::-1]} differ in size")
+        H, W = gl.shape
+        P = self._pad
+        dl = self._left.compute(
+            cv2.copyMakeBorder(gl, 0, 0, P, 0, cv2.BORDER_REPLICATE), cv2.copyMakeBorder(gr, 0, 0, P, 0, cv2.BORDER_REPLICATE)
+        )
+        dl = np.ascontiguousarray(dl[:, P:])
+        found = dl > self._invalid
+        raw = dl.astype(np.float32) * np.float32(1.0 / DISP_SCALE)
+        dr = None
+        consistent = found
+        if self._right is not None:
+            dr = self._right.compute(
+                cv2.copyMakeBorder(gr, 0, 0, 0, P, cv2.BORDER_REPLICATE), cv2.copyMakeBorder(gl, 0, 0, 0, P, cv2.BORDER_REPLICATE)
+            )
+            dr = np.ascontiguousarray(dr[:, :W])
+            # Left-right check: the right view's disparity at x - d(x) must be d(x) again
+            # (the right matcher reports it negated).
+            xr = np.rint(np.arange(W, dtype=np.float32)[None, :] - raw).astype(np.int32)
+            inside = (xr >= 0) & (xr < W)
+            back = np.take_along_axis(dr, np.clip(xr, 0, W - 1), axis=1)
+            back_ok = back > self._invalid_right
+            diff = np.abs(raw + back.astype(np.float32) * np.float32(1.0 / DISP_SCALE))
+            consistent = found & inside & back_ok & (diff <= self.config.lr_max_diff)
+        if self._wls is not None:
+            kw = {"disparity_map_right": dr, "right_view": gr} if dr is not None else {}
+            filt = self._wls.filter(dl, gl, ROI=(0, 0, W, H), **kw)
+            disp = filt.astype(np.float32) * np.float32(1.0 / DISP_SCALE)
+        else:
+            disp = raw
+        disp = np.where(found & (disp > 0), disp, np.float32(0.0)).astype(np.float32)
+        return disp, consistent
+
+    def estimate(self, left: np.ndarray, right: np.ndarray, mask: np.ndarray | None = None) -> DepthResult:
+        """Depth of the left view: ``fB / d`` where valid (see the module docstring).
+
+        Args:
+            left, right: (H, W, 3) float32 RGB in [0, 1] (or uint8), rectified, same size.
+            mask: (H, W) bool, True = tissue, or None.
+
+        Returns:
+            :class:`DepthResult` at the input size.
+        """
+        disp, consistent = self.disparity(left, right)
+        m = _check_mask(mask, disp.shape, "SGBMDepth.estimate")
+        cfg = self.config
+        with np.errstate(divide="ignore"):
+            z = np.where(disp > 0, np.float32(self.fB) / np.maximum(disp, np.float32(1e-6)), np.float32(0.0))
+        valid = consistent & (disp > 0) & (z >= cfg.min_depth) & (z <= cfg.max_depth)
+        if m is not None:
+            valid &= m
+        depth = np.where(valid, z, np.float32(0.0)).astype(np.float32)
+        return DepthResult(depth=depth, disparity=disp, valid=valid)
+
+
+class PrecomputedDepth(DepthEstimator):
+    """Depth maps from a folder, one per frame, named by the frame index.
+
+    * ``NNNNNN.npy``: (H, W) float32/float64 **metres**; NaN, inf and 0 are invalid.
+    * ``NNNNNN.png``: (H, W) 16-bit unsigned **millimetres** (OpenCV/KITTI-style); 0 is invalid.
+
+    Maps must be in the rectified left camera at the processed size. The tool
+    mask and the depth range ``[min_depth, max_depth]`` are applied as for SGBM.
+
+    Args:
+        folder: the folder of maps.
+        fB: px·m of the rectified rig, to report a disparity (``fB / z``); None: disparity 0.
+        config: the ``depth`` section (depth range), or None for the defaults.
+
+    Raises:
+        InputError: the folder is missing or holds no ``.npy``/``.png`` maps.
+    """
+
+    def __init__(self, folder: str | Path, fB: float | None = None, config: DepthConfig | None = None):
+        self.folder = Path(folder)
+        if not self.folder.is_dir():
+            raise InputError(f"{self.folder}: depth folder not found")
+        if not any(p.suffix.lower() in (".npy", ".png") for p in self.folder.iterdir()):
+            raise InputError(f"{self.folder}: no depth maps (expected NNNNNN.npy in metres or 16-bit NNNNNN.png in mm)")
+        self.fB = None if fB is None else float(fB)
+        self.config = (config if config is not None else DepthConfig()).validate()
+
+    def path(self, index: int) -> Path:
+        """The map file of frame ``index``.
+
+        Raises:
+            InputError: neither ``NNNNNN.npy`` nor ``NNNNNN.png`` exists, or both do.
+        """
+        npy, png = self.folder / f"{int(index):06d}.npy", self.folder / f"{int(index):06d}.png"
+        if npy.is_file() and png.is_file():
+            raise InputError(f"{npy}: both {npy.name} and {png.name} exist; keep one")
+        if npy.is_file():
+            return npy
+        if png.is_file():
+            return png
+        raise InputError(f"{npy}: depth map of frame {index} not found (expected {npy.name} in metres or 16-bit {png.name} in mm)")
+
+    def read(self, index: int) -> np.ndarray:
+        """The map of frame ``index`` as (H, W) float32 metres, 0 = invalid (no range or mask applied)."""
+        p = self.path(index)
+        if p.suffix == ".npy":
+            try:
+                a = np.load(p, allow_pickle=False)
+            except (ValueError, OSError) as exc:
+                raise InputError(f"{p}: not a readable .npy file ({exc.__class__.__name__})") from None
+            if a.ndim == 3 and a.shape[2] == 1:
+                a = a[..., 0]
+            if a.ndim != 2 or not np.issubdtype(a.dtype, np.floating):
+                raise InputError(f"{p}: expected an (H, W) float array of metres, got {a.dtype} {a.shape}")
+            a = np.where(np.isfinite(a), a, 0.0).astype(np.float32)
+            if (a < 0).any():
+                raise InputError(f"{p}: negative depth values (expected metres >= 0, 0 = invalid)")
+            pos = a[a > 0]
+            if pos.size and float(np.median(pos)) > NPY_IMPLAUSIBLE_M:
+                raise InputError(
+                    f"{p}: median depth {float(np.median(pos)):.4g} m is implausible; .npy maps must be in metres "
+                    "(16-bit .png maps are millimetres)"
+                )
+            return a
+        img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+        if img is None:
+            raise InputError(f"{p}: unreadable or corrupt PNG")
+        if img.ndim != 2 or img.dtype != np.uint16:
+            raise InputError(
+                f"{p}: expected a single-channel 16-bit PNG of millimetres, got {img.dtype} with shape {img.shape}"
+            )
+        return img.astype(np.float32) * np.float32(PNG_DEPTH_UNIT_M)
+
+    def load(self, index: int, shape: tuple[int, int] | None = None, mask: np.ndarray | None = None) -> DepthResult:
+        """Frame ``index`` as a :class:`DepthResult`, checked against ``shape`` (H, W) and masked."""
+        z = self.read(index)
+        if shape is not None and z.shape != tuple(shape):
+            raise InputError(
+                f"{self.path(index)}: depth map is {z.shape[1]}x{z.shape[0]} but the frames are {shape[1]}x{shape[0]}"
+            )
+        m = _check_mask(mask, z.shape, "PrecomputedDepth.load")
+        cfg = self.config
+        valid = (z >= cfg.min_depth) & (z <= cfg.max_depth)
+        if m is not None:
+            valid &= m
+        depth = np.where(valid, z, np.float32(0.0)).astype(np.float32)
+        if self.fB is not None:
+            with np.errstate(divide="ignore"):
+                disp = np.where(z > 0, np.float32(self.fB) / np.maximum(z, np.float32(1e-9)), 0.0).astype(np.float32)
+        else:
+            disp = np.zeros_like(depth)
+        return DepthResult(depth=depth, disparity=disp, valid=valid)
+
+    def estimate(self, left: np.ndarray, right: np.ndarray, mask: np.ndarray | None = None) -> DepthResult:
+        raise InputError("PrecomputedDepth needs the frame index: call estimate_frame(frame) or load(index)")
+
+    def estimate_frame(self, frame: Any) -> DepthResult:
+        return self.load(frame.index, shape=np.asarray(frame.left).shape[:2], mask=frame.mask)
+
+
+def make_estimator(config: DepthConfig, fB: float, precomputed: str | Path | None = None) -> DepthEstimator:
+    """The estimator a run asks for: :class:`PrecomputedDepth` when a folder is given, else :class:`SGBMDepth`."""
+    if precomputed is not None:
+        return PrecomputedDepth(precomputed, fB=fB, config=config)
+    return SGBMDepth(fB, config)

@@ -1,0 +1,168 @@
+"""Depth: SGBM accuracy on the synthetic tool scene, masks and bad input, precomputed maps, the CLI stage."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from t2m.cli import main as cli_main
+from t2m.config import ConfigError, DepthConfig, SynthConfig
+from t2m.errors import InputError
+from t2m.frontend.depth import DepthResult, PrecomputedDepth, SGBMDepth, disparity_range, make_estimator
+from t2m.frontend.rectify import StereoRectifier
+from t2m.synthetic import SyntheticScene, write_sequence
+
+MAX_MEDIAN_REL_ERROR = 0.01  # the issue: median |z - z_gt| under 1 % of depth
+MIN_TISSUE_COVERAGE = 0.90  # the issue: >= 90 % of tissue pixels get a depth
+NOISE_SIGMA = 2.0 / 255.0  # like the written synthetic frames
+
+
+def _rig(scene):
+    rig = scene.rig
+    return rig.calibration() if hasattr(rig, "calibration") else rig
+
+
+@pytest.fixture(scope="module")
+def tool_scene():
+    scene = SyntheticScene(SynthConfig(width=320, height=256, frames=30, deform="tool", motion="moving", seed=0))
+    rect = StereoRectifier(_rig(scene))
+    assert rect.is_identity  # the default synthetic rig is rectified: GT depth is in the rectified camera
+    rng = np.random.default_rng(0)
+    frames = []
+    for t in (0, 14):
+        f = scene.render(t)
+        noisy = [np.clip(v + rng.normal(0.0, NOISE_SIGMA, v.shape), 0, 1).astype(np.float32) for v in (f.left, f.right)]
+        frames.append((noisy[0], noisy[1], f.depth_left, f.mask_left))
+    return rect, frames
+
+
+def test_sgbm_accuracy_and_coverage_on_tissue(tool_scene):
+    rect, frames = tool_scene
+    est = SGBMDepth.from_rectifier(rect)
+    for left, right, z_gt, tissue in frames:
+        res = est.estimate(left, right, tissue)
+        assert isinstance(res, DepthResult) and res.depth.dtype == np.float32 and res.depth.shape == z_gt.shape
+        assert np.array_equal(res.valid, res.depth > 0) and not res.valid[~tissue].any()
+        v = res.valid
+        rel = np.abs(res.depth[v] - z_gt[v]) / z_gt[v]
+        assert np.median(rel) < MAX_MEDIAN_REL_ERROR
+        assert v.sum() / tissue.sum() >= MIN_TISSUE_COVERAGE
+        # the disparity is the one fB / z was taken from
+        np.testing.assert_allclose(res.depth[v], rect.fB / res.disparity[v], rtol=1e-5)
+
+
+def test_lr_check_and_range_remove_pixels(tool_scene):
+    rect, frames = tool_scene
+    left, right, z_gt, tissue = frames[0]
+    full = SGBMDepth(rect.fB).estimate(left, right)
+    off = SGBMDepth(rect.fB, DepthConfig(lr_check="off", wls=False)).estimate(left, right)
+    assert off.valid.sum() > full.valid.sum()  # the check rejects pixels (left border, tool occlusions)
+    near = SGBMDepth(rect.fB, DepthConfig(min_depth=0.03, max_depth=0.055)).estimate(left, right)
+    assert near.valid.any() and near.depth[near.valid].max() <= 0.055
+    internal = SGBMDepth(rect.fB, DepthConfig(lr_check="internal")).estimate(left, right, tissue)
+    assert internal.valid.sum() / tissue.sum() > 0.8
+
+
+def test_textureless_pair_is_invalid_not_a_crash():
+    est = SGBMDepth(1.14)
+    grey = np.full((64, 80, 3), 0.5, np.float32)
+    res = est.estimate(grey, grey)
+    assert res.coverage < 0.05
+
+
+def test_disparity_range_and_bad_input():
+    assert disparity_range(1.1425, 0.03, 0.20) == (5, 48)
+    d0, n = disparity_range(2.9, 0.03, 0.20)
+    assert d0 == 14 and n % 16 == 0 and d0 + n - 1 >= 2.9 / 0.03
+    with pytest.raises(InputError, match="fB"):
+        SGBMDepth(0.0)
+    with pytest.raises(ConfigError, match="block_size"):
+        SGBMDepth(1.0, DepthConfig(block_size=4))
+    with pytest.raises(ConfigError, match="lr_check"):
+        SGBMDepth(1.0, DepthConfig(lr_check="yes"))
+    est = SGBMDepth(1.0)
+    with pytest.raises(InputError, match="differ in size"):
+        est.estimate(np.zeros((20, 30, 3), np.float32), np.zeros((20, 32, 3), np.float32))
+    with pytest.raises(InputError, match="mask must have shape"):
+        est.estimate(np.zeros((20, 30, 3), np.float32), np.zeros((20, 30, 3), np.float32), np.ones((5, 5), bool))
+
+
+def test_precomputed_round_trip_and_errors(tmp_path: Path):
+    rng = np.random.default_rng(2)
+    z = rng.uniform(0.04, 0.12, (12, 16)).astype(np.float32)
+    z[0, 0] = 0.0
+    d = tmp_path / "maps"
+    d.mkdir()
+    np.save(d / "000000.npy", z)
+    cv2.imwrite(str(d / "000001.png"), np.rint(z * 1000).astype(np.uint16))
+    cfg = DepthConfig()
+    est = make_estimator(cfg, fB=1.2, precomputed=d)
+    assert isinstance(est, PrecomputedDepth)
+    mask = np.ones_like(z, bool)
+    mask[5, 5] = False
+    a = est.load(0, shape=z.shape, mask=mask)
+    np.testing.assert_array_equal(a.depth[mask & (z > 0)], z[mask & (z > 0)])
+    assert not a.valid[0, 0] and not a.valid[5, 5] and a.disparity[1, 1] == pytest.approx(1.2 / z[1, 1])
+    b = est.load(1, shape=z.shape)
+    np.testing.assert_allclose(b.depth[b.valid], z[b.valid], atol=0.5e-3 + 1e-7)  # mm quantisation
+    frame = type("F", (), {"index": 0, "left": np.zeros((12, 16, 3), np.float32), "mask": None})()
+    assert est.estimate_frame(frame).valid.sum() == z.size - 1
+    with pytest.raises(InputError, match="frame index"):
+        est.estimate(frame.left, frame.left)
+    with pytest.raises(InputError, match=r"000007\.npy: depth map of frame 7 not found"):
+        est.load(7)
+    with pytest.raises(InputError, match="but the frames are 20x12"):
+        est.load(0, shape=(12, 20))
+    np.save(d / "000001.npy", z)
+    with pytest.raises(InputError, match="both"):
+        est.load(1)
+    np.save(d / "000002.npy", z * 1000)
+    with pytest.raises(InputError, match="must be in metres"):
+        est.load(2)
+    np.save(d / "000003.npy", -z)
+    with pytest.raises(InputError, match="negative"):
+        est.load(3)
+    np.save(d / "000004.npy", np.rint(z * 1000).astype(np.int32))
+    with pytest.raises(InputError, match="float array of metres"):
+        est.load(4)
+    cv2.imwrite(str(d / "000005.png"), np.zeros((12, 16), np.uint8))
+    with pytest.raises(InputError, match="16-bit PNG of millimetres"):
+        est.load(5)
+    with pytest.raises(InputError, match="depth folder not found"):
+        PrecomputedDepth(tmp_path / "nope")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(InputError, match="no depth maps"):
+        PrecomputedDepth(tmp_path / "empty")
+
+
+def test_depth_stage_on_a_workspace(tmp_path: Path, capsys):
+    cfg = SynthConfig(width=160, height=128, frames=2, deform="tool", distort=True, pngs=True, seed=4)
+    write_sequence(cfg, tmp_path / "seq", progress=False)
+    ws = tmp_path / "ws"
+    # missing inputs: the file and the stage that writes it
+    assert cli_main.main(["depth", str(ws)]) == 2
+    assert "rectify" in capsys.readouterr().err
+    ws.mkdir()
+    assert cli_main.main(["depth", str(ws)]) == 2
+    err = capsys.readouterr().err
+    assert f"{ws}/rectification.json not found: run `t2m rectify DATA --out {ws}` first" in err
+    assert cli_main.main(["rectify", str(tmp_path / "seq"), "--out", str(ws), "-q"]) == 0
+    out = capsys.readouterr().out
+    assert "baseline 5.000 mm" in out and "vertical offset" in out
+    assert (ws / "rectification.json").is_file() and (ws / "config.yaml").is_file()
+    assert cli_main.main(["depth", str(ws), "-q"]) == 0
+    out = capsys.readouterr().out
+    assert "coverage" in out
+    for i in range(2):
+        z = np.load(ws / "depth" / f"{i:06d}.npy")
+        assert z.dtype == np.float32 and z.shape == (128, 160) and (z > 0).mean() > 0.5
+    # precomputed maps of the wrong size: one line naming the file
+    (tmp_path / "pre").mkdir()
+    np.save(tmp_path / "pre" / "000000.npy", np.full((10, 10), 0.05, np.float32))
+    assert cli_main.main(["depth", str(ws), "--precomputed", str(tmp_path / "pre"), "-q"]) == 2
+    assert "000000.npy: depth map is 10x10 but the frames are 160x128" in capsys.readouterr().err
+    _ = dataclasses  # noqa: F841
