@@ -4,15 +4,14 @@ from __future__ import annotations
 
 import argparse
 import logging
-import sys
 import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from t2m.config import Config, load_config, save_config
-from t2m.errors import InputError
+from t2m.cli.common import require_workspace, show_progress, workspace_config
+from t2m.config import save_config
 
 log = logging.getLogger(__name__)
 
@@ -35,14 +34,6 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     return p
 
 
-def workspace_config(args: argparse.Namespace, ws: Path) -> Config:
-    """The configuration of a stage run on ``ws``: ``--config`` or ``WS/config.yaml``, then ``--set``."""
-    path = getattr(args, "config", None)
-    if path is None and (ws / "config.yaml").is_file():
-        path = ws / "config.yaml"
-    return load_config(path, getattr(args, "overrides", []) or [])
-
-
 def run(args: argparse.Namespace) -> int:
     """Estimate and write the depth maps; T2MErrors propagate to ``t2m.cli.main``."""
     from tqdm import tqdm
@@ -52,11 +43,10 @@ def run(args: argparse.Namespace) -> int:
     from t2m.io.workspace import Workspace, atomic_save_npy
 
     root = Path(args.ws)
-    if not root.is_dir():
-        raise InputError(f"{root}: workspace not found: run `t2m rectify DATA --out {root}` first")
+    require_workspace(root, f"t2m rectify DATA --out {root}")
     cfg = workspace_config(args, root)
     ws = Workspace(root)
-    show = cfg.logging.progress and not getattr(args, "quiet", False) and sys.stderr.isatty()
+    show = show_progress(cfg, args)
     coverage, empty, seconds = [], [], []
     with open_rectified(ws) as source:
         estimator = make_estimator(cfg.depth, source.fB, args.precomputed)

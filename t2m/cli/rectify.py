@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from t2m.cli.synth import parse_size
+from t2m.cli.common import parse_size
 from t2m.config import load_config, save_config
 
 

@@ -3,25 +3,10 @@
 from __future__ import annotations
 
 import argparse
-import re
 from typing import Any
 
+from t2m.cli.common import parse_size
 from t2m.config import DEFORM_MODES, MOTION_MODES, load_config
-from t2m.errors import InputError
-
-_SIZE_RE = re.compile(r"^\s*(\d+)\s*[xX]\s*(\d+)\s*$")
-
-
-def parse_size(text: str) -> tuple[int, int]:
-    """``"320x256"`` -> (320, 256); anything else is an InputError naming ``--size``."""
-    m = _SIZE_RE.match(text or "")
-    if not m:
-        raise InputError(f"--size {text!r}: expected WIDTHxHEIGHT in pixels, e.g. 320x256")
-    w, h = int(m.group(1)), int(m.group(2))
-    if w <= 0 or h <= 0:
-        raise InputError(f"--size {text!r}: width and height must be positive")
-    return w, h
-
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Register ``synth`` on the ``t2m`` sub-command parser and return its parser."""
