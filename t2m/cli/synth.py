@@ -8,6 +8,7 @@ from typing import Any
 from t2m.cli.common import parse_size
 from t2m.config import DEFORM_MODES, MOTION_MODES, load_config
 
+
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Register ``synth`` on the ``t2m`` sub-command parser and return its parser."""
     p = subparsers.add_parser(

@@ -375,7 +375,7 @@ def test_video_layout_and_overwrite(tmp_path):
 
 def test_cli(tmp_path, capsys):
     from t2m.cli.main import main
-    from t2m.cli.synth import parse_size
+    from t2m.cli.common import parse_size
 
     assert parse_size("320x256") == (320, 256)
     for bad in ("320", "0x5", "axb", "320x"):
