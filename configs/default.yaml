@@ -61,7 +61,7 @@ align:
   kernel: huber             # huber | cauchy | none
   irls_iterations: 10       # IRLS rounds
   min_inliers: 12           # fewer inliers: degenerate
-  sampler: ransac           # ransac | pycolmap
+  sampler: pycolmap         # pycolmap | ransac
   min_depth: 0.005          # m
   max_depth: 0.5            # m
   max_depth_jump: 0.05      # relative 2x2 depth spread marking an edge
@@ -99,3 +99,10 @@ depth:
   wls: true                 # WLS disparity filter
   wls_lambda: 1000.0        # WLS smoothness
   wls_sigma: 1.0            # WLS colour sensitivity
+
+odometry:
+  use_gate: true            # false: the no-gating ablation
+  hold_sigma_trans: 0.01    # loose zero-motion factor when a frame is held, m
+  hold_sigma_rot: 0.1       # the same, rad
+  extra_iterations: 0       # extra iSAM2 iterations per frame
+  seed: 0                   # RANSAC sampling seed

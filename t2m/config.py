@@ -105,7 +105,7 @@ class AlignConfig:
     kernel: str = "huber"  # huber | cauchy | none (IRLS kernel on the inliers)
     irls_iterations: int = 10  # IRLS rounds
     min_inliers: int = 12  # fewer inliers: degenerate (pose held)
-    sampler: str = "ransac"  # ransac (t2m, vectorised) | pycolmap (COLMAP LO-RANSAC)
+    sampler: str = "pycolmap"  # pycolmap (COLMAP LO-RANSAC, faster, same accuracy after IRLS) | ransac (t2m reference)
     min_depth: float = 0.005  # lifted points nearer than this are invalid, m
     max_depth: float = 0.5  # lifted points farther than this are invalid, m
     max_depth_jump: float = 0.05  # relative depth spread of the 2x2 neighbourhood above this: edge, invalid
@@ -127,6 +127,17 @@ class PoseGraphConfig:
     prior_kernel_k: float = 1.345  # kernel threshold, whitened units
     relinearize_threshold: float = 0.001  # iSAM2 relinearisation threshold
     relinearize_skip: int = 1  # iSAM2: relinearise every this many updates
+
+
+@dataclass
+class OdometryConfig:
+    """The online front end that chains tracker, gate, alignment and pose graph (``t2m odometry``)."""
+
+    use_gate: bool = True  # False: the no-gating ablation (align on every frame with enough tracks)
+    hold_sigma_trans: float = 0.01  # loose zero-motion factor when a frame is held (no depth/tracks), m
+    hold_sigma_rot: float = 0.1  # the same, rad
+    extra_iterations: int = 0  # extra iSAM2 iterations per frame
+    seed: int = 0  # seed of the RANSAC sampling
 
 
 @dataclass
@@ -198,6 +209,7 @@ class Config:
     posegraph: PoseGraphConfig = field(default_factory=PoseGraphConfig)
     rectify: RectifyConfig = field(default_factory=RectifyConfig)
     depth: DepthConfig = field(default_factory=DepthConfig)
+    odometry: OdometryConfig = field(default_factory=OdometryConfig)
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -236,6 +248,19 @@ class Config:
         self.depth.validate()
         if self.logging.level.upper() not in ("DEBUG", "INFO", "WARNING", "ERROR"):
             raise ConfigError(f"logging.level: unknown level {self.logging.level!r}")
+        for where, value, allowed in (
+            ("gate.weighting", self.gate.weighting, ("uniform", "magnitude", "confidence", "magnitude_confidence")),
+            ("align.kernel", self.align.kernel, ("huber", "cauchy", "none")),
+            ("align.sampler", self.align.sampler, ("ransac", "pycolmap")),
+            ("posegraph.odometry_kernel", self.posegraph.odometry_kernel, ("huber", "cauchy", "none")),
+            ("posegraph.prior_kernel", self.posegraph.prior_kernel, ("huber", "cauchy", "none")),
+        ):
+            if value not in allowed:
+                raise ConfigError(f"{where}: expected one of {allowed}, got {value!r}")
+        if self.tracking.window < 2 or self.tracking.win_size % 2 == 0:
+            raise ConfigError("tracking: window must be >= 2 and win_size odd")
+        if self.gate.tau <= 0 or self.align.threshold <= 0:
+            raise ConfigError("gate.tau and align.threshold must be positive")
         return self
 
 

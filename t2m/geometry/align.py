@@ -362,7 +362,7 @@ def estimate_rigid_robust(P_src: Any, P_dst: Any, confidence: Any = None, *,
                           threshold: float = 0.002, max_iterations: int = 1000,
                           confidence_level: float = 0.999, kernel: str = "huber",
                           irls_iterations: int = 10, min_inliers: int = 6,
-                          sampler: str = "ransac", seed: int | np.random.Generator | None = 0
+                          sampler: str = "pycolmap", seed: int | np.random.Generator | None = 0
                           ) -> AlignResult:
     """Robust rigid transform ``P_dst ≈ R P_src + t`` (paper eq. 2).
 
@@ -393,7 +393,8 @@ def estimate_rigid_robust(P_src: Any, P_dst: Any, confidence: Any = None, *,
         kernel: ``"huber"``, ``"cauchy"`` or ``"none"`` (plain weighted LS on inliers).
         irls_iterations: IRLS rounds (>= 1).
         min_inliers: fewer inliers than this is a DegenerateError (>= 3).
-        sampler: ``"ransac"`` (this module) or ``"pycolmap"``.
+        sampler: ``"pycolmap"`` (default: COLMAP LO-RANSAC hypothesis, faster at equal
+            final accuracy, tools/bench_align.py) or ``"ransac"`` (this module, the reference).
         seed: int seed or numpy Generator (None = OS entropy).
 
     Returns:
@@ -410,7 +411,7 @@ def estimate_rigid_robust(P_src: Any, P_dst: Any, confidence: Any = None, *,
         >>> rng = np.random.default_rng(0)
         >>> src = rng.normal(scale=0.02, size=(100, 3)) + [0, 0, 0.06]
         >>> res = estimate_rigid_robust(src, src + [0.001, 0.0, 0.0], threshold=1e-3)
-        >>> bool(res.inliers.all()), np.round(res.translation, 9).tolist()
+        >>> bool(res.inliers.all()), (np.round(res.translation, 9) + 0.0).tolist()
         (True, [0.001, 0.0, 0.0])
     """
     fn = "estimate_rigid_robust"
