@@ -1,0 +1,148 @@
+"""Pose-graph inspection (``t2m graph WS``): factor residuals per frame and plots.
+
+Works on what :func:`t2m.frontend.posegraph.read_g2o` reads back, so any
+``posegraph.g2o`` written by t2m (or a plain SE3:QUAT g2o file) can be
+inspected without re-running the front end.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from t2m.frontend.posegraph import G2oGraph
+from t2m.geometry.se3 import se3_inverse, se3_log
+
+
+@dataclass
+class FactorResidual:
+    """One factor of a read-back graph at the graph's stored estimate.
+
+    Attributes:
+        kind: ``anchor`` | ``prior`` | ``odometry`` | ``static`` | ``between``.
+        frames: (i,) for priors, (i, j) for between-factors.
+        trans_residual: translation part of the error ‖ρ‖, metres.
+        rot_residual: rotation part ‖φ‖, radians.
+        chi2: ``eᵀ Ω e`` with Ω the factor's information (before any robust kernel).
+        kernel: the robust kernel recorded for the factor.
+    """
+
+    kind: str
+    frames: tuple[int, ...]
+    trans_residual: float
+    rot_residual: float
+    chi2: float
+    kernel: str
+
+
+def _error(T_meas: np.ndarray, T_est: np.ndarray, info: np.ndarray) -> tuple[float, float, float]:
+    # e = Log(T_meas⁻¹ T_est) in [ρ, φ], the right-perturbation error GTSAM uses.
+    e = se3_log(se3_inverse(T_meas) @ T_est)
+    return float(np.linalg.norm(e[:3])), float(np.linalg.norm(e[3:])), float(e @ info @ e)
+
+
+def factor_residuals(graph: G2oGraph) -> list[FactorResidual]:
+    """Residual of every factor of ``graph`` at its stored poses, priors first."""
+    out = []
+    for kind, i, T_w_c, info, kernel in graph.priors:
+        if i in graph.poses:
+            out.append(FactorResidual(kind, (i,), *_error(T_w_c, graph.poses[i], info), kernel))
+    for kind, i, j, T_ci_cj, info, kernel in graph.edges:
+        if i in graph.poses and j in graph.poses:
+            T_est = se3_inverse(graph.poses[i]) @ graph.poses[j]
+            out.append(FactorResidual(kind, (i, j), *_error(T_ci_cj, T_est, info), kernel))
+    return out
+
+
+def per_frame_table(residuals: list[FactorResidual], gate: dict[int, tuple[float, int]] | None = None
+                    ) -> list[dict[str, Any]]:
+    """One row per frame: the factors that end at it, their residuals, and the gate.
+
+    Args:
+        residuals: from :func:`factor_residuals`.
+        gate: frame -> (sigma_theta, gate) from ``gate.csv`` (optional).
+    """
+    by_frame: dict[int, list[FactorResidual]] = {}
+    for r in residuals:
+        by_frame.setdefault(r.frames[-1], []).append(r)
+    rows = []
+    for f in sorted(by_frame):
+        fs = by_frame[f]
+        sig, g = (gate or {}).get(f, (float("nan"), -1))
+        rows.append({
+            "frame": f,
+            "factors": "+".join(r.kind for r in fs),
+            "trans_mm": 1e3 * max(r.trans_residual for r in fs),
+            "rot_deg": float(np.degrees(max(r.rot_residual for r in fs))),
+            "chi2": float(sum(r.chi2 for r in fs)),
+            "sigma_theta": sig,
+            "gate": g,
+        })
+    return rows
+
+
+def totals(residuals: list[FactorResidual]) -> dict[str, dict[str, float]]:
+    """Per factor kind: count, total χ², largest translation (mm) and rotation (deg) residual."""
+    out: dict[str, dict[str, float]] = {}
+    for r in residuals:
+        t = out.setdefault(r.kind, {"count": 0, "chi2": 0.0, "max_trans_mm": 0.0, "max_rot_deg": 0.0})
+        t["count"] += 1
+        t["chi2"] += r.chi2
+        t["max_trans_mm"] = max(t["max_trans_mm"], 1e3 * r.trans_residual)
+        t["max_rot_deg"] = max(t["max_rot_deg"], float(np.degrees(r.rot_residual)))
+    return out
+
+
+def plot_report(path: Any, frames: np.ndarray, T_w_c: np.ndarray, gate_rows: list[tuple[int, float, int]],
+                tau: float, gt: np.ndarray | None = None) -> None:
+    """Write a PNG: camera position per axis (with ground truth) and σθ with τ and the gate.
+
+    Args:
+        path: output PNG (written atomically).
+        frames: (N,) frame indices of ``T_w_c``.
+        T_w_c: (N, 4, 4) estimated camera-to-world poses.
+        gate_rows: ``(frame, sigma_theta, gate)`` per frame.
+        tau: the gate threshold τ, rad.
+        gt: (M, 4, 4) ground-truth poses indexed by frame, or None.
+    """
+    import io
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from t2m.io.workspace import atomic_write_bytes
+
+    fig, axes = plt.subplots(2, 1, figsize=(9, 6.5), sharex=True, gridspec_kw={"height_ratios": [3, 2]})
+    ax = axes[0]
+    colours = ("tab:red", "tab:green", "tab:blue")
+    for k, name in enumerate("xyz"):
+        ax.plot(frames, 1e3 * T_w_c[:, k, 3], color=colours[k], label=f"{name} estimate")
+        if gt is not None:
+            ok = frames < len(gt)
+            ax.plot(frames[ok], 1e3 * gt[frames[ok], k, 3], color=colours[k], ls="--", lw=1, label=f"{name} ground truth")
+    ax.set_ylabel("camera position (mm)")
+    ax.legend(ncol=3, fontsize=8)
+    ax.grid(alpha=0.3)
+    ax = axes[1]
+    if gate_rows:
+        f = np.array([r[0] for r in gate_rows])
+        s = np.array([r[1] for r in gate_rows], float)
+        g = np.array([r[2] for r in gate_rows])
+        ax.plot(f, s, ".-", color="k", label="σθ")
+        ax.axhline(tau, color="tab:orange", ls="--", label=f"τ = {tau:g}")
+        ymax = float(np.nanmax(np.r_[s[np.isfinite(s)], tau])) * 1.1 if np.isfinite(s).any() else 2 * tau
+        ax.fill_between(f, 0, ymax, where=g == 1, step="mid", color="tab:green", alpha=0.15, label="gate open (moving)")
+        ax.set_ylim(0, ymax)
+    ax.set_xlabel("frame")
+    ax.set_ylabel("σθ (rad)")
+    ax.legend(fontsize=8, loc="upper right")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    plt.close(fig)
+    atomic_write_bytes(path, buf.getvalue())

@@ -1,0 +1,293 @@
+"""Online stereo visual odometry that holds still while the camera rests (paper §2.1).
+
+Per frame t (rectified left image, its depth map, an optional pose prior):
+
+1. the point tracker gives correspondences (q^{t−1}, q^t, ω);
+2. the motion gate (eq. 1) decides whether the camera moved;
+3. gate open: the correspondences are lifted with the two depth maps and the
+   relative motion ΔT_t is estimated by RANSAC + confidence-weighted robust
+   Umeyama (eq. 2); it enters the pose graph as an odometry factor with the
+   alignment's covariance;
+   gate closed: the pose is frozen, ``T_t^init = T_{t−1}``, and a static-camera
+   (zero-motion) factor enters the graph instead, so tissue motion is not
+   absorbed into the trajectory;
+4. a pose prior, when given, enters as a robust prior factor;
+5. iSAM2 updates and the frame's pose is read back.
+
+Poses inside are those of the *rectified* left camera; :class:`StereoOdometry`
+takes and returns ``T_w_c`` of the *raw* left camera (the camera that
+``groundtruth.txt`` and the calibration describe) and converts with the
+rectifier's ``T_rect_raw``. Without a prior the world frame is the raw left
+camera of the first frame.
+
+Failures are handled, never hidden: a frame whose depth is invalid everywhere,
+whose tracks all died, or whose alignment is degenerate keeps the previous pose
+(with a loose zero-motion factor, so the graph stays connected and a prior can
+still move it), logs a warning and says why in :attr:`FrameResult.status`.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from t2m.config import Config
+from t2m.errors import DegenerateError, InputError
+from t2m.frontend.gate import GateResult, motion_gate
+from t2m.frontend.posegraph import PoseGraph
+from t2m.frontend.tracking import Correspondences, LKTracker, PointTracker
+from t2m.geometry.align import AlignResult, estimate_rigid_robust, lift_correspondences
+from t2m.geometry.se3 import _as_pose, se3_inverse
+
+__all__ = ["StereoOdometry", "FrameResult", "TrackRecorder", "STATUSES", "lift_pixels"]
+
+log = logging.getLogger(__name__)
+
+# What happened to a frame (FrameResult.status).
+STATUSES = (
+    "first",  # the first frame: anchors the graph
+    "moving",  # gate open, relative motion from the aligned tracks
+    "static",  # gate closed: pose frozen, static-camera factor
+    "held_no_depth",  # depth invalid everywhere: frame skipped, pose held
+    "held_no_tracks",  # too few tracks survived (tool covers the view, tracking lost): pose held
+    "held_degenerate",  # gate open but the alignment is degenerate: pose held
+)
+
+
+@dataclass
+class FrameResult:
+    """What the odometry did with one frame.
+
+    Attributes:
+        index: frame index.
+        T_w_c: (4, 4) float64 estimate of the raw left camera after the graph update.
+        T_w_c_init: (4, 4) the initial value before the update (odometry chained, or the prior).
+        status: one of :data:`STATUSES`.
+        gate: the motion gate of the frame (None for the first frame).
+        correspondences: the tracked pairs against the previous frame.
+        align: the robust alignment when the gate was open and it succeeded.
+        n_lifted: correspondences with valid depth in both frames.
+        seconds: wall time per stage (``track``, ``gate``, ``align``, ``graph``).
+    """
+
+    index: int
+    T_w_c: np.ndarray
+    T_w_c_init: np.ndarray
+    status: str
+    gate: GateResult | None
+    correspondences: Correspondences
+    align: AlignResult | None = None
+    n_lifted: int = 0
+    seconds: dict[str, float] = field(default_factory=dict)
+
+
+class TrackRecorder:
+    """Accumulates every frame's correspondences for ``WS/tracks.npz``.
+
+    Stores observations in long format (one row per tracked point per frame:
+    frame, track id, pixel, confidence, lifted camera-frame point), which grows
+    with the number of observations, not with frames × tracks, so long videos
+    stay cheap. :func:`t2m.io.tracks.densify` turns it into the dense ``Tracks``
+    layout of DESIGN.md.
+    """
+
+    def __init__(self) -> None:
+        self._rows: list[tuple[np.ndarray, ...]] = []
+
+    def add(self, frame: int, track_id: np.ndarray, uv: np.ndarray, confidence: np.ndarray,
+            P_c: np.ndarray | None = None) -> None:
+        """Record observations of frame ``frame``; ``P_c`` (M, 3) metres, NaN where not lifted."""
+        m = len(track_id)
+        if P_c is None:
+            P_c = np.full((m, 3), np.nan)
+        self._rows.append((np.full(m, frame, np.int64), np.asarray(track_id, np.int64),
+                           np.asarray(uv, np.float32).reshape(m, 2), np.asarray(confidence, np.float32),
+                           np.asarray(P_c, np.float32).reshape(m, 3)))
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """``obs_frame, obs_track, obs_uv, obs_confidence, obs_P_c`` concatenated."""
+        if not self._rows:
+            return {"obs_frame": np.zeros(0, np.int64), "obs_track": np.zeros(0, np.int64),
+                    "obs_uv": np.zeros((0, 2), np.float32), "obs_confidence": np.zeros(0, np.float32),
+                    "obs_P_c": np.zeros((0, 3), np.float32)}
+        cols = list(zip(*self._rows))
+        names = ("obs_frame", "obs_track", "obs_uv", "obs_confidence", "obs_P_c")
+        return {n: np.concatenate(c) for n, c in zip(names, cols)}
+
+
+def lift_pixels(uv: np.ndarray, depth: np.ndarray, K: np.ndarray, cfg: Any) -> np.ndarray:
+    """(M, 3) camera points of pixels ``uv`` with ``depth`` (NaN where invalid)."""
+    if len(uv) == 0:
+        return np.zeros((0, 3))
+    P, _, _, valid = lift_correspondences(uv, uv, depth, depth, K, None, min_depth=cfg.min_depth,
+                                          max_depth=cfg.max_depth, max_depth_jump=cfg.max_depth_jump)
+    P[~valid] = np.nan
+    return P
+
+
+class StereoOdometry:
+    """The online front end: tracker → gate → lift + robust alignment → pose graph.
+
+    Args:
+        K: (3, 3) intrinsics of the rectified left camera.
+        T_rect_raw: (4, 4) pose mapping raw left-camera points to the rectified
+            left camera (``StereoRectifier.T_rect_raw``; identity for a rectified rig).
+        config: the run's :class:`~t2m.config.Config` (sections ``tracking``,
+            ``gate``, ``align``, ``posegraph``, ``odometry``).
+        tracker: a :class:`~t2m.frontend.tracking.PointTracker` (default: LK).
+        use_gate: False reproduces the ablation without the motion gate (the
+            alignment is used on every frame with enough tracks); None takes
+            ``config.odometry.use_gate``.
+
+    Example::
+
+        odo = StereoOdometry(source.K, source.rectifier.T_rect_raw, cfg)
+        for frame in source:
+            depth = estimator.estimate_frame(frame).depth
+            result = odo.step(frame.index, frame.left, depth, frame.mask)
+    """
+
+    def __init__(self, K: Any, T_rect_raw: Any = None, config: Config | None = None,
+                 tracker: PointTracker | None = None, use_gate: bool | None = None):
+        self.cfg = config if config is not None else Config()
+        self.K = np.asarray(K, np.float64)
+        if self.K.shape != (3, 3) or not np.isfinite(self.K).all() or self.K[0, 0] <= 0 or self.K[1, 1] <= 0:
+            raise InputError(f"StereoOdometry: K must be a finite (3, 3) intrinsics matrix, got {self.K.shape}")
+        self.T_rect_raw = np.eye(4) if T_rect_raw is None else _as_pose(T_rect_raw, "T_rect_raw", "StereoOdometry")
+        self.T_raw_rect = se3_inverse(self.T_rect_raw)
+        self.tracker = tracker if tracker is not None else LKTracker(self.cfg.tracking)
+        self.use_gate = bool(self.cfg.odometry.use_gate if use_gate is None else use_gate)
+        self.graph = PoseGraph(self.cfg.posegraph)
+        self.tracks = TrackRecorder()
+        self.results: list[FrameResult] = []
+        self._rng = np.random.default_rng(self.cfg.odometry.seed)
+        self._prev_index: int | None = None
+        self._prev_depth: np.ndarray | None = None
+
+    # Raw left camera <-> rectified left camera (same centre, rotated by R1).
+    def _to_rect(self, T_w_craw: np.ndarray) -> np.ndarray:
+        return T_w_craw @ self.T_raw_rect
+
+    def _to_raw(self, T_w_crect: np.ndarray) -> np.ndarray:
+        return T_w_crect @ self.T_rect_raw
+
+    def step(self, index: int, image: np.ndarray, depth: np.ndarray, mask: np.ndarray | None = None,
+             prior_T_w_c: np.ndarray | None = None) -> FrameResult:
+        """Process frame ``index`` online.
+
+        Args:
+            index: frame index, strictly increasing.
+            image: (H, W, 3) float32 RGB in [0, 1], rectified left view.
+            depth: (H, W) float32 metres of the rectified left view, 0 = invalid.
+            mask: (H, W) bool, True = tissue; None = all tissue.
+            prior_T_w_c: (4, 4) pose prior of the raw left camera, or None.
+
+        Returns:
+            the frame's :class:`FrameResult` (also appended to :attr:`results`).
+        """
+        depth = np.asarray(depth)
+        if depth.ndim != 2 or depth.shape != np.asarray(image).shape[:2]:
+            raise InputError(f"StereoOdometry.step: depth must be (H, W) like the image, got {depth.shape}")
+        if self._prev_index is not None and index <= self._prev_index:
+            raise InputError(f"StereoOdometry.step: frame {index} after frame {self._prev_index}; "
+                             "indices must increase")
+        seconds: dict[str, float] = {}
+        t0 = time.perf_counter()
+        corr = self.tracker.step(index, image, mask)
+        seconds["track"] = time.perf_counter() - t0
+        prior_rect = None if prior_T_w_c is None else self._to_rect(_as_pose(prior_T_w_c, "prior_T_w_c", "step"))
+        depth_ok = bool((depth > 0).any())
+
+        if self._prev_index is None:
+            T_init = prior_rect if prior_rect is not None else self.T_raw_rect.copy()
+            t1 = time.perf_counter()
+            self.graph.add_frame(index, T_init)
+            self.graph.update()
+            seconds["graph"] = time.perf_counter() - t1
+            result = self._finish(index, T_init, "first", None, corr, None, 0, seconds, depth)
+            self._prev_index, self._prev_depth = index, depth
+            return result
+
+        i, j = self._prev_index, index
+        T_w_ci = self.graph.estimate(i)
+        t1 = time.perf_counter()
+        g = self.cfg.gate
+        gate = motion_gate(corr.prev, corr.cur, corr.confidence, tau=g.tau, weighting=g.weighting,
+                           min_flow_px=g.min_flow_px, min_tracks=g.min_tracks, frame=j)
+        seconds["gate"] = time.perf_counter() - t1
+        moving = gate.gate or (not self.use_gate and gate.reason != "too_few_tracks")
+
+        align, n_lifted, T_ci_cj = None, 0, None
+        if not depth_ok:
+            status = "held_no_depth"
+            log.warning("frame %d: depth invalid everywhere; frame skipped, pose held", j)
+        elif gate.reason == "too_few_tracks":
+            # The gate is closed, but rest is not established either: hold loosely.
+            status = "held_no_tracks"
+            log.warning("frame %d: only %d tracks survived; pose held", j, gate.n_tracks)
+        elif moving:
+            t2 = time.perf_counter()
+            a = self.cfg.align
+            P_i, P_j, w, valid = lift_correspondences(
+                corr.prev, corr.cur, self._prev_depth, depth, self.K, corr.confidence,
+                min_depth=a.min_depth, max_depth=a.max_depth, max_depth_jump=a.max_depth_jump)
+            n_lifted = int(valid.sum())
+            try:
+                # P_ci ≈ T_ci_cj P_cj: the alignment of frame-j points onto frame-i points is T_ci_cj.
+                align = estimate_rigid_robust(
+                    P_j, P_i, w, threshold=a.threshold, max_iterations=a.max_iterations,
+                    confidence_level=a.confidence_level, kernel=a.kernel, irls_iterations=a.irls_iterations,
+                    min_inliers=a.min_inliers, sampler=a.sampler, seed=self._rng)
+                T_ci_cj = align.T_dst_src
+                status = "moving"
+            except DegenerateError as exc:
+                status = "held_degenerate"
+                log.warning("frame %d: alignment failed (%s); pose held", j, exc)
+            seconds["align"] = time.perf_counter() - t2
+        else:
+            status = "static"
+
+        t3 = time.perf_counter()
+        if status == "moving":
+            T_init = T_w_ci @ T_ci_cj
+        else:
+            T_init = T_w_ci.copy()
+        if prior_rect is not None:
+            T_init = prior_rect
+        self.graph.add_frame(j, T_init)
+        if status == "moving":
+            self.graph.add_odometry(i, j, T_ci_cj, align.covariance)
+        elif status == "static":
+            self.graph.add_static(i, j)
+        else:
+            # No measurement: a loose zero-motion factor keeps the graph connected.
+            o = self.cfg.odometry
+            sig = np.r_[[o.hold_sigma_trans] * 3, [o.hold_sigma_rot] * 3]
+            self.graph.add_odometry(i, j, np.eye(4), np.diag(sig ** 2), robust=False)
+        if prior_rect is not None:
+            self.graph.add_prior(j, prior_rect)
+        self.graph.update(extra_iterations=self.cfg.odometry.extra_iterations)
+        seconds["graph"] = time.perf_counter() - t3
+        result = self._finish(j, T_init, status, gate, corr, align, n_lifted, seconds, depth)
+        self._prev_index, self._prev_depth = j, depth
+        return result
+
+    def _finish(self, index: int, T_init_rect: np.ndarray, status: str, gate: GateResult | None,
+                corr: Correspondences, align: AlignResult | None, n_lifted: int,
+                seconds: dict[str, float], depth: np.ndarray) -> FrameResult:
+        ids, uv, conf = self.tracker.live()
+        self.tracks.add(index, ids, uv, conf, lift_pixels(uv, depth, self.K, self.cfg.align))
+        result = FrameResult(index=index, T_w_c=self._to_raw(self.graph.estimate(index)),
+                             T_w_c_init=self._to_raw(T_init_rect), status=status, gate=gate,
+                             correspondences=corr, align=align, n_lifted=n_lifted, seconds=seconds)
+        self.results.append(result)
+        return result
+
+    def trajectory(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(frames (N,), T_w_c (N, 4, 4))`` of the raw left camera, current graph estimates."""
+        frames, T_rect = self.graph.estimates()
+        return np.asarray(frames), np.stack([self._to_raw(T) for T in T_rect]) if len(frames) else np.zeros((0, 4, 4))

@@ -1,0 +1,104 @@
+"""``WS/tracks.npz``: every tracked observation of a run, 2D and lifted 3D.
+
+Layout (numpy ``.npz``, written atomically):
+
+- ``obs_frame`` (M,) int64, ``obs_track`` (M,) int64: which frame and which
+  track each observation belongs to (long format: one row per tracked point per
+  frame, so the file grows with observations, not frames × tracks);
+- ``obs_uv`` (M, 2) float32: pixel (x, y) in the rectified left image;
+- ``obs_confidence`` (M,) float32 in [0, 1];
+- ``obs_P_c`` (M, 3) float32: the point lifted with that frame's depth, metres,
+  in the rectified left camera of that frame (NaN where depth was invalid);
+- ``K`` (3, 3) float64: the rectified intrinsics; ``frames`` (T,) int64: the
+  processed frames.
+
+:func:`densify` gives the dense ``Tracks`` of DESIGN.md (``points`` (T, N, 2),
+``visible``, ``confidence``, ``frames``) over any frame range, and
+:func:`consecutive_pairs` the (q^{t−1}, q^t, ω) correspondences of each frame.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from t2m.errors import InputError
+from t2m.frontend.tracking import Tracks
+from t2m.io.workspace import atomic_save_npz
+
+REQUIRED = ("obs_frame", "obs_track", "obs_uv", "obs_confidence", "obs_P_c", "frames")
+
+
+def write_tracks(path: str | Path, arrays: dict[str, np.ndarray], K: Any, frames: Any) -> None:
+    """Write the observation arrays (``TrackRecorder.arrays()``), K and the frames atomically."""
+    data = dict(arrays)
+    data["K"] = np.asarray(K, np.float64)
+    data["frames"] = np.asarray(frames, np.int64)
+    missing = [k for k in REQUIRED if k not in data]
+    if missing:
+        raise InputError(f"write_tracks: missing arrays {missing}")
+    atomic_save_npz(path, **data)
+
+
+def read_tracks(path: str | Path) -> dict[str, np.ndarray]:
+    """Read ``tracks.npz``; an InputError names the file when it is missing or malformed."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: tracks not found: run `t2m track WS` or `t2m odometry DATA --out WS` first")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            data = {k: z[k] for k in z.files}
+    except (OSError, ValueError) as exc:
+        raise InputError(f"{path}: not a readable tracks file ({exc.__class__.__name__})") from None
+    missing = [k for k in REQUIRED if k not in data]
+    if missing:
+        raise InputError(f"{path}: missing arrays {', '.join(missing)}")
+    m = len(data["obs_frame"])
+    if any(len(data[k]) != m for k in REQUIRED[:5]):
+        raise InputError(f"{path}: observation arrays have different lengths")
+    return data
+
+
+def densify(data: dict[str, np.ndarray], frames: Any = None) -> Tracks:
+    """Dense :class:`~t2m.frontend.tracking.Tracks` over ``frames`` (default: all).
+
+    Columns are the tracks observed at least once in those frames, sorted by id;
+    ``points`` is NaN and ``visible`` False where a track was not observed.
+    """
+    fr = np.asarray(data["frames"] if frames is None else frames, np.int64)
+    sel = np.isin(data["obs_frame"], fr)
+    ids = np.unique(data["obs_track"][sel])
+    T, N = len(fr), len(ids)
+    points = np.full((T, N, 2), np.nan, np.float32)
+    visible = np.zeros((T, N), bool)
+    conf = np.zeros((T, N), np.float32)
+    row = np.searchsorted(fr, data["obs_frame"][sel])
+    col = np.searchsorted(ids, data["obs_track"][sel])
+    points[row, col] = data["obs_uv"][sel]
+    visible[row, col] = True
+    conf[row, col] = data["obs_confidence"][sel]
+    return Tracks(points=points, visible=visible, confidence=conf, frames=fr, track_id=ids)
+
+
+def consecutive_pairs(data: dict[str, np.ndarray]) -> list[tuple[int, int, np.ndarray, np.ndarray, np.ndarray]]:
+    """Per processed frame after the first: ``(prev_frame, frame, q_prev (M,2), q (M,2), ω (M,))``.
+
+    A pair is a track observed in both consecutive processed frames; ω is the
+    confidence at the later frame.
+    """
+    frames = np.asarray(data["frames"], np.int64)
+    f, tid = data["obs_frame"], data["obs_track"]
+    out = []
+    order = np.lexsort((tid, f))
+    f, tid = f[order], tid[order]
+    uv, conf = data["obs_uv"][order], data["obs_confidence"][order]
+    starts = np.searchsorted(f, frames, side="left")
+    ends = np.searchsorted(f, frames, side="right")
+    for k in range(1, len(frames)):
+        a = slice(starts[k - 1], ends[k - 1])
+        b = slice(starts[k], ends[k])
+        common, ia, ib = np.intersect1d(tid[a], tid[b], assume_unique=True, return_indices=True)
+        out.append((int(frames[k - 1]), int(frames[k]), uv[a][ia], uv[b][ib], conf[b][ib]))
+    return out

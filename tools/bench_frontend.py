@@ -1,0 +1,154 @@
+"""Benchmark of the whole front end per frame, with a stage breakdown, beside Open3D's RGB-D odometry.
+
+Renders (or reuses) synthetic sequences, runs t2m's online odometry (rectify →
+SGBM depth → LK tracks → gate → RANSAC + robust Umeyama → iSAM2) and, on the
+same rectified frames and the same SGBM depth, Open3D's RGB-D odometry
+(``compute_rgbd_odometry``, hybrid Jacobian, frame-to-frame, chained). Prints a
+table and writes JSON. Timings are medians over frames; the machine is shared
+and noisy, so compare the two methods within one run only. Never asserts.
+
+    python tools/bench_frontend.py --sizes 320x256 640x512 --frames 40 --seeds 0 1 --out bench_out
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def _sequence(root: Path, w: int, h: int, frames: int, seed: int, deform: str, motion: str) -> Path:
+    from t2m.config import SynthConfig
+    from t2m.synthetic import write_sequence
+
+    out = root / f"seq_{w}x{h}_{deform}_{motion}_s{seed}_n{frames}"
+    if not (out / "groundtruth.txt").is_file():
+        cfg = SynthConfig(frames=frames, width=w, height=h, seed=seed, deform=deform, motion=motion, pngs=True)
+        write_sequence(cfg, out, overwrite=True, progress=False)
+    return out
+
+
+def _open3d_odometry(frames_rgb, depths, K):
+    """Chained frame-to-frame Open3D RGB-D odometry; returns T_w_c (rectified camera) and ms/frame."""
+    import open3d as o3d
+
+    h, w = depths[0].shape
+    intr = o3d.camera.PinholeCameraIntrinsic(w, h, K[0, 0], K[1, 1], K[0, 2], K[1, 2])
+    opt = o3d.pipelines.odometry.OdometryOption()
+    jac = o3d.pipelines.odometry.RGBDOdometryJacobianFromHybridTerm()
+
+    def rgbd(rgb, d):
+        return o3d.geometry.RGBDImage.create_from_color_and_depth(
+            o3d.geometry.Image(np.ascontiguousarray((rgb * 255).astype(np.uint8))),
+            o3d.geometry.Image(np.ascontiguousarray(d.astype(np.float32))),
+            depth_scale=1.0, depth_trunc=10.0, convert_rgb_to_intensity=True)
+
+    T = [np.eye(4)]
+    ms = []
+    prev = rgbd(frames_rgb[0], depths[0])
+    for rgb, d in zip(frames_rgb[1:], depths[1:]):
+        cur = rgbd(rgb, d)
+        t0 = time.perf_counter()
+        ok, T_prev_cur_inv, _ = o3d.pipelines.odometry.compute_rgbd_odometry(cur, prev, intr, np.eye(4), jac, opt)
+        ms.append(1e3 * (time.perf_counter() - t0))
+        # compute_rgbd_odometry(source=cur, target=prev) maps cur-camera points into prev: T_prev_cur
+        T.append(T[-1] @ (T_prev_cur_inv if ok else np.eye(4)))
+        prev = cur
+    return np.stack(T), float(np.median(ms)) if ms else float("nan")
+
+
+def run_one(seq: Path, use_gate: bool = True) -> dict:
+    from t2m.config import Config
+    from t2m.eval.trajectory_metrics import trajectory_errors
+    from t2m.frontend.depth import make_estimator
+    from t2m.frontend.odometry import StereoOdometry
+    from t2m.frontend.rectify import RectifiedSource, StereoRectifier
+    from t2m.io.sources import open_sequence
+
+    cfg = Config()
+    with open_sequence(seq) as raw:
+        rect = StereoRectifier(raw.calibration)
+        source = RectifiedSource(raw, rect)
+        est = make_estimator(cfg.depth, rect.fB)
+        odo = StereoOdometry(rect.K, rect.T_rect_raw, cfg, use_gate=use_gate)
+        t_rect, t_depth, t_total, rgbs, depths = [], [], [], [], []
+        for i in range(len(source)):
+            t0 = time.perf_counter()
+            frame = source.frame(i)
+            t1 = time.perf_counter()
+            depth = est.estimate_frame(frame).depth
+            t2 = time.perf_counter()
+            odo.step(frame.index, frame.left, depth, frame.mask)
+            t3 = time.perf_counter()
+            t_rect.append(t1 - t0)
+            t_depth.append(t2 - t1)
+            t_total.append(t3 - t0)
+            rgbs.append(frame.left)
+            depths.append(depth)
+        gt = raw.poses
+    _, T = odo.trajectory()
+    err = trajectory_errors(T, gt)
+    stages = {"read+rectify": float(np.median(t_rect)) * 1e3, "depth": float(np.median(t_depth)) * 1e3}
+    for k in ("track", "gate", "align", "graph"):
+        v = [r.seconds[k] for r in odo.results if k in r.seconds]
+        stages[k] = 1e3 * float(np.median(v)) if v else 0.0
+    T_o3d_rect, o3d_ms = _open3d_odometry(rgbs, depths, rect.K)
+    T_o3d = np.stack([Tr @ rect.T_rect_raw for Tr in T_o3d_rect])
+    T_o3d = np.linalg.inv(T_o3d[0]) @ T_o3d  # world = raw left camera of frame 0, like t2m
+    err_o3d = trajectory_errors(T_o3d, gt)
+    return {"sequence": seq.name, "frames": len(gt), "gate": use_gate,
+            "t2m_ms_per_frame": 1e3 * float(np.median(t_total)), "t2m_stage_ms": stages,
+            "t2m": err.as_dict(), "open3d_ms_per_frame": o3d_ms, "open3d": err_o3d.as_dict()}
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--sizes", nargs="+", default=["320x256", "640x512"])
+    p.add_argument("--frames", type=int, default=40)
+    p.add_argument("--seeds", type=int, nargs="+", default=[0])
+    p.add_argument("--deform", default="tool")
+    p.add_argument("--motion", default="intermittent")
+    p.add_argument("--out", default="bench_out")
+    args = p.parse_args(argv)
+    import torch  # noqa: F401  (version report only)
+    import open3d as o3d
+    import cv2
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for size in args.sizes:
+        w, h = map(int, size.lower().split("x"))
+        for seed in args.seeds:
+            seq = _sequence(out / "sequences", w, h, args.frames, seed, args.deform, args.motion)
+            for gate in (True, False):
+                r = run_one(seq, use_gate=gate)
+                r["size"] = size
+                r["seed"] = seed
+                rows.append(r)
+                print(f"done {size} seed {seed} gate {gate}", file=sys.stderr)
+    print(f"\nfront end per frame, {args.deform}/{args.motion}, {args.frames} frames; medians over frames")
+    print(f"{'size':>8} {'seed':>4} {'gate':>5} | {'t2m ms':>7} {'depth':>6} {'track':>6} {'align':>6} {'graph':>6} "
+          f"{'ATE mm':>7} {'ATE unal':>8} {'RPE mm':>7} {'RPE deg':>7} | {'o3d ms':>7} {'ATE mm':>7} {'RPE mm':>7}")
+    for r in rows:
+        s, a, b = r["t2m_stage_ms"], r["t2m"], r["open3d"]
+        print(f"{r['size']:>8} {r['seed']:>4} {str(r['gate']):>5} | {r['t2m_ms_per_frame']:7.1f} {s['depth']:6.1f} "
+              f"{s['track']:6.1f} {s['align']:6.1f} {s['graph']:6.1f} {a['ate_rmse_mm']:7.3f} "
+              f"{a['ate_rmse_unaligned_mm']:8.3f} {a['rpe_trans_rmse_mm']:7.3f} {a['rpe_rot_rmse_deg']:7.3f} | "
+              f"{r['open3d_ms_per_frame']:7.1f} {b['ate_rmse_mm']:7.3f} {b['rpe_trans_rmse_mm']:7.3f}")
+    meta = {"machine": platform.platform(), "processor": platform.processor(), "python": platform.python_version(),
+            "open3d": o3d.__version__, "opencv": cv2.__version__, "numpy": np.__version__,
+            "args": vars(args)}
+    path = out / "bench_frontend.json"
+    path.write_text(json.dumps({"meta": meta, "rows": rows}, indent=1))
+    print(f"\nwrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
