@@ -1,0 +1,256 @@
+"""CPU compositing backend: the C++ kernels of ``csrc/rasterize.cpp`` and their autograd glue.
+
+The extension is compiled on first use with ``torch.utils.cpp_extension.load``
+(g++ and ninja; about 2–5 s: it includes only ``<ATen/Parallel.h>``) and
+cached in a build directory, so later processes only load it. The build
+directory is, in order of preference:
+
+1. ``$T2M_CACHE_DIR/torch_extensions/<name>``;
+2. ``$XDG_CACHE_HOME/t2m/torch_extensions/<name>`` (default ``~/.cache/t2m/...``);
+3. ``<tempdir>/t2m-<user>/torch_extensions/<name>`` when the above is not writable.
+
+``<name>`` carries a hash of the source, the compiler flags, the torch version
+and the CPU's instruction-set flags (the code is built with ``-march=native``),
+so a changed source, torch or machine builds afresh instead of loading a stale
+or illegal binary. If the build or the load fails, one warning is logged and
+:func:`load_extension` returns None; ``render`` then uses the reference backend.
+
+The kernels are called through ctypes with raw pointers (a plain C ABI), which
+keeps the build fast; the arguments are checked and made contiguous here.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import getpass
+import hashlib
+import logging
+import os
+import tempfile
+import threading
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch.autograd.function import once_differentiable
+
+from t2m.mapping.rasterizer.binning import TILE_SIZE, TileBins
+from t2m.mapping.rasterizer.projection import ALPHA_MAX, ALPHA_MIN, T_MIN
+
+__all__ = ["NUM_FEATURES", "load_extension", "extension_error", "composite_cpu", "bin_gaussians_cpu"]
+
+logger = logging.getLogger(__name__)
+
+_SOURCE = Path(__file__).with_name("csrc") / "rasterize.cpp"
+_ABI_VERSION = 1
+# Features composited per Gaussian: R, G, B and camera depth (fixed in the C++ code).
+NUM_FEATURES = 4
+_CFLAGS = ["-O3", "-march=native", "-mprefer-vector-width=512", "-ffast-math", "-fopenmp", "-DNDEBUG"]
+# -fopenmp links libgomp.so.1, which resolves to the copy torch has already
+# loaded, so the kernels share torch's OpenMP thread pool. -ffast-math is a
+# compile flag only: linked, it would set flush-to-zero for the whole process.
+_LDFLAGS = ["-fopenmp"]
+
+_lock = threading.Lock()
+_state: dict[str, Any] = {"lib": None, "tried": False, "error": None}
+
+
+def _cpu_signature() -> str:
+    """The CPU's instruction-set flags (what -march=native depends on)."""
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as f:
+            for line in f:
+                if line.startswith(("flags", "Features")):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    import platform
+    return platform.processor() or platform.machine()
+
+
+def _extension_name() -> str:
+    h = hashlib.sha1()
+    for part in (_SOURCE.read_bytes(), " ".join(_CFLAGS + _LDFLAGS).encode(),
+                 torch.__version__.encode(), _cpu_signature().encode()):
+        h.update(part)
+        h.update(b"\0")
+    return f"t2m_rasterize_{h.hexdigest()[:12]}"
+
+
+def _writable_dir(path: Path) -> bool:
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        probe = path / f".probe-{os.getpid()}"
+        probe.write_text("")
+        probe.unlink()
+        return True
+    except OSError:
+        return False
+
+
+def build_directory() -> Path:
+    """Where the extension is (or will be) built and cached."""
+    name = _extension_name()
+    candidates = []
+    if os.environ.get("T2M_CACHE_DIR"):
+        candidates.append(Path(os.environ["T2M_CACHE_DIR"]))
+    xdg = os.environ.get("XDG_CACHE_HOME")
+    candidates.append((Path(xdg) if xdg else Path.home() / ".cache") / "t2m")
+    try:
+        user = getpass.getuser()
+    except Exception:  # no user database entry (some containers)
+        user = str(os.getuid()) if hasattr(os, "getuid") else "user"
+    candidates.append(Path(tempfile.gettempdir()) / f"t2m-{user}")
+    for base in candidates:
+        d = base / "torch_extensions" / name
+        if _writable_dir(d):
+            return d
+    raise OSError("no writable cache directory for the rasterizer extension "
+                  f"(tried {', '.join(str(c) for c in candidates)})")
+
+
+def _bind(lib: ctypes.CDLL) -> ctypes.CDLL:
+    ptr, i64, i32, f64 = ctypes.c_void_p, ctypes.c_int64, ctypes.c_int32, ctypes.c_double
+    scene = [ptr] * 6 + [i64, i32, i32, f64, f64, f64, i32]
+    for suffix in ("f32", "f64"):
+        fwd = getattr(lib, f"t2m_raster_forward_{suffix}")
+        fwd.argtypes, fwd.restype = scene + [ptr] * 3, ctypes.c_int
+        bwd = getattr(lib, f"t2m_raster_backward_{suffix}")
+        bwd.argtypes, bwd.restype = scene + [ptr] * 5, ctypes.c_int
+    lib.t2m_raster_bin.argtypes = [ptr] * 3 + [i64, i32, i32, ptr, ptr]
+    lib.t2m_raster_bin.restype = ctypes.c_int
+    for fn in ("abi_version", "tile_size", "num_features", "grad_slots"):
+        getattr(lib, f"t2m_raster_{fn}").restype = ctypes.c_int
+    got = (lib.t2m_raster_abi_version(), lib.t2m_raster_tile_size(), lib.t2m_raster_num_features())
+    want = (_ABI_VERSION, TILE_SIZE, NUM_FEATURES)
+    if got != want:
+        raise RuntimeError(f"extension reports (abi, tile, features) = {got}, expected {want}")
+    return lib
+
+
+def load_extension() -> ctypes.CDLL | None:
+    """Build (first call per machine) and load the C++ kernels; None if impossible.
+
+    Thread-safe; tried once per process. A failure is logged once as a warning
+    and kept in :func:`extension_error`.
+    """
+    if _state["tried"]:
+        return _state["lib"]
+    with _lock:
+        if _state["tried"]:
+            return _state["lib"]
+        try:
+            from torch.utils.cpp_extension import load
+            build_dir = build_directory()
+            # copies: cpp_extension appends to the flag lists it is given
+            path = load(name=build_dir.name, sources=[str(_SOURCE)], extra_cflags=list(_CFLAGS),
+                        extra_ldflags=list(_LDFLAGS), build_directory=str(build_dir),
+                        is_python_module=False, verbose=False)
+            _state["lib"] = _bind(ctypes.CDLL(str(path)))
+        except Exception as exc:  # no compiler, no ninja, read-only disk, ...
+            _state["error"] = f"{type(exc).__name__}: {exc}".strip()
+            logger.warning("t2m: the C++ rasterizer could not be built or loaded (%s); "
+                           "using the slower pure-torch reference backend",
+                           _state["error"].splitlines()[0][:500])
+        _state["tried"] = True
+    return _state["lib"]
+
+
+def extension_error() -> str | None:
+    """Why the extension is unavailable (None if it loaded or was not tried)."""
+    return _state["error"]
+
+
+def _p(t: torch.Tensor) -> ctypes.c_void_p:
+    return ctypes.c_void_p(t.data_ptr())
+
+
+class _CompositeCPU(torch.autograd.Function):
+    """Forward and backward compositing by the C++ kernels (CPU tensors only)."""
+
+    @staticmethod
+    def forward(ctx: Any, means2d: torch.Tensor, conics: torch.Tensor, opacity: torch.Tensor,
+                features: torch.Tensor, offsets: torch.Tensor, gauss_ids: torch.Tensor,
+                width: int, height: int) -> tuple[torch.Tensor, torch.Tensor]:
+        lib = _state["lib"]
+        dt = means2d.dtype
+        means2d, conics, opacity, features = (x.detach().contiguous()
+                                              for x in (means2d, conics, opacity, features))
+        offsets, gauss_ids = offsets.contiguous(), gauss_ids.contiguous()
+        out = torch.empty(height, width, NUM_FEATURES, dtype=dt)
+        t_final = torch.empty(height, width, dtype=dt)
+        last = torch.empty(height, width, dtype=torch.int32)
+        fn = lib.t2m_raster_forward_f32 if dt == torch.float32 else lib.t2m_raster_forward_f64
+        rc = fn(_p(means2d), _p(conics), _p(opacity), _p(features), _p(offsets), _p(gauss_ids),
+                means2d.shape[0], width, height, ALPHA_MIN, ALPHA_MAX, T_MIN,
+                torch.get_num_threads(), _p(out), _p(t_final), _p(last))
+        if rc != 0:
+            raise RuntimeError("t2m rasterizer: C++ forward failed")
+        ctx.save_for_backward(means2d, conics, opacity, features, offsets, gauss_ids, t_final, last)
+        ctx.size = (width, height)
+        return out, t_final
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx: Any, grad_out: torch.Tensor | None, grad_t: torch.Tensor | None) -> tuple:
+        means2d, conics, opacity, features, offsets, gauss_ids, t_final, last = ctx.saved_tensors
+        lib = _state["lib"]
+        width, height = ctx.size
+        dt, n = means2d.dtype, means2d.shape[0]
+        grad_out = (torch.zeros(height, width, NUM_FEATURES, dtype=dt) if grad_out is None
+                    else grad_out.to(dt).contiguous())
+        grad_t = (torch.zeros(height, width, dtype=dt) if grad_t is None
+                  else grad_t.to(dt).contiguous())
+        n_chunks = torch.get_num_threads()
+        slots = lib.t2m_raster_grad_slots()
+        gbuf = torch.zeros(n_chunks, n, slots, dtype=dt)
+        fn = lib.t2m_raster_backward_f32 if dt == torch.float32 else lib.t2m_raster_backward_f64
+        rc = fn(_p(means2d), _p(conics), _p(opacity), _p(features), _p(offsets), _p(gauss_ids),
+                n, width, height, ALPHA_MIN, ALPHA_MAX, T_MIN, n_chunks,
+                _p(grad_out), _p(grad_t), _p(t_final), _p(last), _p(gbuf))
+        if rc != 0:
+            raise RuntimeError("t2m rasterizer: C++ backward failed")
+        g = gbuf.sum(0) if n_chunks > 1 else gbuf[0]
+        return g[:, 0:2], g[:, 2:5], g[:, 5], g[:, 6:], None, None, None, None
+
+
+@torch.no_grad()
+def bin_gaussians_cpu(depth: torch.Tensor, radii: torch.Tensor, rect: torch.Tensor,
+                      width: int, height: int) -> TileBins:
+    """:func:`~t2m.mapping.rasterizer.binning.bin_gaussians` by a C++ counting sort.
+
+    Same lists, same order (depth order within a tile, ties by index), without
+    the sort of all pairs; CPU tensors only.
+    """
+    lib = _state["lib"]
+    if lib is None:
+        raise RuntimeError("t2m rasterizer: the C++ extension is not loaded")
+    tiles_x = (width + TILE_SIZE - 1) // TILE_SIZE
+    tiles_y = (height + TILE_SIZE - 1) // TILE_SIZE
+    rect = rect.contiguous()
+    radii = radii.to(torch.int32).contiguous()
+    tx = rect[:, 2] // TILE_SIZE - rect[:, 0] // TILE_SIZE + 1
+    ty = rect[:, 3] // TILE_SIZE - rect[:, 1] // TILE_SIZE + 1
+    n_pairs = int(torch.where(radii > 0, tx * ty, torch.zeros_like(tx)).sum())
+    order = torch.argsort(depth.detach(), stable=True)
+    offsets = torch.empty(tiles_x * tiles_y + 1, dtype=torch.int32)
+    ids = torch.empty(n_pairs, dtype=torch.int32)
+    rc = lib.t2m_raster_bin(_p(order), _p(rect), _p(radii), order.shape[0], tiles_x,
+                            tiles_x * tiles_y, _p(offsets), _p(ids))
+    if rc != 0:
+        raise RuntimeError("t2m rasterizer: C++ binning failed")
+    return TileBins(offsets, ids, tiles_x, tiles_y)
+
+
+def composite_cpu(means2d: torch.Tensor, conics: torch.Tensor, opacity: torch.Tensor,
+                  features: torch.Tensor, bins: TileBins, width: int, height: int,
+                  ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Composite with the C++ kernels; same contract as ``composite_reference``.
+
+    Needs :func:`load_extension` to have succeeded, CPU tensors and
+    ``features.shape[1] == NUM_FEATURES``.
+    """
+    if _state["lib"] is None:
+        raise RuntimeError("t2m rasterizer: the C++ extension is not loaded")
+    return _CompositeCPU.apply(means2d, conics, opacity, features, bins.offsets,
+                               bins.gauss_ids, width, height)

@@ -1,0 +1,421 @@
+// CPU compositing of projected 2D Gaussians: forward and backward.
+//
+// Front-to-back alpha compositing over 16x16-pixel tiles, parallel over tiles
+// with at::parallel_for (torch's OpenMP pool). Each tile's list of Gaussians
+// is in depth order (built by t2m/mapping/rasterizer/binning.py). Per pixel:
+//   sigma = 1/2 d^T conic d, d = pixel - mean2d       (pixel centres at integer coordinates)
+//   alpha = min(alpha_max, opacity * exp(-sigma)); skipped when sigma < 0 or alpha < alpha_min
+//   stop (without this Gaussian) once T * (1 - alpha) < t_min
+//   C += f * alpha * T; T *= 1 - alpha
+// The forward keeps only the final transmittance and the number of list entries
+// up to the last contributor per pixel; the backward walks each tile's list back
+// from the largest of those, recovering T_i = T_{i+1} / (1 - alpha_i).
+//
+// Inner loops run over the 16 pixels of a tile row so the compiler vectorises
+// them (AVX2/AVX-512 with -march=native); only the rows where the Gaussian's
+// alpha_min ellipse meets the tile are visited (struct Reach).
+//
+// The interface is a plain C ABI called through ctypes, so the build needs only
+// <ATen/Parallel.h> (a few seconds) instead of <torch/extension.h> (about 30 s).
+// It also holds the counting-sort tile binning used with this backend.
+// Every argument is checked in Python before the call.
+
+#include <ATen/Parallel.h>
+
+#include <algorithm>
+#include <atomic>
+#include <bit>
+#include <cmath>
+#include <cstdint>
+#include <exception>
+#include <numeric>
+#include <vector>
+
+namespace {
+
+constexpr int TILE = 16;             // tile side, pixels (binning.TILE_SIZE)
+constexpr int TILE_PX = TILE * TILE;
+constexpr int NF = 4;                // features per Gaussian: R, G, B, camera depth
+constexpr int ND = 2 + 3 + 1 + NF;   // gradient slots: mean2d, conic, opacity, features
+constexpr int ABI_VERSION = 1;
+
+// exp(-s) for s >= 0 (clamped to [0, 87]); Cephes expf range reduction and
+// polynomial, about 1 ulp, branch-free so that it vectorises.
+inline float exp_neg(float s) {
+  const float x = -std::min(std::max(s, 0.0f), 87.0f);
+  const float n = std::floor(x * 1.44269504088896341f + 0.5f);
+  float r = std::fma(n, -0.693359375f, x);
+  r = std::fma(n, 2.12194440e-4f, r);
+  float p = 1.9875691500e-4f;
+  p = std::fma(p, r, 1.3981999507e-3f);
+  p = std::fma(p, r, 8.3334519073e-3f);
+  p = std::fma(p, r, 4.1665795894e-2f);
+  p = std::fma(p, r, 1.6666665459e-1f);
+  p = std::fma(p, r, 5.0000001201e-1f);
+  const float y = std::fma(p * r, r, r) + 1.0f;
+  const float scale = std::bit_cast<float>((static_cast<int32_t>(n) + 127) << 23);
+  return y * scale;
+}
+
+inline double exp_neg(double s) { return std::exp(-std::max(s, 0.0)); }
+
+template <typename S>
+struct Scene {
+  const S* means2d;     // (N, 2) pixels
+  const S* conics;      // (N, 3) a, b, c of the inverse 2D covariance
+  const S* opacity;     // (N,)
+  const S* feats;       // (N, NF)
+  const int32_t* offsets;  // (tiles + 1,) start of each tile's list in ids
+  const int32_t* ids;      // (pairs,) Gaussian index, depth order within a tile
+  int64_t n;
+  int width, height, tiles_x, tiles_y;
+  S alpha_min, alpha_max, t_min;
+};
+
+// The tile rows [r0, r1] that Gaussian g can reach with alpha >= alpha_min,
+// i.e. where its ellipse E = {d : d^T conic d <= q}, q = 2 ln(opacity / alpha_min),
+// meets the tile's column strip [x_lo, x_hi]. E ∩ strip is convex, so the rows
+// it spans form one interval, and every row in it has a reachable column.
+// On the column at offset dx, E spans dy in (-b dx ± sqrt(c q - det dx^2)) / c;
+// the upper end is concave in dx with its maximum at E's top point
+// dx = -b ry / a (ry = sqrt(q a / det)), so the highest row of E ∩ strip is
+// the upper end at that point clamped into the strip (likewise the lowest).
+// The bounds are widened a little so that rounding never drops a row that the
+// per-pixel test would keep.
+template <typename S>
+struct Reach {
+  int r0 = 0, r1 = -1;  // inclusive; r0 > r1 when nothing is reached
+
+  Reach(const Scene<S>& sc, S u, S v, S a, S b, S c, S o, int x0, int y0, int ncols,
+        int nrows) {
+    const S q = S(2) * std::log(o / sc.alpha_min);
+    const S det = a * c - b * b;
+    if (!(q > 0) || !(det > 0) || !(a > 0) || !(c > 0)) return;
+    const S rx = std::sqrt(q * c / det), ry = std::sqrt(q * a / det);
+    const S X0 = std::max(S(x0) - u, -rx), X1 = std::min(S(x0 + ncols - 1) - u, rx);
+    const S pad = S(1e-3) * (S(1) + rx);
+    if (X0 > X1 + pad) return;
+    const S inv_c = S(1) / c, top = b * ry / a;
+    const S dx_hi = std::clamp(-top, X0, std::max(X0, X1));
+    const S dx_lo = std::clamp(top, X0, std::max(X0, X1));
+    const S y_hi = (-b * dx_hi + std::sqrt(std::max(c * q - det * dx_hi * dx_hi, S(0)))) * inv_c;
+    const S y_lo = (-b * dx_lo - std::sqrt(std::max(c * q - det * dx_lo * dx_lo, S(0)))) * inv_c;
+    const S pad_y = S(1e-3) * (S(1) + ry);
+    const S lo = std::clamp(v + y_lo - pad_y - S(y0), S(-1), S(TILE + 1));
+    const S hi = std::clamp(v + y_hi + pad_y - S(y0), S(-1), S(TILE + 1));
+    r0 = std::max(0, static_cast<int>(std::ceil(lo)));
+    r1 = std::min(nrows - 1, static_cast<int>(std::floor(hi)));
+  }
+};
+
+// Runs fn(tile, chunk) for every tile, heaviest tiles first, pulled from a
+// shared counter by n_chunks workers (a dynamic schedule: tile costs differ by
+// orders of magnitude). chunk indexes per-worker scratch.
+template <typename S, typename Fn>
+void for_each_tile(const Scene<S>& sc, int n_chunks, Fn&& fn) {
+  const int n_tiles = sc.tiles_x * sc.tiles_y;
+  std::vector<int32_t> order(n_tiles);
+  std::iota(order.begin(), order.end(), 0);
+  std::stable_sort(order.begin(), order.end(), [&](int32_t p, int32_t q) {
+    return sc.offsets[p + 1] - sc.offsets[p] > sc.offsets[q + 1] - sc.offsets[q];
+  });
+  std::atomic<int> next{0};
+  at::parallel_for(0, n_chunks, 1, [&](int64_t begin, int64_t end) {
+    for (int64_t chunk = begin; chunk < end; ++chunk) {
+      for (int i = next.fetch_add(1); i < n_tiles; i = next.fetch_add(1)) {
+        fn(order[i], static_cast<int>(chunk));
+      }
+    }
+  });
+}
+
+template <typename S>
+void forward_tile(const Scene<S>& sc, int tile, S* out, S* t_final, int32_t* last_out) {
+  const int x0 = (tile % sc.tiles_x) * TILE, y0 = (tile / sc.tiles_x) * TILE;
+  const int nrows = std::min(TILE, sc.height - y0), ncols = std::min(TILE, sc.width - x0);
+  alignas(64) S T[TILE_PX];
+  alignas(64) S C[NF][TILE_PX];
+  alignas(64) int32_t last[TILE_PX];
+  alignas(64) int32_t done[TILE_PX];
+  bool row_live[TILE];
+  for (int p = 0; p < TILE_PX; ++p) {
+    T[p] = S(1);
+    last[p] = 0;
+    done[p] = (p % TILE) >= ncols;  // columns past the image edge
+    for (int f = 0; f < NF; ++f) C[f][p] = S(0);
+  }
+  for (int r = 0; r < TILE; ++r) row_live[r] = r < nrows;
+  int rows_live = nrows;
+
+  const int start = sc.offsets[tile], end = sc.offsets[tile + 1];
+  for (int j = start; j < end && rows_live > 0; ++j) {
+    const int64_t g = sc.ids[j];
+    const S u = sc.means2d[2 * g], v = sc.means2d[2 * g + 1];
+    const S a = sc.conics[3 * g], b = sc.conics[3 * g + 1], c = sc.conics[3 * g + 2];
+    const S o = sc.opacity[g];
+    const Reach<S> reach(sc, u, v, a, b, c, o, x0, y0, ncols, nrows);
+    if (reach.r0 > reach.r1) continue;
+    const S* f_g = sc.feats + NF * g;
+    const int32_t count = j - start + 1;
+    const S ha = S(0.5) * a;
+    for (int r = reach.r0; r <= reach.r1; ++r) {
+      if (!row_live[r]) continue;
+      const S dy = S(y0 + r) - v;
+      const S hb = b * dy, hc = S(0.5) * c * dy * dy;
+      S* Tr = T + r * TILE;
+      int32_t* lr = last + r * TILE;
+      int32_t* dr = done + r * TILE;
+      alignas(64) S w[TILE];
+      int alive = 0;
+#pragma omp simd reduction(+ : alive)
+      for (int l = 0; l < TILE; ++l) {
+        // Every store below is unconditional (selects act on factors, not on
+        // the stored value), so GCC emits no masked stores: a masked store
+        // cannot forward to the next Gaussian's load of the same row.
+        const S dx = S(x0 + l) - u;
+        const S sig = (ha * dx + hb) * dx + hc;
+        const S al = std::min(sc.alpha_max, o * exp_neg(sig));
+        const bool ok = (sig >= S(0)) & (al >= sc.alpha_min) & (dr[l] == 0);
+        const S tn = Tr[l] * (S(1) - al);
+        const bool term = ok & (tn < sc.t_min);
+        const bool use = ok & !term;
+        w[l] = (use ? al : S(0)) * Tr[l];
+        Tr[l] *= use ? S(1) - al : S(1);         // = tn exactly where used
+        lr[l] = use ? count : lr[l];
+        dr[l] |= static_cast<int32_t>(term);
+        alive += dr[l] == 0;
+      }
+      for (int f = 0; f < NF; ++f) {
+        const S fv = f_g[f];
+        S* Cr = C[f] + r * TILE;
+#pragma omp simd
+        for (int l = 0; l < TILE; ++l) Cr[l] += w[l] * fv;
+      }
+      if (alive == 0) {
+        row_live[r] = false;
+        --rows_live;
+      }
+    }
+  }
+  for (int r = 0; r < nrows; ++r) {
+    for (int l = 0; l < ncols; ++l) {
+      const int p = r * TILE + l;
+      const int64_t q = static_cast<int64_t>(y0 + r) * sc.width + (x0 + l);
+      for (int f = 0; f < NF; ++f) out[q * NF + f] = C[f][p];
+      t_final[q] = T[p];
+      last_out[q] = last[p];
+    }
+  }
+}
+
+template <typename S>
+void backward_tile(const Scene<S>& sc, int tile, const S* grad_out, const S* grad_t,
+                   const S* t_final, const int32_t* last_in, S* gbuf) {
+  const int x0 = (tile % sc.tiles_x) * TILE, y0 = (tile / sc.tiles_x) * TILE;
+  const int nrows = std::min(TILE, sc.height - y0), ncols = std::min(TILE, sc.width - x0);
+  alignas(64) S T[TILE_PX];      // transmittance after the entry being visited
+  alignas(64) S gTT[TILE_PX];    // dL/dT_final * T_final
+  alignas(64) S gC[NF][TILE_PX];  // dL/dC
+  alignas(64) S acc[NF][TILE_PX];  // sum of f_j alpha_j T_j over entries behind
+  alignas(64) int32_t last[TILE_PX];
+  int row_max[TILE];
+  int max_last = 0;
+  for (int r = 0; r < TILE; ++r) {
+    row_max[r] = 0;
+    for (int l = 0; l < TILE; ++l) {
+      const int p = r * TILE + l;
+      const bool in = r < nrows && l < ncols;
+      const int64_t q = static_cast<int64_t>(y0 + r) * sc.width + (x0 + l);
+      T[p] = in ? t_final[q] : S(1);
+      last[p] = in ? last_in[q] : 0;
+      gTT[p] = in ? grad_t[q] * t_final[q] : S(0);
+      for (int f = 0; f < NF; ++f) {
+        gC[f][p] = in ? grad_out[q * NF + f] : S(0);
+        acc[f][p] = S(0);
+      }
+      row_max[r] = std::max(row_max[r], last[p]);
+    }
+    max_last = std::max(max_last, row_max[r]);
+  }
+
+  const int start = sc.offsets[tile];
+  for (int k = max_last - 1; k >= 0; --k) {
+    const int64_t g = sc.ids[start + k];
+    const S u = sc.means2d[2 * g], v = sc.means2d[2 * g + 1];
+    const S a = sc.conics[3 * g], b = sc.conics[3 * g + 1], c = sc.conics[3 * g + 2];
+    const S o = sc.opacity[g];
+    const Reach<S> reach(sc, u, v, a, b, c, o, x0, y0, ncols, nrows);
+    if (reach.r0 > reach.r1) continue;
+    S fv[NF];
+    for (int f = 0; f < NF; ++f) fv[f] = sc.feats[NF * g + f];
+    const S ha = S(0.5) * a;
+    // Per-lane partial sums, reduced once per (tile, Gaussian).
+    alignas(64) S s_u[TILE] = {}, s_v[TILE] = {}, s_a[TILE] = {}, s_b[TILE] = {},
+                  s_c[TILE] = {}, s_o[TILE] = {};
+    alignas(64) S s_f[NF][TILE] = {};
+    bool touched = false;
+    for (int r = reach.r0; r <= reach.r1; ++r) {
+      if (k >= row_max[r]) continue;
+      const S dy = S(y0 + r) - v;
+      touched = true;
+      const S hb = b * dy, hc = S(0.5) * c * dy * dy;
+      const int base = r * TILE;
+#pragma omp simd
+      for (int l = 0; l < TILE; ++l) {
+        const int p = base + l;
+        const S dx = S(x0 + l) - u;
+        const S sig = (ha * dx + hb) * dx + hc;
+        const S G = exp_neg(sig);
+        const S araw = o * G;
+        const S al = std::min(sc.alpha_max, araw);
+        const bool ok = (k < last[p]) & (sig >= S(0)) & (al >= sc.alpha_min);
+        const S inv = S(1) / (S(1) - al);
+        const S Ti = T[p] * inv;
+        const S w = al * Ti;
+        S dLda = -gTT[p] * inv;
+        for (int f = 0; f < NF; ++f) dLda += gC[f][p] * (fv[f] * Ti - acc[f][p] * inv);
+        // Unconditional stores (see forward_tile): masks act on the addends.
+        const S w_ok = ok ? w : S(0);
+        for (int f = 0; f < NF; ++f) {
+          acc[f][p] += fv[f] * w_ok;
+          s_f[f][l] += w_ok * gC[f][p];
+        }
+        T[p] *= ok ? inv : S(1);  // = Ti exactly where ok
+        const bool live = ok & (araw <= sc.alpha_max);  // clamped alpha has no gradient
+        const S dLda_live = live ? dLda : S(0);
+        const S dsig = -al * dLda_live;
+        s_o[l] += G * dLda_live;
+        s_a[l] += S(0.5) * dx * dx * dsig;
+        s_b[l] += dx * dy * dsig;
+        s_c[l] += S(0.5) * dy * dy * dsig;
+        s_u[l] -= (a * dx + b * dy) * dsig;
+        s_v[l] -= (b * dx + c * dy) * dsig;
+      }
+    }
+    if (!touched) continue;
+    S tot[ND] = {};
+    for (int l = 0; l < TILE; ++l) {
+      tot[0] += s_u[l];
+      tot[1] += s_v[l];
+      tot[2] += s_a[l];
+      tot[3] += s_b[l];
+      tot[4] += s_c[l];
+      tot[5] += s_o[l];
+      for (int f = 0; f < NF; ++f) tot[6 + f] += s_f[f][l];
+    }
+    S* dst = gbuf + ND * g;
+    for (int d = 0; d < ND; ++d) dst[d] += tot[d];
+  }
+}
+
+template <typename S>
+Scene<S> make_scene(const S* means2d, const S* conics, const S* opacity, const S* feats,
+                    const int32_t* offsets, const int32_t* ids, int64_t n, int32_t width,
+                    int32_t height, double alpha_min, double alpha_max, double t_min) {
+  Scene<S> sc{means2d, conics, opacity, feats, offsets, ids, n, width, height,
+              (width + TILE - 1) / TILE, (height + TILE - 1) / TILE,
+              static_cast<S>(alpha_min), static_cast<S>(alpha_max), static_cast<S>(t_min)};
+  return sc;
+}
+
+template <typename S>
+int forward(const S* means2d, const S* conics, const S* opacity, const S* feats,
+            const int32_t* offsets, const int32_t* ids, int64_t n, int32_t width, int32_t height,
+            double alpha_min, double alpha_max, double t_min, int32_t n_chunks, S* out,
+            S* t_final, int32_t* last) {
+  try {
+    const Scene<S> sc = make_scene(means2d, conics, opacity, feats, offsets, ids, n, width,
+                                   height, alpha_min, alpha_max, t_min);
+    for_each_tile(sc, n_chunks, [&](int tile, int) { forward_tile(sc, tile, out, t_final, last); });
+    return 0;
+  } catch (const std::exception&) {
+    return 1;
+  }
+}
+
+template <typename S>
+int backward(const S* means2d, const S* conics, const S* opacity, const S* feats,
+             const int32_t* offsets, const int32_t* ids, int64_t n, int32_t width, int32_t height,
+             double alpha_min, double alpha_max, double t_min, int32_t n_chunks,
+             const S* grad_out, const S* grad_t, const S* t_final, const int32_t* last,
+             S* gbuf) {
+  try {
+    const Scene<S> sc = make_scene(means2d, conics, opacity, feats, offsets, ids, n, width,
+                                   height, alpha_min, alpha_max, t_min);
+    for_each_tile(sc, n_chunks, [&](int tile, int chunk) {
+      backward_tile(sc, tile, grad_out, grad_t, t_final, last, gbuf + chunk * n * ND);
+    });
+    return 0;
+  } catch (const std::exception&) {
+    return 1;
+  }
+}
+
+// Tile lists by a counting sort: Gaussians visited front to back (order),
+// each appended to every tile of its rectangle, so each list is in depth order.
+void bin_tiles(const int64_t* order, const int64_t* rect, const int32_t* radii, int64_t n,
+               int32_t tiles_x, int32_t n_tiles, int32_t* offsets, int32_t* ids) {
+  std::vector<int32_t> cursor(n_tiles + 1, 0);
+  for (int64_t i = 0; i < n; ++i) {
+    const int64_t g = order[i];
+    if (radii[g] <= 0) continue;
+    const int64_t* r = rect + 4 * g;
+    for (int64_t ty = r[1] / TILE; ty <= r[3] / TILE; ++ty)
+      for (int64_t tx = r[0] / TILE; tx <= r[2] / TILE; ++tx) ++cursor[ty * tiles_x + tx + 1];
+  }
+  for (int32_t t = 0; t < n_tiles; ++t) cursor[t + 1] += cursor[t];
+  std::copy(cursor.begin(), cursor.end(), offsets);
+  for (int64_t i = 0; i < n; ++i) {
+    const int64_t g = order[i];
+    if (radii[g] <= 0) continue;
+    const int64_t* r = rect + 4 * g;
+    for (int64_t ty = r[1] / TILE; ty <= r[3] / TILE; ++ty)
+      for (int64_t tx = r[0] / TILE; tx <= r[2] / TILE; ++tx)
+        ids[cursor[ty * tiles_x + tx]++] = static_cast<int32_t>(g);
+  }
+}
+
+}  // namespace
+
+extern "C" {
+
+int t2m_raster_bin(const int64_t* order, const int64_t* rect, const int32_t* radii, int64_t n,
+                   int32_t tiles_x, int32_t n_tiles, int32_t* offsets, int32_t* ids) {
+  try {
+    bin_tiles(order, rect, radii, n, tiles_x, n_tiles, offsets, ids);
+    return 0;
+  } catch (const std::exception&) {
+    return 1;
+  }
+}
+
+int t2m_raster_abi_version() { return ABI_VERSION; }
+int t2m_raster_tile_size() { return TILE; }
+int t2m_raster_num_features() { return NF; }
+int t2m_raster_grad_slots() { return ND; }
+
+#define T2M_RASTER_ENTRY(S, SUFFIX)                                                          \
+  int t2m_raster_forward_##SUFFIX(const S* means2d, const S* conics, const S* opacity,       \
+                                  const S* feats, const int32_t* offsets, const int32_t* ids, \
+                                  int64_t n, int32_t width, int32_t height, double alpha_min,  \
+                                  double alpha_max, double t_min, int32_t n_chunks, S* out,    \
+                                  S* t_final, int32_t* last) {                                 \
+    return forward<S>(means2d, conics, opacity, feats, offsets, ids, n, width, height,         \
+                      alpha_min, alpha_max, t_min, n_chunks, out, t_final, last);              \
+  }                                                                                            \
+  int t2m_raster_backward_##SUFFIX(const S* means2d, const S* conics, const S* opacity,      \
+                                   const S* feats, const int32_t* offsets,                    \
+                                   const int32_t* ids, int64_t n, int32_t width,              \
+                                   int32_t height, double alpha_min, double alpha_max,        \
+                                   double t_min, int32_t n_chunks, const S* grad_out,         \
+                                   const S* grad_t, const S* t_final, const int32_t* last,    \
+                                   S* gbuf) {                                                  \
+    return backward<S>(means2d, conics, opacity, feats, offsets, ids, n, width, height,        \
+                       alpha_min, alpha_max, t_min, n_chunks, grad_out, grad_t, t_final, last, \
+                       gbuf);                                                                  \
+  }
+
+T2M_RASTER_ENTRY(float, f32)
+T2M_RASTER_ENTRY(double, f64)
+
+}  // extern "C"

@@ -1,0 +1,417 @@
+"""Gaussian rasterizer: cpu vs reference, gradcheck, analytic scenes, bad input."""
+
+from __future__ import annotations
+
+import logging
+import shutil
+
+import numpy as np
+import pytest
+import torch
+
+from t2m.errors import InputError, T2MError
+from t2m.geometry.camera import intrinsics, project, transform_points
+from t2m.geometry.se3 import se3_exp, se3_exp_torch, se3_inverse
+from t2m.mapping.rasterizer import (
+    ALPHA_MAX,
+    DEPTH_ALPHA_MIN,
+    TILE_SIZE,
+    bin_gaussians,
+    cpu_backend_available,
+    project_gaussians,
+    render,
+)
+from t2m.mapping.rasterizer import cpu as cpu_backend
+
+SEED = 20261213
+# cpu vs reference (the issue's acceptance bounds): values relative to the
+# largest value, gradients as ‖g_cpu − g_ref‖ / ‖g_ref‖.
+VALUE_RTOL = {torch.float32: 1e-4, torch.float64: 1e-10}
+GRAD_RTOL = {torch.float32: 1e-3, torch.float64: 1e-8}
+TOL_PEAK = 1e-6  # peak alpha vs opacity (exp(0) = 1 exactly; float32 sigmoid)
+TOL_PLANE_DEPTH = 1e-5  # relative, float32 normalised depth of a constant-depth plane
+PARAM_NAMES = ("means", "quats_wxyz", "log_scales", "opacity_logits", "colors", "delta_xi")
+
+
+def _has_compiler() -> bool:
+    return any(shutil.which(c) for c in ("c++", "g++", "clang++"))
+
+
+@pytest.fixture(scope="module")
+def cpu_ok() -> bool:
+    """The C++ backend must build where a compiler exists (else the cpu cases skip)."""
+    ok = cpu_backend_available()
+    if not ok and _has_compiler():
+        pytest.fail(f"C++ rasterizer failed to build: {cpu_backend.extension_error()}")
+    if not ok:
+        pytest.skip("no C++ compiler: the cpu backend falls back to reference")
+    return ok
+
+
+def _K(width: int, height: int, dtype=torch.float32) -> torch.Tensor:
+    f = 0.9 * width
+    return torch.tensor(intrinsics(f, 1.05 * f, (width - 1) / 2 + 0.3, (height - 1) / 2 - 0.2),
+                        dtype=dtype)
+
+
+def _pose(rng: np.random.Generator) -> np.ndarray:
+    xi = np.r_[rng.normal(0, 0.1, 3), rng.normal(0, 0.2, 3)]
+    return se3_exp(xi)
+
+
+def random_scene(n: int, width: int, height: int, dtype, rng: np.random.Generator, *,
+                 opacity_shift: float = 0.0, z_range=(1.5, 4.0)) -> dict:
+    """Gaussians spread over (and a little beyond) the view, in world coordinates."""
+    T_c_w = _pose(rng)
+    K = _K(width, height).double().numpy()
+    z = rng.uniform(*z_range, n)
+    uv = np.c_[rng.uniform(-0.1 * width, 1.1 * width, n), rng.uniform(-0.1 * height, 1.1 * height, n)]
+    P_c = np.c_[(uv[:, 0] - K[0, 2]) / K[0, 0] * z, (uv[:, 1] - K[1, 2]) / K[1, 1] * z, z]
+    P_w = transform_points(se3_inverse(T_c_w), P_c)
+    px = z_range[0] / K[0, 0]  # metres per pixel at the nearest depth
+    t = lambda a: torch.tensor(a, dtype=dtype)  # noqa: E731
+    return {
+        "means": t(P_w),
+        "quats_wxyz": t(rng.normal(size=(n, 4))),
+        "log_scales": t(np.log(px * rng.uniform(0.6, 4.0, (n, 3)))),
+        "opacity_logits": t(rng.normal(opacity_shift, 1.0, n)),
+        "colors": t(rng.uniform(0, 1, (n, 3))),
+        "K": _K(width, height, dtype),
+        "T_c_w": t(T_c_w),
+        "width": width,
+        "height": height,
+    }
+
+
+def run(scene: dict, backend: str, background=(0.2, 0.3, 0.4), grads: bool = True):
+    """Render with a pose increment δξ = 0 and back-propagate a fixed random loss."""
+    dtype = scene["means"].dtype
+    params = {k: scene[k].clone().requires_grad_(grads) for k in PARAM_NAMES[:-1]}
+    delta_xi = torch.zeros(6, dtype=dtype, requires_grad=grads)
+    T_c_w = se3_exp_torch(delta_xi) @ scene["T_c_w"]
+    out = render(**params, K=scene["K"], T_c_w=T_c_w, width=scene["width"],
+                 height=scene["height"], background=torch.tensor(background, dtype=dtype),
+                 backend=backend)
+    assert out.backend == backend
+    if not grads:
+        return out, None
+    g = torch.Generator().manual_seed(3)
+    H, W = scene["height"], scene["width"]
+    loss = ((out.rgb * torch.rand(H, W, 3, generator=g, dtype=dtype)).sum()
+            + (out.depth * torch.rand(H, W, generator=g, dtype=dtype)).sum()
+            + (out.alpha * torch.rand(H, W, generator=g, dtype=dtype)).sum()
+            + (out.depth_sum * torch.rand(H, W, generator=g, dtype=dtype)).sum())
+    loss.backward()
+    grads_out = {k: v.grad for k, v in params.items()}
+    grads_out["delta_xi"] = delta_xi.grad
+    return out, grads_out
+
+
+def _rel(a: torch.Tensor, b: torch.Tensor) -> float:
+    return float((a - b).norm() / b.norm().clamp_min(1e-30))
+
+
+# ----------------------------------------------------------------------------
+# cpu against the reference
+# ----------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+@pytest.mark.parametrize("kind", ["translucent", "saturated"])
+def test_cpu_matches_reference(cpu_ok, dtype, kind):
+    rng = np.random.default_rng(SEED)
+    if kind == "translucent":  # no pixel reaches T < 1e-4: no early termination
+        scene = random_scene(300, 83, 61, dtype, rng, opacity_shift=-1.5)
+    else:  # dense and opaque: many pixels stop early
+        scene = random_scene(1500, 83, 61, dtype, rng, opacity_shift=2.5)
+    ref, g_ref = run(scene, "reference")
+    out, g_cpu = run(scene, "cpu")
+    t_min = float((1 - ref.alpha.detach()).min())
+    if kind == "translucent":
+        assert t_min > 1e-3
+    else:  # early termination (T stops just above T_MIN = 1e-4) in many pixels
+        assert t_min < 2e-4 and float((ref.alpha.detach() > 1 - 1e-3).float().mean()) > 0.05
+    assert out.n_pairs == ref.n_pairs and torch.equal(out.radii, ref.radii)
+    for name in ("rgb", "depth", "alpha", "depth_sum"):
+        a, b = getattr(out, name), getattr(ref, name)
+        err = float((a - b).detach().abs().max() / b.detach().abs().max())
+        assert err <= VALUE_RTOL[dtype], f"{name}: {err:.2e}"
+    for name in PARAM_NAMES:
+        assert torch.isfinite(g_cpu[name]).all(), name
+        err = _rel(g_cpu[name], g_ref[name])
+        assert err <= GRAD_RTOL[dtype], f"d/d{name}: {err:.2e}"
+    assert float(g_ref["delta_xi"].norm()) > 0  # the pose gradient is exercised
+
+
+def test_gradcheck_reference_float64():
+    _gradcheck("reference")
+
+
+def test_gradcheck_cpu_float64(cpu_ok):
+    _gradcheck("cpu")
+
+
+def _gradcheck(backend: str):
+    """Finite differences vs autograd for every input, pose δξ and background included."""
+    rng = np.random.default_rng(SEED + 1)
+    s = random_scene(4, 21, 13, torch.float64, rng, opacity_shift=-0.5, z_range=(1.5, 2.0))
+    # Larger, well-inside Gaussians keep the 1/255 skip and tile-edge cut-offs far
+    # from the evaluated pixels, so the output is smooth at this point.
+    s["means"] = s["means"][:3]
+    for k in ("quats_wxyz", "log_scales", "opacity_logits", "colors"):
+        s[k] = s[k][:3]
+    T_w_c = torch.linalg.inv(s["T_c_w"])
+    P_c = torch.tensor([[0.02, 0.01, 1.6], [-0.2, -0.05, 1.8], [0.15, 0.1, 1.7]], dtype=torch.float64)
+    s["means"] = P_c @ T_w_c[:3, :3].T + T_w_c[:3, 3]
+    s["log_scales"] = torch.log(torch.tensor([[0.06, 0.04, 0.05], [0.05, 0.07, 0.04],
+                                              [0.04, 0.05, 0.06]], dtype=torch.float64))
+    s["opacity_logits"] = torch.tensor([-0.3, 0.2, -0.6], dtype=torch.float64)
+
+    def fn(means, quats, log_scales, logits, colors, delta_xi, background):
+        T_c_w = se3_exp_torch(delta_xi) @ s["T_c_w"]
+        out = render(means, quats, log_scales, logits, colors, s["K"], T_c_w, s["width"],
+                     s["height"], background, backend=backend)
+        return out.rgb, out.depth, out.alpha
+    inputs = tuple(x.clone().requires_grad_() for x in (
+        s["means"], s["quats_wxyz"], s["log_scales"], s["opacity_logits"], s["colors"],
+        torch.zeros(6, dtype=torch.float64), torch.tensor([0.1, 0.5, 0.9], dtype=torch.float64)))
+    assert torch.autograd.gradcheck(fn, inputs, eps=1e-6, atol=1e-6, rtol=1e-4, fast_mode=True)
+
+
+# ----------------------------------------------------------------------------
+# analytic scenes
+# ----------------------------------------------------------------------------
+
+BACKENDS = ["reference", "cpu"]
+
+
+def _backend(request, name: str) -> str:
+    if name == "cpu":
+        request.getfixturevalue("cpu_ok")
+    return name
+
+
+def _single(P_c: np.ndarray, T_c_w: np.ndarray, scale: float, logit: float, dtype=torch.float32):
+    P_w = transform_points(se3_inverse(T_c_w), P_c[None])
+    return dict(means=torch.tensor(P_w, dtype=dtype),
+                quats_wxyz=torch.tensor([[0.9, 0.1, -0.3, 0.2]], dtype=dtype),
+                log_scales=torch.full((1, 3), float(np.log(scale)), dtype=dtype),
+                opacity_logits=torch.tensor([logit], dtype=dtype),
+                colors=torch.tensor([[0.9, 0.5, 0.1]], dtype=dtype))
+
+
+@pytest.mark.parametrize("name", BACKENDS)
+def test_single_gaussian_lands_where_the_camera_model_predicts(request, name):
+    backend = _backend(request, name)
+    W, H = 70, 45
+    K = _K(W, H).double().numpy()
+    T_c_w = _pose(np.random.default_rng(SEED + 2))
+    for target in [(31.0, 17.0), (12.0, 40.0), (50.3, 9.7)]:
+        z = 2.3  # choose the camera point that projects to the target pixel
+        P_c = np.array([(target[0] - K[0, 2]) / K[0, 0] * z, (target[1] - K[1, 2]) / K[1, 1] * z, z])
+        uv, _ = project(transform_points(T_c_w, transform_points(se3_inverse(T_c_w), P_c[None])), K)
+        g = _single(P_c, T_c_w, scale=0.01, logit=0.4)
+        out = render(**g, K=K, T_c_w=T_c_w, width=W, height=H, backend=backend)
+        peak = np.unravel_index(int(out.alpha.argmax()), (H, W))
+        assert (peak[1], peak[0]) == (round(uv[0, 0]), round(uv[0, 1]))
+        np.testing.assert_allclose(out.means2d.detach().numpy()[0], uv[0], atol=1e-3)
+        assert out.radii[0] > 0 and bool(out.visible[0])
+        if target[0] == int(target[0]):  # on a pixel centre the peak alpha is the opacity
+            opacity = float(torch.sigmoid(torch.tensor(0.4)))
+            assert abs(float(out.alpha[peak]) - opacity) < TOL_PEAK
+            np.testing.assert_allclose(out.rgb[peak].numpy(), opacity * np.array([0.9, 0.5, 0.1]),
+                                       atol=TOL_PEAK)
+            assert abs(float(out.depth[peak]) - z) < 1e-5 * z
+
+
+@pytest.mark.parametrize("name", BACKENDS)
+def test_fronto_parallel_plane_renders_its_depth(request, name):
+    backend = _backend(request, name)
+    W, H = 48, 40
+    K = _K(W, H).double().numpy()
+    T_c_w = _pose(np.random.default_rng(SEED + 3))
+    d = 1.7
+    px = d / K[0, 0]  # metres per pixel at depth d
+    gx, gy = np.meshgrid(np.arange(-6, W + 6, 2.0), np.arange(-6, H + 6, 2.0))
+    P_c = np.c_[(gx.ravel() - K[0, 2]) * px, (gy.ravel() - K[1, 2]) / K[1, 1] * d,
+                np.full(gx.size, d)]
+    n = len(P_c)
+    P_w = transform_points(se3_inverse(T_c_w), P_c)
+    out = render(torch.tensor(P_w, dtype=torch.float32), torch.randn(n, 4),
+                 torch.full((n, 3), float(np.log(1.5 * px))), torch.full((n,), 3.0),
+                 torch.rand(n, 3), K, T_c_w, W, H, backend=backend)
+    assert float(out.alpha.min()) > 0.99
+    assert float((out.depth - d).abs().max()) < TOL_PLANE_DEPTH * d
+    assert torch.allclose(out.depth_sum, d * out.alpha, rtol=1e-5)
+
+
+@pytest.mark.parametrize("name", BACKENDS)
+def test_empty_scene_renders_background(request, name):
+    backend = _backend(request, name)
+    bg = torch.tensor([0.25, 0.5, 0.75])
+    z = torch.zeros((0, 3))
+    out = render(z, torch.zeros((0, 4)), z, torch.zeros(0), z, _K(30, 20), torch.eye(4), 30, 20,
+                 bg, backend=backend)
+    assert out.rgb.shape == (20, 30, 3) and out.depth.shape == (20, 30)
+    assert torch.equal(out.rgb, bg.expand(20, 30, 3))
+    assert torch.equal(out.depth, torch.zeros(20, 30)) and torch.equal(out.alpha, torch.zeros(20, 30))
+    assert out.radii.shape == (0,) and out.n_pairs == 0
+
+
+@pytest.mark.parametrize("name", BACKENDS)
+def test_gaussian_behind_camera_contributes_nothing(request, name):
+    backend = _backend(request, name)
+    W, H = 40, 30
+    T_c_w = _pose(np.random.default_rng(SEED + 4))
+    # behind the camera, inside the near plane, and (for reference) one in view
+    P_c = np.array([[0.0, 0.0, -1.0], [0.1, -0.1, -0.2], [0.0, 0.0, 0.005], [0.01, 0.02, 1.0]])
+    P_w = torch.tensor(transform_points(se3_inverse(T_c_w), P_c), dtype=torch.float32,
+                       requires_grad=True)
+    args = dict(quats_wxyz=torch.randn(4, 4), log_scales=torch.full((4, 3), -2.0),
+                opacity_logits=torch.full((4,), 2.0), colors=torch.rand(4, 3), K=_K(W, H),
+                T_c_w=T_c_w, width=W, height=H, background=0.5, backend=backend)
+    out = render(P_w, **args)
+    assert out.radii.tolist()[:3] == [0, 0, 0] and out.visible.tolist() == [False, False, False, True]
+    only = render(P_w[3:].detach(), **{k: (v[3:] if k in ("quats_wxyz", "log_scales",
+                                                          "opacity_logits", "colors") else v)
+                                       for k, v in args.items()})
+    assert torch.equal(out.rgb, only.rgb) and torch.equal(out.depth, only.depth)
+    (out.rgb.sum() + out.depth.sum()).backward()
+    assert torch.isfinite(P_w.grad).all()
+    assert torch.equal(P_w.grad[:3], torch.zeros(3, 3)) and float(P_w.grad[3].norm()) > 0
+    # nothing at all in front: the background
+    alone = render(P_w[:1].detach(), **{k: (v[:1] if k in ("quats_wxyz", "log_scales",
+                                                          "opacity_logits", "colors") else v)
+                                        for k, v in args.items()})
+    assert torch.equal(alone.rgb, torch.full((H, W, 3), 0.5)) and alone.n_pairs == 0
+
+
+def test_depth_is_normalised_by_alpha_and_zero_where_empty():
+    W, H = 40, 30
+    g = _single(np.array([0.0, 0.0, 2.0]), np.eye(4), scale=0.02, logit=-1.0)
+    out = render(**g, K=_K(W, H), T_c_w=torch.eye(4), width=W, height=H, backend="reference")
+    covered = out.alpha >= DEPTH_ALPHA_MIN
+    assert covered.any() and (~covered).any()
+    assert torch.allclose(out.depth[covered], torch.full_like(out.depth[covered], 2.0), rtol=1e-5)
+    assert torch.equal(out.depth[~covered], torch.zeros_like(out.depth[~covered]))
+    assert torch.allclose(out.depth_sum, out.depth * out.alpha, atol=1e-6)
+    assert float(out.alpha.max()) < ALPHA_MAX
+
+
+def test_binning_lists_every_touched_tile_in_depth_order():
+    rng = np.random.default_rng(SEED + 5)
+    s = random_scene(200, 70, 50, torch.float32, rng)
+    with torch.no_grad():
+        p = project_gaussians(s["means"], s["quats_wxyz"], s["log_scales"], s["opacity_logits"],
+                              s["K"], s["T_c_w"], 70, 50, 0.01)
+        bins = bin_gaussians(p.depth, p.radii, p.rect, 70, 50)
+    offsets, ids = bins.offsets.tolist(), bins.gauss_ids.long()
+    expected = set()
+    for g in torch.nonzero(p.radii > 0)[:, 0].tolist():
+        x0, y0, x1, y1 = (int(v) // TILE_SIZE for v in p.rect[g])
+        expected |= {(ty * bins.tiles_x + tx, g) for ty in range(y0, y1 + 1)
+                     for tx in range(x0, x1 + 1)}
+    got = set()
+    for t in range(bins.tiles_x * bins.tiles_y):
+        seg = ids[offsets[t]:offsets[t + 1]]
+        assert torch.all(p.depth[seg][1:] >= p.depth[seg][:-1])
+        got |= {(t, g) for g in seg.tolist()}
+    assert got == expected and len(got) == bins.n_pairs
+
+
+def test_failed_build_warns_once_and_falls_back(monkeypatch, caplog):
+    import torch.utils.cpp_extension as ext
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("no compiler here")
+    monkeypatch.setattr(ext, "load", broken)
+    monkeypatch.setattr(cpu_backend, "_state", {"lib": None, "tried": False, "error": None})
+    rng = np.random.default_rng(SEED + 6)
+    s = random_scene(20, 32, 24, torch.float32, rng)
+    with caplog.at_level(logging.WARNING, logger="t2m.mapping.rasterizer.cpu"):
+        outs = [render(**s, backend=b) for b in ("auto", "cpu", "auto")]
+    assert [o.backend for o in outs] == ["reference"] * 3
+    warnings = [r for r in caplog.records if "could not be built" in r.getMessage()]
+    assert len(warnings) == 1 and "no compiler here" in warnings[0].getMessage()
+    assert not cpu_backend_available()
+
+
+# ----------------------------------------------------------------------------
+# bad input
+# ----------------------------------------------------------------------------
+
+
+def _good() -> dict:
+    rng = np.random.default_rng(SEED + 7)
+    return random_scene(5, 32, 24, torch.float32, rng)
+
+
+def _nan(x: torch.Tensor) -> torch.Tensor:
+    x = x.clone()
+    x.view(-1)[0] = float("nan")
+    return x
+
+
+BAD = {
+    "means shape": (lambda s: {"means": s["means"][:, :2]}, "means must have shape"),
+    "means type": (lambda s: {"means": s["means"].numpy()}, "means must be a torch.Tensor"),
+    "means int": (lambda s: {"means": s["means"].long()}, "means must be float32 or float64"),
+    "quats rows": (lambda s: {"quats_wxyz": s["quats_wxyz"][:3]}, r"quats_wxyz must have shape \(5, 4\)"),
+    "quats dtype": (lambda s: {"quats_wxyz": s["quats_wxyz"].double()}, "quats_wxyz must have the dtype"),
+    "quats zero": (lambda s: {"quats_wxyz": s["quats_wxyz"] * torch.tensor([0.0, 1, 1, 1, 1])[:, None]},
+                   "quats_wxyz must have a nonzero norm"),
+    "scales shape": (lambda s: {"log_scales": s["log_scales"][:, None]}, "log_scales must have shape"),
+    "opacity shape": (lambda s: {"opacity_logits": s["opacity_logits"][:, None]},
+                      r"opacity_logits must have shape \(5,\)"),
+    "colors shape": (lambda s: {"colors": s["colors"][:, :1]}, "colors must have shape"),
+    "means NaN": (lambda s: {"means": _nan(s["means"])}, "means must be finite"),
+    "quats NaN": (lambda s: {"quats_wxyz": _nan(s["quats_wxyz"])}, "quats_wxyz must be finite"),
+    "scales inf": (lambda s: {"log_scales": s["log_scales"] + float("inf")}, "log_scales must be finite"),
+    "opacity NaN": (lambda s: {"opacity_logits": _nan(s["opacity_logits"])}, "opacity_logits must be finite"),
+    "colors NaN": (lambda s: {"colors": _nan(s["colors"])}, "colors must be finite"),
+    "K shape": (lambda s: {"K": s["K"][:2]}, "K must have shape"),
+    "K layout": (lambda s: {"K": s["K"] * 2}, r"K must be \[\[fx, 0, cx\]"),
+    "K NaN": (lambda s: {"K": _nan(s["K"])}, "K must be finite"),
+    "pose singular": (lambda s: {"T_c_w": torch.zeros(4, 4)}, "T_c_w must be an invertible rigid"),
+    "pose scaled": (lambda s: {"T_c_w": torch.diag(torch.tensor([2.0, 2.0, 2.0, 1.0]))},
+                    "T_c_w must be an invertible rigid"),
+    "pose reflection": (lambda s: {"T_c_w": torch.diag(torch.tensor([1.0, 1.0, -1.0, 1.0]))},
+                        "T_c_w must be an invertible rigid"),
+    "pose NaN": (lambda s: {"T_c_w": _nan(s["T_c_w"])}, "T_c_w must be finite"),
+    "pose shape": (lambda s: {"T_c_w": s["T_c_w"][:3]}, "T_c_w must have shape"),
+    "zero width": (lambda s: {"width": 0}, "width must be a positive int"),
+    "zero height": (lambda s: {"height": 0}, "height must be a positive int"),
+    "float width": (lambda s: {"width": 32.0}, "width must be a positive int"),
+    "background": (lambda s: {"background": torch.ones(4)}, "background must be"),
+    "background NaN": (lambda s: {"background": float("nan")}, "background must be finite"),
+    "backend": (lambda s: {"backend": "cuda"}, "backend must be one of"),
+    "near": (lambda s: {"near": 0.0}, "near must be a positive"),
+}
+
+
+@pytest.mark.parametrize("case", list(BAD))
+def test_bad_input_raises_naming_the_argument(case):
+    s = _good()
+    change, match = BAD[case]
+    s.update(change(s))
+    with pytest.raises(InputError, match=match) as info:
+        render(**s)
+    assert isinstance(info.value, T2MError)
+
+
+def test_good_input_renders():
+    out = render(**_good())
+    assert out.rgb.shape == (24, 32, 3) and torch.isfinite(out.rgb).all()
+
+
+def test_cpu_binning_equals_torch_binning(cpu_ok):
+    rng = np.random.default_rng(SEED + 8)
+    s = random_scene(3000, 150, 101, torch.float32, rng)
+    with torch.no_grad():
+        p = project_gaussians(s["means"], s["quats_wxyz"], s["log_scales"], s["opacity_logits"],
+                              s["K"], s["T_c_w"], 150, 101, 0.01)
+        p.depth[:50] = p.depth[50:100]  # ties are broken by index in both
+        a = bin_gaussians(p.depth, p.radii, p.rect, 150, 101)
+        b = cpu_backend.bin_gaussians_cpu(p.depth, p.radii, p.rect, 150, 101)
+    assert (a.tiles_x, a.tiles_y) == (b.tiles_x, b.tiles_y)
+    assert torch.equal(a.offsets, b.offsets) and torch.equal(a.gauss_ids, b.gauss_ids)
