@@ -12,7 +12,7 @@ synth:
   deform: tool              # none | breathing | tool
   motion: intermittent      # static | moving | intermittent
   breathing_amplitude: 0.002  # peak breathing displacement, m
-  breathing_period: 40.0    # frames
+  breathing_period: 100.0   # frames (4 s at 25 fps: 15 breaths per minute)
   dent_depth: 0.004         # maximum tool dent depth, m
   dent_radius: 0.008        # dent radius, m
   dent_period: 30.0         # period of the dent depth oscillation, frames

@@ -40,7 +40,7 @@ class SynthConfig:
     deform: str = "tool"  # none | breathing | tool
     motion: str = "intermittent"  # static | moving | intermittent
     breathing_amplitude: float = 0.002  # peak breathing displacement, m
-    breathing_period: float = 40.0  # breathing period, frames
+    breathing_period: float = 100.0  # breathing period, frames (4 s at 25 fps: 15 breaths per minute)
     dent_depth: float = 0.004  # maximum depth of the tool dent, m
     dent_radius: float = 0.008  # Gaussian radius of the dent, m
     dent_period: float = 30.0  # period of the dent depth oscillation (0.2..1 x dent_depth), frames

@@ -98,7 +98,7 @@ def run(args: argparse.Namespace) -> int:
     frames, T_w_c = odo.trajectory()
     write_tum(ws.path("odometry.tum"), T_w_c, frames.astype(np.float64))
     atomic_write_text(ws.path("gate.csv"), gate_csv([r.gate for r in odo.results if r.gate is not None]))
-    write_tracks(ws.path("tracks.npz"), odo.tracks.arrays(), rect.K, frames)
+    write_tracks(ws.path("tracks.npz"), odo.tracks.arrays(), rect.K)
     odo.graph.write_g2o(ws.path("posegraph.g2o"))
 
     statuses = [r.status for r in odo.results]

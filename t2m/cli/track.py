@@ -35,9 +35,9 @@ def run(args: argparse.Namespace) -> int:
     """Track and write the tracks; T2MErrors propagate to ``t2m.cli.main``."""
     from tqdm import tqdm
 
-    from t2m.frontend.odometry import TrackRecorder, lift_pixels
+    from t2m.frontend.odometry import lift_pixels
     from t2m.frontend.rectify import open_rectified
-    from t2m.frontend.tracking import LKTracker
+    from t2m.frontend.tracking import LKTracker, TrackLog
     from t2m.io.tracks import write_tracks
     from t2m.io.workspace import Workspace
 
@@ -45,7 +45,7 @@ def run(args: argparse.Namespace) -> int:
     cfg = workspace_config(args, root)
     ws = Workspace(root)
     tracker = LKTracker(cfg.tracking)
-    recorder = TrackRecorder()
+    recorder = TrackLog()
     frames, lifted, n_pairs = [], 0, []
     with open_rectified(ws) as source:
         for frame in tqdm(source, total=len(source), desc="track", unit="frame", disable=not show_progress(cfg, args)):
@@ -60,7 +60,7 @@ def run(args: argparse.Namespace) -> int:
             recorder.add(frame.index, ids, uv, conf, P)
             frames.append(frame.index)
         K = source.K
-    write_tracks(ws.path("tracks.npz"), recorder.arrays(), K, frames)
+    write_tracks(ws.path("tracks.npz"), recorder.arrays(), K)
     pairs = np.asarray(n_pairs[1:] or [0])
     print(f"t2m track: {len(frames)} frames, median {int(np.median(pairs))} correspondences per frame "
           f"(min {int(pairs.min())}); {'lifted with WS/depth' if lifted else 'not lifted (no WS/depth: run `t2m depth WS`)'}")

@@ -39,11 +39,11 @@ from t2m.config import Config
 from t2m.errors import DegenerateError, InputError
 from t2m.frontend.gate import GateResult, motion_gate
 from t2m.frontend.posegraph import PoseGraph
-from t2m.frontend.tracking import Correspondences, LKTracker, PointTracker
+from t2m.frontend.tracking import Correspondences, LKTracker, PointTracker, TrackLog
 from t2m.geometry.align import AlignResult, estimate_rigid_robust, lift_correspondences
 from t2m.geometry.se3 import _as_pose, se3_inverse
 
-__all__ = ["StereoOdometry", "FrameResult", "TrackRecorder", "STATUSES", "lift_pixels"]
+__all__ = ["StereoOdometry", "FrameResult", "STATUSES", "lift_pixels"]
 
 log = logging.getLogger(__name__)
 
@@ -83,40 +83,6 @@ class FrameResult:
     align: AlignResult | None = None
     n_lifted: int = 0
     seconds: dict[str, float] = field(default_factory=dict)
-
-
-class TrackRecorder:
-    """Accumulates every frame's correspondences for ``WS/tracks.npz``.
-
-    Stores observations in long format (one row per tracked point per frame:
-    frame, track id, pixel, confidence, lifted camera-frame point), which grows
-    with the number of observations, not with frames × tracks, so long videos
-    stay cheap. :func:`t2m.io.tracks.densify` turns it into the dense ``Tracks``
-    layout of DESIGN.md.
-    """
-
-    def __init__(self) -> None:
-        self._rows: list[tuple[np.ndarray, ...]] = []
-
-    def add(self, frame: int, track_id: np.ndarray, uv: np.ndarray, confidence: np.ndarray,
-            P_c: np.ndarray | None = None) -> None:
-        """Record observations of frame ``frame``; ``P_c`` (M, 3) metres, NaN where not lifted."""
-        m = len(track_id)
-        if P_c is None:
-            P_c = np.full((m, 3), np.nan)
-        self._rows.append((np.full(m, frame, np.int64), np.asarray(track_id, np.int64),
-                           np.asarray(uv, np.float32).reshape(m, 2), np.asarray(confidence, np.float32),
-                           np.asarray(P_c, np.float32).reshape(m, 3)))
-
-    def arrays(self) -> dict[str, np.ndarray]:
-        """``obs_frame, obs_track, obs_uv, obs_confidence, obs_P_c`` concatenated."""
-        if not self._rows:
-            return {"obs_frame": np.zeros(0, np.int64), "obs_track": np.zeros(0, np.int64),
-                    "obs_uv": np.zeros((0, 2), np.float32), "obs_confidence": np.zeros(0, np.float32),
-                    "obs_P_c": np.zeros((0, 3), np.float32)}
-        cols = list(zip(*self._rows))
-        names = ("obs_frame", "obs_track", "obs_uv", "obs_confidence", "obs_P_c")
-        return {n: np.concatenate(c) for n, c in zip(names, cols)}
 
 
 def lift_pixels(uv: np.ndarray, depth: np.ndarray, K: np.ndarray, cfg: Any) -> np.ndarray:
@@ -162,7 +128,7 @@ class StereoOdometry:
         self.tracker = tracker if tracker is not None else LKTracker(self.cfg.tracking)
         self.use_gate = bool(self.cfg.odometry.use_gate if use_gate is None else use_gate)
         self.graph = PoseGraph(self.cfg.posegraph)
-        self.tracks = TrackRecorder()
+        self.tracks = TrackLog()
         self.results: list[FrameResult] = []
         self._rng = np.random.default_rng(self.cfg.odometry.seed)
         self._prev_index: int | None = None

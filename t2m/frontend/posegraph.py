@@ -139,6 +139,9 @@ class PoseGraph:
         params = gtsam.ISAM2Params()
         params.setRelinearizeThreshold(float(self.cfg.relinearize_threshold))
         params.relinearizeSkip = int(self.cfg.relinearize_skip)
+        # QR is slower than Cholesky but stays stable when the static-camera factors
+        # (sigma 1e-6) meet loose odometry and prior factors in one system.
+        params.setFactorization("QR")
         self._isam = gtsam.ISAM2(params)
         self._new_factors = gtsam.NonlinearFactorGraph()
         self._new_values = gtsam.Values()

@@ -390,52 +390,68 @@ class LKTracker(PointTracker):
 class TrackLog:
     """Every observation of an online run, stored sparsely (for ``WS/tracks.npz``).
 
-    One row per (frame, live track): O(observations) memory, about 20 bytes
-    each — a 10 000-frame run with 300 live tracks is ~60 MB, where a dense
-    (T, N_all) array would be T × all tracks ever seeded.
+    One row per (frame, live track): O(observations) memory, about 32 bytes
+    each with the lifted point — a 10 000-frame run with 300 live tracks is
+    ~100 MB, where a dense (T, N_all) array would be T × all tracks ever seeded.
     """
 
     def __init__(self) -> None:
-        self._chunks: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
+        self._chunks: list[tuple[np.ndarray, ...]] = []
         self._frames: list[int] = []
 
-    def add(self, frame: int, track_id: np.ndarray, points: np.ndarray, confidence: np.ndarray) -> None:
-        """Record the live tracks of ``frame`` (as returned by :meth:`PointTracker.live`)."""
+    def add(self, frame: int, track_id: np.ndarray, points: np.ndarray, confidence: np.ndarray,
+            P_c: np.ndarray | None = None) -> None:
+        """Record the live tracks of ``frame`` (as returned by :meth:`PointTracker.live`).
+
+        Args:
+            P_c: (n, 3) the points lifted with the frame's depth, metres, in that
+                frame's (rectified left) camera; NaN rows or None where not lifted.
+        """
         n = len(track_id)
+        P = np.full((n, 3), np.nan, np.float32) if P_c is None else np.asarray(P_c, np.float32).reshape(n, 3)
         self._frames.append(int(frame))
         self._chunks.append((np.full(n, frame, np.int64), np.asarray(track_id, np.int64),
                              np.asarray(points, np.float32).reshape(n, 2),
-                             np.asarray(confidence, np.float32).reshape(n)))
+                             np.asarray(confidence, np.float32).reshape(n), P))
 
     def arrays(self) -> dict[str, np.ndarray]:
-        """Sparse arrays: ``obs_frame`` (K,), ``obs_track`` (K,), ``obs_points`` (K, 2), ``obs_confidence`` (K,), ``frames`` (T,)."""
+        """Sparse arrays: ``obs_frame`` (K,), ``obs_track`` (K,), ``obs_points`` (K, 2),
+        ``obs_confidence`` (K,), ``obs_P_c`` (K, 3), ``frames`` (T,)."""
         if not self._chunks:
             return {"obs_frame": np.zeros(0, np.int64), "obs_track": np.zeros(0, np.int64),
                     "obs_points": np.zeros((0, 2), np.float32), "obs_confidence": np.zeros(0, np.float32),
-                    "frames": np.zeros(0, np.int64)}
-        f, i, p, c = (np.concatenate(x, 0) for x in zip(*self._chunks))
-        return {"obs_frame": f, "obs_track": i, "obs_points": p, "obs_confidence": c,
+                    "obs_P_c": np.zeros((0, 3), np.float32), "frames": np.zeros(0, np.int64)}
+        f, i, p, c, P = (np.concatenate(x, 0) for x in zip(*self._chunks))
+        return {"obs_frame": f, "obs_track": i, "obs_points": p, "obs_confidence": c, "obs_P_c": P,
                 "frames": np.array(self._frames, np.int64)}
 
     def to_tracks(self, max_cells: int = 50_000_000) -> Tracks:
-        """Dense Tracks over all logged frames (NaN / not visible where unobserved).
+        """Dense Tracks over all logged frames (see :func:`densify`)."""
+        return densify(self.arrays(), max_cells=max_cells)
 
-        Raises:
-            InputError: when T × N would exceed ``max_cells`` (use :meth:`arrays`).
-        """
-        a = self.arrays()
-        ids = np.unique(a["obs_track"])
-        frames = a["frames"]
-        T, N = frames.size, ids.size
-        if T * N > max_cells:
-            raise InputError(f"TrackLog.to_tracks: {T} frames × {N} tracks exceeds {max_cells} cells; "
-                             f"save the sparse arrays() instead")
-        points = np.full((T, N, 2), np.nan, np.float32)
-        visible = np.zeros((T, N), bool)
-        conf = np.zeros((T, N), np.float32)
-        row = np.searchsorted(frames, a["obs_frame"])
-        col = np.searchsorted(ids, a["obs_track"])
-        points[row, col] = a["obs_points"]
-        visible[row, col] = True
-        conf[row, col] = a["obs_confidence"]
-        return Tracks(points, visible, conf, frames, ids)
+
+def densify(arrays: dict[str, np.ndarray], frames: Any = None, max_cells: int = 50_000_000) -> Tracks:
+    """Dense :class:`Tracks` from the sparse arrays of :meth:`TrackLog.arrays` (or ``tracks.npz``).
+
+    Args:
+        arrays: ``obs_frame``, ``obs_track``, ``obs_points``, ``obs_confidence``, ``frames``.
+        frames: the frames to include (default: all); columns are the tracks
+            observed at least once in them, sorted by id.
+        max_cells: refuse T × N above this (InputError); use the sparse arrays instead.
+    """
+    fr = np.asarray(arrays["frames"] if frames is None else frames, np.int64)
+    sel = np.isin(arrays["obs_frame"], fr)
+    ids = np.unique(arrays["obs_track"][sel])
+    T, N = fr.size, ids.size
+    if T * N > max_cells:
+        raise InputError(f"densify: {T} frames × {N} tracks exceeds {max_cells} cells; "
+                         f"use the sparse arrays instead")
+    points = np.full((T, N, 2), np.nan, np.float32)
+    visible = np.zeros((T, N), bool)
+    conf = np.zeros((T, N), np.float32)
+    row = np.searchsorted(fr, arrays["obs_frame"][sel])
+    col = np.searchsorted(ids, arrays["obs_track"][sel])
+    points[row, col] = arrays["obs_points"][sel]
+    visible[row, col] = True
+    conf[row, col] = arrays["obs_confidence"][sel]
+    return Tracks(points, visible, conf, fr, ids)

@@ -1,20 +1,23 @@
 """``WS/tracks.npz``: every tracked observation of a run, 2D and lifted 3D.
 
-Layout (numpy ``.npz``, written atomically):
+Layout (numpy ``.npz``, written atomically), the arrays of
+:meth:`t2m.frontend.tracking.TrackLog.arrays` plus K:
 
 - ``obs_frame`` (M,) int64, ``obs_track`` (M,) int64: which frame and which
   track each observation belongs to (long format: one row per tracked point per
   frame, so the file grows with observations, not frames × tracks);
-- ``obs_uv`` (M, 2) float32: pixel (x, y) in the rectified left image;
+- ``obs_points`` (M, 2) float32: pixel (x, y) in the rectified left image;
 - ``obs_confidence`` (M,) float32 in [0, 1];
 - ``obs_P_c`` (M, 3) float32: the point lifted with that frame's depth, metres,
-  in the rectified left camera of that frame (NaN where depth was invalid);
-- ``K`` (3, 3) float64: the rectified intrinsics; ``frames`` (T,) int64: the
-  processed frames.
+  in the rectified left camera of that frame (NaN where depth was invalid or
+  not available);
+- ``frames`` (T,) int64: the processed frames; ``K`` (3, 3) float64: the
+  rectified intrinsics.
 
-:func:`densify` gives the dense ``Tracks`` of DESIGN.md (``points`` (T, N, 2),
-``visible``, ``confidence``, ``frames``) over any frame range, and
-:func:`consecutive_pairs` the (q^{t−1}, q^t, ω) correspondences of each frame.
+:func:`t2m.frontend.tracking.densify` gives the dense ``Tracks`` of DESIGN.md
+(``points`` (T, N, 2), ``visible``, ``confidence``, ``frames``) over any frame
+range, and :func:`consecutive_pairs` the (q^{t−1}, q^t, ω) correspondences of
+each frame.
 """
 
 from __future__ import annotations
@@ -25,21 +28,17 @@ from typing import Any
 import numpy as np
 
 from t2m.errors import InputError
-from t2m.frontend.tracking import Tracks
 from t2m.io.workspace import atomic_save_npz
 
-REQUIRED = ("obs_frame", "obs_track", "obs_uv", "obs_confidence", "obs_P_c", "frames")
+REQUIRED = ("obs_frame", "obs_track", "obs_points", "obs_confidence", "obs_P_c", "frames")
 
 
-def write_tracks(path: str | Path, arrays: dict[str, np.ndarray], K: Any, frames: Any) -> None:
-    """Write the observation arrays (``TrackRecorder.arrays()``), K and the frames atomically."""
-    data = dict(arrays)
-    data["K"] = np.asarray(K, np.float64)
-    data["frames"] = np.asarray(frames, np.int64)
-    missing = [k for k in REQUIRED if k not in data]
+def write_tracks(path: str | Path, arrays: dict[str, np.ndarray], K: Any) -> None:
+    """Write the sparse observation arrays (``TrackLog.arrays()``) and K atomically."""
+    missing = [k for k in REQUIRED if k not in arrays]
     if missing:
         raise InputError(f"write_tracks: missing arrays {missing}")
-    atomic_save_npz(path, **data)
+    atomic_save_npz(path, K=np.asarray(K, np.float64), **arrays)
 
 
 def read_tracks(path: str | Path) -> dict[str, np.ndarray]:
@@ -61,27 +60,6 @@ def read_tracks(path: str | Path) -> dict[str, np.ndarray]:
     return data
 
 
-def densify(data: dict[str, np.ndarray], frames: Any = None) -> Tracks:
-    """Dense :class:`~t2m.frontend.tracking.Tracks` over ``frames`` (default: all).
-
-    Columns are the tracks observed at least once in those frames, sorted by id;
-    ``points`` is NaN and ``visible`` False where a track was not observed.
-    """
-    fr = np.asarray(data["frames"] if frames is None else frames, np.int64)
-    sel = np.isin(data["obs_frame"], fr)
-    ids = np.unique(data["obs_track"][sel])
-    T, N = len(fr), len(ids)
-    points = np.full((T, N, 2), np.nan, np.float32)
-    visible = np.zeros((T, N), bool)
-    conf = np.zeros((T, N), np.float32)
-    row = np.searchsorted(fr, data["obs_frame"][sel])
-    col = np.searchsorted(ids, data["obs_track"][sel])
-    points[row, col] = data["obs_uv"][sel]
-    visible[row, col] = True
-    conf[row, col] = data["obs_confidence"][sel]
-    return Tracks(points=points, visible=visible, confidence=conf, frames=fr, track_id=ids)
-
-
 def consecutive_pairs(data: dict[str, np.ndarray]) -> list[tuple[int, int, np.ndarray, np.ndarray, np.ndarray]]:
     """Per processed frame after the first: ``(prev_frame, frame, q_prev (M,2), q (M,2), ω (M,))``.
 
@@ -89,16 +67,15 @@ def consecutive_pairs(data: dict[str, np.ndarray]) -> list[tuple[int, int, np.nd
     confidence at the later frame.
     """
     frames = np.asarray(data["frames"], np.int64)
-    f, tid = data["obs_frame"], data["obs_track"]
-    out = []
-    order = np.lexsort((tid, f))
-    f, tid = f[order], tid[order]
-    uv, conf = data["obs_uv"][order], data["obs_confidence"][order]
+    order = np.lexsort((data["obs_track"], data["obs_frame"]))
+    f, tid = data["obs_frame"][order], data["obs_track"][order]
+    uv, conf = data["obs_points"][order], data["obs_confidence"][order]
     starts = np.searchsorted(f, frames, side="left")
     ends = np.searchsorted(f, frames, side="right")
+    out = []
     for k in range(1, len(frames)):
         a = slice(starts[k - 1], ends[k - 1])
         b = slice(starts[k], ends[k])
-        common, ia, ib = np.intersect1d(tid[a], tid[b], assume_unique=True, return_indices=True)
+        _, ia, ib = np.intersect1d(tid[a], tid[b], assume_unique=True, return_indices=True)
         out.append((int(frames[k - 1]), int(frames[k]), uv[a][ia], uv[b][ib], conf[b][ib]))
     return out
