@@ -1,0 +1,107 @@
+"""Odometry accuracy on synthetic scenes: the gate against no gate, and pose priors.
+
+For each seed, renders a 320×256 `tool` + `intermittent` sequence (cached under
+``--out``), estimates SGBM depth once, then runs the online odometry with the
+gate settings given and without the gate, and with clean / light / heavy priors
+(uniform per-frame noise as in the public Track2Map code: ±2σ_t per axis,
+±1.8σ_r about a random axis; σ_t 0.6 mm / 6 mm, σ_r 0.6°). Prints a table
+and writes JSON; asserts nothing.
+
+    python tools/bench_odometry.py --seeds 0 1 2 --frames 60 --out bench_out
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from pathlib import Path
+
+import numpy as np
+
+GATES = {"synthetic (tau 1.1, magnitude)": ["gate.tau=1.1", "gate.weighting=magnitude"],
+         "paper (tau 0.38, uniform)": [],
+         "off": ["odometry.use_gate=false"]}
+NOISE = {"light": 0.0006, "heavy": 0.006}
+
+
+def _noisy(gt: np.ndarray, sigma_t: float, seed: int) -> np.ndarray:
+    from t2m.geometry.se3 import se3_exp
+
+    rng = np.random.default_rng(seed)
+    out = [gt[0]]
+    for T in gt[1:]:
+        axis = rng.normal(size=3)
+        angle = np.deg2rad(rng.uniform(-1.8 * 0.6, 1.8 * 0.6))
+        out.append(se3_exp(np.r_[rng.uniform(-2 * sigma_t, 2 * sigma_t, 3), axis / np.linalg.norm(axis) * angle]) @ T)
+    return np.stack(out)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
+    p.add_argument("--frames", type=int, default=60)
+    p.add_argument("--breathing-period", type=float, default=None, help="override synth.breathing_period")
+    p.add_argument("--out", default="bench_out")
+    args = p.parse_args(argv)
+    logging.basicConfig(level=logging.ERROR)
+    from t2m.config import load_config
+    from t2m.eval.trajectory_metrics import trajectory_errors
+    from t2m.frontend.depth import make_estimator
+    from t2m.frontend.odometry import StereoOdometry
+    from t2m.frontend.rectify import RectifiedSource, StereoRectifier
+    from t2m.io.sources import open_sequence
+    from t2m.synthetic import write_sequence
+
+    out = Path(args.out)
+    rows = []
+    for seed in args.seeds:
+        base = load_config()
+        base.synth.frames, base.synth.seed, base.synth.pngs = args.frames, seed, True
+        if args.breathing_period:
+            base.synth.breathing_period = args.breathing_period
+        seq = out / "sequences" / f"odo_s{seed}_n{args.frames}_p{int(base.synth.breathing_period)}"
+        if not (seq / "groundtruth.txt").is_file():
+            write_sequence(base.synth, seq, overwrite=True, progress=False)
+        with open_sequence(seq) as src:
+            rect = StereoRectifier(src.calibration)
+            frames = list(RectifiedSource(src, rect))
+            gt = src.poses
+        depths = [make_estimator(base.depth, rect.fB).estimate_frame(f).depth for f in frames]
+        moving = np.r_[False, np.any(gt[1:] != gt[:-1], axis=(1, 2))]
+        runs = [(g, "none", ov) for g, ov in GATES.items()]
+        runs += [("synthetic (tau 1.1, magnitude)", level, GATES["synthetic (tau 1.1, magnitude)"])
+                 for level in ("clean", *NOISE)]
+        for gate_name, prior_name, overrides in runs:
+            cfg = load_config(None, overrides)
+            prior = None if prior_name == "none" else gt if prior_name == "clean" else _noisy(gt, NOISE[prior_name], seed)
+            odo = StereoOdometry(rect.K, rect.T_rect_raw, cfg)
+            for f, d in zip(frames, depths):
+                odo.step(f.index, f.left, d, f.mask, None if prior is None else prior[f.index])
+            _, T = odo.trajectory()
+            e = trajectory_errors(T, gt)
+            gate_ok = [(r.gate.gate == m) for r, m in zip(odo.results[1:], moving[1:])]
+            steps = np.linalg.norm(T[1:, :3, 3] - T[:-1, :3, 3], axis=1)[~moving[1:]]
+            rows.append({"seed": seed, "gate": gate_name, "prior": prior_name, **e.as_dict(),
+                         "prior_ate_unaligned_mm": None if prior is None else
+                         1e3 * trajectory_errors(prior, gt, align=False).ate_rmse_unaligned,
+                         "gate_accuracy": float(np.mean(gate_ok)) if odo.use_gate else None,
+                         "static_drift_mm": 1e3 * float(steps.sum()), "static_max_step_mm": 1e3 * float(steps.max())})
+            print(f"seed {seed} {gate_name} prior {prior_name}: done", file=sys.stderr)
+    print(f"\nodometry on synthetic tool/intermittent scenes, {args.frames} frames, SGBM depth")
+    print(f"{'seed':>4} {'gate':<31} {'prior':<6} {'ATE mm':>7} {'unal mm':>8} {'RPE mm':>7} {'gate acc':>8} "
+          f"{'static drift mm':>15} {'prior alone mm':>14}")
+    for r in rows:
+        acc = "-" if r["gate_accuracy"] is None else f"{100 * r['gate_accuracy']:.1f} %"
+        pa = "-" if r["prior_ate_unaligned_mm"] is None else f"{r['prior_ate_unaligned_mm']:.3f}"
+        print(f"{r['seed']:>4} {r['gate']:<31} {r['prior']:<6} {r['ate_rmse_mm']:7.3f} {r['ate_rmse_unaligned_mm']:8.3f} "
+              f"{r['rpe_trans_rmse_mm']:7.3f} {acc:>8} {r['static_drift_mm']:15.4f} {pa:>14}")
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "bench_odometry.json").write_text(json.dumps({"args": vars(args), "rows": rows}, indent=1))
+    print(f"\nwrote {out / 'bench_odometry.json'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
