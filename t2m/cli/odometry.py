@@ -39,23 +39,6 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     return p
 
 
-def _prior_poses(path: str, n: int) -> dict[int, np.ndarray]:
-    """Frame index -> T_w_c from a TUM-like file (timestamps are frame indices)."""
-    from t2m.errors import TrajectoryError
-    from t2m.io.trajectory import read_tum
-
-    ts, T = read_tum(path)
-    idx = np.rint(ts).astype(np.int64)
-    if np.any(np.abs(ts - idx) > 1e-6):
-        raise TrajectoryError(f"{path}: the first column must be the frame index (got non-integer values)")
-    if len(set(idx.tolist())) != len(idx):
-        raise TrajectoryError(f"{path}: frame indices repeat")
-    if idx.min() < 0 or idx.max() >= n:
-        log.warning("%s: %d poses refer to frames outside 0..%d; they are ignored", path,
-                    int(((idx < 0) | (idx >= n)).sum()), n - 1)
-    return {int(i): T[k] for k, i in enumerate(idx) if 0 <= i < n}
-
-
 def run(args: argparse.Namespace) -> int:
     """Run the odometry and write its outputs; T2MErrors propagate to ``t2m.cli.main``."""
     from tqdm import tqdm
@@ -66,7 +49,7 @@ def run(args: argparse.Namespace) -> int:
     from t2m.frontend.rectify import RectifiedSource, StereoRectifier
     from t2m.io.sources import open_sequence
     from t2m.io.tracks import write_tracks
-    from t2m.io.trajectory import write_tum
+    from t2m.io.trajectory import read_pose_prior, write_tum
     from t2m.io.workspace import Workspace, atomic_save_npy, atomic_write_text
 
     cfg = load_config(getattr(args, "config", None), getattr(args, "overrides", []) or [])
@@ -75,7 +58,7 @@ def run(args: argparse.Namespace) -> int:
     size = parse_size(args.size) if args.size is not None else None
     ws = Workspace(args.out)
     with open_sequence(args.data, size=size) as raw:
-        priors = _prior_poses(args.prior, len(raw)) if args.prior else {}
+        priors = read_pose_prior(args.prior, range(len(raw)), len(raw)) if args.prior else {}
         rect = StereoRectifier(raw.calibration, alpha=cfg.rectify.alpha)
         rect.save(ws, source=Path(args.data).resolve())
         save_config(cfg, ws.path("config.yaml"))

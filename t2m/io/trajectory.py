@@ -223,3 +223,40 @@ def read_trajectory(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
             return np.arange(len(T), dtype=np.float64), T
         raise TrajectoryError(f"{path}: line {n}: expected 8 columns (TUM) or 12 (KITTI), got {len(fields)}")
     raise TrajectoryError(f"{path}: no poses (every line is blank or a comment)")
+
+
+def read_pose_prior(path: str | Path, frames: "np.ndarray | list[int]", n_frames: int) -> dict[int, np.ndarray]:
+    """A pose prior for the frames a run processes: ``{frame: T_w_c}``.
+
+    The file is TUM-like (``frame tx ty tz qx qy qz qw``, as StereoMIS
+    ``groundtruth.txt``) whose first column is the frame index.
+
+    Args:
+        path: the prior file.
+        frames: the frame indices the run will process.
+        n_frames: number of frames in the sequence.
+
+    Raises:
+        TrajectoryError: unreadable lines (wrong columns, NaN, bad quaternion),
+            non-integer or repeated frame ids, ids outside ``0 .. n_frames-1``,
+            or processed frames without a pose; the message names the file.
+    """
+    path = Path(path)
+    ts, T = read_tum(path)
+    idx = np.rint(ts).astype(np.int64)
+    if np.any(np.abs(ts - idx) > 1e-6):
+        raise TrajectoryError(f"{path}: the first column must be the frame index; got non-integer values "
+                              f"such as {ts[np.argmax(np.abs(ts - idx))]!r}")
+    uniq, counts = np.unique(idx, return_counts=True)
+    if (counts > 1).any():
+        raise TrajectoryError(f"{path}: frame {int(uniq[counts > 1][0])} has more than one pose")
+    unknown = idx[(idx < 0) | (idx >= n_frames)]
+    if unknown.size:
+        raise TrajectoryError(f"{path}: {unknown.size} pose(s) for unknown frames (e.g. {int(unknown[0])}); "
+                              f"the sequence has frames 0..{n_frames - 1}")
+    poses = {int(i): T[k] for k, i in enumerate(idx)}
+    missing = [int(f) for f in frames if int(f) not in poses]
+    if missing:
+        raise TrajectoryError(f"{path}: {len(poses)} poses but {len(missing)} processed frame(s) have none "
+                              f"(first: {missing[0]})")
+    return poses

@@ -153,3 +153,23 @@ def test_writers_check_their_input(tmp_path: Path):
     with pytest.raises(InputError, match=r"timestamps must have shape \(2,\)"):
         write_tum(tmp_path / "t.tum", np.tile(np.eye(4), (2, 1, 1)), timestamps=[0.0])
     assert not (tmp_path / "t.tum").exists() and not (tmp_path / "k.txt").exists()
+
+
+def test_pose_prior_is_strict_about_frames(tmp_path):
+    from t2m.errors import TrajectoryError
+    from t2m.io.trajectory import read_pose_prior, write_tum
+
+    T = np.tile(np.eye(4), (5, 1, 1))
+    p = tmp_path / "prior.txt"
+    write_tum(p, T)
+    assert sorted(read_pose_prior(p, range(5), 5)) == [0, 1, 2, 3, 4]
+    with pytest.raises(TrajectoryError, match=r"prior.txt: .*processed frame\(s\) have none \(first: 5\)"):
+        read_pose_prior(p, range(7), 7)  # fewer poses than frames
+    with pytest.raises(TrajectoryError, match="unknown frames"):
+        read_pose_prior(p, range(3), 3)  # ids 3, 4 do not exist
+    write_tum(p, T, timestamps=np.array([0, 0.5, 1, 2, 3]))
+    with pytest.raises(TrajectoryError, match="frame index"):
+        read_pose_prior(p, range(5), 5)
+    p.write_text("0 0 0 0 0 0 0 1\n1 nan 0 0 0 0 0 1\n")
+    with pytest.raises(TrajectoryError, match="non-finite"):
+        read_pose_prior(p, range(2), 2)
