@@ -282,8 +282,11 @@ class LKTracker(PointTracker):
                                                flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
                                                minEigThreshold=c.min_eig)
         p1 = p1.reshape(-1, 2)
-        fb = np.linalg.norm(p0b.reshape(-1, 2) - p0, axis=1)
-        photo = err1.reshape(-1) / 255.0  # mean |I1(x+d) − I0(x)| over the window, grey in [0, 1]
+        # Lost points can come back with garbage (huge or inf) coordinates and errors; they are
+        # rejected by `ok` below, so silence the float warnings their arithmetic raises.
+        with np.errstate(over="ignore", invalid="ignore"):
+            fb = np.linalg.norm(p0b.reshape(-1, 2).astype(np.float64) - p0, axis=1)
+            photo = err1.reshape(-1).astype(np.float64) / 255.0  # mean |I1(x+d) − I0(x)|, grey in [0, 1]
         ok = (st1.reshape(-1) == 1) & (st2.reshape(-1) == 1) & np.isfinite(p1).all(1)
         ok &= (fb <= c.fb_max_px) & (photo <= c.photo_max)
         ok &= self._on_usable(np.where(np.isfinite(p1), p1, -1.0), usable)
