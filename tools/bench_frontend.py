@@ -7,7 +7,7 @@ same rectified frames and the same SGBM depth, Open3D's RGB-D odometry
 table and writes JSON. Timings are medians over frames; the machine is shared
 and noisy, so compare the two methods within one run only. Never asserts.
 
-    python tools/bench_frontend.py --sizes 320x256 640x512 --frames 40 --seeds 0 1 --out bench_out
+    python tools/bench_frontend.py --sizes 320x256 640x512 --frames 40 --seeds 0 1 --config configs/synthetic.yaml
 """
 
 from __future__ import annotations
@@ -62,15 +62,15 @@ def _open3d_odometry(frames_rgb, depths, K):
     return np.stack(T), float(np.median(ms)) if ms else float("nan")
 
 
-def run_one(seq: Path, use_gate: bool = True) -> dict:
-    from t2m.config import Config
+def run_one(seq: Path, use_gate: bool = True, config: str | None = None) -> dict:
+    from t2m.config import load_config
     from t2m.eval.trajectory_metrics import trajectory_errors
     from t2m.frontend.depth import make_estimator
     from t2m.frontend.odometry import StereoOdometry
     from t2m.frontend.rectify import RectifiedSource, StereoRectifier
     from t2m.io.sources import open_sequence
 
-    cfg = Config()
+    cfg = load_config(config)
     with open_sequence(seq) as raw:
         rect = StereoRectifier(raw.calibration)
         source = RectifiedSource(raw, rect)
@@ -113,6 +113,7 @@ def main(argv=None) -> int:
     p.add_argument("--seeds", type=int, nargs="+", default=[0])
     p.add_argument("--deform", default="tool")
     p.add_argument("--motion", default="intermittent")
+    p.add_argument("--config", default=None, help="YAML configuration, e.g. configs/synthetic.yaml")
     p.add_argument("--out", default="bench_out")
     args = p.parse_args(argv)
     import torch  # noqa: F401  (version report only)
@@ -127,12 +128,13 @@ def main(argv=None) -> int:
         for seed in args.seeds:
             seq = _sequence(out / "sequences", w, h, args.frames, seed, args.deform, args.motion)
             for gate in (True, False):
-                r = run_one(seq, use_gate=gate)
+                r = run_one(seq, use_gate=gate, config=args.config)
                 r["size"] = size
                 r["seed"] = seed
                 rows.append(r)
                 print(f"done {size} seed {seed} gate {gate}", file=sys.stderr)
-    print(f"\nfront end per frame, {args.deform}/{args.motion}, {args.frames} frames; medians over frames")
+    print(f"\nfront end per frame, {args.deform}/{args.motion}, {args.frames} frames, config "
+          f"{args.config or 'default'}; medians over frames")
     print(f"{'size':>8} {'seed':>4} {'gate':>5} | {'t2m ms':>7} {'depth':>6} {'track':>6} {'align':>6} {'graph':>6} "
           f"{'ATE mm':>7} {'ATE unal':>8} {'RPE mm':>7} {'RPE deg':>7} | {'o3d ms':>7} {'ATE mm':>7} {'RPE mm':>7}")
     for r in rows:
