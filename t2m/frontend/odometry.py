@@ -253,6 +253,26 @@ class StereoOdometry:
         self.results.append(result)
         return result
 
+    def add_measurement(self, index: int, T_w_c: np.ndarray, sigma_trans: float, sigma_rot: float) -> np.ndarray:
+        """Feed a refined pose of frame ``index`` back as a prior-like measurement and update.
+
+        The mapper's pose refinement (paper eq. 3) enters the graph this way, so
+        later frames chain from the refined pose.
+
+        Args:
+            index: a frame already stepped.
+            T_w_c: (4, 4) refined pose of the raw left camera.
+            sigma_trans, sigma_rot: its standard deviations (m, rad).
+
+        Returns:
+            the frame's new estimate (raw left camera).
+        """
+        T = self._to_rect(_as_pose(T_w_c, "T_w_c", "StereoOdometry.add_measurement"))
+        self.graph.add_prior(index, T, sigmas=np.r_[[sigma_trans] * 3, [sigma_rot] * 3], robust=False,
+                            kind="refined")
+        self.graph.update()
+        return self._to_raw(self.graph.estimate(index))
+
     def trajectory(self) -> tuple[np.ndarray, np.ndarray]:
         """``(frames (N,), T_w_c (N, 4, 4))`` of the raw left camera, current graph estimates."""
         frames, T_rect = self.graph.estimates()

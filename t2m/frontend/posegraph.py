@@ -231,7 +231,7 @@ class PoseGraph:
         s = float(self.cfg.static_sigma)
         self._add_between_record("static", i, j, np.eye(4), np.eye(6) * s * s, "none", 0.0)
 
-    def add_prior(self, i: int, T_w_c: Any, sigmas: Any = None, robust: bool = True) -> None:
+    def add_prior(self, i: int, T_w_c: Any, sigmas: Any = None, robust: bool = True, kind: str = "prior") -> None:
         """Pose prior on frame i (e.g. robot kinematics, clean or noisy).
 
         Args:
@@ -241,6 +241,8 @@ class PoseGraph:
                 covariance, or None for (``prior_sigma_trans`` ×3,
                 ``prior_sigma_rot`` ×3). Larger sigmas = weaker prior.
             robust: wrap the noise in ``prior_kernel``.
+            kind: the label in :meth:`factors` and the g2o file (``prior``; the
+                pipeline uses ``refined`` for the mapper's refined poses).
         """
         i = self._check_node(i, "add_prior")
         T = _as_pose(T_w_c, "T_w_c", "PoseGraph.add_prior")
@@ -256,7 +258,7 @@ class PoseGraph:
             else:
                 C = self._check_cov(s, "add_prior")
         kernel = self.cfg.prior_kernel if robust else "none"
-        self._add_prior_record("prior", i, T, C, kernel, float(self.cfg.prior_kernel_k))
+        self._add_prior_record(kind, i, T, C, kernel, float(self.cfg.prior_kernel_k))
 
     # ------------------------------------------------------------------ solving
     def update(self, extra_iterations: int = 0) -> None:

@@ -1,0 +1,67 @@
+"""``t2m run DATA --out WS``: the whole online Track2Map loop, frame by frame."""
+
+from __future__ import annotations
+
+import argparse
+import math
+from typing import Any
+
+from t2m.cli.common import parse_size, show_progress
+from t2m.config import load_config
+
+
+def add_parser(subparsers: Any) -> argparse.ArgumentParser:
+    """Register ``run`` on the ``t2m`` sub-command parser and return its parser."""
+    p = subparsers.add_parser(
+        "run",
+        help="online deformable stereo SLAM: trajectory + deformable 3D Gaussian map",
+        description=(
+            "Run Track2Map online: per frame the stereo front end (rectification, SGBM depth, LK tracks, the "
+            "motion gate, robust alignment, iSAM2 pose graph with static-camera constraints) initialises the pose "
+            "(from --prior when given), the deformable Gaussian mapper refines scene, deformation and, when the gate "
+            "is open, the pose; the refined pose goes back into the pose graph. Writes the workspace listed in "
+            "docs/formats.md (trajectory.tum, odometry.tum, gate.csv, tracks.npz, renders/, gaussians.ply, "
+            "mesh.ply, pointcloud.ply + qa.json, posegraph.g2o, metrics.json, config.yaml) and a checkpoint every "
+            "run.checkpoint_every frames; --resume continues an interrupted run."
+        ),
+    )
+    p.add_argument("data", metavar="DATA", help="sequence folder (or a stacked stereo video)")
+    p.add_argument("--out", required=True, metavar="WS", help="workspace folder (created)")
+    p.add_argument("--prior", default=None, metavar="FILE",
+                   help="pose prior, TUM-like lines `frame tx ty tz qx qy qz qw` (e.g. groundtruth.txt)")
+    p.add_argument("--size", default=None, metavar="WxH", help="processing size, e.g. 640x512")
+    p.add_argument("--start", type=int, default=0, help="first frame")
+    p.add_argument("--end", type=int, default=None, help="stop before this frame")
+    p.add_argument("--every", type=int, default=None, help="process every k-th frame (run.keyframe_every)")
+    p.add_argument("--no-gate", action="store_true",
+                   help="ablation: no motion gate (no static constraints, pose refined on every frame)")
+    p.add_argument("--resume", action="store_true", help="continue from WS/checkpoint/")
+    return p
+
+
+def _f(x: float, spec: str = ".2f") -> str:
+    return "-" if x is None or (isinstance(x, float) and math.isnan(x)) else format(x, spec)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the pipeline and print its summary; T2MErrors propagate to ``t2m.cli.main``."""
+    from t2m.pipeline import Pipeline
+
+    cfg = load_config(getattr(args, "config", None), getattr(args, "overrides", []) or [])
+    if args.every is not None:
+        cfg.run.keyframe_every = int(args.every)
+    if args.no_gate:
+        cfg.mapping.no_gating = True
+    if cfg.mapping.no_gating:
+        cfg.odometry.use_gate = False
+    cfg.validate()
+    size = parse_size(args.size) if args.size is not None else None
+    pipe = Pipeline(args.data, args.out, cfg, prior=args.prior, size=size, start=args.start, end=args.end,
+                    resume=args.resume)
+    s = pipe.run(progress=show_progress(cfg, args))
+    sec = s.get("seconds_median", {})
+    print(f"t2m run: {s['frames']} frames, gate open on {s.get('gate_open', 0)}, "
+          f"{s.get('n_gaussians', 0)} Gaussians, mean PSNR {_f(s.get('psnr_mean'))} dB")
+    print("t2m run: median s/frame: " + ", ".join(f"{k} {v:.3f}" for k, v in sec.items()))
+    print(f"t2m run: wrote {pipe.ws.root} (trajectory.tum, gaussians.ply, mesh.ply, metrics.json, ...)")
+    return 0

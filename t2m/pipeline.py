@@ -1,0 +1,345 @@
+"""The online Track2Map loop (``t2m run``): front end → pose initialisation → mapper → outputs.
+
+Per processed frame t:
+
+1. the rectified stereo pair → SGBM depth (``WS/depth/NNNNNN.npy``);
+2. :class:`~t2m.frontend.odometry.StereoOdometry`: tracks, the motion gate,
+   the robust alignment and the pose graph give ``T_t^init`` (the prior when one
+   is given, fused with the alignment and the static-camera constraints);
+3. :class:`~t2m.mapping.mapper.Mapper`: track-anchored deformation
+   initialisation, joint optimisation, and δξ when the gate is open (eq. 3);
+4. a refined pose goes back into the pose graph as a measurement, so the next
+   frame chains from it;
+5. outputs are appended (renders, per-frame metrics) and, every
+   ``run.checkpoint_every`` frames, the trajectories, gate, metrics and a
+   checkpoint are rewritten atomically.
+
+At the end: ``trajectory.tum``, ``odometry.tum``, ``gate.csv``, ``tracks.npz``,
+``posegraph.g2o``, ``gaussians.ply``, ``mesh.ply`` (TSDF fusion of the final
+map rendered at every processed pose), ``pointcloud.ply`` + ``qa.json``,
+``metrics.json`` and ``config.yaml``.
+
+Resuming (``--resume``) restores the mapper from ``WS/checkpoint/state.pt`` and
+rebuilds the front end by replaying it over the checkpointed frames from the
+saved depth maps and refined poses; both are deterministic, so a resumed run
+gives the trajectory of an uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import logging
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from t2m.config import Config, save_config
+from t2m.errors import InputError
+
+log = logging.getLogger(__name__)
+
+CHECKPOINT = "checkpoint/state.pt"
+CHECKPOINT_VERSION = 1
+
+
+@dataclass
+class FrameRecord:
+    """One processed frame, as ``metrics.json`` lists it."""
+
+    frame: int
+    status: str
+    gate: int
+    sigma_theta: float
+    psnr: float
+    n_gaussians: int
+    pose_optimised: bool
+    seconds: dict[str, float] = field(default_factory=dict)
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"frame": self.frame, "status": self.status, "gate": self.gate, "sigma_theta": self.sigma_theta,
+                "psnr": self.psnr, "n_gaussians": self.n_gaussians, "pose_optimised": self.pose_optimised,
+                "seconds": self.seconds}
+
+
+def sequence_fingerprint(source: Any, frames: list[int]) -> str:
+    """A short hash of what a run reads: path, frame count, size, calibration, frame list."""
+    c = source.calibration
+    h = hashlib.sha256()
+    h.update(str(Path(source.path).resolve()).encode())
+    h.update(repr((len(source), tuple(source.size), list(frames))).encode())
+    for a in (c.K_left, c.K_right, c.R, c.T, c.dist_left, c.dist_right):
+        h.update(np.ascontiguousarray(a, np.float64).tobytes())
+    return h.hexdigest()[:16]
+
+
+class Pipeline:
+    """One ``t2m run``: open the sequence, process frames online, export.
+
+    Args:
+        data: the sequence (any layout :func:`t2m.io.sources.open_sequence` reads).
+        ws: the workspace folder.
+        config: the resolved configuration.
+        prior: a pose-prior file (TUM-like, frame index first) or None.
+        size: processing size (w, h) or None for the native size.
+        start, end: the frame range [start, end) (end None = to the last frame).
+        resume: continue from ``WS/checkpoint/``.
+    """
+
+    def __init__(self, data: str | Path, ws: str | Path, config: Config, prior: str | Path | None = None,
+                 size: tuple[int, int] | None = None, start: int = 0, end: int | None = None,
+                 resume: bool = False):
+        from t2m.io.workspace import Workspace
+
+        self.data, self.cfg, self.prior_path, self.size = Path(data), config, prior, size
+        self.start, self.end, self.resume = int(start), end, bool(resume)
+        self.ws = Workspace(ws)
+        probe = self.ws.root / ".t2m_write_test"
+        try:
+            probe.write_text("")
+            probe.unlink()
+        except OSError as exc:
+            raise InputError(f"{self.ws.root}: output folder is not writable ({exc.strerror})") from None
+        self.records: list[FrameRecord] = []
+        self.refined: dict[int, np.ndarray] = {}
+        self.odometry_poses: dict[int, np.ndarray] = {}
+
+    # ------------------------------------------------------------------ set-up
+    def _open(self) -> None:
+        from t2m.frontend.depth import make_estimator
+        from t2m.frontend.odometry import StereoOdometry
+        from t2m.frontend.rectify import RectifiedSource, StereoRectifier
+        from t2m.io.sources import open_sequence
+        from t2m.io.trajectory import read_pose_prior
+        from t2m.mapping.mapper import Mapper
+
+        self.raw = open_sequence(self.data, size=self.size)
+        n = len(self.raw)
+        end = n if self.end is None else min(int(self.end), n)
+        if not 0 <= self.start < end:
+            raise InputError(f"--start/--end: empty frame range {self.start}..{end} of a {n}-frame sequence")
+        k = max(1, int(self.cfg.run.keyframe_every))
+        self.frames = list(range(self.start, end, k))
+        self.priors = read_pose_prior(self.prior_path, self.frames, n) if self.prior_path else {}
+        self.rect = StereoRectifier(self.raw.calibration, alpha=self.cfg.rectify.alpha)
+        self.source = RectifiedSource(self.raw, self.rect)
+        self.estimator = make_estimator(self.cfg.depth, self.rect.fB)
+        self.odo = StereoOdometry(self.rect.K, self.rect.T_rect_raw, self.cfg)
+        w, h = self.rect.size
+        self.mapper = Mapper(self.rect.K, w, h, self.cfg)
+        self.fingerprint = sequence_fingerprint(self.raw, self.frames)
+
+    def close(self) -> None:
+        if getattr(self, "raw", None) is not None:
+            self.raw.close()
+
+    # ------------------------------------------------------------------ one frame
+    def _front(self, t: int, frame: Any, depth: np.ndarray) -> Any:
+        return self.odo.step(t, frame.left, depth, frame.mask, self.priors.get(t))
+
+    def _step(self, t: int) -> FrameRecord:
+        from t2m.io.workspace import atomic_save_npy, atomic_write_image
+
+        t0 = time.perf_counter()
+        frame = self.source.frame(t)
+        t1 = time.perf_counter()
+        depth = self.estimator.estimate_frame(frame).depth
+        atomic_save_npy(self.ws.frame_path("depth", t, "npy"), depth)
+        t2 = time.perf_counter()
+        r = self._front(t, frame, depth)
+        self.odometry_poses[t] = r.T_w_c.copy()
+        t3 = time.perf_counter()
+        gate_open = r.status == "moving"
+        T_init_rect = r.T_w_c @ np.linalg.inv(self.rect.T_rect_raw)
+        m = self.mapper.process(t, frame.left, depth, frame.mask, T_init_rect, gate_open, r.correspondences)
+        t4 = time.perf_counter()
+        if m.pose_optimised:
+            T_raw = m.T_w_c @ self.rect.T_rect_raw
+            self.refined[t] = T_raw.copy()
+            self.odo.add_measurement(t, T_raw, self.cfg.run.refine_sigma_trans, self.cfg.run.refine_sigma_rot)
+        if self.cfg.run.save_renders and m.render is not None:
+            atomic_write_image(self.ws.frame_path("renders", t, "png"),
+                               np.clip(np.rint(m.render * 255.0), 0, 255).astype(np.uint8))
+        t5 = time.perf_counter()
+        sig = float("nan") if r.gate is None else float(r.gate.sigma_theta)
+        rec = FrameRecord(frame=t, status=f"{r.status}/{m.status}", gate=int(gate_open), sigma_theta=sig,
+                          psnr=float(m.psnr), n_gaussians=int(m.n_gaussians), pose_optimised=bool(m.pose_optimised),
+                          seconds={"read": t1 - t0, "depth": t2 - t1, "frontend": t3 - t2, "mapping": t4 - t3,
+                                   "outputs": t5 - t4, "total": t5 - t0})
+        self.records.append(rec)
+        return rec
+
+    # ------------------------------------------------------------------ outputs
+    def _trajectory(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.odo.trajectory()
+
+    def write_tables(self) -> None:
+        """Rewrite trajectory.tum, odometry.tum, gate.csv and the per-frame part of metrics.json."""
+        from t2m.frontend.gate import gate_csv
+        from t2m.io.trajectory import write_tum
+
+        frames, T = self._trajectory()
+        if len(frames):
+            write_tum(self.ws.path("trajectory.tum"), T, frames.astype(np.float64))
+            fo = np.array(sorted(self.odometry_poses))
+            write_tum(self.ws.path("odometry.tum"), np.stack([self.odometry_poses[f] for f in fo]), fo.astype(float))
+        from t2m.io.workspace import atomic_write_text
+
+        atomic_write_text(self.ws.path("gate.csv"), gate_csv([r.gate for r in self.odo.results if r.gate is not None]))
+        self._merge_metrics({"frames": [r.as_dict() for r in self.records], "summary": self.summary()})
+
+    def _merge_metrics(self, update: dict[str, Any]) -> None:
+        from t2m.io.workspace import atomic_write_text
+
+        path = self.ws.path("metrics.json")
+        data: dict[str, Any] = {}
+        if path.is_file():
+            try:
+                data = json.loads(path.read_text())
+            except json.JSONDecodeError:
+                data = {}
+        data.update(update)
+        atomic_write_text(path, json.dumps(data, indent=1, default=_json_default))
+
+    def summary(self) -> dict[str, Any]:
+        """Figures over the processed frames: PSNR, gate, Gaussians, seconds per frame by stage."""
+        if not self.records:
+            return {"frames": 0}
+        psnr = np.array([r.psnr for r in self.records[1:] if np.isfinite(r.psnr)] or [np.nan])
+        stages = sorted({k for r in self.records for k in r.seconds})
+        return {
+            "frames": len(self.records),
+            "psnr_mean": float(np.nanmean(psnr)) if np.isfinite(psnr).any() else float("nan"),
+            "gate_open": int(sum(r.gate for r in self.records)),
+            "n_gaussians": self.records[-1].n_gaussians,
+            "seconds_median": {k: float(np.median([r.seconds.get(k, 0.0) for r in self.records[1:]]
+                                                  or [self.records[0].seconds.get(k, 0.0)])) for k in stages},
+        }
+
+    def export(self) -> dict[str, Any]:
+        """Write tracks, pose graph, 3DGS PLY, mesh, point cloud + QA at the end of a run."""
+        from t2m.io.ply import write_gaussians_ply
+        from t2m.io.tracks import write_tracks
+        from t2m.qa.mesh import TSDFFusion, mesh_summary, write_mesh
+        from t2m.qa.pointcloud import pointcloud_qa, write_pointcloud_qa
+
+        write_tracks(self.ws.path("tracks.npz"), self.odo.tracks.arrays(), self.rect.K)
+        self.odo.graph.write_g2o(self.ws.path("posegraph.g2o"))
+        g = self.mapper.gaussian_arrays()
+        write_gaussians_ply(self.ws.path("gaussians.ply"), g["means"], g["f_dc"], g["opacity_logits"],
+                            g["log_scales"], g["quats_wxyz"])
+        out: dict[str, Any] = {"gaussians": int(len(g["means"]))}
+        if len(g["means"]) == 0:
+            log.warning("the map is empty: no mesh or point cloud written")
+            return out
+        # Mesh: TSDF fusion of the final (deformed) map rendered at every processed pose — the map's own
+        # surface, consistent across views, rather than the noisier per-frame stereo depth.
+        w, h = self.rect.size
+        fusion = TSDFFusion(self.rect.K, w, h, voxel=self.cfg.run.mesh_voxel, sdf_trunc=self.cfg.run.mesh_trunc)
+        frames, T = self._trajectory()
+        T_rect = [Tw @ np.linalg.inv(self.rect.T_rect_raw) for Tw in T]
+        for T_w_c in T_rect:
+            r = self.mapper.render(T_w_c)
+            d = np.where(r["alpha"] > 0.5, r["depth"], 0.0).astype(np.float32)
+            fusion.integrate(d, np.clip(r["rgb"], 0, 1), T_w_c)
+        mesh = fusion.extract_mesh()
+        write_mesh(self.ws.path("mesh.ply"), mesh)
+        out["mesh"] = mesh_summary(mesh)
+        from t2m.mapping.gaussians import sh_to_rgb
+
+        cloud, qa = pointcloud_qa(g["means"].astype(np.float64), np.clip(sh_to_rgb(g["f_dc"]), 0, 1),
+                                  camera_location=T[0][:3, 3] if len(T) else None)
+        write_pointcloud_qa(self.ws.root, cloud, qa)
+        out["pointcloud"] = qa
+        return out
+
+    # ------------------------------------------------------------------ checkpoints
+    def save_checkpoint(self, last_frame: int) -> None:
+        import torch
+
+        from t2m.io.workspace import atomic_write_bytes
+
+        state = {"version": CHECKPOINT_VERSION, "fingerprint": self.fingerprint, "last_frame": int(last_frame),
+                 "frames": self.frames, "mapper": self.mapper.state_dict(),
+                 "refined": {k: v.copy() for k, v in self.refined.items()},
+                 "records": [r.as_dict() for r in self.records]}
+        buf = io.BytesIO()
+        torch.save(state, buf)
+        atomic_write_bytes(self.ws.path(CHECKPOINT), buf.getvalue())
+
+    def _restore(self) -> int:
+        """Load the checkpoint, replay the front end up to it; returns the index in ``frames`` to continue at."""
+        import torch
+
+        path = self.ws.root / CHECKPOINT
+        if not path.is_file():
+            raise InputError(f"{path}: no checkpoint to resume from (run without --resume)")
+        try:
+            state = torch.load(io.BytesIO(path.read_bytes()), weights_only=False)
+        except Exception as exc:  # a foreign or damaged file
+            raise InputError(f"{path}: unreadable checkpoint ({exc.__class__.__name__})") from None
+        if state.get("version") != CHECKPOINT_VERSION:
+            raise InputError(f"{path}: checkpoint version {state.get('version')} is not {CHECKPOINT_VERSION}")
+        if state["fingerprint"] != self.fingerprint:
+            raise InputError(f"{self.ws.root}: the checkpoint belongs to another sequence or frame range "
+                             f"than {self.data}; use a fresh --out folder or drop --resume")
+        last = int(state["last_frame"])
+        done = self.frames[: self.frames.index(last) + 1]
+        self.refined = {int(k): np.asarray(v) for k, v in state["refined"].items()}
+        for t in done:  # deterministic replay of the front end from the saved depth maps
+            depth_path = self.ws.root / "depth" / f"{t:06d}.npy"
+            if not depth_path.is_file():
+                raise InputError(f"{depth_path}: missing; the workspace does not match its checkpoint")
+            r = self._front(t, self.source.frame(t), np.load(depth_path))
+            self.odometry_poses[t] = r.T_w_c.copy()
+            if t in self.refined:
+                self.odo.add_measurement(t, self.refined[t], self.cfg.run.refine_sigma_trans,
+                                         self.cfg.run.refine_sigma_rot)
+        self.mapper.load_state_dict(state["mapper"])
+        self.records = [FrameRecord(**r) for r in state["records"]]
+        log.info("resumed after frame %d (%d frames replayed)", last, len(done))
+        return len(done)
+
+    # ------------------------------------------------------------------ the loop
+    def run(self, progress: bool = False, on_frame: Callable[[FrameRecord], None] | None = None) -> dict[str, Any]:
+        """Process the frames online and export; returns the summary (also in ``metrics.json``)."""
+        from tqdm import tqdm
+
+        self._open()
+        try:
+            save_config(self.cfg, self.ws.path("config.yaml"))
+            self.rect.save(self.ws, source=self.data.resolve())
+            first = self._restore() if self.resume else 0
+            if not self.resume and (self.ws.root / CHECKPOINT).is_file():
+                (self.ws.root / CHECKPOINT).unlink()  # a fresh run must not leave a stale checkpoint
+            every = int(self.cfg.run.checkpoint_every)
+            bar = tqdm(self.frames[first:], desc="t2m run", unit="frame", disable=not progress)
+            for k, t in enumerate(bar, start=first):
+                rec = self._step(t)
+                bar.set_postfix_str(f"σθ={rec.sigma_theta:.2f} g={rec.gate} PSNR={rec.psnr:.1f} "
+                                    f"N={rec.n_gaussians} {rec.seconds['total']:.2f}s")
+                if on_frame is not None:
+                    on_frame(rec)
+                if every > 0 and (k + 1) % every == 0:
+                    self.write_tables()
+                    self.save_checkpoint(t)
+            bar.close()
+            self.write_tables()
+            exports = self.export()
+            summary = self.summary()
+            self._merge_metrics({"summary": summary, "exports": exports})
+            return summary
+        finally:
+            self.close()
+
+
+def _json_default(o: Any) -> Any:
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    return str(o)
