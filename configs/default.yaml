@@ -106,3 +106,55 @@ odometry:
   hold_sigma_rot: 0.1       # the same, rad
   extra_iterations: 0       # extra iSAM2 iterations per frame
   seed: 0                   # RANSAC sampling seed
+
+mapping:
+  iterations: 30            # Adam iterations per frame after the first
+  iterations_first: 200     # Adam iterations on the first frame (scene only)
+  pose_iterations: 10       # pose-only iterations before adding Gaussians when delta-xi is optimised
+  seed_stride: 3            # first frame: one Gaussian per 3rd pixel per axis on tissue
+  add_stride: 3             # later frames: stride of added Gaussians
+  add_alpha: 0.95           # add where the rendered alpha is below this (on tissue)
+  init_opacity: 0.8         # opacity of new Gaussians
+  scale_factor: 0.8         # scale = this x sqrt(mean squared 3-NN distance)
+  prune_opacity: 0.005      # remove Gaussians below this opacity
+  max_gaussians: 20000      # cap (longest unseen dropped first)
+  anchor_subsample: 64      # one anchor per 64 Gaussians
+  anchor_k: 4               # nearest anchors per Gaussian (paper eq. 5)
+  anchor_alpha: 45.0        # alpha of eq. 5, 1/m
+  max_anchors: 4000         # no new anchors beyond this
+  deform_init: tracks       # tracks (paper eqs. 4-5) | zero
+  track_k: 4                # tracked points attached per anchor
+  track_radius: 0.008       # anchor-to-track attachment radius, m
+  track_max_disp: 0.01      # larger lifted track displacements are outliers, m
+  w_color: 5.0              # L1 photometric
+  w_depth: 10.0             # L1 depth, per metre
+  w_rigid: 40.0             # local rigidity, per metre
+  w_iso: 100.0              # isometry, per metre
+  w_rot: 1.0                # rotation consistency
+  w_trk: 0.45               # L_trk, per pixel
+  w_pose_prior: 0.25        # w_reg |delta-xi|^2
+  lr_means: 1.6e-05         # m
+  lr_translation: 5.0e-05   # anchor translations, m
+  lr_dquat: 0.001           # anchor quaternion offsets
+  lr_f_dc: 0.0025           # SH DC colour
+  lr_scales: 0.005          # log scales
+  lr_quats: 0.001           # Gaussian rotations
+  lr_opacity: 0.01          # opacity logits
+  lr_pose_trans: 0.0001     # delta-xi rho, m
+  lr_pose_rot: 0.001        # delta-xi phi, rad
+  freeze_visits: 100.0      # gradient weighting centre, iterations
+  freeze_slope: 0.1         # gradient weighting slope, 1/iteration
+  min_valid_pixels: 64      # fewer valid tissue pixels: frame adds and moves nothing
+  no_pose_opt: false        # ablation: no pose refinement
+  no_gating: false          # ablation: refine the pose whatever the gate
+  no_deformation: false     # ablation: rigid scene
+  seed: 0                   # anchor sampling seed
+
+run:
+  keyframe_every: 1         # process every k-th frame of the range
+  checkpoint_every: 10      # checkpoint every this many processed frames (0 = never)
+  refine_sigma_trans: 0.0002  # sigma of the mapper's refined pose in the pose graph, m
+  refine_sigma_rot: 0.002   # the same, rad
+  save_renders: true        # WS/renders/NNNNNN.png
+  mesh_voxel: 0.001         # TSDF voxel of mesh.ply, m
+  mesh_trunc: 0.004         # TSDF truncation, m

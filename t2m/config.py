@@ -197,6 +197,97 @@ class DepthConfig:
         return self
 
 
+DEFORM_INITS = ("tracks", "zero")
+
+
+@dataclass
+class MappingConfig:
+    """Online deformable Gaussian mapper, paper §2.2–2.3 (``t2m map``, ``t2m/mapping/mapper.py``).
+
+    Loss weights are per metre (depth, rigidity, isometry) or per pixel (L_trk);
+    the predecessor's rigidity/isometry weights 4 and 10 were per 0.1 m.
+    """
+
+    iterations: int = 30  # Adam iterations per frame after the first (scene, deformation, and delta-xi when g_t = 1)
+    iterations_first: int = 200  # Adam iterations on the first frame (scene only)
+    pose_iterations: int = 10  # pose-only iterations before adding Gaussians when delta-xi is optimised
+    seed_stride: int = 3  # first frame: one Gaussian per seed_stride-th pixel per axis on tissue with depth
+    add_stride: int = 3  # later frames: the same for Gaussians added where the render is transparent
+    add_alpha: float = 0.95  # add Gaussians on tissue pixels whose rendered alpha is below this
+    init_opacity: float = 0.8  # opacity of new Gaussians
+    scale_factor: float = 0.8  # new Gaussian scale = this x sqrt(mean squared 3-NN distance)
+    prune_opacity: float = 0.005  # Gaussians below this opacity are removed after each frame
+    max_gaussians: int = 20000  # upper bound on their number (the longest unseen are dropped first)
+    anchor_subsample: int = 64  # one anchor per this many Gaussians (random, seeded)
+    anchor_k: int = 4  # nearest anchors per Gaussian (N of paper eq. 5)
+    anchor_alpha: float = 45.0  # alpha of eq. 5, 1/m (predecessor: 4.5 per 0.1 m)
+    max_anchors: int = 4000  # no new anchors beyond this many
+    deform_init: str = "tracks"  # tracks (paper eqs. 4-5: from lifted tracked correspondences) | zero
+    track_k: int = 4  # tracked points attached to an anchor (nearest within track_radius)
+    track_radius: float = 0.008  # largest anchor-to-track distance for an attachment, m
+    track_max_disp: float = 0.01  # lifted track displacements above this are outliers, m
+    w_color: float = 5.0  # L1 photometric weight (paper / predecessor)
+    w_depth: float = 10.0  # L1 depth weight, per metre (paper / predecessor)
+    w_rigid: float = 40.0  # local rigidity weight, per metre
+    w_iso: float = 100.0  # isometry weight, per metre
+    w_rot: float = 1.0  # rotation consistency weight
+    w_trk: float = 0.45  # L_trk weight, per pixel (Track2Map code w_track_2d)
+    w_pose_prior: float = 0.25  # w_reg on |delta-xi|^2, m^2 + rad^2 (paper)
+    lr_means: float = 1.6e-5  # Adam lr of canonical centres, m (predecessor 1.6e-4 x 0.1 m)
+    lr_translation: float = 5.0e-5  # Adam lr of anchor translations, m
+    lr_dquat: float = 1.0e-3  # Adam lr of anchor quaternion offsets
+    lr_f_dc: float = 2.5e-3  # Adam lr of SH DC colour (predecessor)
+    lr_scales: float = 5.0e-3  # Adam lr of log scales (predecessor)
+    lr_quats: float = 1.0e-3  # Adam lr of Gaussian rotations (predecessor)
+    lr_opacity: float = 0.01  # Adam lr of opacity logits (predecessor: 0, fixed; >0 lets pruning work)
+    lr_pose_trans: float = 1.0e-4  # Adam lr of the translation part rho of delta-xi, m
+    lr_pose_rot: float = 1.0e-3  # Adam lr of the rotation part phi of delta-xi, rad
+    freeze_visits: float = 100.0  # gradient weight 1 - sigmoid(freeze_slope (visits - freeze_visits)) (predecessor)
+    freeze_slope: float = 0.1  # slope of that sigmoid, 1/iteration
+    min_valid_pixels: int = 64  # fewer tissue pixels with valid depth: the frame adds and moves nothing
+    no_pose_opt: bool = False  # ablation: never refine the pose (T_t = T_t^init)
+    no_gating: bool = False  # ablation: refine the pose on every frame, whatever g_t
+    no_deformation: bool = False  # ablation: rigid scene (no anchors, no deformation)
+    seed: int = 0  # seed of the anchor sampling
+
+    def validate(self) -> "MappingConfig":
+        for name in ("iterations", "iterations_first", "pose_iterations", "min_valid_pixels"):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"mapping.{name}: must be >= 0, got {getattr(self, name)}")
+        for name in ("seed_stride", "add_stride", "anchor_subsample", "anchor_k", "track_k", "max_gaussians",
+                     "max_anchors"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"mapping.{name}: must be >= 1, got {getattr(self, name)}")
+        if not 0.0 < self.init_opacity < 1.0:
+            raise ConfigError(f"mapping.init_opacity: expected 0..1 (exclusive), got {self.init_opacity}")
+        if not 0.0 <= self.prune_opacity < 1.0 or not 0.0 < self.add_alpha <= 1.0:
+            raise ConfigError("mapping: need 0 <= prune_opacity < 1 and 0 < add_alpha <= 1")
+        if self.deform_init not in DEFORM_INITS:
+            raise ConfigError(f"mapping.deform_init: expected one of {DEFORM_INITS}, got {self.deform_init!r}")
+        for name in ("scale_factor", "track_radius", "track_max_disp"):
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"mapping.{name}: must be positive, got {getattr(self, name)}")
+        for name in ("anchor_alpha", "w_color", "w_depth", "w_rigid", "w_iso", "w_rot", "w_trk", "w_pose_prior",
+                     "lr_means", "lr_translation", "lr_dquat", "lr_f_dc", "lr_scales", "lr_quats", "lr_opacity",
+                     "lr_pose_trans", "lr_pose_rot", "freeze_slope"):
+            if not getattr(self, name) >= 0:
+                raise ConfigError(f"mapping.{name}: must be >= 0, got {getattr(self, name)}")
+        return self
+
+
+@dataclass
+class RunConfig:
+    """The online loop of ``t2m run`` (front end, mapper, outputs, checkpoints)."""
+
+    keyframe_every: int = 1  # process every k-th frame of the range (1 = all)
+    checkpoint_every: int = 10  # write WS/checkpoint/ every this many processed frames (0 = never)
+    refine_sigma_trans: float = 0.0002  # the mapper's refined pose enters the pose graph with this sigma, m
+    refine_sigma_rot: float = 0.002  # the same, rad
+    save_renders: bool = True  # write WS/renders/NNNNNN.png
+    mesh_voxel: float = 0.001  # TSDF voxel of the exported mesh, m
+    mesh_trunc: float = 0.004  # TSDF truncation distance, m
+
+
 @dataclass
 class Config:
     """Everything a t2m run reads; one section per stage."""
@@ -210,6 +301,8 @@ class Config:
     rectify: RectifyConfig = field(default_factory=RectifyConfig)
     depth: DepthConfig = field(default_factory=DepthConfig)
     odometry: OdometryConfig = field(default_factory=OdometryConfig)
+    run: RunConfig = field(default_factory=RunConfig)
+    mapping: MappingConfig = field(default_factory=MappingConfig)
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -246,6 +339,7 @@ class Config:
             raise ConfigError(f"synth.texture_wavelength_px: must be >= 3 px (aliasing below), got {s.texture_wavelength_px}")
         self.rectify.validate()
         self.depth.validate()
+        self.mapping.validate()
         if self.logging.level.upper() not in ("DEBUG", "INFO", "WARNING", "ERROR"):
             raise ConfigError(f"logging.level: unknown level {self.logging.level!r}")
         for where, value, allowed in (
