@@ -13,11 +13,9 @@ $(STAMP): setup.py tools/setup_env.sh
 	VENV=$(VENV) bash tools/setup_env.sh
 	@touch $(STAMP)
 
-# For now: generate the embedded synthetic default and describe it; the full
-# online loop replaces this once `t2m run` lands.
+# The main job on the embedded synthetic default: synth -> t2m run -> summary + plots.
 demo: setup
-	$(BIN)/t2m synth $(DEMO)/scene --frames 40 --size 320x256 --deform tool --motion intermittent --seed 0 --overwrite
-	$(BIN)/t2m info $(DEMO)/scene
+	OMP_WAIT_POLICY=PASSIVE $(BIN)/t2m demo --out $(DEMO)
 
 test: setup
 	$(BIN)/python -m pytest $(PYTEST_ARGS) tests

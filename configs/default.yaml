@@ -113,7 +113,7 @@ mapping:
   pose_iterations: 10       # pose-only iterations before adding Gaussians when delta-xi is optimised
   seed_stride: 3            # first frame: one Gaussian per 3rd pixel per axis on tissue
   add_stride: 3             # later frames: stride of added Gaussians
-  add_alpha: 0.95           # add where the rendered alpha is below this (on tissue)
+  add_alpha: 0.9            # add where the rendered alpha is below this (on tissue)
   init_opacity: 0.8         # opacity of new Gaussians
   scale_factor: 0.8         # scale = this x sqrt(mean squared 3-NN distance)
   prune_opacity: 0.005      # remove Gaussians below this opacity

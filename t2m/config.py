@@ -213,9 +213,9 @@ class MappingConfig:
     pose_iterations: int = 10  # pose-only iterations before adding Gaussians when delta-xi is optimised
     seed_stride: int = 3  # first frame: one Gaussian per seed_stride-th pixel per axis on tissue with depth
     add_stride: int = 3  # later frames: the same for Gaussians added where the render is transparent
-    add_alpha: float = 0.95  # add Gaussians on tissue pixels whose rendered alpha is below this
+    add_alpha: float = 0.9  # add Gaussians on tissue pixels whose rendered alpha is below this
     init_opacity: float = 0.8  # opacity of new Gaussians
-    scale_factor: float = 0.8  # new Gaussian scale = this x sqrt(mean squared 3-NN distance)
+    scale_factor: float = 0.8  # new Gaussian scale = this x sqrt(mean squared 3-NN distance, existing Gaussians included)
     prune_opacity: float = 0.005  # Gaussians below this opacity are removed after each frame
     max_gaussians: int = 20000  # upper bound on their number (the longest unseen are dropped first)
     anchor_subsample: int = 64  # one anchor per this many Gaussians (random, seeded)

@@ -96,8 +96,9 @@ def totals(residuals: list[FactorResidual]) -> dict[str, dict[str, float]]:
 
 
 def plot_report(path: Any, frames: np.ndarray, T_w_c: np.ndarray, gate_rows: list[tuple[int, float, int]],
-                tau: float, gt: np.ndarray | None = None) -> None:
-    """Write a PNG: camera position per axis (with ground truth) and σθ with τ and the gate.
+                tau: float, gt: np.ndarray | None = None,
+                psnr: tuple[np.ndarray, np.ndarray] | None = None) -> None:
+    """Write a PNG: camera position per axis (with ground truth), σθ with τ and the gate, and PSNR.
 
     Args:
         path: output PNG (written atomically).
@@ -106,6 +107,7 @@ def plot_report(path: Any, frames: np.ndarray, T_w_c: np.ndarray, gate_rows: lis
         gate_rows: ``(frame, sigma_theta, gate)`` per frame.
         tau: the gate threshold τ, rad.
         gt: (M, 4, 4) ground-truth poses indexed by frame, or None.
+        psnr: ``(frames, dB)`` of the renders, drawn in a third panel when given.
     """
     import io
 
@@ -116,7 +118,9 @@ def plot_report(path: Any, frames: np.ndarray, T_w_c: np.ndarray, gate_rows: lis
 
     from t2m.io.workspace import atomic_write_bytes
 
-    fig, axes = plt.subplots(2, 1, figsize=(9, 6.5), sharex=True, gridspec_kw={"height_ratios": [3, 2]})
+    rows = 3 if psnr is not None else 2
+    fig, axes = plt.subplots(rows, 1, figsize=(9, 6.5 if rows == 2 else 8.5), sharex=True,
+                             gridspec_kw={"height_ratios": [3, 2, 2][:rows]})
     ax = axes[0]
     colours = ("tab:red", "tab:green", "tab:blue")
     for k, name in enumerate("xyz"):
@@ -137,10 +141,15 @@ def plot_report(path: Any, frames: np.ndarray, T_w_c: np.ndarray, gate_rows: lis
         ymax = float(np.nanmax(np.r_[s[np.isfinite(s)], tau])) * 1.1 if np.isfinite(s).any() else 2 * tau
         ax.fill_between(f, 0, ymax, where=g == 1, step="mid", color="tab:green", alpha=0.15, label="gate open (moving)")
         ax.set_ylim(0, ymax)
-    ax.set_xlabel("frame")
     ax.set_ylabel("σθ (rad)")
     ax.legend(fontsize=8, loc="upper right")
     ax.grid(alpha=0.3)
+    if psnr is not None:
+        ax = axes[2]
+        ax.plot(psnr[0], psnr[1], ".-", color="tab:purple")
+        ax.set_ylabel("PSNR on tissue (dB)")
+        ax.grid(alpha=0.3)
+    axes[-1].set_xlabel("frame")
     fig.tight_layout()
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110)

@@ -1,0 +1,255 @@
+"""``t2m eval``: trajectory and image metrics of a workspace against ground truth (the work behind the CLI).
+
+What is compared:
+
+- **Estimate**: ``WS/trajectory.tum`` (refined poses), or ``WS/odometry.tum``
+  when there is no refined trajectory; camera-to-world of the raw left camera
+  (the camera ``groundtruth.txt`` describes), timestamps = frame indices.
+- **Ground truth**: a sequence folder (its ``groundtruth.txt`` through
+  :func:`t2m.io.sources.open_sequence`, timestamps = frame indices) or a
+  trajectory file (TUM / KITTI) given directly.
+- **Association**: each estimated pose takes the ground-truth pose with the
+  nearest timestamp within ``max_diff`` (default 0.01, as evo); unmatched
+  estimates are dropped and counted.
+
+Figures (:func:`t2m.eval.trajectory_metrics.trajectory_errors`, which agrees
+with evo to 1e-9): ATE RMSE after SE(3) Umeyama alignment (evo ``ape -a``),
+without alignment (evo ``ape``), after aligning the first poses (evo ``ape
+--align_origin``; this equals the public Track2Map code's ``ate_m``, which
+expresses both trajectories relative to their first frame), RPE translation
+and rotation RMSE at ``delta`` frames (evo ``rpe --delta 1 --delta_unit f``).
+
+Images: every ``WS/renders/NNNNNN.png`` against the rectified left frame
+NNNNNN of the workspace's sequence (:func:`t2m.frontend.rectify.open_rectified`)
+over its tissue mask (the rectified tool mask AND the valid region; all pixels
+without one): PSNR and SSIM (:mod:`t2m.eval.image_metrics`) per frame, and
+their means over frames. Without renders (or without ``WS/rectification.json``)
+the image metrics are skipped with a note.
+
+Results are merged into ``WS/metrics.json`` under the key ``"eval"``; keys that
+other stages wrote are kept.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import re
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from t2m.errors import InputError
+from t2m.eval.trajectory_metrics import trajectory_errors
+
+log = logging.getLogger(__name__)
+
+#: Largest |t_est - t_gt| for two poses to be associated (evo's default max_diff).
+MAX_DIFF = 0.01
+_RENDER_RE = re.compile(r"^(\d+)\.png$")
+
+
+def estimate_path(ws: str | Path) -> Path:
+    """``WS/trajectory.tum``, else ``WS/odometry.tum``; an InputError naming both when neither exists."""
+    ws = Path(ws)
+    for name in ("trajectory.tum", "odometry.tum"):
+        if (ws / name).is_file():
+            return ws / name
+    raise InputError(f"{ws}: no trajectory.tum or odometry.tum: run `t2m run` or `t2m odometry` first")
+
+
+def load_ground_truth(gt: str | Path) -> tuple[np.ndarray, np.ndarray, str]:
+    """(timestamps (N,), T_w_c (N, 4, 4), description) of a sequence folder or a trajectory file.
+
+    Raises:
+        InputError: the path does not exist, or the sequence has no ``groundtruth.txt``.
+    """
+    from t2m.io.trajectory import read_trajectory
+
+    gt = Path(gt)
+    if gt.is_file() and gt.suffix.lower() not in (".mp4", ".avi", ".mkv", ".mov"):
+        stamps, T = read_trajectory(gt)
+        return stamps, T, str(gt)
+    if not gt.exists():
+        raise InputError(f"--gt {gt}: not found (expected a sequence folder or a TUM / KITTI file)")
+    from t2m.io.sources import open_sequence
+
+    with open_sequence(gt) as seq:
+        poses = seq.poses
+    if poses is None:
+        raise InputError(f"--gt {gt}: the sequence has no groundtruth.txt")
+    return np.arange(len(poses), dtype=np.float64), poses, f"{gt} (groundtruth.txt)"
+
+
+def associate(stamps_est: np.ndarray, stamps_gt: np.ndarray, max_diff: float = MAX_DIFF) -> tuple[np.ndarray, np.ndarray]:
+    """Indices (i_est, i_gt) of nearest-timestamp matches within ``max_diff``, each ground-truth pose used once."""
+    order = np.argsort(stamps_gt, kind="stable")
+    sg = stamps_gt[order]
+    i_est, i_gt, used = [], [], set()
+    for i, t in enumerate(stamps_est):
+        k = int(np.searchsorted(sg, t))
+        cand = [j for j in (k - 1, k) if 0 <= j < len(sg)]
+        if not cand:
+            continue
+        j = min(cand, key=lambda c: abs(sg[c] - t))
+        if abs(sg[j] - t) <= max_diff and j not in used:
+            used.add(j)
+            i_est.append(i)
+            i_gt.append(int(order[j]))
+    return np.array(i_est, dtype=int), np.array(i_gt, dtype=int)
+
+
+def align_origin(T_w_c_est: np.ndarray, T_w_c_gt: np.ndarray) -> np.ndarray:
+    """The estimate moved so its first pose equals the ground truth's (evo ``align_origin``)."""
+    return T_w_c_gt[0] @ np.linalg.inv(T_w_c_est[0]) @ T_w_c_est
+
+
+def trajectory_report(T_w_c_est: np.ndarray, T_w_c_gt: np.ndarray, delta: int = 1) -> dict[str, Any]:
+    """ATE (SE(3)-aligned, unaligned, origin-aligned) and RPE in mm / degrees of associated poses."""
+    err = trajectory_errors(T_w_c_est, T_w_c_gt, delta=delta, align=True)
+    origin = trajectory_errors(align_origin(T_w_c_est, T_w_c_gt), T_w_c_gt, delta=delta, align=False)
+    out = err.as_dict(mm_deg=True)
+    out["ate_rmse_origin_mm"] = 1e3 * origin.ate_rmse_unaligned
+    out["rpe_delta_frames"] = int(delta)
+    return out
+
+
+def image_report(ws: str | Path) -> dict[str, Any]:
+    """PSNR / SSIM of ``WS/renders/*.png`` against the rectified left frames (see the module docstring).
+
+    Returns:
+        ``{"frames": [{"frame", "psnr_db", "ssim", "tissue_fraction"}], "psnr_mean_db", "ssim_mean", "n"}``,
+        or ``{"skipped": reason}``.
+    """
+    from t2m.eval.image_metrics import masked_psnr, masked_ssim
+    from t2m.io.sources import read_image_rgb
+
+    ws = Path(ws)
+    renders = sorted((int(m.group(1)), p) for p in (ws / "renders").glob("*.png")
+                     if (m := _RENDER_RE.match(p.name))) if (ws / "renders").is_dir() else []
+    if not renders:
+        return {"skipped": f"no renders in {ws / 'renders'}"}
+    if not (ws / "rectification.json").is_file():
+        return {"skipped": f"{ws / 'rectification.json'} not found: the rendered frames' sequence is unknown"}
+    from t2m.frontend.rectify import open_rectified
+
+    rows = []
+    with open_rectified(ws) as src:
+        n_frames = len(src)
+        for index, path in renders:
+            if index >= n_frames:
+                raise InputError(f"{path}: frame {index} is beyond the sequence's {n_frames} frames")
+            frame = src.frame(index)
+            pred = read_image_rgb(path)
+            if pred.shape != frame.left.shape:
+                raise InputError(f"{path}: render is {pred.shape[1]}x{pred.shape[0]}, the rectified frame "
+                                 f"{frame.left.shape[1]}x{frame.left.shape[0]}")
+            mask = frame.mask
+            if mask is not None and not mask.any():
+                log.warning("frame %d: no tissue pixels, left out of the image metrics", index)
+                continue
+            rows.append({"frame": index, "psnr_db": masked_psnr(pred, frame.left, mask),
+                         "ssim": masked_ssim(pred, frame.left, mask),
+                         "tissue_fraction": 1.0 if mask is None else float(mask.mean())})
+    if not rows:
+        return {"skipped": "no render has tissue pixels"}
+    psnr = np.array([r["psnr_db"] for r in rows])
+    finite = psnr[np.isfinite(psnr)]
+    return {"frames": rows, "n": len(rows),
+            "psnr_mean_db": float(finite.mean()) if len(finite) else float("inf"),
+            "ssim_mean": float(np.mean([r["ssim"] for r in rows]))}
+
+
+def evaluate_workspace(ws: str | Path, gt: str | Path, delta: int = 1, max_diff: float = MAX_DIFF,
+                       images: bool = True) -> dict[str, Any]:
+    """Trajectory and image metrics of a workspace (see the module docstring).
+
+    Args:
+        ws: the workspace folder.
+        gt: a sequence folder with ``groundtruth.txt``, or a TUM / KITTI file.
+        delta: RPE frame offset.
+        max_diff: association tolerance on timestamps (frame indices here).
+        images: False skips PSNR / SSIM.
+
+    Returns:
+        JSON-ready dict: ``estimate``, ``ground_truth`` (paths), ``matched``,
+        ``unmatched``, ``trajectory`` (:func:`trajectory_report`), ``images``
+        (:func:`image_report`).
+
+    Raises:
+        InputError: a missing workspace / estimate / ground truth, fewer than
+            two associated poses.
+    """
+    from t2m.io.trajectory import read_tum
+
+    ws = Path(ws)
+    if not ws.is_dir():
+        raise InputError(f"{ws}: workspace not found")
+    est_path = estimate_path(ws)
+    stamps_est, T_est = read_tum(est_path)
+    stamps_gt, T_gt, gt_desc = load_ground_truth(gt)
+    i_est, i_gt = associate(stamps_est, stamps_gt, max_diff)
+    if len(i_est) < 2:
+        raise InputError(f"{est_path}: only {len(i_est)} of its {len(T_est)} poses match a ground-truth timestamp "
+                         f"of {gt_desc} within {max_diff}; need at least 2")
+    out: dict[str, Any] = {
+        "estimate": str(est_path), "ground_truth": gt_desc, "matched": int(len(i_est)),
+        "unmatched": int(len(T_est) - len(i_est)),
+        "trajectory": trajectory_report(T_est[i_est], T_gt[i_gt], delta=delta),
+    }
+    out["images"] = image_report(ws) if images else {"skipped": "not requested"}
+    return out
+
+
+def merge_metrics(ws: str | Path, key: str, value: Any) -> Path:
+    """Set ``metrics[key] = value`` in ``WS/metrics.json`` atomically, keeping the other keys.
+
+    Raises:
+        InputError: an existing ``metrics.json`` that is not a JSON object (it is left untouched).
+    """
+    from t2m.io.workspace import atomic_write_text
+
+    path = Path(ws) / "metrics.json"
+    data: dict[str, Any] = {}
+    if path.is_file():
+        try:
+            data = json.loads(path.read_text(encoding="utf-8"))
+        except (json.JSONDecodeError, UnicodeDecodeError):
+            raise InputError(f"{path}: not valid JSON; move it away to let `t2m eval` write a new one") from None
+        if not isinstance(data, dict):
+            raise InputError(f"{path}: expected a JSON object")
+    data[key] = value
+    atomic_write_text(path, json.dumps(data, indent=1, default=_json_default) + "\n")
+    return path
+
+
+def _json_default(o: Any) -> Any:
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+def format_table(report: dict[str, Any]) -> str:
+    """The printed table of :func:`evaluate_workspace`'s result."""
+    t = report["trajectory"]
+    d = t["rpe_delta_frames"]
+    lines = [f"estimate      {report['estimate']}  ({report['matched']} poses matched, {report['unmatched']} unmatched)",
+             f"ground truth  {report['ground_truth']}",
+             "",
+             f"{'metric':<34}{'value':>12}",
+             f"{'ATE RMSE, SE(3)-aligned [mm]':<34}{t['ate_rmse_mm']:>12.4f}",
+             f"{'ATE RMSE, unaligned [mm]':<34}{t['ate_rmse_unaligned_mm']:>12.4f}",
+             f"{'ATE RMSE, first pose aligned [mm]':<34}{t['ate_rmse_origin_mm']:>12.4f}",
+             f"{f'RPE trans RMSE, {d} frame [mm]':<34}{t['rpe_trans_rmse_mm']:>12.4f}",
+             f"{f'RPE rot RMSE, {d} frame [deg]':<34}{t['rpe_rot_rmse_deg']:>12.4f}"]
+    im = report.get("images", {})
+    if "skipped" in im:
+        lines.append(f"{'PSNR / SSIM':<34}{'skipped':>12}  ({im['skipped']})")
+    else:
+        lines += [f"{'PSNR mean over tissue [dB]':<34}{im['psnr_mean_db']:>12.3f}",
+                  f"{'SSIM mean over tissue':<34}{im['ssim_mean']:>12.4f}",
+                  f"{'frames with renders':<34}{im['n']:>12d}"]
+    return "\n".join(lines)

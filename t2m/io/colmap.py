@@ -1,0 +1,189 @@
+"""A COLMAP sparse model of t2m's trajectory, so other 3DGS trainers can start from it.
+
+:func:`write_colmap_model` builds a ``pycolmap.Reconstruction`` with one
+``PINHOLE`` camera (the rectified left camera: no distortion), one image per
+frame with its pose, and the fused 3D points (no 2D observations: tracks are
+empty, reprojection errors unknown), and writes it as a COLMAP model folder:
+``cameras``, ``images``, ``points3D`` (and, as COLMAP 3.12+ / pycolmap 4
+write them, ``rigs`` and ``frames``: one trivial rig, one frame per image),
+``.bin`` and/or ``.txt``.
+
+Conventions: COLMAP stores ``cam_from_world`` = ``T_c_w`` (world-to-camera),
+OpenCV camera axes (as t2m), quaternions (w, x, y, z) in the text files.
+Trainers (Inria 3DGS, gsplat, nerfstudio) expect the scene folder laid out as
+``<scene>/images/<name>`` and ``<scene>/sparse/0/{cameras,images,points3D}.bin``;
+``image_names`` are the names under ``images/``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import shutil
+import tempfile
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from t2m.errors import InputError
+
+#: Largest accepted max |RᵀR − I| of a pose passed to the writer.
+ORTHO_TOL = 1e-6
+
+
+def _check_inputs(K: Any, width: int, height: int, T_w_c: Any, image_names: Sequence[str], points_xyz: Any,
+                  points_rgb: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    fn = "write_colmap_model"
+    K = np.asarray(K, np.float64)
+    if K.shape != (3, 3) or not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0:
+        raise InputError(f"{fn}: K must be a finite (3, 3) intrinsic matrix with positive focal lengths")
+    if abs(K[0, 1]) > 1e-9 or not np.allclose(K[2], [0, 0, 1]):
+        raise InputError(f"{fn}: K must be a pinhole matrix (no skew, last row [0, 0, 1])")
+    if int(width) <= 0 or int(height) <= 0:
+        raise InputError(f"{fn}: image size must be positive, got {width}x{height}")
+    T = np.asarray(T_w_c, np.float64)
+    if T.ndim != 3 or T.shape[1:] != (4, 4) or not np.all(np.isfinite(T)):
+        raise InputError(f"{fn}: T_w_c must be a finite (N, 4, 4) array of poses, got {np.shape(T_w_c)}")
+    R = T[:, :3, :3]
+    err = np.abs(np.einsum("nji,njk->nik", R, R) - np.eye(3)).max(axis=(1, 2)) if len(T) else np.zeros(0)
+    if np.any(err > ORTHO_TOL) or np.any(np.linalg.det(R) <= 0):
+        raise InputError(f"{fn}: T_w_c[{int(np.argmax(err))}] rotation is not a rotation")
+    names = [str(n) for n in image_names]
+    if len(names) != len(T):
+        raise InputError(f"{fn}: {len(T)} poses but {len(names)} image names")
+    if len(set(names)) != len(names) or any(not n or "\n" in n or n != n.strip() for n in names):
+        raise InputError(f"{fn}: image names must be unique, non-empty, without newlines or surrounding spaces")
+    P = np.asarray(points_xyz, np.float64)
+    if P.size == 0:
+        P = np.zeros((0, 3))
+    elif P.ndim != 2 or P.shape[1] != 3:
+        raise InputError(f"{fn}: points_xyz must have shape (M, 3), got {np.shape(points_xyz)}")
+    if not np.all(np.isfinite(P)):
+        raise InputError(f"{fn}: points_xyz has non-finite values")
+    if points_rgb is None:
+        C = np.full((len(P), 3), 128, np.uint8)
+    else:
+        C = np.asarray(points_rgb)
+        if C.shape != P.shape:
+            raise InputError(f"{fn}: points_rgb must have shape ({len(P)}, 3), got {C.shape}")
+        if C.dtype != np.uint8:
+            C = np.asarray(C, np.float64)
+            if not np.all(np.isfinite(C)) or C.min(initial=0) < 0 or C.max(initial=0) > 1:
+                raise InputError(f"{fn}: float points_rgb must be in [0, 1] (or pass uint8)")
+            C = np.clip(C * 255.0 + 0.5, 0, 255).astype(np.uint8)
+    return K, T, P, C
+
+
+def build_reconstruction(K: Any, width: int, height: int, T_w_c: Any, image_names: Sequence[str],
+                         points_xyz: Any, points_rgb: Any = None):
+    """The ``pycolmap.Reconstruction`` that :func:`write_colmap_model` writes (same arguments)."""
+    import pycolmap
+
+    K, T, P, C = _check_inputs(K, width, height, T_w_c, image_names, points_xyz, points_rgb)
+    rec = pycolmap.Reconstruction()
+    cam = pycolmap.Camera(model="PINHOLE", width=int(width), height=int(height),
+                          params=[K[0, 0], K[1, 1], K[0, 2], K[1, 2]], camera_id=1)
+    rec.add_camera_with_trivial_rig(cam)  # pycolmap 4: images belong to frames of a rig
+    T_c_w = np.linalg.inv(T)
+    for i, name in enumerate(image_names):
+        image = pycolmap.Image(name=str(name), camera_id=1, image_id=i + 1)
+        rec.add_image_with_trivial_frame(image, pycolmap.Rigid3d(T_c_w[i, :3, :4]))
+    for p, c in zip(P, C):
+        rec.add_point3D(p, pycolmap.Track(), c)
+    return rec
+
+
+def write_colmap_model(out_dir: str | Path, K: Any, width: int, height: int, T_w_c: Any,
+                       image_names: Sequence[str], points_xyz: Any, points_rgb: Any = None,
+                       binary: bool = True, text: bool = False) -> Path:
+    """Write a COLMAP sparse model (one PINHOLE camera, posed images, 3D points).
+
+    The folder is written next to ``out_dir`` under a temporary name and then
+    renamed over it, so an interrupted export leaves the old model or the new
+    one, never a mix.
+
+    Args:
+        out_dir: the model folder (e.g. ``WS/colmap/sparse/0``); replaced if it exists.
+        K: (3, 3) intrinsics of the rectified left camera, px (fx, fy, cx, cy used).
+        width, height: image size, px.
+        T_w_c: (N, 4, 4) camera-to-world poses, metres.
+        image_names: N file names (relative to the trainer's ``images/`` folder).
+        points_xyz: (M, 3) world points, metres (M may be 0).
+        points_rgb: (M, 3) uint8 colours, or float in [0, 1]; None = grey.
+        binary: write ``*.bin``.
+        text: write ``*.txt`` (both may be on; COLMAP reads either).
+
+    Returns:
+        ``out_dir`` as a Path.
+
+    Raises:
+        InputError: bad shapes, non-rotations, mismatched names, or an
+            unwritable folder.
+    """
+    if not (binary or text):
+        raise InputError("write_colmap_model: at least one of binary and text must be True")
+    rec = build_reconstruction(K, width, height, T_w_c, image_names, points_xyz, points_rgb)
+    out = Path(out_dir)
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))
+    except OSError as exc:
+        raise InputError(f"{out}: cannot write ({exc.strerror or exc})") from None
+    old = None
+    try:
+        if binary:
+            rec.write_binary(str(tmp))
+        if text:
+            rec.write_text(str(tmp))
+        if out.exists():
+            if not out.is_dir():
+                raise InputError(f"{out}: exists and is not a folder")
+            old = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".old", dir=out.parent))
+            os.replace(out, old / out.name)
+        os.replace(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        if old is not None and (old / out.name).exists() and not out.exists():
+            os.replace(old / out.name, out)  # put the previous model back
+        raise
+    finally:
+        if old is not None:
+            with contextlib.suppress(OSError):
+                shutil.rmtree(old)
+    return out
+
+
+def read_colmap_model(model_dir: str | Path) -> dict[str, Any]:
+    """Read a COLMAP model back into t2m conventions (for tests and checks).
+
+    Returns:
+        dict with ``K`` (3, 3), ``width``, ``height``, ``names`` (sorted by
+        image id), ``T_w_c`` (N, 4, 4), ``points_xyz`` (M, 3), ``points_rgb`` (M, 3) uint8.
+
+    Raises:
+        InputError: the folder does not hold a model with exactly one camera.
+    """
+    import pycolmap
+
+    path = Path(model_dir)
+    if not path.is_dir():
+        raise InputError(f"{path}: COLMAP model folder not found")
+    try:
+        rec = pycolmap.Reconstruction(str(path))
+    except Exception as exc:  # pycolmap raises plain RuntimeError / ValueError
+        raise InputError(f"{path}: not a readable COLMAP model ({exc})") from None
+    if rec.num_cameras() != 1:
+        raise InputError(f"{path}: expected one camera, found {rec.num_cameras()}")
+    cam = next(iter(rec.cameras.values()))
+    ids = sorted(rec.images)
+    T = np.tile(np.eye(4), (len(ids), 1, 1))
+    for k, iid in enumerate(ids):
+        M = np.eye(4)
+        M[:3, :4] = rec.images[iid].cam_from_world().matrix()
+        T[k] = np.linalg.inv(M)
+    pids = sorted(rec.points3D)
+    return {"K": cam.calibration_matrix(), "width": int(cam.width), "height": int(cam.height),
+            "names": [rec.images[i].name for i in ids], "T_w_c": T,
+            "points_xyz": np.array([rec.points3D[p].xyz for p in pids]).reshape(-1, 3),
+            "points_rgb": np.array([rec.points3D[p].color for p in pids], np.uint8).reshape(-1, 3)}
