@@ -124,7 +124,7 @@ mapping:
   max_anchors: 4000         # no new anchors beyond this
   deform_init: tracks       # tracks (paper eqs. 4-5) | zero
   track_k: 4                # tracked points attached per anchor
-  track_radius: 0.008       # anchor-to-track attachment radius, m
+  track_radius: 0.004       # anchor-to-track attachment radius, m
   track_max_disp: 0.01      # larger lifted track displacements are outliers, m
   w_color: 5.0              # L1 photometric
   w_depth: 10.0             # L1 depth, per metre

@@ -224,7 +224,7 @@ class MappingConfig:
     max_anchors: int = 4000  # no new anchors beyond this many
     deform_init: str = "tracks"  # tracks (paper eqs. 4-5: from lifted tracked correspondences) | zero
     track_k: int = 4  # tracked points attached to an anchor (nearest within track_radius)
-    track_radius: float = 0.008  # largest anchor-to-track distance for an attachment, m
+    track_radius: float = 0.004  # largest anchor-to-track distance for an attachment, m (8 mm over-smooths the tool dent)
     track_max_disp: float = 0.01  # lifted track displacements above this are outliers, m
     w_color: float = 5.0  # L1 photometric weight (paper / predecessor)
     w_depth: float = 10.0  # L1 depth weight, per metre (paper / predecessor)

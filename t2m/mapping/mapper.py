@@ -1,0 +1,689 @@
+"""The online deformable Gaussian mapper (paper §2.2–2.3), one call per frame.
+
+Per frame t (rectified left image, depth, tissue mask, ``T_t^init`` and the
+gate ``g_t`` from the front end, optionally the tracked correspondences):
+
+1. **Skip** when fewer than ``min_valid_pixels`` tissue pixels have depth (no
+   depth, all tool): nothing is added, nothing moves, the pose is ``T_t^init``.
+2. **First frame**: seed one Gaussian per ``seed_stride``-th tissue pixel,
+   sample the anchors, optimise the scene for ``iterations_first`` iterations.
+3. **Track-anchored deformation init** (eqs. 4–5): lift the correspondences
+   with the depth and pose of t−1 and of t (``T_t^init``), attach each anchor
+   to the tracked points near it and add their displacement ΔP_k to its
+   translation, so every Gaussian starts at ``Δx_i^(0) = Σ_k w_ik ΔP_k``.
+4. **Pose** (when g_t = 1, or always with ``no_gating``; never with
+   ``no_pose_opt``): ``T_t = exp(δξ^) T_t^init`` (T world-to-camera, as in the
+   paper), δξ = [ρ, φ] optimised: first ``pose_iterations`` with the scene
+   fixed, then jointly. With g_t = 0 the returned pose is ``T_t^init`` itself.
+5. **Grow** where the render at the current pose estimate is transparent on
+   tissue; new anchors for 1 in ``anchor_subsample`` new Gaussians.
+6. **Joint optimisation** (``iterations`` Adam steps, fresh moments per frame):
+   ``L = w_color L_photo + w_depth L_geo + w_rigid L_rigid + w_iso L_iso +
+   w_rot L_rot [+ w_trk L_trk + w_pose_prior ‖δξ‖²]``; Gaussian gradients are
+   weighted by ``1 − sigmoid(freeze_slope (visits − freeze_visits))`` (the
+   predecessor's "grad weighing": well-observed Gaussians freeze, so later
+   motion goes into the deformation).
+7. **Prune** transparent Gaussians and, above ``max_gaussians``, the longest
+   unseen; anchors no Gaussian uses any more go too.
+
+A non-finite loss stops the frame with a warning and restores the state from
+before the frame (the returned pose is ``T_t^init``).
+
+Everything is torch on the device of the mapper (CPU by default); numpy at
+the boundary. Poses are float64 ``T_w_c`` (camera-to-world) at the boundary.
+"""
+
+from __future__ import annotations
+
+import copy
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import open3d as o3d
+import torch
+
+from t2m.config import Config, MappingConfig
+from t2m.errors import InputError
+from t2m.geometry.align import lift_correspondences
+from t2m.geometry.se3 import _as_pose, se3_exp_torch, se3_inverse
+from t2m.mapping import losses
+from t2m.mapping.deformation import AnchorDeformation, anchor_weights
+from t2m.mapping.gaussians import PARAM_NAMES, GaussianModel
+from t2m.mapping.rasterizer import render as rasterize
+
+__all__ = ["Mapper", "MapResult", "STATUSES"]
+
+log = logging.getLogger(__name__)
+
+STATUSES = (
+    "first",  # the map was seeded from this frame
+    "mapped",  # the frame was optimised
+    "skipped",  # too few valid tissue pixels: nothing added, nothing moved
+    "nan",  # a non-finite loss: the frame's optimisation stopped, previous state kept
+)
+
+# Lifted points used by the deformation init and L_trk (metres).
+_MIN_DEPTH, _MAX_DEPTH, _MAX_DEPTH_JUMP = 1e-3, 10.0, 0.05
+
+
+@dataclass
+class MapResult:
+    """What the mapper did with one frame.
+
+    Attributes:
+        frame: frame index.
+        T_w_c: (4, 4) float64 refined camera-to-world pose (``T_w_c_init``
+            itself, bitwise, when the pose was not optimised).
+        psnr: PSNR (dB) of the render at ``T_w_c`` against the image on tissue
+            pixels after the frame's optimisation (nan when skipped).
+        n_gaussians, n_anchors: after the frame.
+        n_added, n_pruned: Gaussians added / removed in this frame.
+        iterations: optimisation iterations run (pose-only ones included).
+        pose_optimised: whether δξ was optimised.
+        seconds: wall time of :meth:`Mapper.process`.
+        losses: the terms of the last iteration (weighted sum under ``total``).
+        status: one of :data:`STATUSES`.
+        render: (H, W, 3) float32 render at ``T_w_c`` (None when skipped).
+        n_track_anchors: anchors moved by the track-anchored initialisation.
+        psnr_curve: with ``record_curve``: the PSNR before the joint optimisation
+            and after each of its iterations (pose-only iterations first, when run).
+    """
+
+    frame: int
+    T_w_c: np.ndarray
+    psnr: float
+    n_gaussians: int
+    n_anchors: int
+    n_added: int
+    n_pruned: int
+    iterations: int
+    pose_optimised: bool
+    seconds: float
+    losses: dict[str, float]
+    status: str
+    render: np.ndarray | None = None
+    n_track_anchors: int = 0
+    psnr_curve: list[float] = field(default_factory=list)
+
+
+def _as_mapping_config(config: Any) -> MappingConfig:
+    if config is None:
+        return MappingConfig()
+    if isinstance(config, Config):
+        return config.mapping
+    if isinstance(config, MappingConfig):
+        return config
+    raise InputError(f"Mapper: config must be a Config or MappingConfig, got {type(config).__name__}")
+
+
+class Mapper:
+    """Online deformable 3DGS mapper; see the module docstring for one frame's steps.
+
+    Args:
+        K: (3, 3) intrinsics of the rectified left camera.
+        width, height: image size, px.
+        config: a :class:`~t2m.config.Config` (its ``mapping`` section) or a
+            :class:`~t2m.config.MappingConfig`; None = defaults.
+        device: torch device (None: CPU); the tensors' dtype is float32.
+        record_curve: record the PSNR after every iteration (costs a render each).
+
+    Example::
+
+        mapper = Mapper(K, W, H, cfg)
+        for t, frame in enumerate(frames):
+            r = mapper.process(t, frame.left, depth[t], frame.mask, T_w_c_init[t], gate[t], corr[t])
+            r.T_w_c, r.psnr
+    """
+
+    def __init__(self, K: Any, width: int, height: int, config: Any = None,
+                 device: torch.device | str | None = None, record_curve: bool = False):
+        self.cfg = copy.deepcopy(_as_mapping_config(config)).validate()
+        K = np.asarray(K, np.float64)
+        if K.shape != (3, 3) or not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0:
+            raise InputError(f"Mapper: K must be a finite (3, 3) intrinsics matrix with fx, fy > 0, got {K}")
+        for name, v in (("width", width), ("height", height)):
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+                raise InputError(f"Mapper: {name} must be a positive int, got {v!r}")
+        self.K = K
+        self.width, self.height = int(width), int(height)
+        self.device = torch.device(device) if device is not None else torch.device("cpu")
+        self.dtype = torch.float32
+        self.record_curve = bool(record_curve)
+        self._K_t = torch.as_tensor(K, dtype=self.dtype, device=self.device)
+        self.gaussians = GaussianModel(self.device, self.dtype)
+        self.deformation = AnchorDeformation(self.cfg.anchor_k, self.cfg.anchor_alpha, 4, self.device, self.dtype)
+        self.rng = np.random.default_rng(self.cfg.seed)
+        self.n_frames = 0
+        # Depth, mask and refined pose of the previous processed frame (for eqs. 4-5 and L_trk).
+        self._prev: dict[str, Any] | None = None
+
+    # ------------------------------------------------------------------ inputs
+    def _check_frame(self, image: Any, depth: Any, mask: Any, T_w_c_init: Any) -> tuple[np.ndarray, ...]:
+        H, W = self.height, self.width
+        image = np.asarray(image)
+        if image.shape != (H, W, 3) or not np.issubdtype(image.dtype, np.floating):
+            raise InputError(f"Mapper.process: image must be float (H, W, 3) = ({H}, {W}, 3) RGB in [0, 1], "
+                             f"got {image.dtype} {image.shape}")
+        if not np.all(np.isfinite(image)):
+            raise InputError("Mapper.process: image has NaN or inf values")
+        depth = np.asarray(depth)
+        if depth.shape != (H, W) or not np.issubdtype(depth.dtype, np.floating):
+            raise InputError(f"Mapper.process: depth must be float (H, W) = ({H}, {W}) metres, got "
+                             f"{depth.dtype} {depth.shape}")
+        depth = np.where(np.isfinite(depth) & (depth > 0), depth, 0.0).astype(np.float32)
+        if mask is None:
+            mask = np.ones((H, W), bool)
+        mask = np.asarray(mask)
+        if mask.shape != (H, W) or mask.dtype != bool:
+            raise InputError(f"Mapper.process: mask must be bool (H, W) = ({H}, {W}), True = tissue, "
+                             f"got {mask.dtype} {mask.shape}")
+        T = _as_pose(T_w_c_init, "T_w_c_init", "Mapper.process")
+        return image.astype(np.float32), depth, mask, T
+
+    def _tensor(self, x: np.ndarray, dtype: torch.dtype | None = None) -> torch.Tensor:
+        return torch.as_tensor(np.ascontiguousarray(x), dtype=dtype or self.dtype, device=self.device)
+
+    # ------------------------------------------------------------------ rendering
+    def _deformed(self, translation: torch.Tensor | None = None, dquat: torch.Tensor | None = None
+                  ) -> tuple[torch.Tensor, torch.Tensor]:
+        g = self.gaussians
+        if self.cfg.no_deformation:
+            return g.means, g.quats
+        return self.deformation.deform(g.means, g.quats, translation, dquat)
+
+    def _render(self, T_c_w: torch.Tensor, means: torch.Tensor | None = None, quats: torch.Tensor | None = None):
+        g = self.gaussians
+        if means is None:
+            means, quats = self._deformed()
+        return rasterize(means, quats, g.log_scales, g.opacity_logits, g.colors(), self._K_t, T_c_w,
+                         self.width, self.height, check_inputs=False)
+
+    def render(self, T_w_c: Any) -> dict[str, np.ndarray]:
+        """Render the current (deformed) map at camera-to-world ``T_w_c``: rgb, depth, alpha (numpy)."""
+        T = _as_pose(T_w_c, "T_w_c", "Mapper.render")
+        if len(self.gaussians) == 0:
+            H, W = self.height, self.width
+            return {"rgb": np.zeros((H, W, 3), np.float32), "depth": np.zeros((H, W), np.float32),
+                    "alpha": np.zeros((H, W), np.float32)}
+        with torch.no_grad():
+            out = self._render(self._tensor(se3_inverse(T)))
+        return {"rgb": out.rgb.cpu().numpy(), "depth": out.depth.cpu().numpy(), "alpha": out.alpha.cpu().numpy()}
+
+    # ------------------------------------------------------------------ state
+    def _snapshot(self) -> dict[str, Any]:
+        d = self.deformation
+        return {
+            "gaussians": {n: getattr(self.gaussians, n).detach().clone()
+                          for n in PARAM_NAMES + ("visits", "last_seen")},
+            "deformation": {"anchors": d.anchors.copy(), "translation": d.translation.detach().clone(),
+                            "dquat": d.dquat.detach().clone(), "nbr_idx": d.nbr_idx, "nbr_w": d.nbr_w,
+                            "anc_idx": d.anc_idx, "anc_w": d.anc_w, "anc_d0": d.anc_d0, "_nns": d._nns,
+                            "n_rebuilds": d.n_rebuilds},
+            "rng": copy.deepcopy(self.rng.bit_generator.state),
+        }
+
+    def _restore(self, snap: dict[str, Any]) -> None:
+        for n, v in snap["gaussians"].items():
+            setattr(self.gaussians, n, v)
+        for n, v in snap["deformation"].items():
+            setattr(self.deformation, n, v)
+        self.rng.bit_generator.state = snap["rng"]
+
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to resume (no optimiser state: moments restart every frame anyway).
+
+        Plain tensors, numpy arrays and Python scalars (``torch.save`` it).
+        """
+        return {
+            "version": 1,
+            "K": self.K.copy(), "width": self.width, "height": self.height,
+            "config": copy.deepcopy(self.cfg.__dict__),
+            "gaussians": self.gaussians.state_dict(),
+            "deformation": self.deformation.state_dict(),
+            "n_frames": self.n_frames,
+            "rng": copy.deepcopy(self.rng.bit_generator.state),
+            "prev": None if self._prev is None else {k: (v.copy() if isinstance(v, np.ndarray) else v)
+                                                     for k, v in self._prev.items()},
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore :meth:`state_dict` (the image size and K must match this mapper's)."""
+        if (int(state["width"]), int(state["height"])) != (self.width, self.height) or \
+                not np.allclose(np.asarray(state["K"]), self.K):
+            raise InputError("Mapper.load_state_dict: the state was saved for another camera (K or size differ)")
+        self.gaussians.load_state_dict(state["gaussians"])
+        self.deformation.load_state_dict(state["deformation"], self.gaussians.means.detach().cpu().double().numpy())
+        self.n_frames = int(state["n_frames"])
+        self.rng.bit_generator.state = copy.deepcopy(state["rng"])
+        prev = state.get("prev")
+        self._prev = None if prev is None else {k: (np.asarray(v).copy() if isinstance(v, np.ndarray) else v)
+                                                for k, v in prev.items()}
+
+    def gaussian_arrays(self) -> dict[str, np.ndarray]:
+        """The Gaussians in their current deformed state, as the 3DGS PLY stores them.
+
+        Returns:
+            float32 numpy arrays: ``means`` (N, 3) world metres, ``normals`` (N, 3)
+            zeros, ``f_dc`` (N, 3) SH DC, ``opacity_logits`` (N,),
+            ``log_scales`` (N, 3), ``quats_wxyz`` (N, 4) normalised.
+        """
+        with torch.no_grad():
+            means, quats = self._deformed()
+            quats = quats / torch.linalg.vector_norm(quats, dim=-1, keepdim=True).clamp_min(1e-12)
+            g = self.gaussians
+            out = {"means": means, "normals": torch.zeros_like(means), "f_dc": g.f_dc,
+                   "opacity_logits": g.opacity_logits, "log_scales": g.log_scales, "quats_wxyz": quats}
+            return {k: v.detach().cpu().numpy().astype(np.float32) for k, v in out.items()}
+
+    # ------------------------------------------------------------------ growth and pruning
+    def _canonical(self, P_w: np.ndarray) -> tuple[np.ndarray, torch.Tensor | None]:
+        """Canonical centres of points observed in the deformed (current) space, and the rotation to undo."""
+        if self.cfg.no_deformation or self.deformation.n_anchors == 0:
+            return P_w, None
+        # x_canon = x_obs − Σ w t_k, neighbours found at x_obs (displacements are ≪ the anchor spacing)
+        tr, dq = self.deformation.state_at(P_w)
+        return P_w - tr.double().cpu().numpy(), dq
+
+    def _add(self, params: dict[str, np.ndarray], frame: int) -> int:
+        """Append Gaussians observed in deformed space; add anchors for 1 in anchor_subsample of them."""
+        n = len(params["means"])
+        if n == 0:
+            return 0
+        cfg, d = self.cfg, self.deformation
+        P_can, dq = self._canonical(params["means"])
+        params = dict(params, means=P_can)
+        if dq is not None:  # canonical rotation q with normalize(1 + Δq_i) ⊗ q = the observed identity
+            ident = torch.zeros_like(dq)
+            ident[:, 0] = 1.0
+            r = ident + dq
+            r = r / torch.linalg.vector_norm(r, dim=-1, keepdim=True)
+            params["quats"] = (r * torch.tensor([1.0, -1.0, -1.0, -1.0], dtype=r.dtype, device=r.device)
+                               ).cpu().numpy()
+        self.gaussians.append(params, frame)
+        if cfg.no_deformation:
+            return n
+        if d.n_anchors == 0:
+            pick = self.rng.permutation(n)[::cfg.anchor_subsample]
+        else:
+            pick = np.nonzero(self.rng.random(n) < 1.0 / cfg.anchor_subsample)[0]
+        pick = pick[:max(0, cfg.max_anchors - d.n_anchors)]
+        means_all = self.gaussians.means.detach().cpu().double().numpy()
+        if len(pick):
+            if d.n_anchors:
+                tr, dqa = d.state_at(P_can[pick])  # continuous field: new anchors take the interpolated state
+            else:
+                tr, dqa = None, None
+            d.add_anchors(P_can[pick], tr, dqa)
+            d.bind(means_all)
+        else:
+            d.bind_new(P_can)
+        return n
+
+    def _prune(self, frame: int) -> int:
+        g, cfg = self.gaussians, self.cfg
+        n = len(g)
+        if n == 0:
+            return 0
+        with torch.no_grad():
+            keep = g.opacity > cfg.prune_opacity
+            n_keep = int(keep.sum())
+            if n_keep > cfg.max_gaussians:
+                # drop the longest unseen (then the most transparent) beyond the cap
+                score = g.last_seen.double() + g.opacity.double()
+                score = torch.where(keep, score, torch.full_like(score, -math.inf))
+                order = torch.argsort(score, descending=True)
+                keep = torch.zeros_like(keep)
+                keep[order[:cfg.max_gaussians]] = True
+        n_drop = n - int(keep.sum())
+        if n_drop == 0:
+            return 0
+        g.keep(keep)
+        if not cfg.no_deformation and self.deformation.n_anchors:
+            d = self.deformation
+            d.keep_gaussians(keep)
+            used = np.zeros(d.n_anchors, bool)
+            used[np.unique(d.nbr_idx.cpu().numpy())] = True
+            if not used.all() and used.any():
+                d.keep_anchors(used)
+                d.bind(g.means.detach().cpu().double().numpy())
+        return n_drop
+
+    # ------------------------------------------------------------------ track-anchored init (eqs. 4-5)
+    def _lift_tracks(self, corr: Any, depth: np.ndarray, mask: np.ndarray, T_w_c: np.ndarray
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+        """World points of the tracked pairs at t−1 and t: (P_prev_w, P_cur_w, uv_cur, ω), valid rows only."""
+        if corr is None or self._prev is None:
+            return None
+        prev, cur, conf = _unpack_correspondences(corr)
+        if len(prev) == 0:
+            return None
+        P0, P1, w, ok = lift_correspondences(prev, cur, self._prev["depth"], depth, self.K, conf,
+                                             min_depth=_MIN_DEPTH, max_depth=_MAX_DEPTH,
+                                             max_depth_jump=_MAX_DEPTH_JUMP)
+        H, W = depth.shape
+
+        def on_tissue(m: np.ndarray, uv: np.ndarray) -> np.ndarray:
+            iu = np.clip(np.rint(uv[:, 0]).astype(np.intp), 0, W - 1)
+            iv = np.clip(np.rint(uv[:, 1]).astype(np.intp), 0, H - 1)
+            return m[iv, iu]
+
+        ok &= on_tissue(self._prev["mask"], prev) & on_tissue(mask, cur) & (w > 0)
+        if not ok.any():
+            return None
+        T0 = self._prev["T_w_c"]
+        P0w = P0[ok] @ T0[:3, :3].T + T0[:3, 3]
+        P1w = P1[ok] @ T_w_c[:3, :3].T + T_w_c[:3, 3]
+        return P0w, P1w, cur[ok].astype(np.float64), w[ok]
+
+    def _track_init(self, P0w: np.ndarray, P1w: np.ndarray, w: np.ndarray) -> int:
+        """Add the tracked displacement ΔP_k = P_k^t − P_k^{t−1} to the anchors near tracked points."""
+        cfg, d = self.cfg, self.deformation
+        dP = P1w - P0w
+        ok = np.linalg.norm(dP, axis=1) <= cfg.track_max_disp
+        if ok.sum() == 0 or d.n_anchors == 0:
+            return 0
+        P0w, dP, w = P0w[ok], dP[ok], w[ok]
+        # Attach: the deformed anchor positions at t−1 against the tracked points at t−1.
+        with torch.no_grad():
+            p = d.anchor_positions().double().cpu().numpy()
+        nns = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor(np.ascontiguousarray(P0w)))
+        nns.knn_index()  # the tracked points are new every frame: one tree per frame
+        k = min(cfg.track_k, len(P0w))
+        idx, d2 = nns.knn_search(o3d.core.Tensor(np.ascontiguousarray(p)), k)
+        idx, dist = idx.numpy().astype(np.int64), np.sqrt(np.maximum(d2.numpy(), 0.0))
+        near = dist <= cfg.track_radius
+        has = near.any(1)
+        if not has.any():
+            return 0
+        # paper eq. 5 weights over the attached tracks, times the tracker confidence ω
+        wk = anchor_weights(np.where(near, dist, 1e3), cfg.anchor_alpha) * w[idx]  # 1e3 m: weight 0
+        wk = np.where(near, wk, 0.0)
+        s = wk.sum(1, keepdims=True)
+        wk = np.where(s > 0, wk / np.where(s > 0, s, 1.0), 0.0)
+        dP_k = (wk[..., None] * dP[idx]).sum(1)
+        with torch.no_grad():
+            d.translation = d.translation.detach() + self._tensor(dP_k)
+        return int(has.sum())
+
+    # ------------------------------------------------------------------ optimisation
+    def _optimise(self, frame: int, image_t: torch.Tensor, depth_t: torch.Tensor, color_mask: torch.Tensor,
+                  depth_mask: torch.Tensor, T_c_w_init: torch.Tensor, iterations: int, *, scene: bool,
+                  deform: bool, delta_xi: torch.Tensor | None, track: tuple[torch.Tensor, torch.Tensor] | None,
+                  ref: dict[str, torch.Tensor] | None, curve: list[float] | None) -> tuple[bool, dict[str, float]]:
+        """Run Adam; returns (finite, last loss terms). Stops at the first non-finite loss."""
+        cfg, g, d = self.cfg, self.gaussians, self.deformation
+        groups = []
+        if scene:
+            for name, lr in (("means", cfg.lr_means), ("quats", cfg.lr_quats), ("log_scales", cfg.lr_scales),
+                             ("opacity_logits", cfg.lr_opacity), ("f_dc", cfg.lr_f_dc)):
+                t = getattr(g, name).detach().requires_grad_(True)
+                setattr(g, name, t)
+                groups.append({"params": [t], "lr": lr, "name": name})
+        if deform:
+            d.translation = d.translation.detach().requires_grad_(True)
+            d.dquat = d.dquat.detach().requires_grad_(True)
+            groups += [{"params": [d.translation], "lr": cfg.lr_translation, "name": "translation"},
+                       {"params": [d.dquat], "lr": cfg.lr_dquat, "name": "dquat"}]
+        if delta_xi is not None:
+            groups.append({"params": [delta_xi], "lr": 1.0, "name": "delta_xi"})
+            # per-component step sizes of Adam through a fixed gradient scale is not exact; scale instead
+            xi_scale = torch.tensor([cfg.lr_pose_trans] * 3 + [cfg.lr_pose_rot] * 3, dtype=self.dtype,
+                                    device=self.device)
+        if not groups:
+            return True, {}
+        opt = torch.optim.Adam(groups, eps=1e-15)
+        freeze = None
+        if scene:
+            freeze = 1.0 - torch.sigmoid(cfg.freeze_slope * (g.visits.to(self.dtype) - cfg.freeze_visits))
+        terms: dict[str, float] = {}
+        if curve is not None and scene:  # the PSNR after the initialisation, before any step
+            curve.append(self._psnr_now(self._current_T_c_w_t(delta_xi, T_c_w_init), image_t, color_mask))
+        for _ in range(iterations):
+            opt.zero_grad(set_to_none=True)
+            if delta_xi is not None:
+                T_c_w = se3_exp_torch(delta_xi * xi_scale, check_finite=False) @ T_c_w_init
+            else:
+                T_c_w = T_c_w_init
+            means, quats = self._deformed()
+            out = self._render(T_c_w, means, quats)
+            parts = {
+                "color": cfg.w_color * losses.masked_l1(out.rgb, image_t, color_mask),
+                "depth": cfg.w_depth * losses.masked_l1(out.depth, depth_t, depth_mask),
+            }
+            if deform and ref is not None and d.n_anchors >= 2:
+                p = d.anchor_positions()
+                R = losses.anchor_rotation_matrices(d.anchor_quats())
+                parts["rigid"] = cfg.w_rigid * losses.rigidity_loss(p, ref["p0"], R, ref["R0"], d.anc_idx, d.anc_w)
+                parts["iso"] = cfg.w_iso * losses.isometry_loss(p, d.anc_idx, d.anc_w, d.anc_d0)
+                parts["rot"] = cfg.w_rot * losses.rotation_loss(R, ref["R0"], d.anc_idx, d.anc_w)
+            if delta_xi is not None:
+                xi = delta_xi * xi_scale
+                if track is not None:
+                    parts["trk"] = cfg.w_trk * losses.track_loss(track[0], track[1], T_c_w, self._K_t)
+                parts["pose_prior"] = cfg.w_pose_prior * losses.pose_prior(xi)
+            loss = sum(parts.values())
+            if not bool(torch.isfinite(loss)):
+                log.warning("mapper: frame %d: non-finite loss (%s); the frame's optimisation stops and the "
+                            "previous state is kept", frame,
+                            ", ".join(f"{k}={float(v.detach()):.3g}" for k, v in parts.items()))
+                return False, {k: float(v.detach()) for k, v in parts.items()}
+            loss.backward()
+            if freeze is not None:
+                for name in PARAM_NAMES:
+                    gr = getattr(g, name).grad
+                    if gr is not None:
+                        gr.mul_(freeze.view(-1, *([1] * (gr.ndim - 1))))
+            opt.step()
+            with torch.no_grad():
+                vis = out.radii > 0
+                if scene:
+                    g.visits += vis.to(torch.int64)
+                g.last_seen[vis] = frame
+            if curve is not None:
+                curve.append(self._psnr_now(T_c_w.detach(), image_t, color_mask))
+            terms = {k: float(v.detach()) for k, v in parts.items()}
+            terms["total"] = float(loss.detach())
+        for name in PARAM_NAMES:
+            setattr(g, name, getattr(g, name).detach())
+        d.translation, d.dquat = d.translation.detach(), d.dquat.detach()
+        return True, terms
+
+    def _current_T_c_w_t(self, delta_xi: torch.Tensor | None, T_c_w_init: torch.Tensor) -> torch.Tensor:
+        if delta_xi is None:
+            return T_c_w_init
+        cfg = self.cfg
+        scale = torch.tensor([cfg.lr_pose_trans] * 3 + [cfg.lr_pose_rot] * 3, dtype=self.dtype, device=self.device)
+        with torch.no_grad():
+            return se3_exp_torch(delta_xi.detach() * scale, check_finite=False) @ T_c_w_init
+
+    def _psnr_now(self, T_c_w: torch.Tensor, image_t: torch.Tensor, mask_t: torch.Tensor) -> float:
+        with torch.no_grad():
+            out = self._render(T_c_w)
+            return losses.psnr(out.rgb, image_t, mask_t)
+
+    # ------------------------------------------------------------------ the frame
+    def process(self, frame_index: int, image: Any, depth: Any, mask: Any, T_w_c_init: Any, gate_open: bool,
+                correspondences: Any = None) -> MapResult:
+        """Map one frame (see the module docstring).
+
+        Args:
+            frame_index: index of the frame (recorded in ``last_seen``; any int).
+            image: (H, W, 3) float RGB in [0, 1], rectified left view.
+            depth: (H, W) float metres, 0 (or NaN) = invalid.
+            mask: (H, W) bool, True = tissue; None = all tissue.
+            T_w_c_init: (4, 4) camera-to-world initial pose of the rectified left camera.
+            gate_open: g_t of the motion gate (True = the camera moved).
+            correspondences: tracked pairs against the previous processed frame: a
+                :class:`~t2m.frontend.tracking.Correspondences`, or a tuple
+                ``(prev (M, 2), cur (M, 2), confidence (M,) or None)``; None = no tracks.
+
+        Returns:
+            a :class:`MapResult`.
+        """
+        t_start = time.perf_counter()
+        image, depth, mask, T_init = self._check_frame(image, depth, mask, T_w_c_init)
+        cfg = self.cfg
+        frame = int(frame_index)
+        valid = mask & (depth > 0)
+        n_valid = int(valid.sum())
+        first = len(self.gaussians) == 0
+
+        def result(status: str, T_w_c: np.ndarray, **kw: Any) -> MapResult:
+            kw.setdefault("psnr", float("nan"))
+            for key, val in (("n_added", 0), ("n_pruned", 0), ("iterations", 0), ("pose_optimised", False),
+                             ("losses", {})):
+                kw.setdefault(key, val)
+            return MapResult(frame=frame, T_w_c=T_w_c, n_gaussians=len(self.gaussians),
+                             n_anchors=self.deformation.n_anchors, seconds=time.perf_counter() - t_start,
+                             status=status, **kw)
+
+        if n_valid < cfg.min_valid_pixels:
+            log.warning("mapper: frame %d: %d tissue pixels with valid depth (< %d): nothing added, the scene "
+                        "and the pose are left as they are", frame, n_valid, cfg.min_valid_pixels)
+            self._prev = {"depth": depth, "mask": mask, "T_w_c": T_init.copy()}
+            self.n_frames += 1
+            return result("skipped", T_init.copy())
+
+        image_t, depth_t = self._tensor(image), self._tensor(depth)
+        color_mask, depth_mask = self._tensor(mask, torch.bool), self._tensor(valid, torch.bool)
+        T_c_w_init_np = se3_inverse(T_init)
+        T_c_w_init = self._tensor(T_c_w_init_np)
+        curve: list[float] | None = [] if self.record_curve else None
+        snap = self._snapshot()
+
+        if first:
+            params = self.gaussians.candidates_from_rgbd(image, depth, valid, self.K, T_init, cfg.seed_stride,
+                                                         opacity=cfg.init_opacity, scale_factor=cfg.scale_factor)
+            n_added = self._add(params, frame)
+            ok, terms = self._optimise(frame, image_t, depth_t, color_mask, depth_mask, T_c_w_init,
+                                       cfg.iterations_first, scene=True, deform=False, delta_xi=None,
+                                       track=None, ref=None, curve=curve)
+            if not ok:
+                self._restore(snap)
+                self.n_frames += 1
+                return result("nan", T_init.copy(), losses=terms)
+            n_pruned = self._prune(frame)
+            self._prev = {"depth": depth, "mask": mask, "T_w_c": T_init.copy()}
+            self.n_frames += 1
+            return self._finish(result, "first", T_init.copy(), T_c_w_init, image_t, color_mask,
+                                n_added=n_added, n_pruned=n_pruned, iterations=cfg.iterations_first,
+                                losses=terms, psnr_curve=curve or [])
+
+        deform = not cfg.no_deformation and self.deformation.n_anchors > 0
+        optimise_pose = (not cfg.no_pose_opt) and (bool(gate_open) or cfg.no_gating)
+        lifted = self._lift_tracks(correspondences, depth, mask, T_init)
+        n_track = 0
+        if deform and cfg.deform_init == "tracks" and lifted is not None:
+            n_track = self._track_init(lifted[0], lifted[1], lifted[3])
+        ref = None
+        if deform:
+            with torch.no_grad():
+                ref = {"p0": self.deformation.anchor_positions().detach().clone(),
+                       "R0": losses.anchor_rotation_matrices(self.deformation.anchor_quats()).detach().clone()}
+        track = None
+        if optimise_pose and lifted is not None:
+            track = (self._tensor(lifted[2]), self._tensor(lifted[0]))
+        delta_xi = torch.zeros(6, dtype=self.dtype, device=self.device, requires_grad=True) if optimise_pose else None
+        iters = 0
+        terms: dict[str, float] = {}
+        ok = True
+        if optimise_pose and cfg.pose_iterations > 0:
+            ok, terms = self._optimise(frame, image_t, depth_t, color_mask, depth_mask, T_c_w_init,
+                                       cfg.pose_iterations, scene=False, deform=False, delta_xi=delta_xi,
+                                       track=track, ref=None, curve=curve)
+            iters += cfg.pose_iterations
+        if ok:
+            T_c_w_cur = self._current_T_c_w(delta_xi, T_c_w_init_np)
+            with torch.no_grad():
+                means_now, quats_now = self._deformed()
+                out = self._render(self._tensor(T_c_w_cur), means_now, quats_now)
+                visible_now = means_now[out.radii > 0].double().cpu().numpy()
+            sel = valid & (out.alpha.cpu().numpy() < cfg.add_alpha)
+            params = self.gaussians.candidates_from_rgbd(image, depth, sel, self.K, se3_inverse(T_c_w_cur),
+                                                         cfg.add_stride, opacity=cfg.init_opacity,
+                                                         scale_factor=cfg.scale_factor,
+                                                         offset=self._grid_offset(cfg.add_stride),
+                                                         others=visible_now)
+            n_added = self._add(params, frame)
+            if n_added and deform and ref is not None and self.deformation.n_anchors != ref["p0"].shape[0]:
+                with torch.no_grad():  # new anchors: their frame-start state is their initial state
+                    ref = {"p0": self.deformation.anchor_positions().detach().clone(),
+                           "R0": losses.anchor_rotation_matrices(self.deformation.anchor_quats()).detach().clone()}
+            if not deform and not cfg.no_deformation and self.deformation.n_anchors > 0:
+                deform = True
+                with torch.no_grad():
+                    ref = {"p0": self.deformation.anchor_positions().detach().clone(),
+                           "R0": losses.anchor_rotation_matrices(self.deformation.anchor_quats()).detach().clone()}
+            ok, terms = self._optimise(frame, image_t, depth_t, color_mask, depth_mask, T_c_w_init,
+                                       cfg.iterations, scene=True, deform=deform, delta_xi=delta_xi,
+                                       track=track, ref=ref, curve=curve)
+            iters += cfg.iterations
+        if not ok:
+            self._restore(snap)
+            self._prev = {"depth": depth, "mask": mask, "T_w_c": T_init.copy()}
+            self.n_frames += 1
+            return result("nan", T_init.copy(), losses=terms, iterations=iters, n_track_anchors=n_track)
+        n_pruned = self._prune(frame)
+        if optimise_pose:
+            T_c_w_np = self._current_T_c_w(delta_xi, T_c_w_init_np)
+            T_w_c = se3_inverse(T_c_w_np)
+        else:
+            T_c_w_np, T_w_c = T_c_w_init_np, T_init.copy()  # gate closed: the pose is not touched
+        self._prev = {"depth": depth, "mask": mask, "T_w_c": T_w_c.copy()}
+        self.n_frames += 1
+        return self._finish(result, "mapped", T_w_c, self._tensor(T_c_w_np), image_t, color_mask,
+                            n_added=n_added, n_pruned=n_pruned, iterations=iters, pose_optimised=optimise_pose,
+                            losses=terms, n_track_anchors=n_track, psnr_curve=curve or [])
+
+    def _grid_offset(self, stride: int) -> tuple[int, int]:
+        """Pixel-grid phase of this frame's additions: cycles through all stride² phases, so thin
+        newly seen strips (a few px per frame) are sampled over consecutive frames."""
+        k = self.n_frames % (stride * stride)
+        return (k % stride, (k // stride + k) % stride)
+
+    def _current_T_c_w(self, delta_xi: torch.Tensor | None, T_c_w_init: np.ndarray) -> np.ndarray:
+        """float64 ``exp(δξ^) T_c_w_init`` (δξ in its scaled parametrisation)."""
+        if delta_xi is None:
+            return T_c_w_init
+        from t2m.geometry.se3 import se3_exp
+
+        cfg = self.cfg
+        xi = delta_xi.detach().cpu().double().numpy() * np.array([cfg.lr_pose_trans] * 3 + [cfg.lr_pose_rot] * 3)
+        return se3_exp(xi) @ T_c_w_init
+
+    def _finish(self, result: Any, status: str, T_w_c: np.ndarray, T_c_w: torch.Tensor, image_t: torch.Tensor,
+                mask_t: torch.Tensor, **kw: Any) -> MapResult:
+        with torch.no_grad():
+            out = self._render(T_c_w)
+            p = losses.psnr(out.rgb, image_t, mask_t)
+            rgb = out.rgb.detach().cpu().numpy().astype(np.float32)
+        return result(status, T_w_c, psnr=p, render=rgb, **kw)
+
+
+def _unpack_correspondences(corr: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """(prev (M, 2), cur (M, 2), confidence (M,) or None) from a Correspondences or a tuple."""
+    if hasattr(corr, "prev") and hasattr(corr, "cur"):
+        prev, cur, conf = corr.prev, corr.cur, getattr(corr, "confidence", None)
+    elif isinstance(corr, (tuple, list)) and len(corr) in (2, 3):
+        prev, cur = corr[0], corr[1]
+        conf = corr[2] if len(corr) == 3 else None
+    else:
+        raise InputError("Mapper.process: correspondences must be a Correspondences or a tuple "
+                         "(prev (M, 2), cur (M, 2)[, confidence (M,)])")
+    prev = np.asarray(prev, np.float64).reshape(-1, 2)
+    cur = np.asarray(cur, np.float64).reshape(-1, 2)
+    if prev.shape != cur.shape:
+        raise InputError(f"Mapper.process: correspondences prev {prev.shape} and cur {cur.shape} differ")
+    if conf is not None:
+        conf = np.asarray(conf, np.float64).reshape(-1)
+        if conf.shape[0] != prev.shape[0]:
+            raise InputError(f"Mapper.process: {conf.shape[0]} confidences for {prev.shape[0]} correspondences")
+    fin = np.isfinite(prev).all(1) & np.isfinite(cur).all(1)
+    if not fin.all():
+        prev, cur = prev[fin], cur[fin]
+        conf = None if conf is None else conf[fin]
+    return prev, cur, conf
