@@ -110,6 +110,11 @@ class Pipeline:
 
     # ------------------------------------------------------------------ set-up
     def _open(self) -> None:
+        import torch
+
+        # Bitwise-reproducible runs (a resumed run must equal an uninterrupted one): some CPU
+        # scatter/index kernels accumulate in a thread-dependent order unless asked not to.
+        torch.use_deterministic_algorithms(True, warn_only=True)
         from t2m.frontend.depth import make_estimator
         from t2m.frontend.odometry import StereoOdometry
         from t2m.frontend.rectify import RectifiedSource, StereoRectifier

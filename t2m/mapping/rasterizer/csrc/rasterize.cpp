@@ -108,9 +108,13 @@ struct Reach {
   }
 };
 
-// Runs fn(tile, chunk) for every tile, heaviest tiles first, pulled from a
-// shared counter by n_chunks workers (a dynamic schedule: tile costs differ by
-// orders of magnitude). chunk indexes per-worker scratch.
+// Runs fn(tile, chunk) for every tile. Tiles are sorted heaviest first (their
+// costs differ by orders of magnitude) and dealt round-robin to n_chunks
+// workers: chunk c takes sorted tiles c, c + n_chunks, ... in that order. The
+// schedule is static on purpose: each chunk accumulates gradients into its own
+// scratch in a fixed order, so the backward is bitwise reproducible for a given
+// thread count (a dynamic work queue makes runs differ in the last bits, which
+// the mapper's optimisation amplifies; resumed runs must equal uninterrupted ones).
 template <typename S, typename Fn>
 void for_each_tile(const Scene<S>& sc, int n_chunks, Fn&& fn) {
   const int n_tiles = sc.tiles_x * sc.tiles_y;
@@ -119,10 +123,9 @@ void for_each_tile(const Scene<S>& sc, int n_chunks, Fn&& fn) {
   std::stable_sort(order.begin(), order.end(), [&](int32_t p, int32_t q) {
     return sc.offsets[p + 1] - sc.offsets[p] > sc.offsets[q + 1] - sc.offsets[q];
   });
-  std::atomic<int> next{0};
   at::parallel_for(0, n_chunks, 1, [&](int64_t begin, int64_t end) {
     for (int64_t chunk = begin; chunk < end; ++chunk) {
-      for (int i = next.fetch_add(1); i < n_tiles; i = next.fetch_add(1)) {
+      for (int i = static_cast<int>(chunk); i < n_tiles; i += n_chunks) {
         fn(order[i], static_cast<int>(chunk));
       }
     }
