@@ -227,40 +227,13 @@ class Pipeline:
 
     def export(self) -> dict[str, Any]:
         """Write tracks, pose graph, 3DGS PLY, mesh, point cloud + QA at the end of a run."""
-        from t2m.io.ply import write_gaussians_ply
         from t2m.io.tracks import write_tracks
-        from t2m.qa.mesh import TSDFFusion, mesh_summary, write_mesh
-        from t2m.qa.pointcloud import pointcloud_qa, write_pointcloud_qa
 
         write_tracks(self.ws.path("tracks.npz"), self.odo.tracks.arrays(), self.rect.K)
         self.odo.graph.write_g2o(self.ws.path("posegraph.g2o"))
-        g = self.mapper.gaussian_arrays()
-        write_gaussians_ply(self.ws.path("gaussians.ply"), g["means"], g["f_dc"], g["opacity_logits"],
-                            g["log_scales"], g["quats_wxyz"])
-        out: dict[str, Any] = {"gaussians": int(len(g["means"]))}
-        if len(g["means"]) == 0:
-            log.warning("the map is empty: no mesh or point cloud written")
-            return out
-        # Mesh: TSDF fusion of the final (deformed) map rendered at every processed pose — the map's own
-        # surface, consistent across views, rather than the noisier per-frame stereo depth.
-        w, h = self.rect.size
-        fusion = TSDFFusion(self.rect.K, w, h, voxel=self.cfg.run.mesh_voxel, sdf_trunc=self.cfg.run.mesh_trunc)
-        frames, T = self._trajectory()
+        _, T = self._trajectory()
         T_rect = [Tw @ np.linalg.inv(self.rect.T_rect_raw) for Tw in T]
-        for T_w_c in T_rect:
-            r = self.mapper.render(T_w_c)
-            d = np.where(r["alpha"] > 0.5, r["depth"], 0.0).astype(np.float32)
-            fusion.integrate(d, np.clip(r["rgb"], 0, 1), T_w_c)
-        mesh = fusion.extract_mesh()
-        write_mesh(self.ws.path("mesh.ply"), mesh)
-        out["mesh"] = mesh_summary(mesh)
-        from t2m.mapping.gaussians import sh_to_rgb
-
-        cloud, qa = pointcloud_qa(g["means"].astype(np.float64), np.clip(sh_to_rgb(g["f_dc"]), 0, 1),
-                                  camera_location=T[0][:3, 3] if len(T) else None)
-        write_pointcloud_qa(self.ws.root, cloud, qa)
-        out["pointcloud"] = qa
-        return out
+        return export_map(self.mapper, self.ws.root, T_rect, self.cfg)
 
     # ------------------------------------------------------------------ checkpoints
     def save_checkpoint(self, last_frame: int) -> None:
@@ -278,17 +251,7 @@ class Pipeline:
 
     def _restore(self) -> int:
         """Load the checkpoint, replay the front end up to it; returns the index in ``frames`` to continue at."""
-        import torch
-
-        path = self.ws.root / CHECKPOINT
-        if not path.is_file():
-            raise InputError(f"{path}: no checkpoint to resume from (run without --resume)")
-        try:
-            state = torch.load(io.BytesIO(path.read_bytes()), weights_only=False)
-        except Exception as exc:  # a foreign or damaged file
-            raise InputError(f"{path}: unreadable checkpoint ({exc.__class__.__name__})") from None
-        if state.get("version") != CHECKPOINT_VERSION:
-            raise InputError(f"{path}: checkpoint version {state.get('version')} is not {CHECKPOINT_VERSION}")
+        state = load_checkpoint(self.ws.root)
         if state["fingerprint"] != self.fingerprint:
             raise InputError(f"{self.ws.root}: the checkpoint belongs to another sequence or frame range "
                              f"than {self.data}; use a fresh --out folder or drop --resume")
@@ -334,12 +297,87 @@ class Pipeline:
                     self.save_checkpoint(t)
             bar.close()
             self.write_tables()
+            if self.frames and self.records:
+                self.save_checkpoint(self.records[-1].frame)  # the final state, for `t2m export`
             exports = self.export()
             summary = self.summary()
             self._merge_metrics({"summary": summary, "exports": exports})
             return summary
         finally:
             self.close()
+
+
+def export_gaussians(mapper: Any, path: str | Path) -> int:
+    """Write the mapper's current (deformed) Gaussians as the standard 3DGS PLY; returns their number."""
+    from t2m.io.ply import write_gaussians_ply
+
+    g = mapper.gaussian_arrays()
+    write_gaussians_ply(path, g["means"], g["f_dc"], g["opacity_logits"], g["log_scales"], g["quats_wxyz"])
+    return int(len(g["means"]))
+
+
+def export_mesh(mapper: Any, path: str | Path, T_w_c_rect: list[np.ndarray], voxel: float, trunc: float) -> dict:
+    """TSDF fusion of the map rendered at every given pose (rectified left camera) into ``path``.
+
+    The mesh is the map's own surface, consistent across views, rather than the
+    noisier per-frame stereo depth; pixels the map covers with alpha < 0.5 are left out.
+    """
+    from t2m.qa.mesh import TSDFFusion, mesh_summary, write_mesh
+
+    fusion = TSDFFusion(mapper.K, mapper.width, mapper.height, voxel=voxel, sdf_trunc=trunc)
+    for T_w_c in T_w_c_rect:
+        r = mapper.render(T_w_c)
+        d = np.where(r["alpha"] > 0.5, r["depth"], 0.0).astype(np.float32)
+        fusion.integrate(d, np.clip(r["rgb"], 0, 1), T_w_c)
+    mesh = fusion.extract_mesh()
+    if len(mesh.vertices) == 0:
+        log.warning("TSDF fusion gave an empty mesh; %s not written", path)
+        return {"vertices": 0}
+    write_mesh(path, mesh)
+    return mesh_summary(mesh)
+
+
+def export_map(mapper: Any, out_dir: str | Path, T_w_c_rect: list[np.ndarray], cfg: Config,
+               ply: bool = True, mesh: bool = True, pointcloud: bool = True) -> dict[str, Any]:
+    """``gaussians.ply``, ``mesh.ply`` and ``pointcloud.ply`` + ``qa.json`` of a map into ``out_dir``."""
+    from t2m.mapping.gaussians import sh_to_rgb
+    from t2m.qa.pointcloud import pointcloud_qa, write_pointcloud_qa
+
+    out_dir = Path(out_dir)
+    out: dict[str, Any] = {}
+    if ply:
+        out["gaussians"] = export_gaussians(mapper, out_dir / "gaussians.ply")
+    n = len(mapper.gaussians)
+    if n < 4:
+        log.warning("the map has %d Gaussians: no mesh or point cloud written", n)
+        return out
+    if mesh:
+        out["mesh"] = export_mesh(mapper, out_dir / "mesh.ply", T_w_c_rect, cfg.run.mesh_voxel, cfg.run.mesh_trunc)
+    if pointcloud:
+        g = mapper.gaussian_arrays()
+        cam = T_w_c_rect[0][:3, 3] if len(T_w_c_rect) else None
+        cloud, qa = pointcloud_qa(g["means"].astype(np.float64), np.clip(sh_to_rgb(g["f_dc"]), 0, 1),
+                                  camera_location=cam)
+        write_pointcloud_qa(out_dir, cloud, qa)
+        out["pointcloud"] = qa
+    return out
+
+
+def load_checkpoint(ws: str | Path) -> dict[str, Any]:
+    """The state saved in ``WS/checkpoint/state.pt`` (InputError when missing or unreadable)."""
+    import torch
+
+    path = Path(ws) / CHECKPOINT
+    if not path.is_file():
+        raise InputError(f"{path}: no checkpoint (written by `t2m run` every run.checkpoint_every frames "
+                         "and at the end)")
+    try:
+        state = torch.load(io.BytesIO(path.read_bytes()), weights_only=False)
+    except Exception as exc:  # a foreign or damaged file
+        raise InputError(f"{path}: unreadable checkpoint ({exc.__class__.__name__})") from None
+    if not isinstance(state, dict) or state.get("version") != CHECKPOINT_VERSION:
+        raise InputError(f"{path}: not a t2m checkpoint of version {CHECKPOINT_VERSION}")
+    return state
 
 
 def _json_default(o: Any) -> Any:

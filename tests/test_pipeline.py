@@ -123,3 +123,18 @@ def test_bad_priors_and_folders_are_one_line_errors(sequence, tmp_path, capsys):
         assert "not writable" in capsys.readouterr().err
     with pytest.raises(TrajectoryError):
         Pipeline(sequence, tmp_path / "ws2", _cfg(), prior=short).run()
+
+
+def test_export_from_the_checkpoint_reproduces_the_run(full_run, tmp_path, capsys):
+    out = tmp_path / "exp"
+    assert main(["export", str(full_run), "--ply", "--colmap", "--out", str(out), "-q"]) == 0
+    assert (out / "gaussians.ply").read_bytes() == (full_run / "gaussians.ply").read_bytes()
+    import pycolmap
+
+    rec = pycolmap.Reconstruction(str(out / "colmap" / "sparse" / "0"))
+    assert rec.num_reg_images() == 12 and rec.num_points3D() > 100
+    assert len(list((out / "colmap" / "images").glob("*.png"))) == 12
+    ws = tmp_path / "empty"
+    ws.mkdir()
+    assert main(["export", str(ws)]) == 2
+    assert "checkpoint" in capsys.readouterr().err

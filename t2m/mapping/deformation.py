@@ -268,23 +268,34 @@ class AnchorDeformation:
 
     # ------------------------------------------------------------------ state
     def state_dict(self) -> dict[str, Any]:
-        """Anchors and their state (CPU copies); neighbour lists are rebuilt on load."""
+        """Anchors, their state and each Gaussian's binding (CPU copies).
+
+        The binding (``nbr_idx``, ``nbr_w``) is saved rather than recomputed on
+        load: Gaussians were bound where they were when added, and canonical
+        centres move afterwards, so re-binding would change the deformation.
+        The anchor-to-anchor lists are a function of the anchors and are rebuilt.
+        """
         return {
             "anchors": self.anchors.copy(),
             "translation": self.translation.detach().cpu().clone(),
             "dquat": self.dquat.detach().cpu().clone(),
+            "nbr_idx": self.nbr_idx.detach().cpu().clone(),
+            "nbr_w": self.nbr_w.detach().cpu().clone(),
             "k": self.k, "alpha": self.alpha, "k_anchor": self.k_anchor,
         }
 
     def load_state_dict(self, state: dict[str, Any], means: np.ndarray | None = None) -> None:
-        """Restore from :meth:`state_dict`; with ``means`` (canonical) the Gaussians are re-bound."""
+        """Restore from :meth:`state_dict`; a state without a binding is re-bound to ``means`` (canonical)."""
         self.k, self.alpha, self.k_anchor = int(state["k"]), float(state["alpha"]), int(state["k_anchor"])
         self.anchors = np.asarray(state["anchors"], np.float64).reshape(-1, 3).copy()
         self.translation = torch.as_tensor(state["translation"]).to(self.translation).clone()
         self.dquat = torch.as_tensor(state["dquat"]).to(self.dquat).clone()
         if self.n_anchors:
             self._rebuild()
-            if means is not None and len(means):
+            if "nbr_idx" in state:
+                self.nbr_idx = torch.as_tensor(state["nbr_idx"]).to(self.nbr_idx.device, torch.int64).clone()
+                self.nbr_w = torch.as_tensor(state["nbr_w"]).to(self.anc_w).clone()
+            elif means is not None and len(means):
                 self.bind(means)
         else:
             self._nns = None
