@@ -13,11 +13,30 @@ import io
 import os
 import tempfile
 from pathlib import Path
-from typing import IO, Iterator
+from typing import IO, Callable, Iterator
 
 import numpy as np
 
 from t2m.errors import InputError
+
+
+@contextlib.contextmanager
+def _temp_sibling(path: Path, suffix: str = ".tmp") -> Iterator[tuple[int, str]]:
+    """``(fd, name)`` of a new temporary file beside ``path``; renamed over ``path`` on success.
+
+    The body must close ``fd`` (or hand it to ``os.fdopen``) and leave complete,
+    fsynced content in the file; on any exception the temporary file is removed
+    and ``path`` is untouched.
+    """
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix, dir=path.parent)
+    try:
+        yield fd, tmp
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
 
 
 @contextlib.contextmanager
@@ -32,19 +51,38 @@ def atomic_write(path: str | Path, mode: str = "wb") -> Iterator[IO]:
     """
     if mode not in ("w", "wb"):
         raise InputError(f"atomic_write: mode must be 'w' or 'wb', got {mode!r}")
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
+    with _temp_sibling(Path(path)) as (fd, _):
         with os.fdopen(fd, mode, **({"encoding": "utf-8", "newline": "\n"} if mode == "w" else {})) as f:
             yield f
             f.flush()
             os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
+
+
+def atomic_write_by_name(path: str | Path, write: Callable[[str], bool]) -> Path:
+    """Run a writer that takes a file *name* (Open3D's) on a temporary sibling, then rename it over ``path``.
+
+    The temporary name keeps ``path``'s extension, from which such writers pick
+    the format.
+
+    Args:
+        path: the target file.
+        write: ``write(tmp_name) -> bool`` (e.g. ``lambda p: o3d.io.write_point_cloud(p, pc)``).
+
+    Raises:
+        InputError: the writer reported failure or the folder is not writable;
+            ``path`` is then untouched.
+    """
+    path = Path(path)
+    try:
+        with _temp_sibling(path, suffix=path.suffix) as (fd, tmp):
+            os.close(fd)
+            if not write(tmp):
+                raise InputError(f"{path}: could not write this file")
+            with open(tmp, "rb+") as f:
+                os.fsync(f.fileno())
+    except OSError as exc:
+        raise InputError(f"{path}: cannot write ({exc.strerror or exc})") from None
+    return path
 
 
 def atomic_write_text(path: str | Path, text: str) -> None:
