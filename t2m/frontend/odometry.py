@@ -218,12 +218,15 @@ class StereoOdometry:
             status = "static"
 
         t3 = time.perf_counter()
+        # The node's initial value (iSAM2's linearisation point): the chained measurement when
+        # there is one — a noisy prior (heavy: ~1 cm) is a poor place to linearise, and the
+        # mapper starts from this frame's estimate; the prior otherwise (held frames).
         if status == "moving":
             T_init = T_w_ci @ T_ci_cj
-        else:
+        elif status == "static":
             T_init = T_w_ci.copy()
-        if prior_rect is not None:
-            T_init = prior_rect
+        else:
+            T_init = prior_rect if prior_rect is not None else T_w_ci.copy()
         self.graph.add_frame(j, T_init)
         if status == "moving":
             self.graph.add_odometry(i, j, T_ci_cj, align.covariance)
