@@ -152,6 +152,8 @@ mapping:
 
 run:
   keyframe_every: 1         # process every k-th frame of the range
+  keyframe_min_flow_px: 0.0 # > 0: map only frames whose tracks moved this far since the last mapped one, px
+  keyframe_max_gap: 10      # ... but at least every this many processed frames
   checkpoint_every: 10      # checkpoint every this many processed frames (0 = never)
   refine_sigma_trans: 0.0002  # sigma of the mapper's refined pose in the pose graph, m
   refine_sigma_rot: 0.002   # the same, rad

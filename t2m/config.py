@@ -280,6 +280,8 @@ class RunConfig:
     """The online loop of ``t2m run`` (front end, mapper, outputs, checkpoints)."""
 
     keyframe_every: int = 1  # process every k-th frame of the range (1 = all)
+    keyframe_min_flow_px: float = 0.0  # > 0: map a frame only when tracks moved this far (median) since the last mapped one
+    keyframe_max_gap: int = 10  # with keyframe_min_flow_px: map at least every this many processed frames
     checkpoint_every: int = 10  # write WS/checkpoint/ every this many processed frames (0 = never)
     refine_sigma_trans: float = 0.0002  # the mapper's refined pose enters the pose graph with this sigma, m
     refine_sigma_rot: float = 0.002  # the same, rad

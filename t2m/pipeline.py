@@ -107,6 +107,8 @@ class Pipeline:
         self.records: list[FrameRecord] = []
         self.refined: dict[int, np.ndarray] = {}
         self.odometry_poses: dict[int, np.ndarray] = {}
+        self._key: tuple | None = None  # (frame, track ids, points, confidence) of the last mapped frame
+        self._moved_since_key = False
 
     # ------------------------------------------------------------------ set-up
     def _open(self) -> None:
@@ -146,6 +148,26 @@ class Pipeline:
     def _front(self, t: int, frame: Any, depth: np.ndarray) -> Any:
         return self.odo.step(t, frame.left, depth, frame.mask, self.priors.get(t))
 
+    def _keyframe(self, t: int, r: Any) -> tuple[bool, Any]:
+        """Whether frame ``t`` goes to the mapper, and its correspondences to the last mapped frame.
+
+        With ``run.keyframe_min_flow_px`` = 0 every processed frame is mapped and the
+        front end's own pairs are used. Otherwise a frame is mapped when the median
+        displacement of the tracks shared with the last mapped frame reaches the
+        threshold, when ``run.keyframe_max_gap`` frames have passed, or when too few
+        tracks survive to tell; the pairs are chained through the track ids.
+        """
+        if self._key is None or self.cfg.run.keyframe_min_flow_px <= 0:
+            return True, r.correspondences
+        k_frame, k_ids, k_pts, _ = self._key
+        ids, pts, conf = self.odo.tracker.live()
+        _, ia, ib = np.intersect1d(k_ids, ids, assume_unique=True, return_indices=True)
+        gap = sum(1 for f in self.frames if k_frame < f <= t)
+        flow = float(np.median(np.linalg.norm(pts[ib] - k_pts[ia], axis=1))) if len(ia) else float("inf")
+        due = (flow >= self.cfg.run.keyframe_min_flow_px or gap >= self.cfg.run.keyframe_max_gap
+               or len(ia) < self.cfg.gate.min_tracks)
+        return due, (k_pts[ia], pts[ib], conf[ib])
+
     def _step(self, t: int) -> FrameRecord:
         from t2m.io.workspace import atomic_save_npy, atomic_write_image
 
@@ -158,21 +180,29 @@ class Pipeline:
         r = self._front(t, frame, depth)
         self.odometry_poses[t] = r.T_w_c.copy()
         t3 = time.perf_counter()
-        gate_open = r.status == "moving"
-        T_init_rect = r.T_w_c @ np.linalg.inv(self.rect.T_rect_raw)
-        m = self.mapper.process(t, frame.left, depth, frame.mask, T_init_rect, gate_open, r.correspondences)
+        self._moved_since_key |= r.status == "moving"
+        map_it, corr = self._keyframe(t, r)
+        if map_it:
+            gate_open = self._moved_since_key
+            T_init_rect = r.T_w_c @ np.linalg.inv(self.rect.T_rect_raw)
+            m = self.mapper.process(t, frame.left, depth, frame.mask, T_init_rect, gate_open, corr)
+            self._key = (t, *self.odo.tracker.live())
+            self._moved_since_key = False
         t4 = time.perf_counter()
-        if m.pose_optimised:
+        if map_it and m.pose_optimised:
             T_raw = m.T_w_c @ self.rect.T_rect_raw
             self.refined[t] = T_raw.copy()
             self.odo.add_measurement(t, T_raw, self.cfg.run.refine_sigma_trans, self.cfg.run.refine_sigma_rot)
-        if self.cfg.run.save_renders and m.render is not None:
+        if map_it and self.cfg.run.save_renders and m.render is not None:
             atomic_write_image(self.ws.frame_path("renders", t, "png"),
                                np.clip(np.rint(m.render * 255.0), 0, 255).astype(np.uint8))
+        if not map_it:
+            gate_open = r.status == "moving"
         t5 = time.perf_counter()
         sig = float("nan") if r.gate is None else float(r.gate.sigma_theta)
-        rec = FrameRecord(frame=t, status=f"{r.status}/{m.status}", gate=int(gate_open), sigma_theta=sig,
-                          psnr=float(m.psnr), n_gaussians=int(m.n_gaussians), pose_optimised=bool(m.pose_optimised),
+        rec = FrameRecord(frame=t, status=f"{r.status}/{m.status if map_it else 'not mapped'}", gate=int(gate_open),
+                          sigma_theta=sig, psnr=float(m.psnr) if map_it else float("nan"),
+                          n_gaussians=len(self.mapper.gaussians), pose_optimised=bool(map_it and m.pose_optimised),
                           seconds={"read": t1 - t0, "depth": t2 - t1, "frontend": t3 - t2, "mapping": t4 - t3,
                                    "outputs": t5 - t4, "total": t5 - t0})
         self.records.append(rec)
@@ -244,7 +274,10 @@ class Pipeline:
         state = {"version": CHECKPOINT_VERSION, "fingerprint": self.fingerprint, "last_frame": int(last_frame),
                  "frames": self.frames, "mapper": self.mapper.state_dict(),
                  "refined": {k: v.copy() for k, v in self.refined.items()},
-                 "records": [r.as_dict() for r in self.records]}
+                 "records": [r.as_dict() for r in self.records],
+                 "keyframe": None if self._key is None else [np.asarray(a).copy() if i else a
+                                                             for i, a in enumerate(self._key)],
+                 "moved_since_key": self._moved_since_key}
         buf = io.BytesIO()
         torch.save(state, buf)
         atomic_write_bytes(self.ws.path(CHECKPOINT), buf.getvalue())
@@ -269,6 +302,9 @@ class Pipeline:
                                          self.cfg.run.refine_sigma_rot)
         self.mapper.load_state_dict(state["mapper"])
         self.records = [FrameRecord(**r) for r in state["records"]]
+        key = state.get("keyframe")
+        self._key = None if key is None else tuple(key)
+        self._moved_since_key = bool(state.get("moved_since_key", False))
         log.info("resumed after frame %d (%d frames replayed)", last, len(done))
         return len(done)
 

@@ -138,3 +138,17 @@ def test_export_from_the_checkpoint_reproduces_the_run(full_run, tmp_path, capsy
     ws.mkdir()
     assert main(["export", str(ws)]) == 2
     assert "checkpoint" in capsys.readouterr().err
+
+
+def test_motion_keyframes_map_only_frames_that_moved(sequence, tmp_path):
+    ws = tmp_path / "kf"
+    Pipeline(sequence, ws, _cfg("run.keyframe_min_flow_px=1.5", "run.keyframe_max_gap=6")).run()
+    ts, _ = read_tum(ws / "trajectory.tum")
+    assert np.array_equal(ts, np.arange(12))  # the front end still tracks every frame
+    import json
+
+    frames = json.loads((ws / "metrics.json").read_text())["frames"]
+    mapped = [f["frame"] for f in frames if not f["status"].endswith("not mapped")]
+    assert mapped[0] == 0 and 2 <= len(mapped) < 12
+    assert np.all(np.diff(mapped) <= 6)  # keyframe_max_gap
+    assert sorted(int(p.stem) for p in (ws / "renders").glob("*.png")) == mapped
