@@ -244,7 +244,7 @@ class Pipeline:
         """Figures over the processed frames: PSNR, gate, Gaussians, seconds per frame by stage."""
         if not self.records:
             return {"frames": 0}
-        psnr = np.array([r.psnr for r in self.records[1:] if np.isfinite(r.psnr)] or [np.nan])
+        psnr = np.array([r.psnr for r in self.records if np.isfinite(r.psnr)] or [np.nan])  # mapped frames
         stages = sorted({k for r in self.records for k in r.seconds})
         return {
             "frames": len(self.records),
