@@ -109,6 +109,7 @@ class Pipeline:
         self.odometry_poses: dict[int, np.ndarray] = {}
         self._key: tuple | None = None  # (frame, track ids, points, confidence) of the last mapped frame
         self._moved_since_key = False
+        self._since_key = 0  # processed frames since the last mapped one
 
     # ------------------------------------------------------------------ set-up
     def _open(self) -> None:
@@ -159,10 +160,10 @@ class Pipeline:
         """
         if self._key is None or self.cfg.run.keyframe_min_flow_px <= 0:
             return True, r.correspondences
-        k_frame, k_ids, k_pts, _ = self._key
+        _, k_ids, k_pts, _ = self._key
         ids, pts, conf = self.odo.tracker.live()
         _, ia, ib = np.intersect1d(k_ids, ids, assume_unique=True, return_indices=True)
-        gap = sum(1 for f in self.frames if k_frame < f <= t)
+        gap = self._since_key + 1  # processed frames since the last mapped one, this one included
         flow = float(np.median(np.linalg.norm(pts[ib] - k_pts[ia], axis=1))) if len(ia) else float("inf")
         due = (flow >= self.cfg.run.keyframe_min_flow_px or gap >= self.cfg.run.keyframe_max_gap
                or len(ia) < self.cfg.gate.min_tracks)
@@ -188,6 +189,9 @@ class Pipeline:
             m = self.mapper.process(t, frame.left, depth, frame.mask, T_init_rect, gate_open, corr)
             self._key = (t, *self.odo.tracker.live())
             self._moved_since_key = False
+            self._since_key = 0
+        else:
+            self._since_key += 1
         t4 = time.perf_counter()
         if map_it and m.pose_optimised:
             T_raw = m.T_w_c @ self.rect.T_rect_raw
@@ -277,7 +281,7 @@ class Pipeline:
                  "records": [r.as_dict() for r in self.records],
                  "keyframe": None if self._key is None else [np.asarray(a).copy() if i else a
                                                              for i, a in enumerate(self._key)],
-                 "moved_since_key": self._moved_since_key}
+                 "moved_since_key": self._moved_since_key, "since_key": self._since_key}
         buf = io.BytesIO()
         torch.save(state, buf)
         atomic_write_bytes(self.ws.path(CHECKPOINT), buf.getvalue())
@@ -305,6 +309,7 @@ class Pipeline:
         key = state.get("keyframe")
         self._key = None if key is None else tuple(key)
         self._moved_since_key = bool(state.get("moved_since_key", False))
+        self._since_key = int(state.get("since_key", 0))
         log.info("resumed after frame %d (%d frames replayed)", last, len(done))
         return len(done)
 
