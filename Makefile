@@ -5,7 +5,7 @@ STAMP := $(VENV)/.t2m-setup
 DEMO  ?= demo_out
 PYTEST_ARGS ?= -q
 
-.PHONY: setup demo test bench clean
+.PHONY: setup demo test bench bench-quick clean
 
 setup: $(STAMP)
 
@@ -20,8 +20,12 @@ demo: setup
 test: setup
 	$(BIN)/python -m pytest $(PYTEST_ARGS) tests
 
+# The paper-table analogues on the synthetic suite -> docs/benchmarks.md (tools/reproduce.py).
 bench: setup
-	$(BIN)/python tools/bench_synthetic.py --out $(DEMO)/bench
+	OMP_WAIT_POLICY=PASSIVE $(BIN)/python tools/reproduce.py
+
+bench-quick: setup
+	OMP_WAIT_POLICY=PASSIVE $(BIN)/python tools/reproduce.py --quick
 
 clean:
 	rm -rf $(DEMO) build *.egg-info .pytest_cache

@@ -1,0 +1,283 @@
+"""Reproduce t2m's analogues of the paper's tables on a synthetic suite; writes docs/benchmarks.md + JSON.
+
+Suite (`t2m synth`, exact ground truth): rigid scene with a moving camera;
+breathing with intermittent motion; tool dent with intermittent motion; tool
+dent with a long static segment. For every sequence and seed:
+
+1. Table 1 — reconstruction (PSNR, SSIM on tissue) of `t2m run` with pose priors
+   none / light / heavy (`t2m perturb`'s model, seeded) / clean;
+2. Table 2 — trajectory (ATE, RPE) of t2m without a prior, of the front end
+   alone (`StereoOdometry`), and of Open3D's RGB-D odometry on the same
+   rectified frames and SGBM depth;
+3. Table 3 — ablations `no_pose_opt`, `no_gating`, `no_deformation` and the full
+   method under light and heavy noise;
+4. Cost — seconds per frame by stage and peak memory (one subprocess per run)
+   against sequence length and resolution, with PNG plots.
+
+Every figure is the median over seeds with its [min, max]. ``--quick`` shrinks
+the suite (160×128, 24 frames, 12–48 frame cost runs) to run in under ten
+minutes; the default is the full suite (320×256, 60 frames, 50–300 frame cost
+runs). Both use one seed unless ``--seeds`` asks for more, and 10 mapper
+iterations per frame. The machine, versions, seeds and the
+command are written into the output. Nothing is asserted.
+
+    python tools/reproduce.py            # full suite -> docs/benchmarks.md, bench_out/reproduce.json
+    python tools/reproduce.py --quick    # the same tables, smaller
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import platform
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+SUITE = {
+    "rigid, moving": dict(deform="none", motion="moving"),
+    "breathing, intermittent": dict(deform="breathing", motion="intermittent"),
+    "tool, intermittent": dict(deform="tool", motion="intermittent"),
+    "tool, long static": dict(deform="tool", motion="intermittent"),  # segments of half the sequence
+}
+PRIORS = ("none", "light", "heavy", "clean")
+ABLATIONS = {"full": [], "no_pose_opt": ["mapping.no_pose_opt=true"],
+             "no_gating": ["mapping.no_gating=true", "odometry.use_gate=false"],
+             "no_deformation": ["mapping.no_deformation=true"]}
+
+
+def _med(values):
+    v = np.asarray([x for x in values if x is not None and np.isfinite(x)], float)
+    return (float(np.median(v)), float(v.min()), float(v.max())) if v.size else (float("nan"),) * 3
+
+
+def _cell(values, fmt=".2f"):
+    m, lo, hi = _med(values)
+    if not np.isfinite(m):
+        return "–"
+    return f"{m:{fmt}}" if lo == hi else f"{m:{fmt}} [{lo:{fmt}}–{hi:{fmt}}]"
+
+
+def _sequence(out: Path, name: str, seed: int, frames: int, size: tuple[int, int]) -> Path:
+    from t2m.config import SynthConfig
+    from t2m.synthetic import write_sequence
+
+    seq = out / "sequences" / f"{name.replace(', ', '_').replace(' ', '-')}_s{seed}_n{frames}_{size[0]}x{size[1]}"
+    if not (seq / "groundtruth.txt").is_file():
+        extra = dict(SUITE[name])
+        if name == "tool, long static":  # one still half, then one moving half
+            extra["segment_frames"] = max(frames // 2, 2)
+        cfg = SynthConfig(frames=frames, width=size[0], height=size[1], seed=seed, pngs=True, **extra)
+        write_sequence(cfg, seq, overwrite=True, progress=False)
+    return seq
+
+
+def _run(seq: Path, ws: Path, overrides: list[str], prior: Path | None) -> dict:
+    """`t2m run` in-process; returns summary + evaluation."""
+    from t2m.config import DEFAULT_CONFIG, load_config
+    from t2m.eval.evaluate import evaluate_workspace
+    from t2m.pipeline import Pipeline
+
+    cfg = load_config(DEFAULT_CONFIG.parent / "synthetic.yaml", overrides)
+    summary = Pipeline(seq, ws, cfg, prior=prior).run()
+    ev = evaluate_workspace(ws, seq)
+    return {"summary": summary, "trajectory": ev["trajectory"], "images": ev.get("images", {})}
+
+
+def _frontend_and_open3d(seq: Path, ws: Path) -> dict:
+    """The front end alone and Open3D RGB-D odometry, on the depth maps `t2m run` wrote into ``ws``."""
+    sys.path.insert(0, str(ROOT / "tools"))
+    from bench_frontend import _open3d_odometry
+
+    from t2m.config import DEFAULT_CONFIG, load_config
+    from t2m.eval.trajectory_metrics import trajectory_errors
+    from t2m.frontend.odometry import StereoOdometry
+    from t2m.frontend.rectify import RectifiedSource, StereoRectifier
+    from t2m.io.sources import open_sequence
+
+    cfg = load_config(DEFAULT_CONFIG.parent / "synthetic.yaml")
+    with open_sequence(seq) as raw:
+        rect = StereoRectifier(raw.calibration)
+        frames = list(RectifiedSource(raw, rect))
+        gt = raw.poses
+    depths = [np.load(ws / "depth" / f"{f.index:06d}.npy") for f in frames]
+    odo = StereoOdometry(rect.K, rect.T_rect_raw, cfg)
+    for f, d in zip(frames, depths):
+        odo.step(f.index, f.left, d, f.mask)
+    front = trajectory_errors(odo.trajectory()[1], gt).as_dict()
+    T_o3d, _ = _open3d_odometry([f.left for f in frames], depths, rect.K)
+    T_o3d = np.stack([T @ rect.T_rect_raw for T in T_o3d])
+    T_o3d = np.linalg.inv(T_o3d[0]) @ T_o3d
+    return {"frontend": front, "open3d": trajectory_errors(T_o3d, gt).as_dict()}
+
+
+def _cost(out: Path, frames: int, size: tuple[int, int], overrides: list[str]) -> dict:
+    """One `t2m run` in a subprocess (peak RSS of that process alone)."""
+    seq = _sequence(out, "tool, intermittent", 0, frames, size)
+    ws = out / "cost" / f"n{frames}_{size[0]}x{size[1]}"
+    code = (
+        "import json, resource, sys\n"
+        "from t2m.config import DEFAULT_CONFIG, load_config\n"
+        "from t2m.pipeline import Pipeline\n"
+        f"cfg = load_config(DEFAULT_CONFIG.parent / 'synthetic.yaml', {overrides!r})\n"
+        f"s = Pipeline({str(seq)!r}, {str(ws)!r}, cfg).run()\n"
+        "s['peak_rss_mb'] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024\n"
+        "print('RESULT' + json.dumps(s))\n"
+    )
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    line = [x for x in res.stdout.splitlines() if x.startswith("RESULT")][-1]
+    s = json.loads(line[6:])
+    return {"frames": frames, "size": f"{size[0]}x{size[1]}", "seconds_median": s["seconds_median"],
+            "peak_rss_mb": s["peak_rss_mb"], "n_gaussians": s.get("n_gaussians")}
+
+
+def _plot(path: Path, rows: list[dict], key: str, xlabel: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    xs = [r[key] for r in rows]
+    fig, ax = plt.subplots(1, 2, figsize=(9, 3.5))
+    for stage in ("total", "mapping", "depth", "frontend"):
+        ax[0].plot(range(len(xs)), [r["seconds_median"].get(stage, np.nan) for r in rows], "o-", label=stage)
+    ax[0].set_xticks(range(len(xs)), [str(x) for x in xs])
+    ax[0].set_xlabel(xlabel)
+    ax[0].set_ylabel("median s / frame")
+    ax[0].legend(fontsize=8)
+    ax[1].plot(range(len(xs)), [r["peak_rss_mb"] for r in rows], "o-", color="k")
+    ax[1].set_xticks(range(len(xs)), [str(x) for x in xs])
+    ax[1].set_xlabel(xlabel)
+    ax[1].set_ylabel("peak RSS (MB)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--quick", action="store_true", help="160x128, 24 frames, one seed, fewer iterations")
+    p.add_argument("--seeds", type=int, nargs="+", default=None, help="scene / noise seeds (default: 0)")
+    p.add_argument("--out", default="bench_out/reproduce")
+    p.add_argument("--doc", default=str(ROOT / "docs" / "benchmarks.md"))
+    args = p.parse_args(argv)
+    logging.basicConfig(level=logging.ERROR)
+    t_start = time.time()
+    quick = args.quick
+    seeds = args.seeds or [0]
+    size, frames = ((160, 128), 24) if quick else ((320, 256), 60)
+    # Fewer mapper iterations than the default 30 keep the 40 full runs of the suite near the hour that
+    # 2 cores allow (estimated, not yet measured: ~50 min); the tables compare settings, not absolutes.
+    speed = ["mapping.iterations=10", "mapping.iterations_first=60"] if quick else ["mapping.iterations=10"]
+    lengths = (12, 24, 48) if quick else (50, 100, 300)
+    sizes = ((160, 128), (320, 256)) if quick else ((160, 128), (320, 256), (640, 512))
+    out = Path(args.out) / ("quick" if quick else "full")
+    out.mkdir(parents=True, exist_ok=True)
+
+    from t2m.eval.noise import perturb_poses
+    from t2m.io.sources import open_sequence
+    from t2m.io.trajectory import write_tum
+
+    results: dict = {"t1": {}, "t2": {}, "t3": {}}
+    for name in SUITE:
+        for seed in seeds:
+            seq = _sequence(out, name, seed, frames, size)
+            with open_sequence(seq) as src:
+                gt = src.poses
+            prior_files = {"clean": seq / "groundtruth.txt"}
+            for level in ("light", "heavy"):
+                prior_files[level] = out / f"prior_{seq.name}_{level}.txt"
+                write_tum(prior_files[level], perturb_poses(gt, level, seed=seed)[0])
+            runs = {}
+            for prior in PRIORS:
+                runs[("full", prior)] = _run(seq, out / "ws" / seq.name / f"full_{prior}", speed,
+                                             prior_files.get(prior))
+            for abl, ov in ABLATIONS.items():
+                if abl == "full":
+                    continue
+                for prior in ("light", "heavy"):
+                    runs[(abl, prior)] = _run(seq, out / "ws" / seq.name / f"{abl}_{prior}", speed + ov,
+                                              prior_files[prior])
+            base = _frontend_and_open3d(seq, out / "ws" / seq.name / "full_none")
+            for prior in PRIORS:
+                results["t1"].setdefault((name, prior), []).append(runs[("full", prior)]["images"])
+            results["t2"].setdefault(name, []).append({"t2m": runs[("full", "none")]["trajectory"], **base})
+            for (abl, prior), r in runs.items():
+                if prior in ("light", "heavy"):
+                    results["t3"].setdefault((name, abl, prior), []).append(
+                        {"psnr": r["images"].get("psnr_mean_db"), "ate": r["trajectory"]["ate_rmse_mm"]})
+            print(f"done: {name} seed {seed} ({time.time() - t_start:.0f} s)", file=sys.stderr)
+    cost_len = [_cost(out, n, size, speed) for n in lengths]
+    cost_res = [_cost(out, frames, s, speed) for s in sizes]
+    plots = Path(args.doc).parent / "benchmarks"  # beside the generated page
+    plots.mkdir(parents=True, exist_ok=True)
+    tag = "quick" if quick else "full"
+    _plot(plots / f"cost_length_{tag}.png", cost_len, "frames", "frames")
+    _plot(plots / f"cost_resolution_{tag}.png", cost_res, "size", "resolution")
+
+    import cv2
+    import open3d as o3d
+    import torch
+
+    meta = {"command": "python tools/reproduce.py" + (" --quick" if quick else ""), "seeds": seeds,
+            "frames": frames, "size": f"{size[0]}x{size[1]}", "mapping overrides": speed,
+            "machine": f"{platform.platform()}, {platform.processor() or platform.machine()}, "
+                       f"{torch.get_num_threads()} torch threads",
+            "versions": {"python": platform.python_version(), "torch": torch.__version__, "open3d": o3d.__version__,
+                         "opencv": cv2.__version__, "numpy": np.__version__},
+            "minutes": round((time.time() - t_start) / 60, 1)}
+    doc = [f"# Benchmarks ({'quick' if quick else 'full'} suite)", "",
+           f"Generated by `{meta['command']}` — do not edit by hand. Machine: {meta['machine']}; "
+           f"versions: {', '.join(f'{k} {v}' for k, v in meta['versions'].items())}; seeds {seeds}; "
+           f"{frames} frames at {meta['size']}; mapping overrides {speed}; config `configs/synthetic.yaml`; "
+           f"took {meta['minutes']} min. Cells: median over seeds [min–max].", "",
+           "## Table 1 analogue — reconstruction under pose priors (PSNR dB / SSIM on tissue)", "",
+           "| sequence | " + " | ".join(PRIORS) + " |", "|---|" + "---|" * len(PRIORS)]
+    for name in SUITE:
+        cells = [f"{_cell([i.get('psnr_mean_db') for i in results['t1'][(name, pr)]])} / "
+                 f"{_cell([i.get('ssim_mean') for i in results['t1'][(name, pr)]], '.3f')}" for pr in PRIORS]
+        doc.append(f"| {name} | " + " | ".join(cells) + " |")
+    doc += ["", "## Table 2 analogue — trajectory without a prior (ATE mm aligned / RPE mm / RPE deg)", "",
+            "| sequence | t2m | t2m front end alone | Open3D RGB-D odometry |", "|---|---|---|---|"]
+    for name in SUITE:
+        rs = results["t2"][name]
+        cells = []
+        for k in ("t2m", "frontend", "open3d"):
+            cells.append(f"{_cell([r[k]['ate_rmse_mm'] for r in rs], '.3f')} / "
+                         f"{_cell([r[k]['rpe_trans_rmse_mm'] for r in rs], '.3f')} / "
+                         f"{_cell([r[k]['rpe_rot_rmse_deg'] for r in rs], '.3f')}")
+        doc.append(f"| {name} | " + " | ".join(cells) + " |")
+    doc += ["", "## Table 3 analogue — ablations under light and heavy noise (PSNR dB / ATE mm)", "",
+            "| sequence | noise | " + " | ".join(ABLATIONS) + " |", "|---|---|" + "---|" * len(ABLATIONS)]
+    for name in SUITE:
+        for prior in ("light", "heavy"):
+            cells = [f"{_cell([r['psnr'] for r in results['t3'][(name, a, prior)]])} / "
+                     f"{_cell([r['ate'] for r in results['t3'][(name, a, prior)]], '.3f')}" for a in ABLATIONS]
+            doc.append(f"| {name} | {prior} | " + " | ".join(cells) + " |")
+    doc += ["", "## Cost — seconds per frame by stage (median) and peak RSS", "",
+            "| frames | size | total | mapping | depth | front end | Gaussians | peak RSS MB |", "|---|---|---|---|---|---|---|---|"]
+    for r in cost_len + cost_res:
+        s = r["seconds_median"]
+        doc.append(f"| {r['frames']} | {r['size']} | {s.get('total', 0):.3f} | {s.get('mapping', 0):.3f} | "
+                   f"{s.get('depth', 0):.3f} | {s.get('frontend', 0):.3f} | {r['n_gaussians']} | {r['peak_rss_mb']:.0f} |")
+    doc += ["", "Peak RSS is that of the whole `t2m run` process (imports of torch, Open3D, GTSAM and OpenCV "
+            "included), read from `getrusage` in a subprocess per run.", "",
+            f"![cost against sequence length](benchmarks/cost_length_{tag}.png)",
+            f"![cost against resolution](benchmarks/cost_resolution_{tag}.png)", ""]
+    Path(args.doc).write_text("\n".join(doc))
+    flat = {"meta": meta, "t1": {" | ".join(k): v for k, v in results["t1"].items()},
+            "t2": results["t2"], "t3": {" | ".join(k): v for k, v in results["t3"].items()},
+            "cost_length": cost_len, "cost_resolution": cost_res}
+    (out / "reproduce.json").write_text(json.dumps(flat, indent=1, default=float))
+    print("\n".join(doc))
+    print(f"\nwrote {args.doc} and {out / 'reproduce.json'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
