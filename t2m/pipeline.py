@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import hashlib
 import io
-import json
 import logging
 import time
 from dataclasses import dataclass, field
@@ -183,8 +182,9 @@ class Pipeline:
         t3 = time.perf_counter()
         self._moved_since_key |= r.status == "moving"
         map_it, corr = self._keyframe(t, r)
+        # the mapper's gate: did the camera move since the last mapped frame (this frame, without keyframes)
+        gate_open = self._moved_since_key if map_it else r.status == "moving"
         if map_it:
-            gate_open = self._moved_since_key
             T_init_rect = r.T_w_c @ np.linalg.inv(self.rect.T_rect_raw)
             m = self.mapper.process(t, frame.left, depth, frame.mask, T_init_rect, gate_open, corr)
             self._key = (t, *self.odo.tracker.live())
@@ -200,8 +200,6 @@ class Pipeline:
         if map_it and self.cfg.run.save_renders and m.render is not None:
             atomic_write_image(self.ws.frame_path("renders", t, "png"),
                                np.clip(np.rint(m.render * 255.0), 0, 255).astype(np.uint8))
-        if not map_it:
-            gate_open = r.status == "moving"
         t5 = time.perf_counter()
         sig = float("nan") if r.gate is None else float(r.gate.sigma_theta)
         rec = FrameRecord(frame=t, status=f"{r.status}/{m.status if map_it else 'not mapped'}", gate=int(gate_open),
@@ -220,29 +218,20 @@ class Pipeline:
         """Rewrite trajectory.tum, odometry.tum, gate.csv and the per-frame part of metrics.json."""
         from t2m.frontend.gate import gate_csv
         from t2m.io.trajectory import write_tum
+        from t2m.io.workspace import atomic_write_text
 
         frames, T = self._trajectory()
         if len(frames):
             write_tum(self.ws.path("trajectory.tum"), T, frames.astype(np.float64))
             fo = np.array(sorted(self.odometry_poses))
             write_tum(self.ws.path("odometry.tum"), np.stack([self.odometry_poses[f] for f in fo]), fo.astype(float))
-        from t2m.io.workspace import atomic_write_text
-
         atomic_write_text(self.ws.path("gate.csv"), gate_csv([r.gate for r in self.odo.results if r.gate is not None]))
         self._merge_metrics({"frames": [r.as_dict() for r in self.records], "summary": self.summary()})
 
     def _merge_metrics(self, update: dict[str, Any]) -> None:
-        from t2m.io.workspace import atomic_write_text
+        from t2m.eval.evaluate import update_metrics
 
-        path = self.ws.path("metrics.json")
-        data: dict[str, Any] = {}
-        if path.is_file():
-            try:
-                data = json.loads(path.read_text())
-            except json.JSONDecodeError:
-                data = {}
-        data.update(update)
-        atomic_write_text(path, json.dumps(data, indent=1, default=_json_default))
+        update_metrics(self.ws.root, update)
 
     def summary(self) -> dict[str, Any]:
         """Figures over the processed frames: PSNR, gate, Gaussians, seconds per frame by stage."""
@@ -348,11 +337,10 @@ class Pipeline:
             self.close()
 
 
-def export_gaussians(mapper: Any, path: str | Path) -> int:
-    """Write the mapper's current (deformed) Gaussians as the standard 3DGS PLY; returns their number."""
+def export_gaussians(g: dict[str, np.ndarray], path: str | Path) -> int:
+    """Write ``Mapper.gaussian_arrays()`` as the standard 3DGS PLY; returns the number of Gaussians."""
     from t2m.io.ply import write_gaussians_ply
 
-    g = mapper.gaussian_arrays()
     write_gaussians_ply(path, g["means"], g["f_dc"], g["opacity_logits"], g["log_scales"], g["quats_wxyz"])
     return int(len(g["means"]))
 
@@ -386,16 +374,16 @@ def export_map(mapper: Any, out_dir: str | Path, T_w_c_rect: list[np.ndarray], c
 
     out_dir = Path(out_dir)
     out: dict[str, Any] = {}
+    g = mapper.gaussian_arrays()  # the deformed state, once for the PLY and the point cloud
     if ply:
-        out["gaussians"] = export_gaussians(mapper, out_dir / "gaussians.ply")
-    n = len(mapper.gaussians)
+        out["gaussians"] = export_gaussians(g, out_dir / "gaussians.ply")
+    n = len(g["means"])
     if n < 4:
         log.warning("the map has %d Gaussians: no mesh or point cloud written", n)
         return out
     if mesh:
         out["mesh"] = export_mesh(mapper, out_dir / "mesh.ply", T_w_c_rect, cfg.run.mesh_voxel, cfg.run.mesh_trunc)
     if pointcloud:
-        g = mapper.gaussian_arrays()
         cam = T_w_c_rect[0][:3, 3] if len(T_w_c_rect) else None
         cloud, qa = pointcloud_qa(g["means"].astype(np.float64), np.clip(sh_to_rgb(g["f_dc"]), 0, 1),
                                   camera_location=cam)
@@ -419,11 +407,3 @@ def load_checkpoint(ws: str | Path) -> dict[str, Any]:
     if not isinstance(state, dict) or state.get("version") != CHECKPOINT_VERSION:
         raise InputError(f"{path}: not a t2m checkpoint of version {CHECKPOINT_VERSION}")
     return state
-
-
-def _json_default(o: Any) -> Any:
-    if isinstance(o, (np.floating, np.integer)):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    return str(o)

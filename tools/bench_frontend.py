@@ -33,37 +33,9 @@ def _sequence(root: Path, w: int, h: int, frames: int, seed: int, deform: str, m
     return out
 
 
-def _open3d_odometry(frames_rgb, depths, K):
-    """Chained frame-to-frame Open3D RGB-D odometry; returns T_w_c (rectified camera) and ms/frame."""
-    import open3d as o3d
-
-    h, w = depths[0].shape
-    intr = o3d.camera.PinholeCameraIntrinsic(w, h, K[0, 0], K[1, 1], K[0, 2], K[1, 2])
-    opt = o3d.pipelines.odometry.OdometryOption()
-    jac = o3d.pipelines.odometry.RGBDOdometryJacobianFromHybridTerm()
-
-    def rgbd(rgb, d):
-        return o3d.geometry.RGBDImage.create_from_color_and_depth(
-            o3d.geometry.Image(np.ascontiguousarray((rgb * 255).astype(np.uint8))),
-            o3d.geometry.Image(np.ascontiguousarray(d.astype(np.float32))),
-            depth_scale=1.0, depth_trunc=10.0, convert_rgb_to_intensity=True)
-
-    T = [np.eye(4)]
-    ms = []
-    prev = rgbd(frames_rgb[0], depths[0])
-    for rgb, d in zip(frames_rgb[1:], depths[1:]):
-        cur = rgbd(rgb, d)
-        t0 = time.perf_counter()
-        ok, T_prev_cur_inv, _ = o3d.pipelines.odometry.compute_rgbd_odometry(cur, prev, intr, np.eye(4), jac, opt)
-        ms.append(1e3 * (time.perf_counter() - t0))
-        # compute_rgbd_odometry(source=cur, target=prev) maps cur-camera points into prev: T_prev_cur
-        T.append(T[-1] @ (T_prev_cur_inv if ok else np.eye(4)))
-        prev = cur
-    return np.stack(T), float(np.median(ms)) if ms else float("nan")
-
-
 def run_one(seq: Path, use_gate: bool = True, config: str | None = None) -> dict:
     from t2m.config import load_config
+    from t2m.eval.baselines import open3d_rgbd_odometry
     from t2m.eval.trajectory_metrics import trajectory_errors
     from t2m.frontend.depth import make_estimator
     from t2m.frontend.odometry import StereoOdometry
@@ -97,9 +69,7 @@ def run_one(seq: Path, use_gate: bool = True, config: str | None = None) -> dict
     for k in ("track", "gate", "align", "graph"):
         v = [r.seconds[k] for r in odo.results if k in r.seconds]
         stages[k] = 1e3 * float(np.median(v)) if v else 0.0
-    T_o3d_rect, o3d_ms = _open3d_odometry(rgbs, depths, rect.K)
-    T_o3d = np.stack([Tr @ rect.T_rect_raw for Tr in T_o3d_rect])
-    T_o3d = np.linalg.inv(T_o3d[0]) @ T_o3d  # world = raw left camera of frame 0, like t2m
+    T_o3d, o3d_ms = open3d_rgbd_odometry(rgbs, depths, rect.K, rect.T_rect_raw)
     err_o3d = trajectory_errors(T_o3d, gt)
     return {"sequence": seq.name, "frames": len(gt), "gate": use_gate,
             "t2m_ms_per_frame": 1e3 * float(np.median(t_total)), "t2m_stage_ms": stages,
@@ -116,7 +86,6 @@ def main(argv=None) -> int:
     p.add_argument("--config", default=None, help="YAML configuration, e.g. configs/synthetic.yaml")
     p.add_argument("--out", default="bench_out")
     args = p.parse_args(argv)
-    import torch  # noqa: F401  (version report only)
     import open3d as o3d
     import cv2
 

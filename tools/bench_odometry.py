@@ -3,8 +3,7 @@
 For each seed, renders a 320×256 `tool` + `intermittent` sequence (cached under
 ``--out``), estimates SGBM depth once, then runs the online odometry with the
 gate settings given and without the gate, and with clean / light / heavy priors
-(uniform per-frame noise as in the public Track2Map code: ±2σ_t per axis,
-±1.8σ_r about a random axis; σ_t 0.6 mm / 6 mm, σ_r 0.6°). Prints a table
+(`t2m perturb`'s model, :func:`t2m.eval.noise.perturb_poses`). Prints a table
 and writes JSON; asserts nothing.
 
     python tools/bench_odometry.py --seeds 0 1 2 --frames 60 --out bench_out
@@ -23,19 +22,6 @@ import numpy as np
 GATES = {"synthetic (tau 1.1, magnitude)": ["gate.tau=1.1", "gate.weighting=magnitude"],
          "paper (tau 0.38, uniform)": [],
          "off": ["odometry.use_gate=false"]}
-NOISE = {"light": 0.0006, "heavy": 0.006}
-
-
-def _noisy(gt: np.ndarray, sigma_t: float, seed: int) -> np.ndarray:
-    from t2m.geometry.se3 import se3_exp
-
-    rng = np.random.default_rng(seed)
-    out = [gt[0]]
-    for T in gt[1:]:
-        axis = rng.normal(size=3)
-        angle = np.deg2rad(rng.uniform(-1.8 * 0.6, 1.8 * 0.6))
-        out.append(se3_exp(np.r_[rng.uniform(-2 * sigma_t, 2 * sigma_t, 3), axis / np.linalg.norm(axis) * angle]) @ T)
-    return np.stack(out)
 
 
 def main(argv=None) -> int:
@@ -47,6 +33,7 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.ERROR)
     from t2m.config import load_config
+    from t2m.eval.noise import perturb_poses
     from t2m.eval.trajectory_metrics import trajectory_errors
     from t2m.frontend.depth import make_estimator
     from t2m.frontend.odometry import StereoOdometry
@@ -72,10 +59,11 @@ def main(argv=None) -> int:
         moving = np.r_[False, np.any(gt[1:] != gt[:-1], axis=(1, 2))]
         runs = [(g, "none", ov) for g, ov in GATES.items()]
         runs += [("synthetic (tau 1.1, magnitude)", level, GATES["synthetic (tau 1.1, magnitude)"])
-                 for level in ("clean", *NOISE)]
+                 for level in ("clean", "light", "heavy")]
         for gate_name, prior_name, overrides in runs:
             cfg = load_config(None, overrides)
-            prior = None if prior_name == "none" else gt if prior_name == "clean" else _noisy(gt, NOISE[prior_name], seed)
+            prior = (None if prior_name == "none" else gt if prior_name == "clean"
+                     else perturb_poses(gt, prior_name, seed=seed)[0])
             odo = StereoOdometry(rect.K, rect.T_rect_raw, cfg)
             for f, d in zip(frames, depths):
                 odo.step(f.index, f.left, d, f.mask, None if prior is None else prior[f.index])

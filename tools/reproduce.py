@@ -91,10 +91,8 @@ def _run(seq: Path, ws: Path, overrides: list[str], prior: Path | None) -> dict:
 
 def _frontend_and_open3d(seq: Path, ws: Path) -> dict:
     """The front end alone and Open3D RGB-D odometry, on the depth maps `t2m run` wrote into ``ws``."""
-    sys.path.insert(0, str(ROOT / "tools"))
-    from bench_frontend import _open3d_odometry
-
     from t2m.config import DEFAULT_CONFIG, load_config
+    from t2m.eval.baselines import open3d_rgbd_odometry
     from t2m.eval.trajectory_metrics import trajectory_errors
     from t2m.frontend.odometry import StereoOdometry
     from t2m.frontend.rectify import RectifiedSource, StereoRectifier
@@ -110,9 +108,7 @@ def _frontend_and_open3d(seq: Path, ws: Path) -> dict:
     for f, d in zip(frames, depths):
         odo.step(f.index, f.left, d, f.mask)
     front = trajectory_errors(odo.trajectory()[1], gt).as_dict()
-    T_o3d, _ = _open3d_odometry([f.left for f in frames], depths, rect.K)
-    T_o3d = np.stack([T @ rect.T_rect_raw for T in T_o3d])
-    T_o3d = np.linalg.inv(T_o3d[0]) @ T_o3d
+    T_o3d, _ = open3d_rgbd_odometry([f.left for f in frames], depths, rect.K, rect.T_rect_raw)
     return {"frontend": front, "open3d": trajectory_errors(T_o3d, gt).as_dict()}
 
 

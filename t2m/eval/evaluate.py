@@ -203,7 +203,12 @@ def evaluate_workspace(ws: str | Path, gt: str | Path, delta: int = 1, max_diff:
 
 
 def merge_metrics(ws: str | Path, key: str, value: Any) -> Path:
-    """Set ``metrics[key] = value`` in ``WS/metrics.json`` atomically, keeping the other keys.
+    """Set ``metrics[key] = value`` in ``WS/metrics.json`` atomically, keeping the other keys."""
+    return update_metrics(ws, {key: value})
+
+
+def update_metrics(ws: str | Path, update: dict[str, Any]) -> Path:
+    """Merge ``update`` into ``WS/metrics.json`` atomically, keeping the keys other stages wrote.
 
     Raises:
         InputError: an existing ``metrics.json`` that is not a JSON object (it is left untouched).
@@ -216,10 +221,10 @@ def merge_metrics(ws: str | Path, key: str, value: Any) -> Path:
         try:
             data = json.loads(path.read_text(encoding="utf-8"))
         except (json.JSONDecodeError, UnicodeDecodeError):
-            raise InputError(f"{path}: not valid JSON; move it away to let `t2m eval` write a new one") from None
+            raise InputError(f"{path}: not valid JSON; move it away to let t2m write a new one") from None
         if not isinstance(data, dict):
             raise InputError(f"{path}: expected a JSON object")
-    data[key] = value
+    data.update(update)
     atomic_write_text(path, json.dumps(data, indent=1, default=_json_default) + "\n")
     return path
 
