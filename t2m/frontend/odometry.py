@@ -40,7 +40,7 @@ from t2m.errors import DegenerateError, InputError
 from t2m.frontend.gate import GateResult, motion_gate
 from t2m.frontend.posegraph import PoseGraph
 from t2m.frontend.tracking import Correspondences, LKTracker, PointTracker, TrackLog
-from t2m.geometry.align import AlignResult, estimate_rigid_robust, lift_correspondences
+from t2m.geometry.align import AlignResult, estimate_rigid_robust, lift_correspondences, refine_reprojection
 from t2m.geometry.se3 import _as_pose, se3_inverse
 
 __all__ = ["StereoOdometry", "FrameResult", "STATUSES", "lift_pixels"]
@@ -209,6 +209,10 @@ class StereoOdometry:
                     confidence_level=a.confidence_level, kernel=a.kernel, irls_iterations=a.irls_iterations,
                     min_inliers=a.min_inliers, sampler=a.sampler, seed=self._rng)
                 T_ci_cj = align.T_dst_src
+                if a.refine == "reprojection":
+                    # frame-j points projected into frame i: one depth's error instead of two
+                    inl = valid & align.inliers
+                    T_ci_cj = refine_reprojection(T_ci_cj, P_j[inl], corr.prev[inl], self.K)
                 status = "moving"
             except DegenerateError as exc:
                 status = "held_degenerate"

@@ -497,6 +497,45 @@ def estimate_rigid_robust(P_src: Any, P_dst: Any, confidence: Any = None, *,
     return res
 
 
+def refine_reprojection(T_dst_src: Any, P_src: Any, uv_dst: Any, K: Any, *, iterations: int = 20) -> np.ndarray:
+    """Refine a rigid ``T_dst_src`` on the reprojection error of ``P_src`` at ``uv_dst`` (Levenberg–Marquardt).
+
+    A 3D–3D alignment carries the stereo depth error of both frames, which
+    grows with z² and is far larger than the tracker's 2D error; projecting the
+    points of one frame into the other keeps one depth and the precise 2D
+    position. Run it on the inliers of :func:`estimate_rigid_robust` (it is
+    least squares, not robust).
+
+    Args:
+        T_dst_src: (4, 4) initial rigid transform (src camera → dst camera).
+        P_src: (N, 3) points in the src camera, N ≥ 6, all with z > 0.
+        uv_dst: (N, 2) their observed pixels in the dst image.
+        K: (3, 3) intrinsics of the dst camera.
+        iterations: LM iterations (OpenCV ``solvePnPRefineLM``).
+
+    Returns:
+        (4, 4) float64 refined ``T_dst_src``; the input itself when fewer than 6 points are given.
+    """
+    import cv2
+
+    T = np.asarray(T_dst_src, np.float64)
+    P = _as_points(P_src, "P_src")
+    uv = np.asarray(uv_dst, np.float64).reshape(-1, 2)
+    if len(P) != len(uv):
+        raise InputError(f"refine_reprojection: {len(P)} points but {len(uv)} pixels")
+    if len(P) < 6:
+        return T.copy()
+    rvec, _ = cv2.Rodrigues(T[:3, :3])
+    tvec = T[:3, 3].reshape(3, 1).copy()
+    crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, int(iterations), 1e-10)
+    rvec, tvec = cv2.solvePnPRefineLM(P.reshape(-1, 1, 3), uv.reshape(-1, 1, 2), np.asarray(K, np.float64),
+                                      None, rvec, tvec, crit)
+    out = np.eye(4)
+    out[:3, :3] = cv2.Rodrigues(rvec)[0]
+    out[:3, 3] = tvec.ravel()
+    return out
+
+
 def lift_correspondences(prev_uv: Any, cur_uv: Any, depth_prev: Any, depth_cur: Any, K: Any,
                          confidence: Any = None, *, min_depth: float = 1e-3,
                          max_depth: float = 10.0, max_depth_jump: float = 0.05

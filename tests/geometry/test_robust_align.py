@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from t2m.errors import DegenerateError, InputError
-from t2m.geometry.align import estimate_rigid_robust, lift_correspondences
+from t2m.geometry.align import estimate_rigid_robust, lift_correspondences, refine_reprojection
 from t2m.geometry.camera import intrinsics, project, transform_points
 from t2m.geometry.se3 import pose_distance, se3_exp, se3_inverse, se3_log
 
@@ -140,3 +140,44 @@ def test_lift_correspondences_round_trip_and_invalid_depth():
     assert np.isnan(P_cur[~valid]).all()
     with pytest.raises(InputError):
         lift_correspondences(uv, uv[:5], depth, depth, K)
+
+
+def _stereo_like(rng, n=400, sigma_px=0.05, sigma_disp=0.15):
+    """Points seen by a 320-px-wide camera; depth from a noisy disparity (error ∝ z²), 2D nearly exact."""
+    K = intrinsics(280.0, 280.0, 160.0, 128.0)
+    P_i = rng.uniform([-0.02, -0.016, 0.05], [0.02, 0.016, 0.07], (n, 3))  # camera i
+    T_ci_cj = se3_exp(np.r_[rng.normal(scale=0.001, size=3), rng.normal(scale=0.01, size=3)])
+    P_j = transform_points(se3_inverse(T_ci_cj), P_i)
+    uv_i = project(P_i, K)[0] + rng.normal(scale=sigma_px, size=(n, 2))
+    uv_j = project(P_j, K)[0] + rng.normal(scale=sigma_px, size=(n, 2))
+    fb = 280.0 * 0.005  # f x baseline, px m
+
+    def lift(uv, P):
+        z = fb / (fb / P[:, 2] + rng.normal(scale=sigma_disp, size=len(P)))
+        return np.c_[(uv - K[:2, 2]) / 280.0 * z[:, None], z]
+
+    return K, T_ci_cj, uv_i, lift(uv_i, P_i), lift(uv_j, P_j)
+
+
+def test_reprojection_refinement_exact_and_more_accurate_than_3d_fit():
+    rng = np.random.default_rng(SEED)
+    K, T, uv_i, Pn_i, Pn_j = _stereo_like(rng)
+    # exact data: the truth is a fixed point of the refinement, and a 0.5 mm / 0.3 deg start converges to it
+    K0, T0, uv0, P0_i, P0_j = _stereo_like(np.random.default_rng(1), sigma_px=0.0, sigma_disp=0.0)
+    start = se3_exp(np.r_[0.0005, -0.0003, 0.0002, 0.004, -0.003, 0.002]) @ T0
+    dt, dr = pose_distance(refine_reprojection(start, P0_j, uv0, K0), T0)
+    assert dt < 1e-8 and dr < 1e-8
+    # noisy stereo depth: the 3D-3D fit carries both depths' errors, the 2D refinement one
+    fit = estimate_rigid_robust(Pn_j, Pn_i, threshold=2e-3, seed=0)
+    ref = refine_reprojection(fit.T_dst_src, Pn_j[fit.inliers], uv_i[fit.inliers], K)
+    e3d, e2d = pose_distance(fit.T_dst_src, T), pose_distance(ref, T)
+    assert e2d[0] < 0.5 * e3d[0] and e2d[1] < 0.5 * e3d[1], (e3d, e2d)
+
+
+def test_reprojection_refinement_inputs():
+    K = intrinsics(280.0, 280.0, 160.0, 128.0)
+    T = se3_exp(np.r_[0.001, 0, 0, 0, 0.01, 0])
+    P = np.array([[0.0, 0.0, 0.05]] * 5)
+    assert np.array_equal(refine_reprojection(T, P, np.zeros((5, 2)), K), T)  # < 6 points: unchanged
+    with pytest.raises(InputError, match="points but"):
+        refine_reprojection(T, np.zeros((8, 3)), np.zeros((7, 2)), K)
