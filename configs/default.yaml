@@ -65,6 +65,7 @@ align:
   min_depth: 0.005          # m
   max_depth: 0.5            # m
   max_depth_jump: 0.05      # relative 2x2 depth spread marking an edge
+  refine: reprojection      # reprojection (LM on the inliers' 2D error after the 3D fit) | none
 
 posegraph:
   anchor_sigma: 1.0e-06     # first-frame prior, m and rad
@@ -111,6 +112,7 @@ mapping:
   iterations: 30            # Adam iterations per frame after the first
   iterations_first: 200     # Adam iterations on the first frame (scene only)
   pose_iterations: 10       # pose-only iterations before adding Gaussians when delta-xi is optimised
+  pose_alpha: 0.95          # pose-only iterations: only pixels rendered with alpha above this (no holes)
   seed_stride: 3            # first frame: one Gaussian per 3rd pixel per axis on tissue
   add_stride: 3             # later frames: stride of added Gaussians
   add_alpha: 0.9            # add where the rendered alpha is below this (on tissue)
@@ -142,6 +144,7 @@ mapping:
   lr_opacity: 0.01          # opacity logits
   lr_pose_trans: 0.0001     # delta-xi rho, m
   lr_pose_rot: 0.001        # delta-xi phi, rad
+  lr_pose_joint: 1.0        # pose rates times this in the joint (scene + pose) iterations; 0 = fixed there
   freeze_visits: 100.0      # gradient weighting centre, iterations
   freeze_slope: 0.1         # gradient weighting slope, 1/iteration
   min_valid_pixels: 64      # fewer valid tissue pixels: frame adds and moves nothing

@@ -109,6 +109,7 @@ class AlignConfig:
     min_depth: float = 0.005  # lifted points nearer than this are invalid, m
     max_depth: float = 0.5  # lifted points farther than this are invalid, m
     max_depth_jump: float = 0.05  # relative depth spread of the 2x2 neighbourhood above this: edge, invalid
+    refine: str = "reprojection"  # reprojection (LM on the inliers' 2D error after the 3D fit) | none
 
 
 @dataclass
@@ -211,6 +212,7 @@ class MappingConfig:
     iterations: int = 30  # Adam iterations per frame after the first (scene, deformation, and delta-xi when g_t = 1)
     iterations_first: int = 200  # Adam iterations on the first frame (scene only)
     pose_iterations: int = 10  # pose-only iterations before adding Gaussians when delta-xi is optimised
+    pose_alpha: float = 0.95  # pose-only iterations: only pixels whose rendered alpha exceeds this enter the loss
     seed_stride: int = 3  # first frame: one Gaussian per seed_stride-th pixel per axis on tissue with depth
     add_stride: int = 3  # later frames: the same for Gaussians added where the render is transparent
     add_alpha: float = 0.9  # add Gaussians on tissue pixels whose rendered alpha is below this
@@ -242,6 +244,7 @@ class MappingConfig:
     lr_opacity: float = 0.01  # Adam lr of opacity logits (predecessor: 0, fixed; >0 lets pruning work)
     lr_pose_trans: float = 1.0e-4  # Adam lr of the translation part rho of delta-xi, m
     lr_pose_rot: float = 1.0e-3  # Adam lr of the rotation part phi of delta-xi, rad
+    lr_pose_joint: float = 1.0  # the same rates times this in the joint (scene + pose) iterations; 0 = pose fixed there
     freeze_visits: float = 100.0  # gradient weight 1 - sigmoid(freeze_slope (visits - freeze_visits)) (predecessor)
     freeze_slope: float = 0.1  # slope of that sigmoid, 1/iteration
     min_valid_pixels: int = 64  # fewer tissue pixels with valid depth: the frame adds and moves nothing
@@ -264,12 +267,14 @@ class MappingConfig:
             raise ConfigError("mapping: need 0 <= prune_opacity < 1 and 0 < add_alpha <= 1")
         if self.deform_init not in DEFORM_INITS:
             raise ConfigError(f"mapping.deform_init: expected one of {DEFORM_INITS}, got {self.deform_init!r}")
+        if not 0.0 <= self.pose_alpha < 1.0:
+            raise ConfigError(f"mapping.pose_alpha: must be in [0, 1), got {self.pose_alpha}")
         for name in ("scale_factor", "track_radius", "track_max_disp"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"mapping.{name}: must be positive, got {getattr(self, name)}")
         for name in ("anchor_alpha", "w_color", "w_depth", "w_rigid", "w_iso", "w_rot", "w_trk", "w_pose_prior",
                      "lr_means", "lr_translation", "lr_dquat", "lr_f_dc", "lr_scales", "lr_quats", "lr_opacity",
-                     "lr_pose_trans", "lr_pose_rot", "freeze_slope"):
+                     "lr_pose_trans", "lr_pose_rot", "lr_pose_joint", "freeze_slope"):
             if not getattr(self, name) >= 0:
                 raise ConfigError(f"mapping.{name}: must be >= 0, got {getattr(self, name)}")
         return self
@@ -347,6 +352,7 @@ class Config:
         for where, value, allowed in (
             ("gate.weighting", self.gate.weighting, ("uniform", "magnitude", "confidence", "magnitude_confidence")),
             ("align.kernel", self.align.kernel, ("huber", "cauchy", "none")),
+            ("align.refine", self.align.refine, ("reprojection", "none")),
             ("align.sampler", self.align.sampler, ("ransac", "pycolmap")),
             ("posegraph.odometry_kernel", self.posegraph.odometry_kernel, ("huber", "cauchy", "none")),
             ("posegraph.prior_kernel", self.posegraph.prior_kernel, ("huber", "cauchy", "none")),

@@ -429,7 +429,8 @@ class Mapper:
             groups += [{"params": [d.translation], "lr": cfg.lr_translation, "name": "translation"},
                        {"params": [d.dquat], "lr": cfg.lr_dquat, "name": "dquat"}]
         if delta_xi is not None:
-            groups.append({"params": [delta_xi], "lr": 1.0, "name": "delta_xi"})
+            # the joint phase (scene=True) steps the pose at lr_pose_joint of the pose-only phase's rate
+            groups.append({"params": [delta_xi], "lr": cfg.lr_pose_joint if scene else 1.0, "name": "delta_xi"})
             # per-component step sizes of Adam through a fixed gradient scale is not exact; scale instead
             xi_scale = torch.tensor([cfg.lr_pose_trans] * 3 + [cfg.lr_pose_rot] * 3, dtype=self.dtype,
                                     device=self.device)
@@ -450,9 +451,13 @@ class Mapper:
                 T_c_w = T_c_w_init
             means, quats = self._deformed()
             out = self._render(T_c_w, means, quats)
+            cmask, dmask = color_mask, depth_mask
+            if not scene and delta_xi is not None:  # pose only: pixels the map covers (silhouette), no holes
+                covered = out.alpha.detach() > cfg.pose_alpha
+                cmask, dmask = color_mask & covered, depth_mask & covered
             parts = {
-                "color": cfg.w_color * losses.masked_l1(out.rgb, image_t, color_mask),
-                "depth": cfg.w_depth * losses.masked_l1(out.depth, depth_t, depth_mask),
+                "color": cfg.w_color * losses.masked_l1(out.rgb, image_t, cmask),
+                "depth": cfg.w_depth * losses.masked_l1(out.depth, depth_t, dmask),
             }
             if deform and ref is not None and d.n_anchors >= 2:
                 p = d.anchor_positions()
