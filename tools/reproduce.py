@@ -15,13 +15,18 @@ dent with a long static segment. For every sequence and seed:
    against sequence length and resolution, with PNG plots.
 
 Every figure is the median over seeds with its [min, max]. ``--quick`` shrinks
-the suite (160×128, 24 frames, 12–48 frame cost runs) to run in under ten
-minutes; the default is the full suite (320×256, 60 frames, 50–300 frame cost
-runs). Both use one seed unless ``--seeds`` asks for more, and 10 mapper
-iterations per frame. The machine, versions, seeds and the
-command are written into the output. Nothing is asserted.
+the suite (160×128, 24 frames, 12–48 frame cost runs, seed 0) to run in under
+ten minutes; the default is the full suite (320×256, 60 frames, 50–300 frame
+cost runs, seeds 0 and 1). Both map with fewer iterations than the defaults
+(``SPEED``; the tables compare settings, not absolutes). The runs of tables
+1–3 go to ``--jobs`` worker processes (default 2, one torch thread each on 2
+cores: about twice the throughput of one 2-thread process, because much of a
+mapper iteration is single-threaded Python and small torch ops); the cost
+runs then run one at a time, alone, with the default threads. The machine,
+versions, seeds and the command are written into the output. Nothing is
+asserted.
 
-    python tools/reproduce.py            # full suite -> docs/benchmarks.md, bench_out/reproduce.json
+    python tools/reproduce.py            # full suite -> docs/benchmarks.md, bench_out/reproduce/full/reproduce.json
     python tools/reproduce.py --quick    # the same tables, smaller
 """
 
@@ -30,10 +35,13 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import multiprocessing
+import os
 import platform
 import subprocess
 import sys
 import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
 import numpy as np
@@ -46,6 +54,10 @@ SUITE = {
     "tool, long static": dict(deform="tool", motion="intermittent"),  # segments of half the sequence
 }
 PRIORS = ("none", "light", "heavy", "clean")
+# Fewer mapper iterations than the defaults (30 / 200 / 10) keep the suite's 40 runs per seed in the hour
+# that 2 cores allow; the tables compare settings on equal terms.
+SPEED = {"quick": ["mapping.iterations=10", "mapping.iterations_first=60", "mapping.pose_iterations=5"],
+         "full": ["mapping.iterations=10", "mapping.iterations_first=100", "mapping.pose_iterations=5"]}
 ABLATIONS = {"full": [], "no_pose_opt": ["mapping.no_pose_opt=true"],
              "no_gating": ["mapping.no_gating=true", "odometry.use_gate=false"],
              "no_deformation": ["mapping.no_deformation=true"]}
@@ -112,6 +124,22 @@ def _frontend_and_open3d(seq: Path, ws: Path) -> dict:
     return {"frontend": front, "open3d": trajectory_errors(T_o3d, gt).as_dict()}
 
 
+def _worker_init(threads: int) -> None:
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # before torch's OpenMP starts
+    logging.basicConfig(level=logging.ERROR)
+    import torch
+
+    torch.set_num_threads(threads)
+
+
+def _job(seq: Path, ws: Path, overrides: list[str], prior: Path | None, baselines: bool) -> dict:
+    """One run of tables 1-3 in a worker; the run without a prior also gives table 2's baselines."""
+    r = _run(seq, ws, overrides, prior)
+    if baselines:
+        r["baselines"] = _frontend_and_open3d(seq, ws)
+    return r
+
+
 def _cost(out: Path, frames: int, size: tuple[int, int], overrides: list[str]) -> dict:
     """One `t2m run` in a subprocess (peak RSS of that process alone)."""
     seq = _sequence(out, "tool, intermittent", 0, frames, size)
@@ -159,17 +187,17 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--quick", action="store_true", help="160x128, 24 frames, one seed, fewer iterations")
     p.add_argument("--seeds", type=int, nargs="+", default=None, help="scene / noise seeds (default: 0)")
+    p.add_argument("--jobs", type=int, default=2, help="worker processes for the runs of tables 1-3 (default 2)")
     p.add_argument("--out", default="bench_out/reproduce")
     p.add_argument("--doc", default=str(ROOT / "docs" / "benchmarks.md"))
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.ERROR)
     t_start = time.time()
     quick = args.quick
-    seeds = args.seeds or [0]
+    seeds = args.seeds or ([0] if quick else [0, 1])
     size, frames = ((160, 128), 24) if quick else ((320, 256), 60)
-    # Fewer mapper iterations than the default 30 keep the 40 full runs of the suite near the hour that
-    # 2 cores allow (estimated, not yet measured: ~50 min); the tables compare settings, not absolutes.
-    speed = ["mapping.iterations=10", "mapping.iterations_first=60"] if quick else ["mapping.iterations=10"]
+    speed = SPEED["quick" if quick else "full"]
+    threads = max(1, (os.cpu_count() or 1) // args.jobs)
     lengths = (12, 24, 48) if quick else (50, 100, 300)
     sizes = ((160, 128), (320, 256)) if quick else ((160, 128), (320, 256), (640, 512))
     out = Path(args.out) / ("quick" if quick else "full")
@@ -179,35 +207,43 @@ def main(argv=None) -> int:
     from t2m.io.sources import open_sequence
     from t2m.io.trajectory import write_tum
 
-    results: dict = {"t1": {}, "t2": {}, "t3": {}}
+    # Sequences and priors first (cheap), then every run of tables 1-3 as an independent job.
+    jobs = []  # (name, seed, setting, prior, seq, ws, overrides, prior file, with the baselines)
     for name in SUITE:
         for seed in seeds:
             seq = _sequence(out, name, seed, frames, size)
             with open_sequence(seq) as src:
                 gt = src.poses
-            prior_files = {"clean": seq / "groundtruth.txt"}
+            prior_files = {"none": None, "clean": seq / "groundtruth.txt"}
             for level in ("light", "heavy"):
                 prior_files[level] = out / f"prior_{seq.name}_{level}.txt"
                 write_tum(prior_files[level], perturb_poses(gt, level, seed=seed)[0])
-            runs = {}
-            for prior in PRIORS:
-                runs[("full", prior)] = _run(seq, out / "ws" / seq.name / f"full_{prior}", speed,
-                                             prior_files.get(prior))
-            for abl, ov in ABLATIONS.items():
-                if abl == "full":
-                    continue
-                for prior in ("light", "heavy"):
-                    runs[(abl, prior)] = _run(seq, out / "ws" / seq.name / f"{abl}_{prior}", speed + ov,
-                                              prior_files[prior])
-            base = _frontend_and_open3d(seq, out / "ws" / seq.name / "full_none")
+            settings = [("full", pr) for pr in PRIORS]
+            settings += [(a, pr) for a in ABLATIONS if a != "full" for pr in ("light", "heavy")]
+            for abl, prior in settings:
+                jobs.append((name, seed, abl, prior, seq, out / "ws" / seq.name / f"{abl}_{prior}",
+                             speed + ABLATIONS[abl], prior_files[prior], (abl, prior) == ("full", "none")))
+    print(f"{len(jobs)} runs on {args.jobs} worker(s), {threads} torch thread(s) each", file=sys.stderr)
+    done: dict = {}
+    with ProcessPoolExecutor(args.jobs, mp_context=multiprocessing.get_context("spawn"),
+                             initializer=_worker_init, initargs=(threads,)) as pool:
+        futures = {pool.submit(_job, *j[4:]): j[:4] for j in jobs}
+        for n, fut in enumerate(as_completed(futures), 1):
+            done[futures[fut]] = fut.result()
+            print(f"[{n}/{len(jobs)}] {' / '.join(map(str, futures[fut]))} ({time.time() - t_start:.0f} s)",
+                  file=sys.stderr)
+    results: dict = {"t1": {}, "t2": {}, "t3": {}}
+    for name in SUITE:
+        for seed in seeds:
+            runs = {(a, pr): r for (n_, s_, a, pr), r in done.items() if (n_, s_) == (name, seed)}
             for prior in PRIORS:
                 results["t1"].setdefault((name, prior), []).append(runs[("full", prior)]["images"])
-            results["t2"].setdefault(name, []).append({"t2m": runs[("full", "none")]["trajectory"], **base})
+            full = runs[("full", "none")]
+            results["t2"].setdefault(name, []).append({"t2m": full["trajectory"], **full["baselines"]})
             for (abl, prior), r in runs.items():
                 if prior in ("light", "heavy"):
                     results["t3"].setdefault((name, abl, prior), []).append(
                         {"psnr": r["images"].get("psnr_mean_db"), "ate": r["trajectory"]["ate_rmse_mm"]})
-            print(f"done: {name} seed {seed} ({time.time() - t_start:.0f} s)", file=sys.stderr)
     cost_len = [_cost(out, n, size, speed) for n in lengths]
     cost_res = [_cost(out, frames, s, speed) for s in sizes]
     plots = Path(args.doc).parent / "benchmarks"  # beside the generated page
@@ -223,7 +259,8 @@ def main(argv=None) -> int:
     meta = {"command": "python tools/reproduce.py" + (" --quick" if quick else ""), "seeds": seeds,
             "frames": frames, "size": f"{size[0]}x{size[1]}", "mapping overrides": speed,
             "machine": f"{platform.platform()}, {platform.processor() or platform.machine()}, "
-                       f"{torch.get_num_threads()} torch threads",
+                       f"{os.cpu_count()} cores; tables 1-3: {args.jobs} worker(s) x {threads} torch thread(s), "
+                       f"cost: one run at a time, {torch.get_num_threads()} torch threads",
             "versions": {"python": platform.python_version(), "torch": torch.__version__, "open3d": o3d.__version__,
                          "opencv": cv2.__version__, "numpy": np.__version__},
             "minutes": round((time.time() - t_start) / 60, 1)}
