@@ -142,8 +142,8 @@ mapping:
   lr_scales: 0.005          # log scales
   lr_quats: 0.001           # Gaussian rotations
   lr_opacity: 0.01          # opacity logits
-  lr_pose_trans: 0.0001     # delta-xi rho, m
-  lr_pose_rot: 0.001        # delta-xi phi, rad
+  lr_pose_trans: 2.5e-05    # delta-xi rho, m (Adam moves ~lr per step)
+  lr_pose_rot: 0.00025      # delta-xi phi, rad
   lr_pose_joint: 1.0        # pose rates times this in the joint (scene + pose) iterations; 0 = fixed there
   freeze_visits: 100.0      # gradient weighting centre, iterations
   freeze_slope: 0.1         # gradient weighting slope, 1/iteration

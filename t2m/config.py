@@ -242,8 +242,10 @@ class MappingConfig:
     lr_scales: float = 5.0e-3  # Adam lr of log scales (predecessor)
     lr_quats: float = 1.0e-3  # Adam lr of Gaussian rotations (predecessor)
     lr_opacity: float = 0.01  # Adam lr of opacity logits (predecessor: 0, fixed; >0 lets pruning work)
-    lr_pose_trans: float = 1.0e-4  # Adam lr of the translation part rho of delta-xi, m
-    lr_pose_rot: float = 1.0e-3  # Adam lr of the rotation part phi of delta-xi, rad
+    # Adam moves ~lr per step whatever the gradient; the front end leaves 0.01-0.07 mm per frame, and 0.1 mm /
+    # 1 mrad steps (the Track2Map code's 1e-4) cost 0.6-1.8 dB of PSNR and raised the ATE (issue 7, docs/mapper.md)
+    lr_pose_trans: float = 2.5e-5  # Adam lr of the translation part rho of delta-xi, m
+    lr_pose_rot: float = 2.5e-4  # Adam lr of the rotation part phi of delta-xi, rad
     lr_pose_joint: float = 1.0  # the same rates times this in the joint (scene + pose) iterations; 0 = pose fixed there
     freeze_visits: float = 100.0  # gradient weight 1 - sigmoid(freeze_slope (visits - freeze_visits)) (predecessor)
     freeze_slope: float = 0.1  # slope of that sigmoid, 1/iteration
