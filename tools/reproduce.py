@@ -27,7 +27,7 @@ versions, seeds and the command are written into the output. Nothing is
 asserted.
 
     python tools/reproduce.py            # full suite -> docs/benchmarks.md, bench_out/reproduce/full/reproduce.json
-    python tools/reproduce.py --quick    # the same tables, smaller
+    python tools/reproduce.py --quick    # the same tables, smaller -> bench_out/reproduce/quick/benchmarks.md
 """
 
 from __future__ import annotations
@@ -189,7 +189,8 @@ def main(argv=None) -> int:
     p.add_argument("--seeds", type=int, nargs="+", default=None, help="scene / noise seeds (default: 0)")
     p.add_argument("--jobs", type=int, default=2, help="worker processes for the runs of tables 1-3 (default 2)")
     p.add_argument("--out", default="bench_out/reproduce")
-    p.add_argument("--doc", default=str(ROOT / "docs" / "benchmarks.md"))
+    p.add_argument("--doc", default=None, help="page to write (default: docs/benchmarks.md for the full suite, "
+                   "OUT/quick/benchmarks.md for --quick, so a quick run never replaces the committed page)")
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.ERROR)
     t_start = time.time()
@@ -202,6 +203,7 @@ def main(argv=None) -> int:
     sizes = ((160, 128), (320, 256)) if quick else ((160, 128), (320, 256), (640, 512))
     out = Path(args.out) / ("quick" if quick else "full")
     out.mkdir(parents=True, exist_ok=True)
+    args.doc = args.doc or str(out / "benchmarks.md" if quick else ROOT / "docs" / "benchmarks.md")
 
     from t2m.eval.noise import perturb_poses
     from t2m.io.sources import open_sequence
