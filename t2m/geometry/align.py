@@ -514,7 +514,8 @@ def refine_reprojection(T_dst_src: Any, P_src: Any, uv_dst: Any, K: Any, *, iter
         iterations: LM iterations (OpenCV ``solvePnPRefineLM``).
 
     Returns:
-        (4, 4) float64 refined ``T_dst_src``; the input itself when fewer than 6 points are given.
+        (4, 4) float64 refined ``T_dst_src``; a copy of the input when fewer than 6 points are
+        given or the solve is not finite.
     """
     import cv2
 
@@ -533,7 +534,7 @@ def refine_reprojection(T_dst_src: Any, P_src: Any, uv_dst: Any, K: Any, *, iter
     out = np.eye(4)
     out[:3, :3] = cv2.Rodrigues(rvec)[0]
     out[:3, 3] = tvec.ravel()
-    return out
+    return out if np.isfinite(out).all() else T.copy()  # a failed solve never replaces the 3D fit
 
 
 def lift_correspondences(prev_uv: Any, cur_uv: Any, depth_prev: Any, depth_cur: Any, K: Any,
