@@ -154,6 +154,9 @@ class Mapper:
         self.dtype = torch.float32
         self.record_curve = bool(record_curve)
         self._K_t = torch.as_tensor(K, dtype=self.dtype, device=self.device)
+        # δξ is optimised as δξ / scale (Adam lr 1): per-component step sizes [ρ ×3, φ ×3]
+        self._xi_scale_np = np.array([self.cfg.lr_pose_trans] * 3 + [self.cfg.lr_pose_rot] * 3)
+        self._xi_scale = torch.tensor(self._xi_scale_np.tolist(), dtype=self.dtype, device=self.device)
         self.gaussians = GaussianModel(self.device, self.dtype)
         self.deformation = AnchorDeformation(self.cfg.anchor_k, self.cfg.anchor_alpha, 4, self.device, self.dtype)
         self.rng = np.random.default_rng(self.cfg.seed)
@@ -431,9 +434,6 @@ class Mapper:
         if delta_xi is not None:
             # the joint phase (scene=True) steps the pose at lr_pose_joint of the pose-only phase's rate
             groups.append({"params": [delta_xi], "lr": cfg.lr_pose_joint if scene else 1.0, "name": "delta_xi"})
-            # per-component step sizes of Adam through a fixed gradient scale is not exact; scale instead
-            xi_scale = torch.tensor([cfg.lr_pose_trans] * 3 + [cfg.lr_pose_rot] * 3, dtype=self.dtype,
-                                    device=self.device)
         if not groups:
             return True, {}
         opt = torch.optim.Adam(groups, eps=1e-15)
@@ -446,7 +446,7 @@ class Mapper:
         for _ in range(iterations):
             opt.zero_grad(set_to_none=True)
             if delta_xi is not None:
-                T_c_w = se3_exp_torch(delta_xi * xi_scale, check_finite=False) @ T_c_w_init
+                T_c_w = se3_exp_torch(delta_xi * self._xi_scale, check_finite=False) @ T_c_w_init
             else:
                 T_c_w = T_c_w_init
             means, quats = self._deformed()
@@ -466,7 +466,7 @@ class Mapper:
                 parts["iso"] = cfg.w_iso * losses.isometry_loss(p, d.anc_idx, d.anc_w, d.anc_d0)
                 parts["rot"] = cfg.w_rot * losses.rotation_loss(R, ref["R0"], d.anc_idx, d.anc_w)
             if delta_xi is not None:
-                xi = delta_xi * xi_scale
+                xi = delta_xi * self._xi_scale
                 if track is not None:
                     parts["trk"] = cfg.w_trk * losses.track_loss(track[0], track[1], T_c_w, self._K_t)
                 parts["pose_prior"] = cfg.w_pose_prior * losses.pose_prior(xi)
@@ -500,10 +500,8 @@ class Mapper:
     def _current_T_c_w_t(self, delta_xi: torch.Tensor | None, T_c_w_init: torch.Tensor) -> torch.Tensor:
         if delta_xi is None:
             return T_c_w_init
-        cfg = self.cfg
-        scale = torch.tensor([cfg.lr_pose_trans] * 3 + [cfg.lr_pose_rot] * 3, dtype=self.dtype, device=self.device)
         with torch.no_grad():
-            return se3_exp_torch(delta_xi.detach() * scale, check_finite=False) @ T_c_w_init
+            return se3_exp_torch(delta_xi.detach() * self._xi_scale, check_finite=False) @ T_c_w_init
 
     def _psnr_now(self, T_c_w: torch.Tensor, image_t: torch.Tensor, mask_t: torch.Tensor) -> float:
         with torch.no_grad():
@@ -584,11 +582,6 @@ class Mapper:
         n_track = 0
         if deform and cfg.deform_init == "tracks" and lifted is not None:
             n_track = self._track_init(lifted[0], lifted[1], lifted[3])
-        ref = None
-        if deform:
-            with torch.no_grad():
-                ref = {"p0": self.deformation.anchor_positions().detach().clone(),
-                       "R0": losses.anchor_rotation_matrices(self.deformation.anchor_quats()).detach().clone()}
         track = None
         if optimise_pose and lifted is not None:
             track = (self._tensor(lifted[2]), self._tensor(lifted[0]))
@@ -614,12 +607,11 @@ class Mapper:
                                                          offset=self._grid_offset(cfg.add_stride),
                                                          others=visible_now)
             n_added = self._add(params, frame)
-            if n_added and deform and ref is not None and self.deformation.n_anchors != ref["p0"].shape[0]:
-                with torch.no_grad():  # new anchors: their frame-start state is their initial state
-                    ref = {"p0": self.deformation.anchor_positions().detach().clone(),
-                           "R0": losses.anchor_rotation_matrices(self.deformation.anchor_quats()).detach().clone()}
-            if not deform and not cfg.no_deformation and self.deformation.n_anchors > 0:
-                deform = True
+            # The regularisers' frame-start state, taken after the additions (new anchors start at their
+            # interpolated state; the pose-only steps do not move anchors), so new anchors are in it too.
+            deform = not cfg.no_deformation and self.deformation.n_anchors > 0
+            ref = None
+            if deform:
                 with torch.no_grad():
                     ref = {"p0": self.deformation.anchor_positions().detach().clone(),
                            "R0": losses.anchor_rotation_matrices(self.deformation.anchor_quats()).detach().clone()}
@@ -656,9 +648,7 @@ class Mapper:
             return T_c_w_init
         from t2m.geometry.se3 import se3_exp
 
-        cfg = self.cfg
-        xi = delta_xi.detach().cpu().double().numpy() * np.array([cfg.lr_pose_trans] * 3 + [cfg.lr_pose_rot] * 3)
-        return se3_exp(xi) @ T_c_w_init
+        return se3_exp(delta_xi.detach().cpu().double().numpy() * self._xi_scale_np) @ T_c_w_init
 
     def _finish(self, result: Any, status: str, T_w_c: np.ndarray, T_c_w: torch.Tensor, image_t: torch.Tensor,
                 mask_t: torch.Tensor, **kw: Any) -> MapResult:
