@@ -101,20 +101,19 @@ def _run(seq: Path, ws: Path, overrides: list[str], prior: Path | None) -> dict:
     return {"summary": summary, "trajectory": ev["trajectory"], "images": ev.get("images", {})}
 
 
-def _frontend_and_open3d(seq: Path, ws: Path) -> dict:
+def _frontend_and_open3d(ws: Path) -> dict:
     """The front end alone and Open3D RGB-D odometry, on the depth maps `t2m run` wrote into ``ws``."""
     from t2m.config import DEFAULT_CONFIG, load_config
     from t2m.eval.baselines import open3d_rgbd_odometry
     from t2m.eval.trajectory_metrics import trajectory_errors
     from t2m.frontend.odometry import StereoOdometry
-    from t2m.frontend.rectify import RectifiedSource, StereoRectifier
-    from t2m.io.sources import open_sequence
+    from t2m.frontend.rectify import open_rectified
 
     cfg = load_config(DEFAULT_CONFIG.parent / "synthetic.yaml")
-    with open_sequence(seq) as raw:
-        rect = StereoRectifier(raw.calibration)
-        frames = list(RectifiedSource(raw, rect))
-        gt = raw.poses
+    with open_rectified(ws) as source:  # the rectification the run recorded: the very frames it saw
+        rect = source.rectifier
+        frames = list(source)
+        gt = source.source.poses  # raw left camera, as the trajectories below
     depths = [np.load(ws / "depth" / f"{f.index:06d}.npy") for f in frames]
     odo = StereoOdometry(rect.K, rect.T_rect_raw, cfg)
     for f, d in zip(frames, depths):
@@ -136,7 +135,7 @@ def _job(seq: Path, ws: Path, overrides: list[str], prior: Path | None, baseline
     """One run of tables 1-3 in a worker; the run without a prior also gives table 2's baselines."""
     r = _run(seq, ws, overrides, prior)
     if baselines:
-        r["baselines"] = _frontend_and_open3d(seq, ws)
+        r["baselines"] = _frontend_and_open3d(ws)
     return r
 
 
