@@ -5,8 +5,9 @@
 
 Runs ``t2m demo`` (in a subprocess, fixed thread count) and hashes the files a
 run leaves: trajectory.tum, odometry.tum, gate.csv, posegraph.g2o, tracks.npz,
-gaussians.ply, every render and depth map, and the per-frame PSNR of
-metrics.json. ``--compare`` prints each file that differs and exits 1 if any
+gaussians.ply, mesh.ply (up to vertex order, which Open3D's parallel TSDF
+extraction does not fix), every render and depth map, and the per-frame PSNR
+of metrics.json. ``--compare`` prints each file that differs and exits 1 if any
 does. Digests depend on the machine and the thread count (float reduction
 order), so compare runs made on the same machine with the same ``--threads``.
 """
@@ -21,8 +22,32 @@ import subprocess
 import sys
 from pathlib import Path
 
-FILES = ("trajectory.tum", "odometry.tum", "gate.csv", "posegraph.g2o", "tracks.npz", "gaussians.ply", "mesh.ply")
+FILES = ("trajectory.tum", "odometry.tum", "gate.csv", "posegraph.g2o", "tracks.npz", "gaussians.ply")
 FOLDERS = ("renders", "depth")
+
+
+def mesh_digest(path: Path) -> str:
+    """sha256 of a mesh independent of its vertex order.
+
+    Open3D's TSDF extraction emits the same vertices in a thread-dependent order, so
+    the file's bytes differ between identical runs; vertices (with their colours) are
+    sorted, and triangles renumbered and sorted, before hashing.
+    """
+    import numpy as np
+    import open3d as o3d
+
+    mesh = o3d.io.read_triangle_mesh(str(path))
+    v = np.asarray(mesh.vertices)
+    c = np.asarray(mesh.vertex_colors)
+    order = np.lexsort(v.T[::-1])
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    tri = rank[np.asarray(mesh.triangles)]
+    tri = tri[np.lexsort(tri.T[::-1])]
+    h = hashlib.sha256()
+    for a in (v[order], c[order] if len(c) else c, tri):
+        h.update(np.ascontiguousarray(a).tobytes())
+    return h.hexdigest()
 
 
 def digest(ws: Path) -> dict[str, str]:
@@ -32,6 +57,8 @@ def digest(ws: Path) -> dict[str, str]:
         p = ws / name
         if p.is_file():
             out[name] = hashlib.sha256(p.read_bytes()).hexdigest()
+    if (ws / "mesh.ply").is_file():
+        out["mesh.ply (vertex order ignored)"] = mesh_digest(ws / "mesh.ply")
     for folder in FOLDERS:
         for p in sorted((ws / folder).glob("*")):
             out[f"{folder}/{p.name}"] = hashlib.sha256(p.read_bytes()).hexdigest()
