@@ -21,7 +21,7 @@ import yaml
 
 from t2m.errors import ConfigError
 
-DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "configs" / "default.yaml"
+DEFAULT_CONFIG = Path(__file__).resolve().parent / "configs" / "default.yaml"
 
 DEFORM_MODES = ("none", "breathing", "tool")
 MOTION_MODES = ("static", "moving", "intermittent")

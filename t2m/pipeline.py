@@ -43,7 +43,7 @@ from t2m.errors import InputError
 log = logging.getLogger(__name__)
 
 CHECKPOINT = "checkpoint/state.pt"
-CHECKPOINT_VERSION = 1
+CHECKPOINT_VERSION = 2  # 2: refined poses of the rectified camera (1: raw)
 
 
 @dataclass
@@ -76,6 +76,53 @@ def sequence_fingerprint(source: Any, frames: list[int]) -> str:
     return h.hexdigest()[:16]
 
 
+def render_to_uint8(render: np.ndarray) -> np.ndarray:
+    """A float RGB render in [0, 1] as the uint8 image ``WS/renders/`` holds (rounded to nearest)."""
+    return np.clip(np.rint(render * 255.0), 0, 255).astype(np.uint8)
+
+
+class MappingStage:
+    """The mapper of a run and what it leaves per frame: shared by ``t2m run`` and ``t2m map``.
+
+    Args:
+        ws: the :class:`~t2m.io.workspace.Workspace`.
+        K: (3, 3) rectified intrinsics; size: (width, height).
+        config: the run's configuration (``mapping``; ``run.save_renders``).
+    """
+
+    def __init__(self, ws: Any, K: np.ndarray, size: tuple[int, int], config: Config):
+        from t2m.mapping.mapper import Mapper
+
+        self.ws, self.cfg = ws, config
+        self.mapper = Mapper(K, size[0], size[1], config)
+
+    def process(self, t: int, frame: Any, depth: np.ndarray, T_w_c_init: np.ndarray, gate_open: bool,
+                correspondences: Any) -> Any:
+        """Map rectified frame ``t`` from ``T_w_c_init`` (rectified camera); write its render."""
+        from t2m.io.workspace import atomic_write_image
+
+        m = self.mapper.process(t, frame.left, depth, frame.mask, T_w_c_init, gate_open, correspondences)
+        if self.cfg.run.save_renders and m.render is not None:
+            atomic_write_image(self.ws.frame_path("renders", t, "png"), render_to_uint8(m.render))
+        return m
+
+
+def summarise(records: list[FrameRecord]) -> dict[str, Any]:
+    """Figures over the processed frames: PSNR, gate, Gaussians, seconds per frame by stage."""
+    if not records:
+        return {"frames": 0}
+    psnr = np.array([r.psnr for r in records if np.isfinite(r.psnr)] or [np.nan])  # mapped frames
+    stages = sorted({k for r in records for k in r.seconds})
+    return {
+        "frames": len(records),
+        "psnr_mean": float(np.nanmean(psnr)) if np.isfinite(psnr).any() else float("nan"),
+        "gate_open": int(sum(r.gate for r in records)),
+        "n_gaussians": records[-1].n_gaussians,
+        "seconds_median": {k: float(np.median([r.seconds.get(k, 0.0) for r in records[1:]]
+                                              or [records[0].seconds.get(k, 0.0)])) for k in stages},
+    }
+
+
 class Pipeline:
     """One ``t2m run``: open the sequence, process frames online, export.
 
@@ -87,15 +134,17 @@ class Pipeline:
         size: processing size (w, h) or None for the native size.
         start, end: the frame range [start, end) (end None = to the last frame).
         resume: continue from ``WS/checkpoint/``.
+        estimator, tracker: a depth estimator / point tracker instead of the configured ones.
     """
 
     def __init__(self, data: str | Path, ws: str | Path, config: Config, prior: str | Path | None = None,
                  size: tuple[int, int] | None = None, start: int = 0, end: int | None = None,
-                 resume: bool = False):
+                 resume: bool = False, estimator: Any = None, tracker: Any = None):
         from t2m.io.workspace import Workspace
 
         self.data, self.cfg, self.prior_path, self.size = Path(data), config, prior, size
         self.start, self.end, self.resume = int(start), end, bool(resume)
+        self._plugins = {"estimator": estimator, "tracker": tracker}
         self.ws = Workspace(ws)
         probe = self.ws.root / ".t2m_write_test"
         try:
@@ -104,8 +153,8 @@ class Pipeline:
         except OSError as exc:
             raise InputError(f"{self.ws.root}: output folder is not writable ({exc.strerror})") from None
         self.records: list[FrameRecord] = []
-        self.refined: dict[int, np.ndarray] = {}
-        self.odometry_poses: dict[int, np.ndarray] = {}
+        self.refined: dict[int, np.ndarray] = {}  # the mapper's refined poses (rectified camera)
+        self.odometry_poses: dict[int, np.ndarray] = {}  # the front end's poses (rectified camera)
         self._key: tuple | None = None  # (frame, track ids, points, confidence) of the last mapped frame
         self._moved_since_key = False
         self._since_key = 0  # processed frames since the last mapped one
@@ -117,14 +166,11 @@ class Pipeline:
         # Bitwise-reproducible runs (a resumed run must equal an uninterrupted one): some CPU
         # scatter/index kernels accumulate in a thread-dependent order unless asked not to.
         torch.use_deterministic_algorithms(True, warn_only=True)
-        from t2m.frontend.depth import make_estimator
-        from t2m.frontend.odometry import StereoOdometry
-        from t2m.frontend.rectify import RectifiedSource, StereoRectifier
-        from t2m.io.sources import open_sequence
+        from t2m.chain import FrontEnd
         from t2m.io.trajectory import read_pose_prior
-        from t2m.mapping.mapper import Mapper
 
-        self.raw = open_sequence(self.data, size=self.size)
+        self.front = FrontEnd.open(self.data, self.cfg, size=self.size, **self._plugins)
+        self.raw, self.rect, self.odo = self.front.raw, self.front.rectifier, self.front.odometry
         n = len(self.raw)
         end = n if self.end is None else min(int(self.end), n)
         if not 0 <= self.start < end:
@@ -132,21 +178,23 @@ class Pipeline:
         k = max(1, int(self.cfg.run.keyframe_every))
         self.frames = list(range(self.start, end, k))
         self.priors = read_pose_prior(self.prior_path, self.frames, n) if self.prior_path else {}
-        self.rect = StereoRectifier(self.raw.calibration, alpha=self.cfg.rectify.alpha)
-        self.source = RectifiedSource(self.raw, self.rect)
-        self.estimator = make_estimator(self.cfg.depth, self.rect.fB)
-        self.odo = StereoOdometry(self.rect.K, self.rect.T_rect_raw, self.cfg)
-        w, h = self.rect.size
-        self.mapper = Mapper(self.rect.K, w, h, self.cfg)
+        self.stage = MappingStage(self.ws, self.rect.K, self.rect.size, self.cfg)
+        self.mapper = self.stage.mapper
         self.fingerprint = sequence_fingerprint(self.raw, self.frames)
 
     def close(self) -> None:
-        if getattr(self, "raw", None) is not None:
-            self.raw.close()
+        if getattr(self, "front", None) is not None:
+            self.front.close()
 
     # ------------------------------------------------------------------ one frame
-    def _front(self, t: int, frame: Any, depth: np.ndarray) -> Any:
-        return self.odo.step(t, frame.left, depth, frame.mask, self.priors.get(t))
+    def _front(self, t: int, depth: np.ndarray | None = None) -> Any:
+        from t2m.io.workspace import atomic_save_npy
+
+        save = None if depth is not None else (
+            lambda i, d: atomic_save_npy(self.ws.frame_path("depth", i, "npy"), d))
+        step = self.front.step(t, self.priors.get(t), depth=depth, on_depth=save)
+        self.odometry_poses[t] = step.result.T_w_c.copy()
+        return step
 
     def _keyframe(self, t: int, r: Any) -> tuple[bool, Any]:
         """Whether frame ``t`` goes to the mapper, and its correspondences to the last mapped frame.
@@ -169,62 +217,51 @@ class Pipeline:
         return due, (k_pts[ia], pts[ib], conf[ib])
 
     def _step(self, t: int) -> FrameRecord:
-        from t2m.io.workspace import atomic_save_npy, atomic_write_image
-
         t0 = time.perf_counter()
-        frame = self.source.frame(t)
-        t1 = time.perf_counter()
-        depth = self.estimator.estimate_frame(frame).depth
-        atomic_save_npy(self.ws.frame_path("depth", t, "npy"), depth)
-        t2 = time.perf_counter()
-        r = self._front(t, frame, depth)
-        self.odometry_poses[t] = r.T_w_c.copy()
+        step = self._front(t)
+        r = step.result
         t3 = time.perf_counter()
         self._moved_since_key |= r.status == "moving"
         map_it, corr = self._keyframe(t, r)
         # the mapper's gate: did the camera move since the last mapped frame (this frame, without keyframes)
         gate_open = self._moved_since_key if map_it else r.status == "moving"
+        m = None
         if map_it:
-            T_init_rect = r.T_w_c @ np.linalg.inv(self.rect.T_rect_raw)
-            m = self.mapper.process(t, frame.left, depth, frame.mask, T_init_rect, gate_open, corr)
+            m = self.stage.process(t, step.frame, step.depth, r.T_w_c, gate_open, corr)
             self._key = (t, *self.odo.tracker.live())
             self._moved_since_key = False
             self._since_key = 0
+            if m.pose_optimised:
+                self.refined[t] = m.T_w_c.copy()
+                self.odo.add_measurement(t, m.T_w_c, self.cfg.run.refine_sigma_trans,
+                                         self.cfg.run.refine_sigma_rot)
         else:
             self._since_key += 1
-        t4 = time.perf_counter()
-        if map_it and m.pose_optimised:
-            T_raw = m.T_w_c @ self.rect.T_rect_raw
-            self.refined[t] = T_raw.copy()
-            self.odo.add_measurement(t, T_raw, self.cfg.run.refine_sigma_trans, self.cfg.run.refine_sigma_rot)
-        if map_it and self.cfg.run.save_renders and m.render is not None:
-            atomic_write_image(self.ws.frame_path("renders", t, "png"),
-                               np.clip(np.rint(m.render * 255.0), 0, 255).astype(np.uint8))
         t5 = time.perf_counter()
-        sig = float("nan") if r.gate is None else float(r.gate.sigma_theta)
-        rec = FrameRecord(frame=t, status=f"{r.status}/{m.status if map_it else 'not mapped'}", gate=int(gate_open),
-                          sigma_theta=sig, psnr=float(m.psnr) if map_it else float("nan"),
-                          n_gaussians=len(self.mapper.gaussians), pose_optimised=bool(map_it and m.pose_optimised),
-                          seconds={"read": t1 - t0, "depth": t2 - t1, "frontend": t3 - t2, "mapping": t4 - t3,
-                                   "outputs": t5 - t4, "total": t5 - t0})
+        seconds = {**step.seconds, "mapping": (m.seconds if m is not None else 0.0)}
+        seconds["outputs"] = max(0.0, (t5 - t3) - seconds["mapping"])
+        seconds["total"] = t5 - t0
+        rec = FrameRecord(frame=t, status=f"{r.status}/{m.status if m is not None else 'not mapped'}",
+                          gate=int(gate_open), sigma_theta=float("nan") if r.gate is None else float(r.gate.sigma_theta),
+                          psnr=float(m.psnr) if m is not None else float("nan"),
+                          n_gaussians=len(self.mapper.gaussians), pose_optimised=bool(m is not None and m.pose_optimised),
+                          seconds=seconds)
         self.records.append(rec)
         return rec
 
     # ------------------------------------------------------------------ outputs
-    def _trajectory(self) -> tuple[np.ndarray, np.ndarray]:
-        return self.odo.trajectory()
-
     def write_tables(self) -> None:
         """Rewrite trajectory.tum, odometry.tum, gate.csv and the per-frame part of metrics.json."""
         from t2m.frontend.gate import gate_csv
-        from t2m.io.trajectory import write_tum
+        from t2m.geometry.trajectory import Trajectory
+        from t2m.io.trajectory import save_trajectory
         from t2m.io.workspace import atomic_write_text
 
-        frames, T = self._trajectory()
-        if len(frames):
-            write_tum(self.ws.path("trajectory.tum"), T, frames.astype(np.float64))
-            fo = np.array(sorted(self.odometry_poses))
-            write_tum(self.ws.path("odometry.tum"), np.stack([self.odometry_poses[f] for f in fo]), fo.astype(float))
+        traj = self.front.trajectory("raw")
+        if len(traj):
+            save_trajectory(self.ws.path("trajectory.tum"), traj)
+            odo = Trajectory.from_poses(self.odometry_poses, "rect")
+            save_trajectory(self.ws.path("odometry.tum"), odo.to("raw", self.rect.T_rect_raw))
         atomic_write_text(self.ws.path("gate.csv"), gate_csv([r.gate for r in self.odo.results if r.gate is not None]))
         self._merge_metrics({"frames": [r.as_dict() for r in self.records], "summary": self.summary()})
 
@@ -235,18 +272,7 @@ class Pipeline:
 
     def summary(self) -> dict[str, Any]:
         """Figures over the processed frames: PSNR, gate, Gaussians, seconds per frame by stage."""
-        if not self.records:
-            return {"frames": 0}
-        psnr = np.array([r.psnr for r in self.records if np.isfinite(r.psnr)] or [np.nan])  # mapped frames
-        stages = sorted({k for r in self.records for k in r.seconds})
-        return {
-            "frames": len(self.records),
-            "psnr_mean": float(np.nanmean(psnr)) if np.isfinite(psnr).any() else float("nan"),
-            "gate_open": int(sum(r.gate for r in self.records)),
-            "n_gaussians": self.records[-1].n_gaussians,
-            "seconds_median": {k: float(np.median([r.seconds.get(k, 0.0) for r in self.records[1:]]
-                                                  or [self.records[0].seconds.get(k, 0.0)])) for k in stages},
-        }
+        return summarise(self.records)
 
     def export(self) -> dict[str, Any]:
         """Write tracks, pose graph, 3DGS PLY, mesh, point cloud + QA at the end of a run."""
@@ -254,9 +280,7 @@ class Pipeline:
 
         write_tracks(self.ws.path("tracks.npz"), self.odo.tracks.arrays(), self.rect.K)
         self.odo.graph.write_g2o(self.ws.path("posegraph.g2o"))
-        _, T = self._trajectory()
-        T_rect = [Tw @ np.linalg.inv(self.rect.T_rect_raw) for Tw in T]
-        return export_map(self.mapper, self.ws.root, T_rect, self.cfg)
+        return export_map(self.mapper, self.ws.root, list(self.front.trajectory("rect").T_w_c), self.cfg)
 
     # ------------------------------------------------------------------ checkpoints
     def save_checkpoint(self, last_frame: int) -> None:
@@ -288,8 +312,7 @@ class Pipeline:
             depth_path = self.ws.root / "depth" / f"{t:06d}.npy"
             if not depth_path.is_file():
                 raise InputError(f"{depth_path}: missing; the workspace does not match its checkpoint")
-            r = self._front(t, self.source.frame(t), np.load(depth_path))
-            self.odometry_poses[t] = r.T_w_c.copy()
+            self._front(t, depth=np.load(depth_path))
             if t in self.refined:
                 self.odo.add_measurement(t, self.refined[t], self.cfg.run.refine_sigma_trans,
                                          self.cfg.run.refine_sigma_rot)
@@ -335,6 +358,137 @@ class Pipeline:
             return summary
         finally:
             self.close()
+
+
+def run_odometry(data: str | Path, ws: str | Path, config: Config, prior: str | Path | None = None,
+                 size: tuple[int, int] | None = None, save_depth: bool = True, progress: bool = False,
+                 **plugins: Any) -> dict[str, Any]:
+    """``t2m odometry``: the front end alone over a whole sequence, into a workspace.
+
+    Writes WS/odometry.tum (raw left camera), gate.csv, tracks.npz, posegraph.g2o,
+    depth/ (unless ``save_depth`` is False), rectification.json and config.yaml.
+    ``plugins``: ``estimator`` / ``tracker`` for :class:`~t2m.chain.FrontEnd`.
+
+    Returns:
+        ``frames``, ``statuses`` (count per status), ``use_gate``, ``prior`` (bool),
+        ``ms_median`` (per stage: depth, track, gate, align, graph; over the frames where
+        the stage ran).
+    """
+    from tqdm import tqdm
+
+    from t2m.chain import FrontEnd
+    from t2m.frontend.gate import gate_csv
+    from t2m.io.tracks import write_tracks
+    from t2m.io.trajectory import read_pose_prior, save_trajectory
+    from t2m.io.workspace import Workspace, atomic_save_npy, atomic_write_text
+
+    ws = Workspace(ws)
+    save = (lambda t, d: atomic_save_npy(ws.frame_path("depth", t, "npy"), d)) if save_depth else None
+    with FrontEnd.open(data, config, size=size, **plugins) as fe:
+        priors = read_pose_prior(prior, range(len(fe)), len(fe)) if prior else {}
+        fe.rectifier.save(ws, source=Path(data).resolve())
+        save_config(config, ws.path("config.yaml"))
+        bar = tqdm(total=len(fe), desc="odometry", unit="frame", disable=not progress)
+        depth_s = []
+        for t in range(len(fe)):
+            step = fe.step(t, priors.get(t), on_depth=save)
+            depth_s.append(step.seconds["depth"])
+            bar.update(1)
+            if step.result.gate is not None:
+                g = step.result.gate
+                bar.set_postfix_str(f"σθ={g.sigma_theta:.2f} gate={int(g.gate)} {step.result.status}")
+        bar.close()
+        save_trajectory(ws.path("odometry.tum"), fe.trajectory("raw"))
+    odo = fe.odometry
+    atomic_write_text(ws.path("gate.csv"), gate_csv([r.gate for r in odo.results if r.gate is not None]))
+    write_tracks(ws.path("tracks.npz"), odo.tracks.arrays(), fe.K)
+    odo.graph.write_g2o(ws.path("posegraph.g2o"))
+    statuses = [str(r.status) for r in odo.results]
+    ms = {"depth": 1e3 * float(np.median(depth_s))}
+    ms.update({k: 1e3 * float(np.median([r.seconds[k] for r in odo.results if k in r.seconds] or [0.0]))
+               for k in ("track", "gate", "align", "graph")})
+    return {"frames": len(odo.results), "statuses": {s: statuses.count(s) for s in dict.fromkeys(statuses)},
+            "use_gate": odo.use_gate, "prior": bool(priors), "ms_median": ms}
+
+
+def _workspace_gates(path: Path) -> dict[int, tuple[float, bool]]:
+    """``{frame: (sigma_theta, gate)}`` of WS/gate.csv (empty, with a warning, when missing)."""
+    from t2m.cli.graph import read_gate_csv
+
+    if not path.is_file():
+        log.warning("%s not found: the gate is taken as closed on every frame (pose never refined)", path)
+        return {}
+    return {f: (s, bool(g)) for f, s, g in read_gate_csv(path)}
+
+
+def map_workspace(ws: str | Path, config: Config, frames: int | None = None, progress: bool = False
+                  ) -> dict[str, Any]:
+    """``t2m map``: the mapper over what ``t2m odometry`` left in a workspace.
+
+    Reads the recorded rectification, WS/depth/, WS/odometry.tum (pose init), WS/gate.csv
+    (g_t) and WS/tracks.npz (correspondences); writes WS/trajectory.tum (refined, raw left
+    camera), WS/renders/ and WS/mapping.json (``frames``: the records of ``t2m run`` plus the
+    mapper's counts and losses; ``summary``: :func:`summarise` plus the pose-refined count,
+    the statuses and the ablation flags). Each frame goes through :class:`MappingStage`, as in
+    ``t2m run``. Returns the summary.
+    """
+    import json
+
+    from tqdm import tqdm
+
+    from t2m.frontend.rectify import open_rectified
+    from t2m.io.tracks import consecutive_pairs, read_tracks
+    from t2m.io.trajectory import load_trajectory, save_trajectory
+    from t2m.io.workspace import Workspace, atomic_write_text
+    from t2m.geometry.trajectory import Trajectory
+
+    ws = Workspace(ws)
+    odo_path = ws.path("odometry.tum")
+    if not odo_path.is_file():
+        raise InputError(f"{odo_path}: not found: run `t2m odometry DATA --out {ws.root}` first")
+    odo = load_trajectory(odo_path)
+    if frames is not None:
+        odo = odo.head(frames)
+    gates = _workspace_gates(ws.path("gate.csv"))
+    pairs = {}
+    if ws.path("tracks.npz").is_file():
+        pairs = {f: (q0, q1, w) for _, f, q0, q1, w in consecutive_pairs(read_tracks(ws.path("tracks.npz")))}
+    else:
+        log.warning("%s not found: no track-anchored deformation init and no L_trk", ws.path("tracks.npz"))
+
+    records, rows, refined = [], [], {}
+    with open_rectified(ws.root) as source:
+        rect = source.rectifier
+        stage = MappingStage(ws, source.K, source.size, config)
+        init = odo.to("rect", rect.T_rect_raw)
+        bar = tqdm(total=len(init), desc="map", unit="frame", disable=not progress)
+        for t, T_init in zip(init.frames.tolist(), init.T_w_c):
+            if not 0 <= t < len(source):
+                raise InputError(f"{odo_path}: frame {t} is outside the sequence (0..{len(source) - 1})")
+            dpath = ws.frame_path("depth", t, "npy")
+            if not dpath.is_file():
+                raise InputError(f"{dpath}: depth not found: rerun `t2m odometry` without --no-depth-files")
+            sigma, gate = gates.get(t, (float("nan"), False))
+            m = stage.process(t, source.frame(t), np.load(dpath), T_init, gate, pairs.get(t))
+            refined[t] = m.T_w_c
+            rec = FrameRecord(frame=t, status=m.status, gate=int(gate), sigma_theta=float(sigma), psnr=float(m.psnr),
+                              n_gaussians=m.n_gaussians, pose_optimised=m.pose_optimised,
+                              seconds={"mapping": m.seconds})
+            records.append(rec)
+            rows.append({**rec.as_dict(), "n_anchors": m.n_anchors, "n_added": m.n_added, "n_pruned": m.n_pruned,
+                         "iterations": m.iterations, "losses": m.losses})
+            bar.update(1)
+            bar.set_postfix_str(f"PSNR {m.psnr:.1f} N {m.n_gaussians}")
+        bar.close()
+        save_trajectory(ws.path("trajectory.tum"), Trajectory.from_poses(refined, "rect").to("raw", rect.T_rect_raw))
+    mc = config.mapping
+    summary = {**summarise(records), "pose_refined_frames": int(sum(r.pose_optimised for r in records)),
+               "statuses": {s: sum(r.status == s for r in records) for s in dict.fromkeys(r.status for r in records)},
+               "ablation": {"no_pose_opt": mc.no_pose_opt, "no_gating": mc.no_gating,
+                            "no_deformation": mc.no_deformation}}
+    atomic_write_text(ws.path("mapping.json"), json.dumps({"summary": summary, "frames": rows}, indent=1,
+                                                          default=float) + "\n")
+    return summary
 
 
 def export_gaussians(g: dict[str, np.ndarray], path: str | Path) -> int:
@@ -390,6 +544,50 @@ def export_map(mapper: Any, out_dir: str | Path, T_w_c_rect: list[np.ndarray], c
         write_pointcloud_qa(out_dir, cloud, qa)
         out["pointcloud"] = qa
     return out
+
+
+def export_workspace(ws: str | Path, config: Config, out: str | Path | None = None, ply: bool = True,
+                     mesh: bool = True, pointcloud: bool = True, colmap: bool = False) -> dict[str, Any]:
+    """``t2m export``: restore a run's map from its checkpoint and export it into ``out`` (default WS).
+
+    Only the poses of WS/trajectory.tum up to the checkpoint's last frame are used (the ones
+    the checkpointed map has seen). ``colmap``: a COLMAP model of the rectified left frames
+    and their refined poses under ``out/colmap``. Returns what :func:`export_map` returns,
+    plus ``colmap`` and ``last_frame``.
+    """
+    from t2m.frontend.rectify import open_rectified
+    from t2m.io.colmap import write_colmap_model
+    from t2m.io.trajectory import load_trajectory
+    from t2m.io.workspace import Workspace, atomic_write_image
+    from t2m.mapping.gaussians import sh_to_rgb
+    from t2m.mapping.mapper import Mapper
+
+    ws = Path(ws)
+    out = Workspace(ws if out is None else out)
+    state = load_checkpoint(ws)
+    m = state["mapper"]
+    mapper = Mapper(np.asarray(m["K"]), int(m["width"]), int(m["height"]), config)
+    mapper.load_state_dict(m)
+    if not (ws / "trajectory.tum").is_file():
+        raise InputError(f"{ws / 'trajectory.tum'}: not found (written by `t2m run`)")
+    traj = load_trajectory(ws / "trajectory.tum")
+    traj = traj.head(int(np.searchsorted(traj.frames, int(state["last_frame"]), side="right")))
+    with open_rectified(ws) as source:
+        T_rect = list(traj.to("rect", source.rectifier.T_rect_raw).T_w_c)
+        done = export_map(mapper, out.root, T_rect, config, ply=ply, mesh=mesh, pointcloud=pointcloud)
+        if colmap:
+            names = []
+            for f in traj.frames.tolist():
+                name = f"{f:06d}.png"
+                atomic_write_image(out.path("colmap", "images", name), render_to_uint8(source.frame(f).left))
+                names.append(name)
+            g = mapper.gaussian_arrays()
+            write_colmap_model(out.path("colmap", "sparse", "0"), mapper.K, mapper.width, mapper.height,
+                               np.stack(T_rect), names, g["means"].astype(np.float64),
+                               np.clip(sh_to_rgb(g["f_dc"]), 0, 1))
+            done["colmap"] = {"images": len(names), "points": int(len(g["means"]))}
+    done["last_frame"] = int(state["last_frame"])
+    return done
 
 
 def load_checkpoint(ws: str | Path) -> dict[str, Any]:

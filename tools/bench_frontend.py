@@ -37,33 +37,21 @@ def run_one(seq: Path, use_gate: bool = True, config: str | None = None) -> dict
     from t2m.config import load_config
     from t2m.eval.baselines import open3d_rgbd_odometry
     from t2m.eval.trajectory_metrics import trajectory_errors
-    from t2m.frontend.depth import make_estimator
-    from t2m.frontend.odometry import StereoOdometry
-    from t2m.frontend.rectify import RectifiedSource, StereoRectifier
-    from t2m.io.sources import open_sequence
+    from t2m.chain import FrontEnd
 
     cfg = load_config(config)
-    with open_sequence(seq) as raw:
-        rect = StereoRectifier(raw.calibration)
-        source = RectifiedSource(raw, rect)
-        est = make_estimator(cfg.depth, rect.fB)
-        odo = StereoOdometry(rect.K, rect.T_rect_raw, cfg, use_gate=use_gate)
+    with FrontEnd.open(seq, cfg, use_gate=use_gate) as fe:
+        odo, rect = fe.odometry, fe.rectifier
         t_rect, t_depth, t_total, rgbs, depths = [], [], [], [], []
-        for i in range(len(source)):
-            t0 = time.perf_counter()
-            frame = source.frame(i)
-            t1 = time.perf_counter()
-            depth = est.estimate_frame(frame).depth
-            t2 = time.perf_counter()
-            odo.step(frame.index, frame.left, depth, frame.mask)
-            t3 = time.perf_counter()
-            t_rect.append(t1 - t0)
-            t_depth.append(t2 - t1)
-            t_total.append(t3 - t0)
-            rgbs.append(frame.left)
-            depths.append(depth)
-        gt = raw.poses
-    _, T = odo.trajectory()
+        for i in range(len(fe)):
+            step = fe.step(i)
+            t_rect.append(step.seconds["read"])
+            t_depth.append(step.seconds["depth"])
+            t_total.append(sum(step.seconds.values()))
+            rgbs.append(step.frame.left)
+            depths.append(step.depth)
+        gt = fe.raw.poses
+        T = fe.trajectory("raw").T_w_c
     err = trajectory_errors(T, gt)
     stages = {"read+rectify": float(np.median(t_rect)) * 1e3, "depth": float(np.median(t_depth)) * 1e3}
     for k in ("track", "gate", "align", "graph"):

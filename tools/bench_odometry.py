@@ -35,10 +35,7 @@ def main(argv=None) -> int:
     from t2m.config import load_config
     from t2m.eval.noise import perturb_poses
     from t2m.eval.trajectory_metrics import trajectory_errors
-    from t2m.frontend.depth import make_estimator
-    from t2m.frontend.odometry import StereoOdometry
-    from t2m.frontend.rectify import RectifiedSource, StereoRectifier
-    from t2m.io.sources import open_sequence
+    from t2m.chain import FrontEnd
     from t2m.synthetic import write_sequence
 
     out = Path(args.out)
@@ -51,11 +48,9 @@ def main(argv=None) -> int:
         seq = out / "sequences" / f"odo_s{seed}_n{args.frames}_p{int(base.synth.breathing_period)}"
         if not (seq / "groundtruth.txt").is_file():
             write_sequence(base.synth, seq, overwrite=True, progress=False)
-        with open_sequence(seq) as src:
-            rect = StereoRectifier(src.calibration)
-            frames = list(RectifiedSource(src, rect))
-            gt = src.poses
-        depths = [make_estimator(base.depth, rect.fB).estimate_frame(f).depth for f in frames]
+        shared = FrontEnd.open(seq, base)  # frames and depth once; one odometry per run below
+        depths = [shared.depth(shared.frame(t)) for t in range(len(shared))]
+        gt = shared.raw.poses
         moving = np.r_[False, np.any(gt[1:] != gt[:-1], axis=(1, 2))]
         runs = [(g, "none", ov) for g, ov in GATES.items()]
         runs += [("synthetic (tau 1.1, magnitude)", level, GATES["synthetic (tau 1.1, magnitude)"])
@@ -64,10 +59,10 @@ def main(argv=None) -> int:
             cfg = load_config(None, overrides)
             prior = (None if prior_name == "none" else gt if prior_name == "clean"
                      else perturb_poses(gt, prior_name, seed=seed)[0])
-            odo = StereoOdometry(rect.K, rect.T_rect_raw, cfg)
-            for f, d in zip(frames, depths):
-                odo.step(f.index, f.left, d, f.mask, None if prior is None else prior[f.index])
-            _, T = odo.trajectory()
+            fe = FrontEnd(shared.raw, shared.rectifier, cfg)
+            for t, d in enumerate(depths):
+                fe.step(t, None if prior is None else prior[t], depth=d)
+            odo, T = fe.odometry, fe.trajectory("raw").T_w_c
             e = trajectory_errors(T, gt)
             gate_ok = [(r.gate.gate == m) for r, m in zip(odo.results[1:], moving[1:])]
             steps = np.linalg.norm(T[1:, :3, 3] - T[:-1, :3, 3], axis=1)[~moving[1:]]
@@ -77,6 +72,7 @@ def main(argv=None) -> int:
                          "gate_accuracy": float(np.mean(gate_ok)) if odo.use_gate else None,
                          "static_drift_mm": 1e3 * float(steps.sum()), "static_max_step_mm": 1e3 * float(steps.max())})
             print(f"seed {seed} {gate_name} prior {prior_name}: done", file=sys.stderr)
+        shared.close()
     print(f"\nodometry on synthetic tool/intermittent scenes, {args.frames} frames, SGBM depth")
     print(f"{'seed':>4} {'gate':<31} {'prior':<6} {'ATE mm':>7} {'unal mm':>8} {'RPE mm':>7} {'gate acc':>8} "
           f"{'static drift mm':>15} {'prior alone mm':>14}")

@@ -106,19 +106,15 @@ def _frontend_and_open3d(ws: Path) -> dict:
     from t2m.config import DEFAULT_CONFIG, load_config
     from t2m.eval.baselines import open3d_rgbd_odometry
     from t2m.eval.trajectory_metrics import trajectory_errors
-    from t2m.frontend.odometry import StereoOdometry
-    from t2m.frontend.rectify import open_rectified
+    from t2m.chain import FrontEnd
 
     cfg = load_config(DEFAULT_CONFIG.parent / "synthetic.yaml")
-    with open_rectified(ws) as source:  # the rectification the run recorded: the very frames it saw
-        rect = source.rectifier
-        frames = list(source)
-        gt = source.source.poses  # raw left camera, as the trajectories below
-    depths = [np.load(ws / "depth" / f"{f.index:06d}.npy") for f in frames]
-    odo = StereoOdometry(rect.K, rect.T_rect_raw, cfg)
-    for f, d in zip(frames, depths):
-        odo.step(f.index, f.left, d, f.mask)
-    front = trajectory_errors(odo.trajectory()[1], gt).as_dict()
+    # the rectification the run recorded: the very frames it saw, with the depth maps it saved
+    with FrontEnd.from_workspace(ws, cfg) as fe:
+        rect, gt = fe.rectifier, fe.raw.poses  # raw left camera, as the trajectories below
+        steps = [fe.step(t, depth=np.load(ws / "depth" / f"{t:06d}.npy")) for t in range(len(fe))]
+        front = trajectory_errors(fe.trajectory("raw").T_w_c, gt).as_dict()
+    frames, depths = [s.frame for s in steps], [s.depth for s in steps]
     T_o3d, _ = open3d_rgbd_odometry([f.left for f in frames], depths, rect.K, rect.T_rect_raw)
     return {"frontend": front, "open3d": trajectory_errors(T_o3d, gt).as_dict()}
 

@@ -44,7 +44,7 @@ def run(args: argparse.Namespace) -> int:
     from t2m.eval.trajectory_metrics import trajectory_errors
     from t2m.frontend.graph_report import plot_report
     from t2m.io.sources import open_sequence
-    from t2m.io.trajectory import read_tum
+    from t2m.io.trajectory import load_trajectory
     from t2m.pipeline import Pipeline
     from t2m.synthetic import write_sequence
 
@@ -66,8 +66,8 @@ def run(args: argparse.Namespace) -> int:
         gt = src.poses
     rows = []
     for name, file in (("t2m (refined)", "trajectory.tum"), ("front end only", "odometry.tum")):
-        ts, T = read_tum(ws / file)
-        e = trajectory_errors(T, gt[np.rint(ts).astype(int)]).as_dict()
+        traj = load_trajectory(ws / file)
+        e = trajectory_errors(traj.T_w_c, gt[traj.frames]).as_dict()
         rows.append((name, e))
     print()
     print(f"{'trajectory':<16} {'ATE mm':>8} {'ATE unaligned mm':>17} {'RPE mm':>8} {'RPE deg':>8}")
@@ -79,9 +79,9 @@ def run(args: argparse.Namespace) -> int:
           f"Gaussians {summary.get('n_gaussians', 0)}, mean PSNR on tissue {_f(summary.get('psnr_mean'), '.2f')} dB")
     print("median seconds per frame: " + ", ".join(f"{k} {v:.3f}" for k, v in sec.items() if k != "total")
           + f"; total {sec.get('total', float('nan')):.3f}")
-    ts, T = read_tum(ws / "trajectory.tum")
+    traj = load_trajectory(ws / "trajectory.tum")
     frames = json.loads((ws / "metrics.json").read_text())["frames"]
     psnr = (np.array([f["frame"] for f in frames]), np.array([f["psnr"] for f in frames], float))
-    plot_report(ws / "summary.png", np.rint(ts).astype(int), T, read_gate_csv(ws / "gate.csv"), cfg.gate.tau, gt, psnr)
+    plot_report(ws / "summary.png", traj.frames, traj.T_w_c, read_gate_csv(ws / "gate.csv"), cfg.gate.tau, gt, psnr)
     print(f"\nt2m demo: plots in {ws / 'summary.png'}; the workspace is {ws}")
     return 0

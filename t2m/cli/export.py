@@ -6,8 +6,6 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from t2m.cli.common import require_workspace, workspace_config
 
 
@@ -35,49 +33,15 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Export; T2MErrors propagate to ``t2m.cli.main``."""
-    from t2m.errors import InputError
-    from t2m.frontend.rectify import open_rectified
-    from t2m.io.colmap import write_colmap_model
-    from t2m.io.trajectory import read_tum
-    from t2m.io.workspace import Workspace, atomic_write_image
-    from t2m.mapping.gaussians import sh_to_rgb
-    from t2m.mapping.mapper import Mapper
-    from t2m.pipeline import export_map, load_checkpoint
+    """Parse, call :func:`t2m.pipeline.export_workspace`, print; T2MErrors propagate to ``t2m.cli.main``."""
+    from t2m.pipeline import export_workspace
 
     ws = require_workspace(Path(args.ws), f"t2m run DATA --out {args.ws}")
     cfg = workspace_config(args, ws)
-    out = Workspace(args.out if args.out else ws)
-    state = load_checkpoint(ws)
-    m = state["mapper"]
-    mapper = Mapper(np.asarray(m["K"]), int(m["width"]), int(m["height"]), cfg)
-    mapper.load_state_dict(m)
-    if not (ws / "trajectory.tum").is_file():
-        raise InputError(f"{ws / 'trajectory.tum'}: not found (written by `t2m run`)")
-    ts, T_raw = read_tum(ws / "trajectory.tum")
-    frames = np.rint(ts).astype(int)
-    # only the poses the checkpointed map has seen
-    keep = frames <= int(state["last_frame"])
-    frames, T_raw = frames[keep], T_raw[keep]
-    with open_rectified(ws) as source:
-        T_rect_raw = source.rectifier.T_rect_raw
-        T_rect = [T @ np.linalg.inv(T_rect_raw) for T in T_raw]
-        want_any = args.ply or args.mesh or args.pointcloud or args.colmap
-        ply, mesh, pc = (args.ply, args.mesh, args.pointcloud) if want_any else (True, True, True)
-        done = export_map(mapper, out.root, T_rect, cfg, ply=ply, mesh=mesh, pointcloud=pc)
-        if args.colmap:
-            names = []
-            for f in frames:
-                name = f"{f:06d}.png"
-                left = source.frame(int(f)).left
-                atomic_write_image(out.path("colmap", "images", name),
-                                   np.clip(np.rint(left * 255), 0, 255).astype(np.uint8))
-                names.append(name)
-            g = mapper.gaussian_arrays()
-            write_colmap_model(out.path("colmap", "sparse", "0"), mapper.K, mapper.width, mapper.height,
-                               np.stack(T_rect), names, g["means"].astype(np.float64),
-                               np.clip(sh_to_rgb(g["f_dc"]), 0, 1))
-            done["colmap"] = {"images": len(names), "points": int(len(g["means"]))}
+    out = Path(args.out) if args.out else ws
+    want_any = args.ply or args.mesh or args.pointcloud or args.colmap
+    ply, mesh, pc = (args.ply, args.mesh, args.pointcloud) if want_any else (True, True, True)
+    done = export_workspace(ws, cfg, out, ply=ply, mesh=mesh, pointcloud=pc, colmap=args.colmap)
     parts = []
     if "gaussians" in done:
         parts.append(f"gaussians.ply ({done['gaussians']} Gaussians)")
@@ -88,5 +52,5 @@ def run(args: argparse.Namespace) -> int:
     if "colmap" in done:
         parts.append(f"colmap/ ({done['colmap']['images']} images, {done['colmap']['points']} points)")
     parts = ", ".join(parts)
-    print(f"t2m export: map after frame {state['last_frame']} -> {out.root}: {parts}")
+    print(f"t2m export: map after frame {done['last_frame']} -> {out}: {parts}")
     return 0

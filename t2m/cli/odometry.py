@@ -3,18 +3,11 @@
 from __future__ import annotations
 
 import argparse
-import logging
-import time
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from t2m.cli.common import parse_size, show_progress
-from t2m.config import load_config, save_config
-
-log = logging.getLogger(__name__)
-
+from t2m.config import load_config
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Register ``odometry`` on the ``t2m`` sub-command parser and return its parser."""
@@ -40,58 +33,19 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Run the odometry and write its outputs; T2MErrors propagate to ``t2m.cli.main``."""
-    from tqdm import tqdm
-
-    from t2m.frontend.depth import make_estimator
-    from t2m.frontend.gate import gate_csv
-    from t2m.frontend.odometry import StereoOdometry
-    from t2m.frontend.rectify import RectifiedSource, StereoRectifier
-    from t2m.io.sources import open_sequence
-    from t2m.io.tracks import write_tracks
-    from t2m.io.trajectory import read_pose_prior, write_tum
-    from t2m.io.workspace import Workspace, atomic_save_npy, atomic_write_text
+    """Parse, call :func:`t2m.pipeline.run_odometry`, print; T2MErrors propagate to ``t2m.cli.main``."""
+    from t2m.pipeline import run_odometry
 
     cfg = load_config(getattr(args, "config", None), getattr(args, "overrides", []) or [])
     if args.no_gate:
         cfg.odometry.use_gate = False
     size = parse_size(args.size) if args.size is not None else None
-    ws = Workspace(args.out)
-    with open_sequence(args.data, size=size) as raw:
-        priors = read_pose_prior(args.prior, range(len(raw)), len(raw)) if args.prior else {}
-        rect = StereoRectifier(raw.calibration, alpha=cfg.rectify.alpha)
-        rect.save(ws, source=Path(args.data).resolve())
-        save_config(cfg, ws.path("config.yaml"))
-        source = RectifiedSource(raw, rect)
-        estimator = make_estimator(cfg.depth, rect.fB)
-        odo = StereoOdometry(rect.K, rect.T_rect_raw, cfg)
-        bar = tqdm(total=len(source), desc="odometry", unit="frame", disable=not show_progress(cfg, args))
-        depth_s = []
-        for frame in source:
-            t0 = time.perf_counter()
-            depth = estimator.estimate_frame(frame).depth
-            depth_s.append(time.perf_counter() - t0)
-            if not args.no_depth_files:
-                atomic_save_npy(ws.frame_path("depth", frame.index, "npy"), depth)
-            r = odo.step(frame.index, frame.left, depth, frame.mask, priors.get(frame.index))
-            bar.update(1)
-            if r.gate is not None:
-                bar.set_postfix_str(f"σθ={r.gate.sigma_theta:.2f} gate={int(r.gate.gate)} {r.status}")
-        bar.close()
-    frames, T_w_c = odo.trajectory()
-    write_tum(ws.path("odometry.tum"), T_w_c, frames.astype(np.float64))
-    atomic_write_text(ws.path("gate.csv"), gate_csv([r.gate for r in odo.results if r.gate is not None]))
-    write_tracks(ws.path("tracks.npz"), odo.tracks.arrays(), rect.K)
-    odo.graph.write_g2o(ws.path("posegraph.g2o"))
-
-    statuses = [r.status for r in odo.results]
-    counts = ", ".join(f"{s} {statuses.count(s)}" for s in dict.fromkeys(statuses))
-    # median over the frames where the stage ran (align runs only while the gate is open)
-    per_stage = {k: 1e3 * float(np.median([r.seconds[k] for r in odo.results if k in r.seconds] or [0.0]))
-                 for k in ("track", "gate", "align", "graph")}
-    timing = ", ".join(f"{k} {v:.1f}" for k, v in [("depth", 1e3 * float(np.median(depth_s)))] + list(per_stage.items()))
-    print(f"t2m odometry: {len(frames)} frames ({counts}); gate {'on' if odo.use_gate else 'off'}, "
-          f"prior {'from ' + args.prior if priors else 'none'}")
+    r = run_odometry(args.data, args.out, cfg, prior=args.prior, size=size, save_depth=not args.no_depth_files,
+                     progress=show_progress(cfg, args))
+    counts = ", ".join(f"{s} {n}" for s, n in r["statuses"].items())
+    timing = ", ".join(f"{k} {v:.1f}" for k, v in r["ms_median"].items())
+    print(f"t2m odometry: {r['frames']} frames ({counts}); gate {'on' if r['use_gate'] else 'off'}, "
+          f"prior {'from ' + args.prior if r['prior'] else 'none'}")
     print(f"t2m odometry: median ms/frame: {timing}")
-    print(f"t2m odometry: wrote {ws.root}/odometry.tum, gate.csv, tracks.npz, posegraph.g2o")
+    print(f"t2m odometry: wrote {Path(args.out)}/odometry.tum, gate.csv, tracks.npz, posegraph.g2o")
     return 0

@@ -14,11 +14,13 @@ Per frame t (rectified left image, its depth map, an optional pose prior):
 4. a pose prior, when given, enters as a robust prior factor;
 5. iSAM2 updates and the frame's pose is read back.
 
-Poses inside are those of the *rectified* left camera; :class:`StereoOdometry`
-takes and returns ``T_w_c`` of the *raw* left camera (the camera that
-``groundtruth.txt`` and the calibration describe) and converts with the
-rectifier's ``T_rect_raw``. Without a prior the world frame is the raw left
-camera of the first frame.
+Every pose here is of the *rectified* left camera (the camera of the images,
+depth maps and tracks); priors come in and estimates go out rectified, and the
+caller converts at its edges (files describe the raw camera:
+:meth:`StereoRectifier.to_rect` / :meth:`~StereoRectifier.to_raw`,
+:class:`~t2m.geometry.trajectory.Trajectory`). Without a prior the first frame
+sits at ``T_w_c0`` (for a t2m run: ``T_raw_rect``, so the world frame is the
+raw left camera of the first frame, as in ``groundtruth.txt``).
 
 Failures are handled, never hidden: a frame whose depth is invalid everywhere,
 whose tracks all died, or whose alignment is degenerate keeps the previous pose
@@ -41,7 +43,8 @@ from t2m.frontend.gate import GateResult, motion_gate
 from t2m.frontend.posegraph import PoseGraph
 from t2m.frontend.tracking import Correspondences, LKTracker, PointTracker, TrackLog
 from t2m.geometry.align import AlignResult, estimate_rigid_robust, lift_correspondences, refine_reprojection
-from t2m.geometry.se3 import _as_pose, se3_inverse
+from t2m.geometry.se3 import _as_pose
+from t2m.geometry.trajectory import Trajectory
 
 __all__ = ["StereoOdometry", "FrameResult", "STATUSES", "lift_pixels"]
 
@@ -64,7 +67,7 @@ class FrameResult:
 
     Attributes:
         index: frame index.
-        T_w_c: (4, 4) float64 estimate of the raw left camera after the graph update.
+        T_w_c: (4, 4) float64 estimate of the rectified left camera after the graph update.
         T_w_c_init: (4, 4) the initial value before the update (odometry chained, or the prior).
         status: one of :data:`STATUSES`.
         gate: the motion gate of the frame (None for the first frame).
@@ -100,31 +103,31 @@ class StereoOdometry:
 
     Args:
         K: (3, 3) intrinsics of the rectified left camera.
-        T_rect_raw: (4, 4) pose mapping raw left-camera points to the rectified
-            left camera (``StereoRectifier.T_rect_raw``; identity for a rectified rig).
         config: the run's :class:`~t2m.config.Config` (sections ``tracking``,
             ``gate``, ``align``, ``posegraph``, ``odometry``).
         tracker: a :class:`~t2m.frontend.tracking.PointTracker` (default: LK).
         use_gate: False reproduces the ablation without the motion gate (the
             alignment is used on every frame with enough tracks); None takes
             ``config.odometry.use_gate``.
+        T_w_c0: (4, 4) pose of the first frame when it has no prior (default
+            identity; ``StereoRectifier.T_raw_rect`` puts the world at the raw left
+            camera of the first frame).
 
     Example::
 
-        odo = StereoOdometry(source.K, source.rectifier.T_rect_raw, cfg)
+        odo = StereoOdometry(source.K, cfg, T_w_c0=source.rectifier.T_raw_rect)
         for frame in source:
             depth = estimator.estimate_frame(frame).depth
             result = odo.step(frame.index, frame.left, depth, frame.mask)
     """
 
-    def __init__(self, K: Any, T_rect_raw: Any = None, config: Config | None = None,
-                 tracker: PointTracker | None = None, use_gate: bool | None = None):
+    def __init__(self, K: Any, config: Config | None = None, tracker: PointTracker | None = None,
+                 use_gate: bool | None = None, T_w_c0: Any = None):
         self.cfg = config if config is not None else Config()
         self.K = np.asarray(K, np.float64)
         if self.K.shape != (3, 3) or not np.isfinite(self.K).all() or self.K[0, 0] <= 0 or self.K[1, 1] <= 0:
             raise InputError(f"StereoOdometry: K must be a finite (3, 3) intrinsics matrix, got {self.K.shape}")
-        self.T_rect_raw = np.eye(4) if T_rect_raw is None else _as_pose(T_rect_raw, "T_rect_raw", "StereoOdometry")
-        self.T_raw_rect = se3_inverse(self.T_rect_raw)
+        self.T_w_c0 = np.eye(4) if T_w_c0 is None else _as_pose(T_w_c0, "T_w_c0", "StereoOdometry")
         self.tracker = tracker if tracker is not None else LKTracker(self.cfg.tracking)
         self.use_gate = bool(self.cfg.odometry.use_gate if use_gate is None else use_gate)
         self.graph = PoseGraph(self.cfg.posegraph)
@@ -133,13 +136,6 @@ class StereoOdometry:
         self._rng = np.random.default_rng(self.cfg.odometry.seed)
         self._prev_index: int | None = None
         self._prev_depth: np.ndarray | None = None
-
-    # Raw left camera <-> rectified left camera (same centre, rotated by R1).
-    def _to_rect(self, T_w_craw: np.ndarray) -> np.ndarray:
-        return T_w_craw @ self.T_raw_rect
-
-    def _to_raw(self, T_w_crect: np.ndarray) -> np.ndarray:
-        return T_w_crect @ self.T_rect_raw
 
     def step(self, index: int, image: np.ndarray, depth: np.ndarray, mask: np.ndarray | None = None,
              prior_T_w_c: np.ndarray | None = None) -> FrameResult:
@@ -150,7 +146,7 @@ class StereoOdometry:
             image: (H, W, 3) float32 RGB in [0, 1], rectified left view.
             depth: (H, W) float32 metres of the rectified left view, 0 = invalid.
             mask: (H, W) bool, True = tissue; None = all tissue.
-            prior_T_w_c: (4, 4) pose prior of the raw left camera, or None.
+            prior_T_w_c: (4, 4) pose prior of the rectified left camera, or None.
 
         Returns:
             the frame's :class:`FrameResult` (also appended to :attr:`results`).
@@ -165,11 +161,11 @@ class StereoOdometry:
         t0 = time.perf_counter()
         corr = self.tracker.step(index, image, mask)
         seconds["track"] = time.perf_counter() - t0
-        prior_rect = None if prior_T_w_c is None else self._to_rect(_as_pose(prior_T_w_c, "prior_T_w_c", "step"))
+        prior_rect = None if prior_T_w_c is None else _as_pose(prior_T_w_c, "prior_T_w_c", "step")
         depth_ok = bool((depth > 0).any())
 
         if self._prev_index is None:
-            T_init = prior_rect if prior_rect is not None else self.T_raw_rect.copy()
+            T_init = prior_rect if prior_rect is not None else self.T_w_c0.copy()
             t1 = time.perf_counter()
             self.graph.add_frame(index, T_init)
             self.graph.update()
@@ -254,8 +250,10 @@ class StereoOdometry:
                 seconds: dict[str, float], depth: np.ndarray) -> FrameResult:
         ids, uv, conf = self.tracker.live()
         self.tracks.add(index, ids, uv, conf, lift_pixels(uv, depth, self.K, self.cfg.align))
-        result = FrameResult(index=index, T_w_c=self._to_raw(self.graph.estimate(index)),
-                             T_w_c_init=self._to_raw(T_init_rect), status=status, gate=gate,
+        # C order, as every pose t2m hands on (GTSAM's matrices are column-major; BLAS sums
+        # the products of the two layouts in a different order, a last-bit difference downstream)
+        result = FrameResult(index=index, T_w_c=np.ascontiguousarray(self.graph.estimate(index)),
+                             T_w_c_init=T_init_rect, status=status, gate=gate,
                              correspondences=corr, align=align, n_lifted=n_lifted, seconds=seconds)
         self.results.append(result)
         return result
@@ -268,19 +266,19 @@ class StereoOdometry:
 
         Args:
             index: a frame already stepped.
-            T_w_c: (4, 4) refined pose of the raw left camera.
+            T_w_c: (4, 4) refined pose of the rectified left camera.
             sigma_trans, sigma_rot: its standard deviations (m, rad).
 
         Returns:
-            the frame's new estimate (raw left camera).
+            the frame's new estimate.
         """
-        T = self._to_rect(_as_pose(T_w_c, "T_w_c", "StereoOdometry.add_measurement"))
+        T = _as_pose(T_w_c, "T_w_c", "StereoOdometry.add_measurement")
         self.graph.add_prior(index, T, sigmas=np.r_[[sigma_trans] * 3, [sigma_rot] * 3], robust=False,
                             kind="refined")
         self.graph.update()
-        return self._to_raw(self.graph.estimate(index))
+        return self.graph.estimate(index)
 
-    def trajectory(self) -> tuple[np.ndarray, np.ndarray]:
-        """``(frames (N,), T_w_c (N, 4, 4))`` of the raw left camera, current graph estimates."""
-        frames, T_rect = self.graph.estimates()
-        return np.asarray(frames), np.stack([self._to_raw(T) for T in T_rect]) if len(frames) else np.zeros((0, 4, 4))
+    def trajectory(self) -> Trajectory:
+        """The current graph estimates (rectified left camera)."""
+        frames, T_w_c = self.graph.estimates()
+        return Trajectory(frames, T_w_c, "rect")

@@ -27,6 +27,7 @@ import cv2
 import numpy as np
 
 from t2m.errors import CalibrationError, InputError
+from t2m.geometry.se3 import se3_inverse
 from t2m.io.calibration import StereoCalibration, validate_calibration
 from t2m.io.sources import Frame
 
@@ -156,6 +157,19 @@ class StereoRectifier:
         T = np.eye(4)
         T[:3, :3] = self.R1
         return T
+
+    @property
+    def T_raw_rect(self) -> np.ndarray:
+        """(4, 4) inverse of :attr:`T_rect_raw` (rectified left-camera points to the raw left camera)."""
+        return se3_inverse(self.T_rect_raw)
+
+    def to_rect(self, T_w_craw: Any) -> np.ndarray:
+        """Camera-to-world pose(s) of the raw left camera → the rectified one: ``T_w_craw · T_raw_rect``."""
+        return np.asarray(T_w_craw, np.float64) @ self.T_raw_rect
+
+    def to_raw(self, T_w_crect: Any) -> np.ndarray:
+        """Camera-to-world pose(s) of the rectified left camera → the raw one: ``T_w_crect · T_rect_raw``."""
+        return np.asarray(T_w_crect, np.float64) @ self.T_rect_raw
 
     @property
     def rectified_calibration(self) -> StereoCalibration:

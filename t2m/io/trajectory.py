@@ -21,6 +21,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from t2m.errors import InputError, TrajectoryError
+from t2m.geometry.trajectory import Trajectory
 from t2m.io.workspace import atomic_write
 
 #: Largest accepted ``| ||q|| - 1 |`` of a TUM quaternion (files store ~6-9 digits);
@@ -260,3 +261,22 @@ def read_pose_prior(path: str | Path, frames: "np.ndarray | list[int]", n_frames
         raise TrajectoryError(f"{path}: {len(poses)} poses but {len(missing)} processed frame(s) have none "
                               f"(first: {missing[0]})")
     return poses
+
+
+def load_trajectory(path: str | Path) -> Trajectory:
+    """A t2m trajectory file (TUM, timestamps = frame indices) as a raw-camera :class:`Trajectory`."""
+    path = Path(path)
+    stamps, T = read_tum(path)
+    return Trajectory.from_stamps(stamps, T, "raw", what=str(path))
+
+
+def save_trajectory(path: str | Path, trajectory: Trajectory) -> None:
+    """Write a raw-camera :class:`Trajectory` as TUM with frame indices for timestamps.
+
+    Files describe the raw left camera (DESIGN.md); convert a rectified one
+    first with ``trajectory.to("raw", rectifier.T_rect_raw)``.
+    """
+    if trajectory.camera != "raw":
+        raise InputError(f"save_trajectory({path}): trajectory files hold the raw left camera; "
+                         f"got a {trajectory.camera!r} trajectory (convert it with .to('raw', T_rect_raw))")
+    write_tum(path, trajectory.T_w_c, trajectory.stamps)

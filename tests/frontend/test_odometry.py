@@ -136,7 +136,7 @@ def test_stage_by_stage_gate_matches_the_online_gate(runs, capsys):
 
 def _odometry(K=None):
     cfg = load_config(SYNTH_CONFIG)
-    return StereoOdometry(np.array([[200.0, 0, 79.5], [0, 200.0, 63.5], [0, 0, 1]]) if K is None else K, None, cfg)
+    return StereoOdometry(np.array([[200.0, 0, 79.5], [0, 200.0, 63.5], [0, 0, 1]]) if K is None else K, cfg)
 
 
 def test_frames_without_depth_or_tracks_hold_the_pose(caplog):

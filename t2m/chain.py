@@ -1,0 +1,166 @@
+"""The front-end chain, built in one place: sequence → rectifier → rectified frames → depth → odometry.
+
+Every caller that runs the front end (``t2m run`` and ``t2m odometry``, the
+benchmarks, the table reproduction, the examples) opens it here, so the chain
+is spelled out once::
+
+    with FrontEnd.open("seq/", cfg, size=(320, 256)) as fe:
+        for t in range(len(fe)):
+            step = fe.step(t, prior_T_w_craw=None)   # frame, depth, odometry result, seconds
+        traj = fe.trajectory("raw")                  # as groundtruth.txt describes the camera
+
+Poses inside are of the rectified left camera; :meth:`FrontEnd.step` takes a
+raw-camera prior (what prior files hold) and :meth:`FrontEnd.trajectory`
+converts at the edge. The depth estimator and the point tracker are
+pluggable (any :class:`~t2m.frontend.depth.DepthEstimator` /
+:class:`~t2m.frontend.tracking.PointTracker`).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from t2m.config import Config
+from t2m.frontend.depth import DepthEstimator, make_estimator
+from t2m.frontend.odometry import FrameResult, StereoOdometry
+from t2m.frontend.rectify import RectifiedSource, StereoRectifier
+from t2m.geometry.trajectory import Camera, Trajectory
+
+__all__ = ["FrontEnd", "FrontEndStep"]
+
+
+@dataclass
+class FrontEndStep:
+    """One frame through the front end.
+
+    Attributes:
+        frame: the rectified :class:`~t2m.geometry.rig.Frame` (left, right, mask).
+        depth: (H, W) float32 metres, 0 = invalid.
+        result: the odometry's :class:`~t2m.frontend.odometry.FrameResult` (rectified poses).
+        seconds: wall time of ``read`` (read + rectify), ``depth`` and ``frontend``.
+    """
+
+    frame: Any
+    depth: np.ndarray
+    result: FrameResult
+    seconds: dict[str, float] = field(default_factory=dict)
+
+
+class FrontEnd:
+    """An opened sequence with its rectifier, depth estimator and odometry.
+
+    Args:
+        raw: an opened raw stereo sequence (:func:`t2m.io.sources.open_sequence`).
+        rectifier: its :class:`~t2m.frontend.rectify.StereoRectifier`.
+        config: the run's configuration.
+        estimator: a depth estimator, or a function of the rectifier that builds one (it knows
+            ``fB``, ``K`` and the size); default: ``config.depth``'s, built for the rig.
+        tracker: a point tracker (default: the LK tracker of ``config.tracking``).
+        use_gate: None = ``config.odometry.use_gate``; False = the no-gate ablation.
+    """
+
+    def __init__(self, raw: Any, rectifier: StereoRectifier, config: Config, estimator: Any = None,
+                 tracker: Any = None, use_gate: bool | None = None):
+        self.raw, self.rectifier, self.cfg = raw, rectifier, config
+        self.source = RectifiedSource(raw, rectifier)
+        if estimator is None:
+            estimator = make_estimator(config.depth, rectifier.fB)
+        elif not isinstance(estimator, DepthEstimator) and callable(estimator):
+            estimator = estimator(rectifier)
+        self.estimator = estimator
+        # the world frame is the raw left camera of the first frame (as groundtruth.txt)
+        self.odometry = StereoOdometry(rectifier.K, config, tracker=tracker, use_gate=use_gate,
+                                       T_w_c0=rectifier.T_raw_rect)
+
+    @classmethod
+    def open(cls, data: str | Path, config: Config, size: tuple[int, int] | None = None,
+             **kw: Any) -> "FrontEnd":
+        """Open a sequence (any layout :func:`~t2m.io.sources.open_sequence` reads) and rectify it anew."""
+        from t2m.io.sources import open_sequence
+
+        raw = open_sequence(data, size=size)
+        try:
+            return cls(raw, StereoRectifier(raw.calibration, alpha=config.rectify.alpha), config, **kw)
+        except BaseException:
+            raw.close()
+            raise
+
+    @classmethod
+    def from_workspace(cls, ws: str | Path, config: Config, **kw: Any) -> "FrontEnd":
+        """Re-open the sequence of a workspace with the rectification the run recorded there."""
+        from t2m.frontend.rectify import open_rectified
+
+        rectified = open_rectified(ws)
+        try:
+            return cls(rectified.source, rectified.rectifier, config, **kw)
+        except BaseException:
+            rectified.close()
+            raise
+
+    # ------------------------------------------------------------------ frames
+    def __len__(self) -> int:
+        return len(self.source)
+
+    @property
+    def K(self) -> np.ndarray:
+        """(3, 3) intrinsics of the rectified left camera."""
+        return self.rectifier.K
+
+    @property
+    def size(self) -> tuple[int, int]:
+        """(width, height) of the rectified frames."""
+        return self.rectifier.size
+
+    def frame(self, t: int) -> Any:
+        """The rectified frame ``t``."""
+        return self.source.frame(t)
+
+    def depth(self, frame: Any) -> np.ndarray:
+        """(H, W) float32 depth of a rectified frame, metres, 0 = invalid."""
+        return self.estimator.estimate_frame(frame).depth
+
+    def step(self, t: int, prior_T_w_craw: np.ndarray | None = None, depth: np.ndarray | None = None,
+             on_depth: Any = None) -> FrontEndStep:
+        """Read frame ``t``, estimate its depth (unless given), run the odometry on it.
+
+        Args:
+            t: frame index (increasing from call to call).
+            prior_T_w_craw: the frame's pose prior, raw left camera (as prior files hold it), or None.
+            depth: a depth map to use instead of estimating one (a resumed run's saved maps).
+            on_depth: called with ``(t, depth)`` once the depth exists (e.g. to save it), before the odometry.
+        """
+        t0 = time.perf_counter()
+        frame = self.source.frame(t)
+        t1 = time.perf_counter()
+        if depth is None:
+            depth = self.depth(frame)
+        if on_depth is not None:
+            on_depth(t, depth)
+        t2 = time.perf_counter()
+        prior = None if prior_T_w_craw is None else self.rectifier.to_rect(prior_T_w_craw)
+        result = self.odometry.step(t, frame.left, depth, frame.mask, prior)
+        t3 = time.perf_counter()
+        return FrontEndStep(frame, depth, result, {"read": t1 - t0, "depth": t2 - t1, "frontend": t3 - t2})
+
+    def trajectory(self, camera: Camera = "rect") -> Trajectory:
+        """The odometry's current estimates for ``camera`` (``"raw"``: as the files hold them)."""
+        return self.odometry.trajectory().to(camera, self.rectifier.T_rect_raw, self.rectifier.T_raw_rect)
+
+    def to_raw(self, T_w_crect: np.ndarray) -> np.ndarray:
+        """Rectified-camera pose(s) → raw left camera."""
+        return self.rectifier.to_raw(T_w_crect)
+
+    # ------------------------------------------------------------------ lifetime
+    def close(self) -> None:
+        self.raw.close()
+
+    def __enter__(self) -> "FrontEnd":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
