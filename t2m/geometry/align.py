@@ -9,16 +9,19 @@ samples, then confidence-weighted IRLS Umeyama with a Huber or Cauchy kernel)
 builds on :func:`umeyama` and returns the same :class:`AlignResult` with
 ``inliers``, ``sigma`` and ``covariance`` filled in. :func:`lift_correspondences`
 turns tracked pixel pairs and two depth maps into the 3D point pairs it takes
-(paper §2.1, eq. 2).
+(paper §2.1, eq. 2); :class:`LiftLimits` is its one validity rule, with the
+front end's and the mapper's values as two named instances.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
+from t2m.config import AlignConfig
 from t2m.errors import DegenerateError, InputError
 from t2m.geometry.se3 import _as_float64
 
@@ -27,6 +30,9 @@ __all__ = [
     "umeyama",
     "estimate_rigid_robust",
     "lift_correspondences",
+    "LiftLimits",
+    "FRONTEND_LIFT_LIMITS",
+    "MAPPER_LIFT_LIMITS",
     "rigid_covariance",
     "ROBUST_KERNELS",
     "SAMPLERS",
@@ -537,22 +543,78 @@ def refine_reprojection(T_dst_src: Any, P_src: Any, uv_dst: Any, K: Any, *, iter
     return out if np.isfinite(out).all() else T.copy()  # a failed solve never replaces the 3D fit
 
 
+@dataclass(frozen=True)
+class LiftLimits:
+    """When a bilinear depth read of a lifted track is valid: the one rule of the front end and the mapper.
+
+    A read is valid when the four depth pixels around the point all lie in
+    ``[min_depth, max_depth]`` (0 = invalid is below any ``min_depth``) and
+    differ by at most ``max_depth_jump`` relative (max/min − 1) — a larger
+    spread is a depth edge such as a tool silhouette, where interpolation mixes
+    surfaces.
+
+    Two value sets use it:
+
+    - :data:`FRONTEND_LIFT_LIMITS` — the defaults of ``AlignConfig``
+      (``align.min_depth`` 5 mm, ``align.max_depth`` 0.5 m,
+      ``align.max_depth_jump`` 0.05; declared there because a run can override
+      them): the endoscopic working range, so a far or near outlier never
+      enters the rigid fit of eq. 2.
+    - :data:`MAPPER_LIFT_LIMITS` — 1 mm, 10 m, 0.05: the mapper takes any
+      metric depth its caller gives (its Python API is used at other scales
+      too) and only needs the depth-edge test for the track init and L_trk.
+
+    The jump limit is the same in both, and both ranges contain the depth
+    stage's default range (``depth.min_depth`` 3 cm to ``depth.max_depth``
+    20 cm), so with default settings the two sets differ only on depth maps
+    from elsewhere; they are kept apart so that no output changes.
+
+    Attributes:
+        min_depth: nearest valid depth, m.
+        max_depth: farthest valid depth, m.
+        max_depth_jump: largest relative spread (max/min − 1) of the 2×2 neighbourhood.
+    """
+
+    min_depth: float
+    max_depth: float
+    max_depth_jump: float
+
+    @classmethod
+    def from_config(cls, cfg: Any) -> LiftLimits:
+        """The limits of an ``AlignConfig`` (its ``min_depth``, ``max_depth``, ``max_depth_jump``)."""
+        return cls(cfg.min_depth, cfg.max_depth, cfg.max_depth_jump)
+
+    def valid(self, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        """(M,) bool: the 2×2 neighbourhoods with smallest depth ``lo`` and largest ``hi`` (m) are usable."""
+        return (lo >= self.min_depth) & (hi <= self.max_depth) & (hi <= lo * (1.0 + self.max_depth_jump))
+
+
+# The front end's limits: AlignConfig's defaults (a run may override them in its `align` section).
+FRONTEND_LIFT_LIMITS = LiftLimits.from_config(AlignConfig())
+# The mapper's limits (also lift_correspondences' default): any plausible depth, depth edges rejected.
+MAPPER_LIFT_LIMITS = LiftLimits(min_depth=1e-3, max_depth=10.0, max_depth_jump=0.05)
+
+
 def lift_correspondences(prev_uv: Any, cur_uv: Any, depth_prev: Any, depth_cur: Any, K: Any,
-                         confidence: Any = None, *, min_depth: float = 1e-3,
-                         max_depth: float = 10.0, max_depth_jump: float = 0.05
+                         confidence: Any = None, *, limits: LiftLimits = MAPPER_LIFT_LIMITS,
+                         min_depth: float | None = None, max_depth: float | None = None,
+                         max_depth_jump: float | None = None
                          ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Lift tracked pixel pairs to 3D with two depth maps (paper §2.1, before eq. 2).
 
-    Depth is read bilinearly; a point is invalid where any of the four depth
-    pixels around it is invalid (0), outside ``[min_depth, max_depth]``, or
-    where they differ by more than ``max_depth_jump`` (relative: max/min − 1) —
-    a depth edge such as a tool silhouette, where interpolation mixes surfaces.
+    Depth is read bilinearly; a point is invalid where its four depth pixels
+    fail :meth:`LiftLimits.valid` (any of them invalid (0) or outside
+    ``[min_depth, max_depth]``, or a depth edge: a relative spread above
+    ``max_depth_jump``).
 
     Args:
         prev_uv, cur_uv: (M, 2) pixel coordinates (x, y) at t−1 and t.
         depth_prev, depth_cur: (H, W) depth maps, metres, 0 = invalid.
         K: (3, 3) intrinsics of both (rectified left) images.
         confidence: (M,) tracker confidence in [0, 1], None = 1.
+        limits: the validity limits (default :data:`MAPPER_LIFT_LIMITS`).
+        min_depth, max_depth, max_depth_jump: override single fields of
+            ``limits`` (None = keep), for callers that pass ``AlignConfig``'s fields.
 
     Returns:
         ``(P_prev, P_cur, w, valid)``: (M, 3) float64 points in camera t−1 and
@@ -569,6 +631,8 @@ def lift_correspondences(prev_uv: Any, cur_uv: Any, depth_prev: Any, depth_cur: 
                          f"{a.shape} and {b.shape}")
     m = a.shape[0]
     conf = np.ones(m) if confidence is None else _as_float64(confidence, "confidence", fn, (m,), batched=False)
+    given = {"min_depth": min_depth, "max_depth": max_depth, "max_depth_jump": max_depth_jump}
+    limits = dataclasses.replace(limits, **{k: v for k, v in given.items() if v is not None})
 
     def read(depth: Any, uv: np.ndarray, name: str) -> np.ndarray:
         d = _as_depth(depth, fn).astype(np.float64)
@@ -582,7 +646,7 @@ def lift_correspondences(prev_uv: Any, cur_uv: Any, depth_prev: Any, depth_cur: 
         ax, ay = np.clip(u - x0, 0, 1), np.clip(v - y0, 0, 1)
         q = np.stack([d[y0, x0], d[y0, x0 + 1], d[y0 + 1, x0], d[y0 + 1, x0 + 1]], 1)
         lo, hi = q.min(1), q.max(1)
-        ok &= (lo >= min_depth) & (hi <= max_depth) & (hi <= lo * (1.0 + max_depth_jump))
+        ok &= limits.valid(lo, hi)
         z = (1 - ay) * ((1 - ax) * q[:, 0] + ax * q[:, 1]) + ay * ((1 - ax) * q[:, 2] + ax * q[:, 3])
         return np.where(ok, z, 0.0)
 

@@ -6,7 +6,9 @@ import numpy as np
 import pytest
 
 from t2m.errors import DegenerateError, InputError
-from t2m.geometry.align import AlignResult, umeyama
+from t2m.config import AlignConfig
+from t2m.geometry.align import (FRONTEND_LIFT_LIMITS, MAPPER_LIFT_LIMITS, AlignResult, LiftLimits,
+                                lift_correspondences, umeyama)
 from t2m.geometry.camera import transform_points
 from t2m.geometry.se3 import make_pose, pose_distance, se3_exp, so3_exp
 
@@ -224,3 +226,34 @@ def test_align_result_is_a_dataclass_for_reuse():
     res = umeyama(src, src)
     robust = dataclasses.replace(res, inliers=np.ones(10, dtype=bool))
     assert isinstance(robust, AlignResult) and robust.inliers.all()
+
+
+def test_lift_limits_one_rule_two_value_sets():
+    assert FRONTEND_LIFT_LIMITS == LiftLimits.from_config(AlignConfig())
+    assert (FRONTEND_LIFT_LIMITS.min_depth, FRONTEND_LIFT_LIMITS.max_depth) == (0.005, 0.5)
+    assert (MAPPER_LIFT_LIMITS.min_depth, MAPPER_LIFT_LIMITS.max_depth) == (1e-3, 10.0)
+    assert FRONTEND_LIFT_LIMITS.max_depth_jump == MAPPER_LIFT_LIMITS.max_depth_jump == 0.05
+    lim = LiftLimits(0.01, 0.2, 0.05)
+    lo = np.array([0.0, 0.009, 0.01, 0.1, 0.1, 0.19])
+    hi = np.array([0.1, 0.009, 0.01, 0.105, 0.106, 0.21])
+    # 0 (invalid) and below min; min itself; a 5 % spread; above 5 %; above max
+    assert lim.valid(lo, hi).tolist() == [False, False, True, True, False, False]
+
+
+def test_lift_correspondences_limits_and_field_overrides_agree():
+    K = np.array([[100.0, 0, 15.5], [0, 100.0, 11.5], [0, 0, 1]])
+    rng = np.random.default_rng(SEED)
+    # 8×8 px blocks of constant depth from 2 mm to 0.7 m: inside a block a read is flat, across blocks an edge
+    depth = np.kron(rng.uniform(0.002, 0.7, (3, 4)), np.ones((8, 8))).astype(np.float32)
+    uv = rng.uniform([0, 0], [31, 23], (300, 2))
+    default = lift_correspondences(uv, uv, depth, depth, K)
+    mapper = lift_correspondences(uv, uv, depth, depth, K, limits=MAPPER_LIFT_LIMITS)
+    front = lift_correspondences(uv, uv, depth, depth, K, limits=FRONTEND_LIFT_LIMITS)
+    a = AlignConfig()
+    fields = lift_correspondences(uv, uv, depth, depth, K, min_depth=a.min_depth, max_depth=a.max_depth,
+                                  max_depth_jump=a.max_depth_jump)
+    for x, y in zip(default, mapper):
+        np.testing.assert_array_equal(x, y)
+    for x, y in zip(front, fields):
+        np.testing.assert_array_equal(x, y)
+    assert 0 < front[3].sum() < default[3].sum()  # the front end's range is narrower
