@@ -211,6 +211,20 @@ class AnchorDeformation:
         self.nbr_idx = self.nbr_idx[mask].clone()
         self.nbr_w = self.nbr_w[mask].clone()
 
+    def prune(self, keep: torch.Tensor, means: torch.Tensor) -> None:
+        """Remove pruned Gaussians' rows, then the anchors no Gaussian uses any more (the rest re-bound).
+
+        Args:
+            keep: (N,) bool over the Gaussians bound before pruning, True = kept.
+            means: (N', 3) canonical centres of the kept Gaussians (re-bound when anchors go).
+        """
+        self.keep_gaussians(keep)
+        used = np.zeros(self.n_anchors, bool)
+        used[np.unique(self.nbr_idx.cpu().numpy())] = True
+        if not used.all() and used.any():
+            self.keep_anchors(used)
+            self.bind(means.detach().cpu().double().numpy())
+
     # ------------------------------------------------------------------ deformation
     @staticmethod
     def interpolate(values: torch.Tensor, idx: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
@@ -267,6 +281,23 @@ class AnchorDeformation:
                     self.interpolate(self.dquat.detach(), idx, w))
 
     # ------------------------------------------------------------------ state
+    def snapshot(self) -> dict[str, Any]:
+        """Everything a frame may change, for :meth:`restore` after a failed frame.
+
+        The anchors and their state are copied (the optimiser steps them in
+        place); the binding, the anchor graph and the KD-tree are only ever
+        replaced, never changed in place, so the snapshot shares them.
+        """
+        return {"anchors": self.anchors.copy(), "translation": self.translation.detach().clone(),
+                "dquat": self.dquat.detach().clone(), "nbr_idx": self.nbr_idx, "nbr_w": self.nbr_w,
+                "anc_idx": self.anc_idx, "anc_w": self.anc_w, "anc_d0": self.anc_d0, "_nns": self._nns,
+                "n_rebuilds": self.n_rebuilds}
+
+    def restore(self, snap: dict[str, Any]) -> None:
+        """Put back the state of :meth:`snapshot` (restore a snapshot once: its tensors become this object's)."""
+        for name, v in snap.items():
+            setattr(self, name, v)
+
     def state_dict(self) -> dict[str, Any]:
         """Anchors, their state and each Gaussian's binding (CPU copies).
 

@@ -1,4 +1,4 @@
-"""The canonical 3D Gaussians of the map: pre-activation parameters, seeding, growth, pruning.
+"""The canonical 3D Gaussians of the map: pre-activation parameters, seeding, growth, pruning, snapshots.
 
 Parameters are stored as the standard 3DGS PLY keeps them (``DESIGN.md``,
 "Formats"): centres ``means`` (N, 3) metres in the world frame (canonical, i.e.
@@ -186,10 +186,35 @@ class GaussianModel:
         return n
 
     def keep(self, mask: torch.Tensor) -> None:
-        """Keep only the Gaussians where ``mask`` (N,) bool is True."""
+        """Keep only the Gaussians where ``mask`` (N,) bool is True (every tensor drops the same rows)."""
         mask = mask.to(self.device)
         for name in PARAM_NAMES + AUX_NAMES:
             setattr(self, name, getattr(self, name).detach()[mask].clone())
+
+    def prune_mask(self, min_opacity: float, max_count: int) -> torch.Tensor:
+        """(N,) bool, True = keep: opacity above ``min_opacity``, and at most ``max_count`` of them.
+
+        Beyond the cap the longest unseen go first (then the most transparent):
+        the score is ``last_seen + opacity``.
+        """
+        with torch.no_grad():
+            keep = self.opacity > min_opacity
+            if int(keep.sum()) > max_count:
+                score = self.last_seen.double() + self.opacity.double()
+                score = torch.where(keep, score, torch.full_like(score, -math.inf))
+                order = torch.argsort(score, descending=True)
+                keep = torch.zeros_like(keep)
+                keep[order[:max_count]] = True
+        return keep
+
+    def snapshot(self) -> dict[str, torch.Tensor]:
+        """Detached copies of every tensor, on this model's device, for :meth:`restore`."""
+        return {name: getattr(self, name).detach().clone() for name in PARAM_NAMES + AUX_NAMES}
+
+    def restore(self, snap: dict[str, torch.Tensor]) -> None:
+        """Put back the tensors of :meth:`snapshot` (they become the model's own: restore a snapshot once)."""
+        for name, v in snap.items():
+            setattr(self, name, v)
 
     # ------------------------------------------------------------------ activations
     @property

@@ -125,3 +125,35 @@ def test_fewer_anchors_than_k_and_bad_arguments():
     assert idx.shape == (1, 4) and abs(float(w.sum()) - 1) < 1e-6
     with pytest.raises(InputError):
         AnchorDeformation(k=0)
+
+
+def test_snapshot_restore_is_independent_of_later_changes():
+    d, anchors, means, rng = _setup()
+    before = d.state_dict()
+    n_rebuilds = d.n_rebuilds
+    snap = d.snapshot()
+    with torch.no_grad():
+        d.translation += 1e-3  # in place, as an optimiser step
+    d.add_anchors(rng.uniform(-0.02, 0.02, (3, 3)))
+    d.bind(means)
+    d.restore(snap)
+    assert d.n_anchors == len(anchors) and d.n_rebuilds == n_rebuilds
+    for name, v in before.items():
+        got = getattr(d, name)
+        assert (np.array_equal(got, v) if isinstance(v, np.ndarray) else
+                torch.equal(got, v) if isinstance(v, torch.Tensor) else got == v), name
+
+
+def test_prune_drops_rows_and_orphan_anchors():
+    d, anchors, means, _ = _setup(n_anchors=12, n_gauss=300)
+    # keep only the Gaussians bound to anchor 0 first: the anchors none of them uses go
+    keep = d.nbr_idx[:, 0] == 0
+    kept = means[keep.numpy()]
+    d.prune(keep, torch.as_tensor(kept))
+    assert d.n_bound == len(kept) and d.n_anchors < len(anchors)
+    assert len(np.unique(d.nbr_idx.numpy())) == d.n_anchors  # every anchor left is used
+    idx, _ = _brute_weights(kept, d.anchors)
+    np.testing.assert_array_equal(np.sort(d.nbr_idx.numpy(), 1), np.sort(idx, 1))  # re-bound to the rest
+    e, _, _, _ = _setup()
+    e.prune(torch.ones(300, dtype=torch.bool), torch.as_tensor(means))  # nothing removed: nothing changes
+    assert e.n_anchors == len(anchors) and e.n_bound == 300

@@ -70,3 +70,29 @@ def test_append_keep_and_state_dict():
     h.load_state_dict(g.state_dict())
     assert torch.equal(h.means, g.means) and torch.equal(h.last_seen, g.last_seen)
     assert torch.allclose(g.colors(), sh_to_rgb(g.f_dc).clamp(0, 1))
+
+
+def test_prune_mask_drops_transparent_then_longest_unseen():
+    g = GaussianModel()
+    n = 6
+    g.append({"means": np.zeros((n, 3)), "quats": np.tile([1.0, 0, 0, 0], (n, 1)), "log_scales": np.zeros((n, 3)),
+              "opacity_logits": np.array([-9.0, 0.0, 0.0, 0.0, 1.0, 2.0]), "f_dc": np.zeros((n, 3))})
+    g.last_seen = torch.tensor([9, 1, 5, 3, 5, 2])
+    assert g.prune_mask(0.005, 10).tolist() == [False, True, True, True, True, True]  # sigmoid(−9) ≈ 1e-4
+    # cap 3 among the five opaque ones: the last seen (frames 5, 5, 3) stay
+    assert g.prune_mask(0.005, 3).tolist() == [False, False, True, True, True, False]
+
+
+def test_snapshot_restore_is_independent_of_later_changes():
+    K, depth, image = _plane()
+    g = GaussianModel()
+    g.append(g.candidates_from_rgbd(image, depth, np.ones(depth.shape, bool), K, np.eye(4), 4, opacity=0.5), 1)
+    before = g.state_dict()
+    snap = g.snapshot()
+    with torch.no_grad():
+        g.means += 1.0  # in place, as an optimiser step
+    g.visits += 3
+    g.keep(torch.arange(len(g)) < 5)
+    g.restore(snap)
+    for name, v in before.items():
+        assert torch.equal(getattr(g, name), v), name
