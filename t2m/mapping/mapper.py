@@ -29,6 +29,16 @@ gate ``g_t`` from the front end, optionally the tracked correspondences):
 A non-finite loss stops the frame with a warning and restores the state from
 before the frame (the returned pose is ``T_t^init``).
 
+In the code (the split of MonoGS's front-end tracking and back-end mapping):
+``Mapper._track_pose`` is step 4's pose-only iterations and ``Mapper._map``
+the scene optimisation of steps 2 and 6 (with δξ jointly when it is
+optimised); both run ``Mapper._iterate`` on the one loss ``Mapper._loss``.
+Every frame ends in ``Mapper._end_frame``, which records it as the
+:class:`PrevFrame` of the next one. The Gaussians and the deformation take
+their own snapshots and remove their own rows when pruned. Lifted tracks are
+valid by :class:`~t2m.geometry.align.LiftLimits` with the mapper's values
+(:data:`~t2m.geometry.align.MAPPER_LIFT_LIMITS`).
+
 Everything is torch on the device of the mapper (CPU by default); numpy at
 the boundary. Poses are float64 ``T_w_c`` (camera-to-world) at the boundary.
 """
@@ -37,7 +47,6 @@ from __future__ import annotations
 
 import copy
 import logging
-import math
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -48,8 +57,8 @@ import torch
 
 from t2m.config import Config, MappingConfig
 from t2m.errors import InputError
-from t2m.geometry.align import lift_correspondences
-from t2m.geometry.se3 import _as_pose, se3_exp_torch, se3_inverse
+from t2m.geometry.align import MAPPER_LIFT_LIMITS, lift_correspondences
+from t2m.geometry.se3 import _as_pose, se3_exp, se3_exp_torch, se3_inverse
 from t2m.mapping import losses
 from t2m.mapping.deformation import AnchorDeformation, anchor_weights
 from t2m.mapping.gaussians import PARAM_NAMES, GaussianModel
@@ -65,10 +74,6 @@ STATUSES = (
     "skipped",  # too few valid tissue pixels: nothing added, nothing moved
     "nan",  # a non-finite loss: the frame's optimisation stopped, previous state kept
 )
-
-# Lifted points used by the deformation init and L_trk (metres).
-_MIN_DEPTH, _MAX_DEPTH, _MAX_DEPTH_JUMP = 1e-3, 10.0, 0.05
-
 
 @dataclass
 class MapResult:
@@ -108,6 +113,69 @@ class MapResult:
     render: np.ndarray | None = None
     n_track_anchors: int = 0
     psnr_curve: list[float] = field(default_factory=list)
+
+
+@dataclass
+class PrevFrame:
+    """The previous processed frame, whose tracks eqs. 4–5 and L_trk lift.
+
+    ``Mapper.state_dict()["prev"]`` stores it as a dict with the same keys
+    (:meth:`to_dict`, :meth:`from_dict`), the checkpoint format.
+
+    Attributes:
+        depth: (H, W) float32 metres, 0 = invalid.
+        mask: (H, W) bool, True = tissue.
+        T_w_c: (4, 4) float64 camera-to-world pose of the frame after mapping (``T_w_c_init`` when not refined).
+    """
+
+    depth: np.ndarray
+    mask: np.ndarray
+    T_w_c: np.ndarray
+
+    def to_dict(self) -> dict[str, np.ndarray]:
+        """``{"depth", "mask", "T_w_c"}``, copies (the checkpoint form)."""
+        return {"depth": self.depth.copy(), "mask": self.mask.copy(), "T_w_c": self.T_w_c.copy()}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> PrevFrame:
+        """From :meth:`to_dict` (copies)."""
+        return cls(depth=np.asarray(d["depth"]).copy(), mask=np.asarray(d["mask"]).copy(),
+                   T_w_c=np.asarray(d["T_w_c"]).copy())
+
+
+@dataclass
+class _Frame:
+    """One frame's checked inputs (numpy), as :meth:`Mapper.process` received them."""
+
+    index: int
+    image: np.ndarray  # (H, W, 3) float32 RGB
+    depth: np.ndarray  # (H, W) float32 m, 0 = invalid
+    mask: np.ndarray  # (H, W) bool, True = tissue
+    valid: np.ndarray  # (H, W) bool, tissue with depth
+    T_w_c_init: np.ndarray  # (4, 4) float64
+    t_start: float  # perf_counter at the start of process()
+
+
+@dataclass
+class _Targets:
+    """What the loss compares a render with, for one frame (torch on the mapper's device)."""
+
+    frame: int  # frame index (recorded in last_seen)
+    image: torch.Tensor  # (H, W, 3)
+    depth: torch.Tensor  # (H, W) m
+    color_mask: torch.Tensor  # (H, W) bool: tissue
+    depth_mask: torch.Tensor  # (H, W) bool: tissue with depth
+    T_c_w_init_np: np.ndarray  # (4, 4) float64
+    T_c_w_init: torch.Tensor  # (4, 4)
+    curve: list[float] | None  # PSNR after each iteration, with record_curve
+
+
+@dataclass
+class _AnchorRef:
+    """The anchors' state at the start of the mapping step; L_def is relative to it."""
+
+    p0: torch.Tensor  # (M, 3) deformed positions
+    R0: torch.Tensor  # (M, 3, 3) rotations
 
 
 def _as_mapping_config(config: Any) -> MappingConfig:
@@ -162,7 +230,7 @@ class Mapper:
         self.rng = np.random.default_rng(self.cfg.seed)
         self.n_frames = 0
         # Depth, mask and refined pose of the previous processed frame (for eqs. 4-5 and L_trk).
-        self._prev: dict[str, Any] | None = None
+        self._prev: PrevFrame | None = None
 
     # ------------------------------------------------------------------ inputs
     def _check_frame(self, image: Any, depth: Any, mask: Any, T_w_c_init: Any) -> tuple[np.ndarray, ...]:
@@ -218,22 +286,13 @@ class Mapper:
 
     # ------------------------------------------------------------------ state
     def _snapshot(self) -> dict[str, Any]:
-        d = self.deformation
-        return {
-            "gaussians": {n: getattr(self.gaussians, n).detach().clone()
-                          for n in PARAM_NAMES + ("visits", "last_seen")},
-            "deformation": {"anchors": d.anchors.copy(), "translation": d.translation.detach().clone(),
-                            "dquat": d.dquat.detach().clone(), "nbr_idx": d.nbr_idx, "nbr_w": d.nbr_w,
-                            "anc_idx": d.anc_idx, "anc_w": d.anc_w, "anc_d0": d.anc_d0, "_nns": d._nns,
-                            "n_rebuilds": d.n_rebuilds},
-            "rng": copy.deepcopy(self.rng.bit_generator.state),
-        }
+        """The state a frame may change, for :meth:`_restore` after a non-finite loss."""
+        return {"gaussians": self.gaussians.snapshot(), "deformation": self.deformation.snapshot(),
+                "rng": copy.deepcopy(self.rng.bit_generator.state)}
 
     def _restore(self, snap: dict[str, Any]) -> None:
-        for n, v in snap["gaussians"].items():
-            setattr(self.gaussians, n, v)
-        for n, v in snap["deformation"].items():
-            setattr(self.deformation, n, v)
+        self.gaussians.restore(snap["gaussians"])
+        self.deformation.restore(snap["deformation"])
         self.rng.bit_generator.state = snap["rng"]
 
     def state_dict(self) -> dict[str, Any]:
@@ -249,8 +308,7 @@ class Mapper:
             "deformation": self.deformation.state_dict(),
             "n_frames": self.n_frames,
             "rng": copy.deepcopy(self.rng.bit_generator.state),
-            "prev": None if self._prev is None else {k: (v.copy() if isinstance(v, np.ndarray) else v)
-                                                     for k, v in self._prev.items()},
+            "prev": None if self._prev is None else self._prev.to_dict(),
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -263,8 +321,7 @@ class Mapper:
         self.n_frames = int(state["n_frames"])
         self.rng.bit_generator.state = copy.deepcopy(state["rng"])
         prev = state.get("prev")
-        self._prev = None if prev is None else {k: (np.asarray(v).copy() if isinstance(v, np.ndarray) else v)
-                                                for k, v in prev.items()}
+        self._prev = None if prev is None else PrevFrame.from_dict(prev)
 
     def gaussian_arrays(self) -> dict[str, np.ndarray]:
         """The Gaussians in their current deformed state, as the 3DGS PLY stores them.
@@ -326,47 +383,59 @@ class Mapper:
             d.bind_new(P_can)
         return n
 
-    def _prune(self, frame: int) -> int:
-        g, cfg = self.gaussians, self.cfg
+    def _grow(self, fr: _Frame, tg: _Targets, delta_xi: torch.Tensor | None) -> int:
+        """Add Gaussians where the render at the current pose estimate is transparent on tissue with depth."""
+        cfg = self.cfg
+        T_c_w_cur = self._current_T_c_w(delta_xi, tg.T_c_w_init_np)
+        with torch.no_grad():
+            means_now, quats_now = self._deformed()
+            out = self._render(self._tensor(T_c_w_cur), means_now, quats_now)
+            visible_now = means_now[out.radii > 0].double().cpu().numpy()
+        sel = fr.valid & (out.alpha.cpu().numpy() < cfg.add_alpha)
+        params = self.gaussians.candidates_from_rgbd(fr.image, fr.depth, sel, self.K, se3_inverse(T_c_w_cur),
+                                                     cfg.add_stride, opacity=cfg.init_opacity,
+                                                     scale_factor=cfg.scale_factor,
+                                                     offset=self._grid_offset(cfg.add_stride),
+                                                     others=visible_now)
+        return self._add(params, fr.index)
+
+    def _grid_offset(self, stride: int) -> tuple[int, int]:
+        """Pixel-grid phase of this frame's additions: cycles through all stride² phases, so thin
+        newly seen strips (a few px per frame) are sampled over consecutive frames."""
+        k = self.n_frames % (stride * stride)
+        return (k % stride, (k // stride + k) % stride)
+
+    def _prune(self) -> int:
+        """Drop transparent Gaussians and, above ``max_gaussians``, the longest unseen; return the count.
+
+        The Gaussians choose and remove their rows; the deformation removes the
+        same rows of its binding and the anchors no Gaussian uses any more.
+        """
+        g, d, cfg = self.gaussians, self.deformation, self.cfg
         n = len(g)
         if n == 0:
             return 0
-        with torch.no_grad():
-            keep = g.opacity > cfg.prune_opacity
-            n_keep = int(keep.sum())
-            if n_keep > cfg.max_gaussians:
-                # drop the longest unseen (then the most transparent) beyond the cap
-                score = g.last_seen.double() + g.opacity.double()
-                score = torch.where(keep, score, torch.full_like(score, -math.inf))
-                order = torch.argsort(score, descending=True)
-                keep = torch.zeros_like(keep)
-                keep[order[:cfg.max_gaussians]] = True
+        keep = g.prune_mask(cfg.prune_opacity, cfg.max_gaussians)
         n_drop = n - int(keep.sum())
         if n_drop == 0:
             return 0
         g.keep(keep)
-        if not cfg.no_deformation and self.deformation.n_anchors:
-            d = self.deformation
-            d.keep_gaussians(keep)
-            used = np.zeros(d.n_anchors, bool)
-            used[np.unique(d.nbr_idx.cpu().numpy())] = True
-            if not used.all() and used.any():
-                d.keep_anchors(used)
-                d.bind(g.means.detach().cpu().double().numpy())
+        if not cfg.no_deformation and d.n_anchors:
+            d.prune(keep, g.means)
         return n_drop
 
     # ------------------------------------------------------------------ track-anchored init (eqs. 4-5)
     def _lift_tracks(self, corr: Any, depth: np.ndarray, mask: np.ndarray, T_w_c: np.ndarray
                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
         """World points of the tracked pairs at t−1 and t: (P_prev_w, P_cur_w, uv_cur, ω), valid rows only."""
-        if corr is None or self._prev is None:
+        prev_frame = self._prev
+        if corr is None or prev_frame is None:
             return None
         prev, cur, conf = _unpack_correspondences(corr)
         if len(prev) == 0:
             return None
-        P0, P1, w, ok = lift_correspondences(prev, cur, self._prev["depth"], depth, self.K, conf,
-                                             min_depth=_MIN_DEPTH, max_depth=_MAX_DEPTH,
-                                             max_depth_jump=_MAX_DEPTH_JUMP)
+        P0, P1, w, ok = lift_correspondences(prev, cur, prev_frame.depth, depth, self.K, conf,
+                                             limits=MAPPER_LIFT_LIMITS)
         H, W = depth.shape
 
         def on_tissue(m: np.ndarray, uv: np.ndarray) -> np.ndarray:
@@ -374,10 +443,10 @@ class Mapper:
             iv = np.clip(np.rint(uv[:, 1]).astype(np.intp), 0, H - 1)
             return m[iv, iu]
 
-        ok &= on_tissue(self._prev["mask"], prev) & on_tissue(mask, cur) & (w > 0)
+        ok &= on_tissue(prev_frame.mask, prev) & on_tissue(mask, cur) & (w > 0)
         if not ok.any():
             return None
-        T0 = self._prev["T_w_c"]
+        T0 = prev_frame.T_w_c
         P0w = P0[ok] @ T0[:3, :3].T + T0[:3, 3]
         P1w = P1[ok] @ T_w_c[:3, :3].T + T_w_c[:3, 3]
         return P0w, P1w, cur[ok].astype(np.float64), w[ok]
@@ -412,96 +481,179 @@ class Mapper:
             d.translation = d.translation.detach() + self._tensor(dP_k)
         return int(has.sum())
 
-    # ------------------------------------------------------------------ optimisation
-    def _optimise(self, frame: int, image_t: torch.Tensor, depth_t: torch.Tensor, color_mask: torch.Tensor,
-                  depth_mask: torch.Tensor, T_c_w_init: torch.Tensor, iterations: int, *, scene: bool,
-                  deform: bool, delta_xi: torch.Tensor | None, track: tuple[torch.Tensor, torch.Tensor] | None,
-                  ref: dict[str, torch.Tensor] | None, curve: list[float] | None) -> tuple[bool, dict[str, float]]:
-        """Run Adam; returns (finite, last loss terms). Stops at the first non-finite loss."""
-        cfg, g, d = self.cfg, self.gaussians, self.deformation
-        groups = []
-        if scene:
-            for name, lr in (("means", cfg.lr_means), ("quats", cfg.lr_quats), ("log_scales", cfg.lr_scales),
-                             ("opacity_logits", cfg.lr_opacity), ("f_dc", cfg.lr_f_dc)):
-                t = getattr(g, name).detach().requires_grad_(True)
-                setattr(g, name, t)
-                groups.append({"params": [t], "lr": lr, "name": name})
-        if deform:
-            d.translation = d.translation.detach().requires_grad_(True)
-            d.dquat = d.dquat.detach().requires_grad_(True)
-            groups += [{"params": [d.translation], "lr": cfg.lr_translation, "name": "translation"},
-                       {"params": [d.dquat], "lr": cfg.lr_dquat, "name": "dquat"}]
+    def _tracks(self, fr: _Frame, corr: Any, deform: bool, optimise_pose: bool
+                ) -> tuple[int, tuple[torch.Tensor, torch.Tensor] | None]:
+        """Lift the correspondences, run the track-anchored init; (anchors moved, L_trk's (uv_t, P_w^{t−1}))."""
+        lifted = self._lift_tracks(corr, fr.depth, fr.mask, fr.T_w_c_init)
+        n_track = 0
+        if deform and self.cfg.deform_init == "tracks" and lifted is not None:
+            n_track = self._track_init(lifted[0], lifted[1], lifted[3])
+        track = None
+        if optimise_pose and lifted is not None:
+            track = (self._tensor(lifted[2]), self._tensor(lifted[0]))
+        return n_track, track
+
+    # ------------------------------------------------------------------ optimisation: one loss, two steps
+    def _pose(self, delta_xi: torch.Tensor | None, T_c_w_init: torch.Tensor) -> torch.Tensor:
+        """``T_c_w = exp(δξ^) T_c_w^init`` (paper eq. 3, δξ in its scaled parametrisation), in the graph."""
+        if delta_xi is None:
+            return T_c_w_init
+        return se3_exp_torch(delta_xi * self._xi_scale, check_finite=False) @ T_c_w_init
+
+    def _loss(self, tg: _Targets, out: Any, T_c_w: torch.Tensor, *, delta_xi: torch.Tensor | None,
+              track: tuple[torch.Tensor, torch.Tensor] | None, ref: _AnchorRef | None,
+              silhouette: bool) -> dict[str, torch.Tensor]:
+        """The weighted terms of paper §2.3 for one render ``out`` at ``T_c_w`` (their sum is the loss).
+
+        Always L_photo and L_geo; with ``ref`` (the deformation is optimised and
+        has ≥ 2 anchors) L_rigid, L_iso, L_rot relative to it; with ``delta_xi``
+        L_trk (when there are tracks) and ‖δξ‖². ``silhouette`` (pose tracking)
+        keeps L_photo and L_geo to the pixels the map covers (alpha > ``pose_alpha``),
+        so a newly seen border cannot pull the pose.
+        """
+        cfg = self.cfg
+        cmask, dmask = tg.color_mask, tg.depth_mask
+        if silhouette:
+            covered = out.alpha.detach() > cfg.pose_alpha
+            cmask, dmask = cmask & covered, dmask & covered
+        parts = {
+            "color": cfg.w_color * losses.masked_l1(out.rgb, tg.image, cmask),
+            "depth": cfg.w_depth * losses.masked_l1(out.depth, tg.depth, dmask),
+        }
+        if ref is not None and self.deformation.n_anchors >= 2:
+            parts.update(self._deformation_terms(ref))
         if delta_xi is not None:
-            # the joint phase (scene=True) steps the pose at lr_pose_joint of the pose-only phase's rate
-            groups.append({"params": [delta_xi], "lr": cfg.lr_pose_joint if scene else 1.0, "name": "delta_xi"})
-        if not groups:
-            return True, {}
-        opt = torch.optim.Adam(groups, eps=1e-15)
+            xi = delta_xi * self._xi_scale
+            if track is not None:
+                parts["trk"] = cfg.w_trk * losses.track_loss(track[0], track[1], T_c_w, self._K_t)
+            parts["pose_prior"] = cfg.w_pose_prior * losses.pose_prior(xi)
+        return parts
+
+    def _deformation_terms(self, ref: _AnchorRef) -> dict[str, torch.Tensor]:
+        """w_rigid L_rigid, w_iso L_iso, w_rot L_rot between neighbouring anchors (paper §2.3, L_def)."""
+        cfg, d = self.cfg, self.deformation
+        p = d.anchor_positions()
+        R = losses.anchor_rotation_matrices(d.anchor_quats())
+        return {"rigid": cfg.w_rigid * losses.rigidity_loss(p, ref.p0, R, ref.R0, d.anc_idx, d.anc_w),
+                "iso": cfg.w_iso * losses.isometry_loss(p, d.anc_idx, d.anc_w, d.anc_d0),
+                "rot": cfg.w_rot * losses.rotation_loss(R, ref.R0, d.anc_idx, d.anc_w)}
+
+    def _iterate(self, tg: _Targets, opt: torch.optim.Optimizer, iterations: int, *,
+                 delta_xi: torch.Tensor | None, track: tuple[torch.Tensor, torch.Tensor] | None,
+                 ref: _AnchorRef | None, mapping: bool) -> tuple[bool, dict[str, float]]:
+        """``iterations`` steps of ``opt`` on :meth:`_loss`; (finite, last terms). Stops at a non-finite loss.
+
+        ``mapping``: the scene is optimised (visits counted, Gaussian gradients
+        weighted by the freeze factor); otherwise pose tracking (silhouette masks).
+        """
+        cfg, g = self.cfg, self.gaussians
         freeze = None
-        if scene:
+        if mapping:
             freeze = 1.0 - torch.sigmoid(cfg.freeze_slope * (g.visits.to(self.dtype) - cfg.freeze_visits))
         terms: dict[str, float] = {}
-        if curve is not None and scene:  # the PSNR after the initialisation, before any step
-            curve.append(self._psnr_now(self._current_T_c_w_t(delta_xi, T_c_w_init), image_t, color_mask))
         for _ in range(iterations):
             opt.zero_grad(set_to_none=True)
-            if delta_xi is not None:
-                T_c_w = se3_exp_torch(delta_xi * self._xi_scale, check_finite=False) @ T_c_w_init
-            else:
-                T_c_w = T_c_w_init
+            T_c_w = self._pose(delta_xi, tg.T_c_w_init)
             means, quats = self._deformed()
             out = self._render(T_c_w, means, quats)
-            cmask, dmask = color_mask, depth_mask
-            if not scene and delta_xi is not None:  # pose only: pixels the map covers (silhouette), no holes
-                covered = out.alpha.detach() > cfg.pose_alpha
-                cmask, dmask = color_mask & covered, depth_mask & covered
-            parts = {
-                "color": cfg.w_color * losses.masked_l1(out.rgb, image_t, cmask),
-                "depth": cfg.w_depth * losses.masked_l1(out.depth, depth_t, dmask),
-            }
-            if deform and ref is not None and d.n_anchors >= 2:
-                p = d.anchor_positions()
-                R = losses.anchor_rotation_matrices(d.anchor_quats())
-                parts["rigid"] = cfg.w_rigid * losses.rigidity_loss(p, ref["p0"], R, ref["R0"], d.anc_idx, d.anc_w)
-                parts["iso"] = cfg.w_iso * losses.isometry_loss(p, d.anc_idx, d.anc_w, d.anc_d0)
-                parts["rot"] = cfg.w_rot * losses.rotation_loss(R, ref["R0"], d.anc_idx, d.anc_w)
-            if delta_xi is not None:
-                xi = delta_xi * self._xi_scale
-                if track is not None:
-                    parts["trk"] = cfg.w_trk * losses.track_loss(track[0], track[1], T_c_w, self._K_t)
-                parts["pose_prior"] = cfg.w_pose_prior * losses.pose_prior(xi)
+            parts = self._loss(tg, out, T_c_w, delta_xi=delta_xi, track=track, ref=ref, silhouette=not mapping)
             loss = sum(parts.values())
             if not bool(torch.isfinite(loss)):
                 log.warning("mapper: frame %d: non-finite loss (%s); the frame's optimisation stops and the "
-                            "previous state is kept", frame,
+                            "previous state is kept", tg.frame,
                             ", ".join(f"{k}={float(v.detach()):.3g}" for k, v in parts.items()))
                 return False, {k: float(v.detach()) for k, v in parts.items()}
             loss.backward()
             if freeze is not None:
-                for name in PARAM_NAMES:
-                    gr = getattr(g, name).grad
-                    if gr is not None:
-                        gr.mul_(freeze.view(-1, *([1] * (gr.ndim - 1))))
+                self._freeze_gradients(freeze)
             opt.step()
             with torch.no_grad():
                 vis = out.radii > 0
-                if scene:
+                if mapping:
                     g.visits += vis.to(torch.int64)
-                g.last_seen[vis] = frame
-            if curve is not None:
-                curve.append(self._psnr_now(T_c_w.detach(), image_t, color_mask))
+                g.last_seen[vis] = tg.frame
+            if tg.curve is not None:
+                tg.curve.append(self._psnr_now(T_c_w.detach(), tg.image, tg.color_mask))
             terms = {k: float(v.detach()) for k, v in parts.items()}
             terms["total"] = float(loss.detach())
+        return True, terms
+
+    def _freeze_gradients(self, freeze: torch.Tensor) -> None:
+        """Gaussian gradients × (1 − sigmoid(freeze_slope (visits − freeze_visits))), per Gaussian."""
+        for name in PARAM_NAMES:
+            gr = getattr(self.gaussians, name).grad
+            if gr is not None:
+                gr.mul_(freeze.view(-1, *([1] * (gr.ndim - 1))))
+
+    def _track_pose(self, tg: _Targets, delta_xi: torch.Tensor, track: tuple[torch.Tensor, torch.Tensor] | None
+                    ) -> tuple[bool, dict[str, float]]:
+        """Pose tracking (as MonoGS's front-end tracking): ``pose_iterations`` Adam steps on δξ alone.
+
+        The scene is fixed; L_photo + L_geo on the rendered silhouette, L_trk, ‖δξ‖².
+        """
+        opt = torch.optim.Adam([{"params": [delta_xi], "lr": 1.0, "name": "delta_xi"}], eps=1e-15)
+        return self._iterate(tg, opt, self.cfg.pose_iterations, delta_xi=delta_xi, track=track, ref=None,
+                             mapping=False)
+
+    def _map(self, tg: _Targets, iterations: int, *, deform: bool, delta_xi: torch.Tensor | None,
+             track: tuple[torch.Tensor, torch.Tensor] | None) -> tuple[bool, dict[str, float]]:
+        """Mapping (as MonoGS's back-end mapping): ``iterations`` Adam steps on the Gaussians.
+
+        With ``deform`` also on the anchors' state, regularised (L_def) against its
+        state now; with ``delta_xi`` also on the pose, jointly, at ``lr_pose_joint``
+        of the pose-tracking rate. Fresh Adam moments, eps 1e-15.
+        """
+        ref = self._anchor_reference() if deform else None
+        groups = self._scene_groups() + (self._deformation_groups() if deform else [])
+        if delta_xi is not None:
+            groups.append({"params": [delta_xi], "lr": self.cfg.lr_pose_joint, "name": "delta_xi"})
+        opt = torch.optim.Adam(groups, eps=1e-15)
+        if tg.curve is not None:  # the PSNR after the initialisation, before any step
+            tg.curve.append(self._psnr_now(self._current_T_c_w_t(delta_xi, tg.T_c_w_init), tg.image, tg.color_mask))
+        ok, terms = self._iterate(tg, opt, iterations, delta_xi=delta_xi, track=track, ref=ref, mapping=True)
+        g, d = self.gaussians, self.deformation
         for name in PARAM_NAMES:
             setattr(g, name, getattr(g, name).detach())
         d.translation, d.dquat = d.translation.detach(), d.dquat.detach()
-        return True, terms
+        return ok, terms
+
+    def _anchor_reference(self) -> _AnchorRef:
+        """The anchors' deformed positions and rotations now (L_def's frame-start state)."""
+        d = self.deformation
+        with torch.no_grad():
+            return _AnchorRef(p0=d.anchor_positions().detach().clone(),
+                              R0=losses.anchor_rotation_matrices(d.anchor_quats()).detach().clone())
+
+    def _scene_groups(self) -> list[dict[str, Any]]:
+        """Adam groups of the Gaussian parameters (made leaves that require grad)."""
+        cfg, g = self.cfg, self.gaussians
+        groups = []
+        for name, lr in (("means", cfg.lr_means), ("quats", cfg.lr_quats), ("log_scales", cfg.lr_scales),
+                         ("opacity_logits", cfg.lr_opacity), ("f_dc", cfg.lr_f_dc)):
+            t = getattr(g, name).detach().requires_grad_(True)
+            setattr(g, name, t)
+            groups.append({"params": [t], "lr": lr, "name": name})
+        return groups
+
+    def _deformation_groups(self) -> list[dict[str, Any]]:
+        """Adam groups of the anchors' translations and Δq (made leaves that require grad)."""
+        cfg, d = self.cfg, self.deformation
+        d.translation = d.translation.detach().requires_grad_(True)
+        d.dquat = d.dquat.detach().requires_grad_(True)
+        return [{"params": [d.translation], "lr": cfg.lr_translation, "name": "translation"},
+                {"params": [d.dquat], "lr": cfg.lr_dquat, "name": "dquat"}]
 
     def _current_T_c_w_t(self, delta_xi: torch.Tensor | None, T_c_w_init: torch.Tensor) -> torch.Tensor:
         if delta_xi is None:
             return T_c_w_init
         with torch.no_grad():
             return se3_exp_torch(delta_xi.detach() * self._xi_scale, check_finite=False) @ T_c_w_init
+
+    def _current_T_c_w(self, delta_xi: torch.Tensor | None, T_c_w_init: np.ndarray) -> np.ndarray:
+        """float64 ``exp(δξ^) T_c_w_init`` (δξ in its scaled parametrisation)."""
+        if delta_xi is None:
+            return T_c_w_init
+        return se3_exp(delta_xi.detach().cpu().double().numpy() * self._xi_scale_np) @ T_c_w_init
 
     def _psnr_now(self, T_c_w: torch.Tensor, image_t: torch.Tensor, mask_t: torch.Tensor) -> float:
         with torch.no_grad():
@@ -529,134 +681,106 @@ class Mapper:
         """
         t_start = time.perf_counter()
         image, depth, mask, T_init = self._check_frame(image, depth, mask, T_w_c_init)
-        cfg = self.cfg
-        frame = int(frame_index)
-        valid = mask & (depth > 0)
-        n_valid = int(valid.sum())
-        first = len(self.gaussians) == 0
-
-        def result(status: str, T_w_c: np.ndarray, **kw: Any) -> MapResult:
-            kw.setdefault("psnr", float("nan"))
-            for key, val in (("n_added", 0), ("n_pruned", 0), ("iterations", 0), ("pose_optimised", False),
-                             ("losses", {})):
-                kw.setdefault(key, val)
-            return MapResult(frame=frame, T_w_c=T_w_c, n_gaussians=len(self.gaussians),
-                             n_anchors=self.deformation.n_anchors, seconds=time.perf_counter() - t_start,
-                             status=status, **kw)
-
-        if n_valid < cfg.min_valid_pixels:
+        fr = _Frame(int(frame_index), image, depth, mask, mask & (depth > 0), T_init, t_start)
+        n_valid = int(fr.valid.sum())
+        if n_valid < self.cfg.min_valid_pixels:
             log.warning("mapper: frame %d: %d tissue pixels with valid depth (< %d): nothing added, the scene "
-                        "and the pose are left as they are", frame, n_valid, cfg.min_valid_pixels)
-            self._prev = {"depth": depth, "mask": mask, "T_w_c": T_init.copy()}
-            self.n_frames += 1
-            return result("skipped", T_init.copy())
-
-        image_t, depth_t = self._tensor(image), self._tensor(depth)
-        color_mask, depth_mask = self._tensor(mask, torch.bool), self._tensor(valid, torch.bool)
-        T_c_w_init_np = se3_inverse(T_init)
-        T_c_w_init = self._tensor(T_c_w_init_np)
-        curve: list[float] | None = [] if self.record_curve else None
+                        "and the pose are left as they are", fr.index, n_valid, self.cfg.min_valid_pixels)
+            return self._end_frame(fr, "skipped", T_init.copy())
+        tg = self._targets(fr)
         snap = self._snapshot()
+        if len(self.gaussians) == 0:
+            return self._seed_frame(fr, tg, snap)
+        return self._map_frame(fr, tg, snap, gate_open, correspondences)
 
-        if first:
-            params = self.gaussians.candidates_from_rgbd(image, depth, valid, self.K, T_init, cfg.seed_stride,
-                                                         opacity=cfg.init_opacity, scale_factor=cfg.scale_factor)
-            n_added = self._add(params, frame)
-            ok, terms = self._optimise(frame, image_t, depth_t, color_mask, depth_mask, T_c_w_init,
-                                       cfg.iterations_first, scene=True, deform=False, delta_xi=None,
-                                       track=None, ref=None, curve=curve)
-            if not ok:
-                self._restore(snap)
-                self.n_frames += 1
-                return result("nan", T_init.copy(), losses=terms)
-            n_pruned = self._prune(frame)
-            self._prev = {"depth": depth, "mask": mask, "T_w_c": T_init.copy()}
-            self.n_frames += 1
-            return self._finish(result, "first", T_init.copy(), T_c_w_init, image_t, color_mask,
-                                n_added=n_added, n_pruned=n_pruned, iterations=cfg.iterations_first,
-                                losses=terms, psnr_curve=curve or [])
+    def _targets(self, fr: _Frame) -> _Targets:
+        T_c_w_init_np = se3_inverse(fr.T_w_c_init)
+        return _Targets(frame=fr.index, image=self._tensor(fr.image), depth=self._tensor(fr.depth),
+                        color_mask=self._tensor(fr.mask, torch.bool), depth_mask=self._tensor(fr.valid, torch.bool),
+                        T_c_w_init_np=T_c_w_init_np, T_c_w_init=self._tensor(T_c_w_init_np),
+                        curve=[] if self.record_curve else None)
 
+    def _seed_frame(self, fr: _Frame, tg: _Targets, snap: dict[str, Any]) -> MapResult:
+        """The first frame: seed the Gaussians and the anchors, map ``iterations_first`` steps."""
+        cfg = self.cfg
+        params = self.gaussians.candidates_from_rgbd(fr.image, fr.depth, fr.valid, self.K, fr.T_w_c_init,
+                                                     cfg.seed_stride, opacity=cfg.init_opacity,
+                                                     scale_factor=cfg.scale_factor)
+        n_added = self._add(params, fr.index)
+        ok, terms = self._map(tg, cfg.iterations_first, deform=False, delta_xi=None, track=None)
+        if not ok:
+            self._restore(snap)
+            # A failed seeding keeps the previous-frame record as it was (the next frame seeds again).
+            return self._end_frame(fr, "nan", fr.T_w_c_init.copy(), record_prev=False, losses=terms)
+        n_pruned = self._prune()
+        return self._end_frame(fr, "first", fr.T_w_c_init.copy(), **self._final_render(tg, tg.T_c_w_init),
+                               n_added=n_added, n_pruned=n_pruned, iterations=cfg.iterations_first,
+                               losses=terms, psnr_curve=tg.curve or [])
+
+    def _map_frame(self, fr: _Frame, tg: _Targets, snap: dict[str, Any], gate_open: bool,
+                   correspondences: Any) -> MapResult:
+        """A later frame: track init, pose tracking (gate open), growth, mapping, pruning."""
+        cfg = self.cfg
         deform = not cfg.no_deformation and self.deformation.n_anchors > 0
         optimise_pose = (not cfg.no_pose_opt) and (bool(gate_open) or cfg.no_gating)
-        lifted = self._lift_tracks(correspondences, depth, mask, T_init)
-        n_track = 0
-        if deform and cfg.deform_init == "tracks" and lifted is not None:
-            n_track = self._track_init(lifted[0], lifted[1], lifted[3])
-        track = None
-        if optimise_pose and lifted is not None:
-            track = (self._tensor(lifted[2]), self._tensor(lifted[0]))
+        n_track, track = self._tracks(fr, correspondences, deform, optimise_pose)
         delta_xi = torch.zeros(6, dtype=self.dtype, device=self.device, requires_grad=True) if optimise_pose else None
         iters = 0
         terms: dict[str, float] = {}
         ok = True
         if optimise_pose and cfg.pose_iterations > 0:
-            ok, terms = self._optimise(frame, image_t, depth_t, color_mask, depth_mask, T_c_w_init,
-                                       cfg.pose_iterations, scene=False, deform=False, delta_xi=delta_xi,
-                                       track=track, ref=None, curve=curve)
+            ok, terms = self._track_pose(tg, delta_xi, track)
             iters += cfg.pose_iterations
         if ok:
-            T_c_w_cur = self._current_T_c_w(delta_xi, T_c_w_init_np)
-            with torch.no_grad():
-                means_now, quats_now = self._deformed()
-                out = self._render(self._tensor(T_c_w_cur), means_now, quats_now)
-                visible_now = means_now[out.radii > 0].double().cpu().numpy()
-            sel = valid & (out.alpha.cpu().numpy() < cfg.add_alpha)
-            params = self.gaussians.candidates_from_rgbd(image, depth, sel, self.K, se3_inverse(T_c_w_cur),
-                                                         cfg.add_stride, opacity=cfg.init_opacity,
-                                                         scale_factor=cfg.scale_factor,
-                                                         offset=self._grid_offset(cfg.add_stride),
-                                                         others=visible_now)
-            n_added = self._add(params, frame)
-            # The regularisers' frame-start state, taken after the additions (new anchors start at their
-            # interpolated state; the pose-only steps do not move anchors), so new anchors are in it too.
+            n_added = self._grow(fr, tg, delta_xi)
+            # The mapping step takes the regularisers' frame-start state after the additions (new anchors
+            # start at their interpolated state; pose tracking does not move anchors), so new anchors are in it.
             deform = not cfg.no_deformation and self.deformation.n_anchors > 0
-            ref = None
-            if deform:
-                with torch.no_grad():
-                    ref = {"p0": self.deformation.anchor_positions().detach().clone(),
-                           "R0": losses.anchor_rotation_matrices(self.deformation.anchor_quats()).detach().clone()}
-            ok, terms = self._optimise(frame, image_t, depth_t, color_mask, depth_mask, T_c_w_init,
-                                       cfg.iterations, scene=True, deform=deform, delta_xi=delta_xi,
-                                       track=track, ref=ref, curve=curve)
+            ok, terms = self._map(tg, cfg.iterations, deform=deform, delta_xi=delta_xi, track=track)
             iters += cfg.iterations
         if not ok:
             self._restore(snap)
-            self._prev = {"depth": depth, "mask": mask, "T_w_c": T_init.copy()}
-            self.n_frames += 1
-            return result("nan", T_init.copy(), losses=terms, iterations=iters, n_track_anchors=n_track)
-        n_pruned = self._prune(frame)
+            return self._end_frame(fr, "nan", fr.T_w_c_init.copy(), losses=terms, iterations=iters,
+                                   n_track_anchors=n_track)
+        n_pruned = self._prune()
         if optimise_pose:
-            T_c_w_np = self._current_T_c_w(delta_xi, T_c_w_init_np)
+            T_c_w_np = self._current_T_c_w(delta_xi, tg.T_c_w_init_np)
             T_w_c = se3_inverse(T_c_w_np)
         else:
-            T_c_w_np, T_w_c = T_c_w_init_np, T_init.copy()  # gate closed: the pose is not touched
-        self._prev = {"depth": depth, "mask": mask, "T_w_c": T_w_c.copy()}
-        self.n_frames += 1
-        return self._finish(result, "mapped", T_w_c, self._tensor(T_c_w_np), image_t, color_mask,
-                            n_added=n_added, n_pruned=n_pruned, iterations=iters, pose_optimised=optimise_pose,
-                            losses=terms, n_track_anchors=n_track, psnr_curve=curve or [])
+            T_c_w_np, T_w_c = tg.T_c_w_init_np, fr.T_w_c_init.copy()  # gate closed: the pose is not touched
+        return self._end_frame(fr, "mapped", T_w_c, **self._final_render(tg, self._tensor(T_c_w_np)),
+                               n_added=n_added, n_pruned=n_pruned, iterations=iters, pose_optimised=optimise_pose,
+                               losses=terms, n_track_anchors=n_track, psnr_curve=tg.curve or [])
 
-    def _grid_offset(self, stride: int) -> tuple[int, int]:
-        """Pixel-grid phase of this frame's additions: cycles through all stride² phases, so thin
-        newly seen strips (a few px per frame) are sampled over consecutive frames."""
-        k = self.n_frames % (stride * stride)
-        return (k % stride, (k // stride + k) % stride)
-
-    def _current_T_c_w(self, delta_xi: torch.Tensor | None, T_c_w_init: np.ndarray) -> np.ndarray:
-        """float64 ``exp(δξ^) T_c_w_init`` (δξ in its scaled parametrisation)."""
-        if delta_xi is None:
-            return T_c_w_init
-        from t2m.geometry.se3 import se3_exp
-
-        return se3_exp(delta_xi.detach().cpu().double().numpy() * self._xi_scale_np) @ T_c_w_init
-
-    def _finish(self, result: Any, status: str, T_w_c: np.ndarray, T_c_w: torch.Tensor, image_t: torch.Tensor,
-                mask_t: torch.Tensor, **kw: Any) -> MapResult:
+    def _final_render(self, tg: _Targets, T_c_w: torch.Tensor) -> dict[str, Any]:
+        """``psnr`` on tissue and the ``render`` (H, W, 3) float32 at the frame's final pose."""
         with torch.no_grad():
             out = self._render(T_c_w)
-            p = losses.psnr(out.rgb, image_t, mask_t)
+            p = losses.psnr(out.rgb, tg.image, tg.color_mask)
             rgb = out.rgb.detach().cpu().numpy().astype(np.float32)
-        return result(status, T_w_c, psnr=p, render=rgb, **kw)
+        return {"psnr": p, "render": rgb}
+
+    def _end_frame(self, fr: _Frame, status: str, T_w_c: np.ndarray, *, record_prev: bool = True,
+                   **kw: Any) -> MapResult:
+        """Every frame ends here: it becomes the previous frame (for the next one's tracks), is counted, reported.
+
+        Args:
+            fr: the frame.
+            status: one of :data:`STATUSES`.
+            T_w_c: (4, 4) the frame's pose (refined, or ``T_w_c_init``); the record keeps a copy.
+            record_prev: False keeps the previous-frame record as it was.
+            **kw: further :class:`MapResult` fields (psnr nan, counts 0, no losses by default).
+        """
+        if record_prev:
+            self._prev = PrevFrame(depth=fr.depth, mask=fr.mask, T_w_c=T_w_c.copy())
+        self.n_frames += 1
+        kw.setdefault("psnr", float("nan"))
+        for key, val in (("n_added", 0), ("n_pruned", 0), ("iterations", 0), ("pose_optimised", False),
+                         ("losses", {})):
+            kw.setdefault(key, val)
+        return MapResult(frame=fr.index, T_w_c=T_w_c, n_gaussians=len(self.gaussians),
+                         n_anchors=self.deformation.n_anchors, seconds=time.perf_counter() - fr.t_start,
+                         status=status, **kw)
 
 
 def _unpack_correspondences(corr: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:

@@ -10,7 +10,7 @@ from t2m.config import Config, MappingConfig, SynthConfig
 from t2m.errors import InputError
 from t2m.geometry.se3 import pose_distance, se3_exp
 from t2m.mapping import losses
-from t2m.mapping.mapper import Mapper
+from t2m.mapping.mapper import Mapper, PrevFrame
 from t2m.synthetic import SyntheticScene
 
 W, H = 160, 128
@@ -196,6 +196,24 @@ def test_state_dict_resume_and_ply_arrays(rigid):
     np.testing.assert_allclose(np.linalg.norm(arr["quats_wxyz"], axis=1), 1.0, atol=1e-6)
     with pytest.raises(InputError):
         Mapper(sc.K * 2, W, H).load_state_dict(state)
+
+
+def test_previous_frame_record_keeps_the_checkpoint_dict(rigid):
+    sc, frames, state, _ = rigid
+    prev = state["prev"]  # the checkpoint format: a plain dict of numpy arrays
+    assert isinstance(prev, dict) and sorted(prev) == ["T_w_c", "depth", "mask"]
+    assert np.array_equal(prev["T_w_c"], frames[0].T_w_c) and prev["mask"].dtype == bool
+    m = _mapper(sc, state)
+    assert isinstance(m._prev, PrevFrame) and np.array_equal(m._prev.depth, prev["depth"])
+    again = m.state_dict()["prev"]
+    assert sorted(again) == sorted(prev) and all(np.array_equal(again[k], prev[k]) for k in prev)
+    assert again["depth"] is not m._prev.depth  # copies, not the live record
+    f = frames[1]
+    T_init = _perturb(f.T_w_c)
+    r = m.process(1, f.left, f.depth_left, f.mask_left, T_init, True, _corr(frames[0], f))
+    assert np.array_equal(m._prev.T_w_c, r.T_w_c) and m._prev.T_w_c is not r.T_w_c
+    r = m.process(2, f.left, np.zeros_like(f.depth_left), f.mask_left, T_init, True)  # skipped: pose = init
+    assert r.status == "skipped" and np.array_equal(m._prev.T_w_c, T_init) and m.n_frames == 3
 
 
 def test_bounded_gaussian_count_and_orphan_anchors(rigid):
