@@ -34,7 +34,8 @@ In the code (the split of MonoGS's front-end tracking and back-end mapping):
 the scene optimisation of steps 2 and 6 (with δξ jointly when it is
 optimised); both run ``Mapper._iterate`` on the one loss ``Mapper._loss``.
 Every frame ends in ``Mapper._end_frame``, which records it as the
-:class:`PrevFrame` of the next one. The Gaussians and the deformation take
+:class:`PrevFrame` of the next one (all but a failed seeding, after which the
+next frame seeds again). The Gaussians and the deformation take
 their own snapshots and remove their own rows when pruned. Lifted tracks are
 valid by :class:`~t2m.geometry.align.LiftLimits` with the mapper's values
 (:data:`~t2m.geometry.align.MAPPER_LIFT_LIMITS`).
