@@ -216,20 +216,19 @@ class Pipeline:
 
     def write_tables(self) -> None:
         """Rewrite trajectory.tum, odometry.tum, gate.csv and the per-frame part of metrics.json."""
-        from t2m.frontend.gate import gate_csv
+        from t2m.io.gate import write_gate_csv
         from t2m.io.trajectory import write_tum
-        from t2m.io.workspace import atomic_write_text
 
         frames, T = self._trajectory()
         if len(frames):
             write_tum(self.ws.path("trajectory.tum"), T, frames.astype(np.float64))
             fo = np.array(sorted(self.odometry_poses))
             write_tum(self.ws.path("odometry.tum"), np.stack([self.odometry_poses[f] for f in fo]), fo.astype(float))
-        atomic_write_text(self.ws.path("gate.csv"), gate_csv([r.gate for r in self.odo.results if r.gate is not None]))
+        write_gate_csv(self.ws.path("gate.csv"), [r.gate for r in self.odo.results if r.gate is not None])
         self._merge_metrics({"frames": [r.as_dict() for r in self.records], "summary": self.summary()})
 
     def _merge_metrics(self, update: dict[str, Any]) -> None:
-        from t2m.eval.evaluate import update_metrics
+        from t2m.io.metrics import update_metrics
 
         update_metrics(self.ws.root, update)
 
@@ -250,10 +249,11 @@ class Pipeline:
 
     def export(self) -> dict[str, Any]:
         """Write tracks, pose graph, 3DGS PLY, mesh, point cloud + QA at the end of a run."""
+        from t2m.io.g2o import write_g2o
         from t2m.io.tracks import write_tracks
 
         write_tracks(self.ws.path("tracks.npz"), self.odo.tracks.arrays(), self.rect.K)
-        self.odo.graph.write_g2o(self.ws.path("posegraph.g2o"))
+        write_g2o(self.ws.path("posegraph.g2o"), self.odo.graph)
         _, T = self._trajectory()
         T_rect = [Tw @ np.linalg.inv(self.rect.T_rect_raw) for Tw in T]
         return export_map(self.mapper, self.ws.root, T_rect, self.cfg)
@@ -307,10 +307,12 @@ class Pipeline:
         """Process the frames online and export; returns the summary (also in ``metrics.json``)."""
         from tqdm import tqdm
 
+        from t2m.io.rectification import write_rectification
+
         self._open()
         try:
             save_config(self.cfg, self.ws.path("config.yaml"))
-            self.rect.save(self.ws, source=self.data.resolve())
+            write_rectification(self.ws, self.rect, source=self.data.resolve())
             first = self._restore() if self.resume else 0
             if not self.resume and (self.ws.root / CHECKPOINT).is_file():
                 (self.ws.root / CHECKPOINT).unlink()  # a fresh run must not leave a stale checkpoint

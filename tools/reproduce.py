@@ -107,7 +107,7 @@ def _frontend_and_open3d(ws: Path) -> dict:
     from t2m.eval.baselines import open3d_rgbd_odometry
     from t2m.eval.trajectory_metrics import trajectory_errors
     from t2m.frontend.odometry import StereoOdometry
-    from t2m.frontend.rectify import open_rectified
+    from t2m.io.rectification import open_rectified
 
     cfg = load_config(DEFAULT_CONFIG.parent / "synthetic.yaml")
     with open_rectified(ws) as source:  # the rectification the run recorded: the very frames it saw

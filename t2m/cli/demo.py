@@ -40,9 +40,10 @@ def _f(x: float, spec: str) -> str:
 
 def run(args: argparse.Namespace) -> int:
     """Synthesise, run, evaluate, plot; T2MErrors propagate to ``t2m.cli.main``."""
-    from t2m.cli.graph import read_gate_csv
     from t2m.eval.trajectory_metrics import trajectory_errors
-    from t2m.frontend.graph_report import plot_report
+    from t2m.frontend.graph_report import report_figure
+    from t2m.io.figures import save_figure
+    from t2m.io.gate import read_gate_csv
     from t2m.io.sources import open_sequence
     from t2m.io.trajectory import read_tum
     from t2m.pipeline import Pipeline
@@ -82,6 +83,7 @@ def run(args: argparse.Namespace) -> int:
     ts, T = read_tum(ws / "trajectory.tum")
     frames = json.loads((ws / "metrics.json").read_text())["frames"]
     psnr = (np.array([f["frame"] for f in frames]), np.array([f["psnr"] for f in frames], float))
-    plot_report(ws / "summary.png", np.rint(ts).astype(int), T, read_gate_csv(ws / "gate.csv"), cfg.gate.tau, gt, psnr)
+    save_figure(ws / "summary.png",
+                report_figure(np.rint(ts).astype(int), T, read_gate_csv(ws / "gate.csv"), cfg.gate.tau, gt, psnr))
     print(f"\nt2m demo: plots in {ws / 'summary.png'}; the workspace is {ws}")
     return 0

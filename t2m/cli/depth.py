@@ -39,7 +39,8 @@ def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from t2m.frontend.depth import make_estimator
-    from t2m.frontend.rectify import open_rectified
+    from t2m.io.depth import DepthFolder
+    from t2m.io.rectification import open_rectified
     from t2m.io.workspace import Workspace, atomic_save_npy
 
     root = Path(args.ws)
@@ -49,7 +50,8 @@ def run(args: argparse.Namespace) -> int:
     show = show_progress(cfg, args)
     coverage, empty, seconds = [], [], []
     with open_rectified(ws) as source:
-        estimator = make_estimator(cfg.depth, source.fB, args.precomputed)
+        maps = DepthFolder(args.precomputed) if args.precomputed is not None else None
+        estimator = make_estimator(cfg.depth, source.fB, maps)
         for frame in tqdm(source, total=len(source), desc="depth", unit="frame", disable=not show, leave=False):
             t0 = time.perf_counter()
             result = estimator.estimate_frame(frame)

@@ -35,7 +35,8 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
 def run(args: argparse.Namespace) -> int:
     """Evaluate, print the table, merge into metrics.json; T2MErrors propagate to ``t2m.cli.main``."""
     from t2m.errors import InputError
-    from t2m.eval.evaluate import evaluate_workspace, format_table, merge_metrics
+    from t2m.eval.evaluate import evaluate_workspace, format_table
+    from t2m.io.metrics import merge_metrics
 
     if args.delta < 1:
         raise InputError(f"--delta {args.delta}: must be >= 1")

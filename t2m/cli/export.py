@@ -37,7 +37,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
 def run(args: argparse.Namespace) -> int:
     """Export; T2MErrors propagate to ``t2m.cli.main``."""
     from t2m.errors import InputError
-    from t2m.frontend.rectify import open_rectified
+    from t2m.io.rectification import open_rectified
     from t2m.io.colmap import write_colmap_model
     from t2m.io.trajectory import read_tum
     from t2m.io.workspace import Workspace, atomic_write_image

@@ -28,9 +28,9 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 def run(args: argparse.Namespace) -> int:
     """Gate every frame and write gate.csv; T2MErrors propagate to ``t2m.cli.main``."""
-    from t2m.frontend.gate import gate_csv, motion_gate
+    from t2m.frontend.gate import motion_gate
+    from t2m.io.gate import write_gate_csv
     from t2m.io.tracks import consecutive_pairs, read_tracks
-    from t2m.io.workspace import atomic_write_text
 
     ws = require_workspace(Path(args.ws), f"t2m rectify DATA --out {args.ws}")
     cfg = workspace_config(args, ws)
@@ -43,7 +43,7 @@ def run(args: argparse.Namespace) -> int:
                     min_tracks=g.min_tracks, frame=f)
         for _, f, q0, q1, w in consecutive_pairs(data)
     ]
-    atomic_write_text(ws / "gate.csv", gate_csv(results))
+    write_gate_csv(ws / "gate.csv", results)
     n_open = sum(r.gate for r in results)
     reasons = {}
     for r in results:

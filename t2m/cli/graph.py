@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import logging
 import math
@@ -13,7 +12,6 @@ from typing import Any
 import numpy as np
 
 from t2m.cli.common import require_workspace, workspace_config
-from t2m.errors import InputError
 
 log = logging.getLogger(__name__)
 
@@ -36,25 +34,9 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     return p
 
 
-def read_gate_csv(path: Path) -> list[tuple[int, float, int]]:
-    """``(frame, sigma_theta, gate)`` rows of ``gate.csv``; InputError names the file and line."""
-    rows = []
-    with open(path, newline="") as f:
-        reader = csv.DictReader(f)
-        missing = {"frame", "sigma_theta", "gate"} - set(reader.fieldnames or [])
-        if missing:
-            raise InputError(f"{path}: missing columns {', '.join(sorted(missing))}")
-        for n, r in enumerate(reader, 2):
-            try:
-                rows.append((int(r["frame"]), float(r["sigma_theta"]), int(r["gate"])))
-            except (TypeError, ValueError):
-                raise InputError(f"{path}:{n}: malformed row") from None
-    return rows
-
-
 def _ground_truth(ws: Path) -> np.ndarray | None:
     """GT poses of the sequence recorded in WS/rectification.json, if it has any."""
-    from t2m.frontend.rectify import read_rectification
+    from t2m.io.rectification import read_rectification
     from t2m.io.sources import open_sequence
 
     try:
@@ -74,8 +56,10 @@ def _fmt(x: float, spec: str) -> str:
 
 def run(args: argparse.Namespace) -> int:
     """Print the report and write the plot; T2MErrors propagate to ``t2m.cli.main``."""
-    from t2m.frontend.graph_report import factor_residuals, per_frame_table, plot_report, totals
-    from t2m.frontend.posegraph import read_g2o
+    from t2m.frontend.graph_report import factor_residuals, per_frame_table, report_figure, totals
+    from t2m.io.figures import save_figure
+    from t2m.io.g2o import read_g2o
+    from t2m.io.gate import read_gate_csv
     from t2m.io.trajectory import read_tum
 
     ws = require_workspace(Path(args.ws), f"t2m odometry DATA --out {args.ws}")
@@ -107,7 +91,7 @@ def run(args: argparse.Namespace) -> int:
         else:  # fall back on the graph's own (rectified-camera) poses: same positions
             frames = np.array(sorted(graph.poses))
             T = np.stack([graph.poses[f] for f in frames])
-        plot_report(ws / "posegraph.png", frames, T, gate_rows, cfg.gate.tau, _ground_truth(ws))
+        save_figure(ws / "posegraph.png", report_figure(frames, T, gate_rows, cfg.gate.tau, _ground_truth(ws)))
         if not args.json:
             print(f"wrote {ws / 'posegraph.png'}")
     return 0

@@ -40,7 +40,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 
 def _gates(path: Path) -> dict[int, bool]:
-    from t2m.cli.graph import read_gate_csv
+    from t2m.io.gate import read_gate_csv
 
     if not path.is_file():
         log.warning("%s not found: the gate is taken as closed on every frame (pose never refined)", path)
@@ -52,7 +52,7 @@ def run(args: argparse.Namespace) -> int:
     """Map every frame of WS/odometry.tum; T2MErrors propagate to ``t2m.cli.main``."""
     from tqdm import tqdm
 
-    from t2m.frontend.rectify import open_rectified
+    from t2m.io.rectification import open_rectified
     from t2m.io.tracks import consecutive_pairs, read_tracks
     from t2m.io.trajectory import read_tum, write_tum
     from t2m.io.workspace import Workspace, atomic_write_image, atomic_write_text

@@ -44,13 +44,15 @@ def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from t2m.frontend.depth import make_estimator
-    from t2m.frontend.gate import gate_csv
     from t2m.frontend.odometry import StereoOdometry
     from t2m.frontend.rectify import RectifiedSource, StereoRectifier
+    from t2m.io.g2o import write_g2o
+    from t2m.io.gate import write_gate_csv
+    from t2m.io.rectification import write_rectification
     from t2m.io.sources import open_sequence
     from t2m.io.tracks import write_tracks
     from t2m.io.trajectory import read_pose_prior, write_tum
-    from t2m.io.workspace import Workspace, atomic_save_npy, atomic_write_text
+    from t2m.io.workspace import Workspace, atomic_save_npy
 
     cfg = load_config(getattr(args, "config", None), getattr(args, "overrides", []) or [])
     if args.no_gate:
@@ -60,7 +62,7 @@ def run(args: argparse.Namespace) -> int:
     with open_sequence(args.data, size=size) as raw:
         priors = read_pose_prior(args.prior, range(len(raw)), len(raw)) if args.prior else {}
         rect = StereoRectifier(raw.calibration, alpha=cfg.rectify.alpha)
-        rect.save(ws, source=Path(args.data).resolve())
+        write_rectification(ws, rect, source=Path(args.data).resolve())
         save_config(cfg, ws.path("config.yaml"))
         source = RectifiedSource(raw, rect)
         estimator = make_estimator(cfg.depth, rect.fB)
@@ -80,9 +82,9 @@ def run(args: argparse.Namespace) -> int:
         bar.close()
     frames, T_w_c = odo.trajectory()
     write_tum(ws.path("odometry.tum"), T_w_c, frames.astype(np.float64))
-    atomic_write_text(ws.path("gate.csv"), gate_csv([r.gate for r in odo.results if r.gate is not None]))
+    write_gate_csv(ws.path("gate.csv"), [r.gate for r in odo.results if r.gate is not None])
     write_tracks(ws.path("tracks.npz"), odo.tracks.arrays(), rect.K)
-    odo.graph.write_g2o(ws.path("posegraph.g2o"))
+    write_g2o(ws.path("posegraph.g2o"), odo.graph)
 
     statuses = [r.status for r in odo.results]
     counts = ", ".join(f"{s} {statuses.count(s)}" for s in dict.fromkeys(statuses))

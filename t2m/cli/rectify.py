@@ -32,6 +32,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
 def run(args: argparse.Namespace) -> int:
     """Rectify, record, print the summary; T2MErrors propagate to ``t2m.cli.main``."""
     from t2m.frontend.rectify import RectifiedSource, StereoRectifier, vertical_offset
+    from t2m.io.rectification import write_rectification
     from t2m.io.sources import open_sequence
     from t2m.io.workspace import Workspace
 
@@ -45,7 +46,7 @@ def run(args: argparse.Namespace) -> int:
         rect = StereoRectifier(source.calibration, alpha=cfg.rectify.alpha)
         frame = RectifiedSource(source, rect).frame(0)
         offset = vertical_offset(frame.left, frame.right, frame.mask)
-        record = rect.save(ws, source=Path(args.data).resolve())
+        record = write_rectification(ws, rect, source=Path(args.data).resolve())
         save_config(cfg, ws.path("config.yaml"))
         n = len(source)
     s = rect.summary()

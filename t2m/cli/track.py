@@ -36,7 +36,7 @@ def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from t2m.frontend.odometry import lift_pixels
-    from t2m.frontend.rectify import open_rectified
+    from t2m.io.rectification import open_rectified
     from t2m.frontend.tracking import LKTracker, TrackLog
     from t2m.io.tracks import write_tracks
     from t2m.io.workspace import Workspace

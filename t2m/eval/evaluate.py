@@ -20,19 +20,18 @@ expresses both trajectories relative to their first frame), RPE translation
 and rotation RMSE at ``delta`` frames (evo ``rpe --delta 1 --delta_unit f``).
 
 Images: every ``WS/renders/NNNNNN.png`` against the rectified left frame
-NNNNNN of the workspace's sequence (:func:`t2m.frontend.rectify.open_rectified`)
+NNNNNN of the workspace's sequence (:func:`t2m.io.rectification.open_rectified`)
 over its tissue mask (the rectified tool mask AND the valid region; all pixels
 without one): PSNR and SSIM (:mod:`t2m.eval.image_metrics`) per frame, and
 their means over frames. Without renders (or without ``WS/rectification.json``)
 the image metrics are skipped with a note.
 
-Results are merged into ``WS/metrics.json`` under the key ``"eval"``; keys that
-other stages wrote are kept.
+Results are merged into ``WS/metrics.json`` under the key ``"eval"``
+(:func:`t2m.io.metrics.merge_metrics`); keys that other stages wrote are kept.
 """
 
 from __future__ import annotations
 
-import json
 import logging
 import re
 from pathlib import Path
@@ -132,7 +131,7 @@ def image_report(ws: str | Path) -> dict[str, Any]:
         return {"skipped": f"no renders in {ws / 'renders'}"}
     if not (ws / "rectification.json").is_file():
         return {"skipped": f"{ws / 'rectification.json'} not found: the rendered frames' sequence is unknown"}
-    from t2m.frontend.rectify import open_rectified
+    from t2m.io.rectification import open_rectified
 
     rows = []
     with open_rectified(ws) as src:
@@ -200,41 +199,6 @@ def evaluate_workspace(ws: str | Path, gt: str | Path, delta: int = 1, max_diff:
     }
     out["images"] = image_report(ws) if images else {"skipped": "not requested"}
     return out
-
-
-def merge_metrics(ws: str | Path, key: str, value: Any) -> Path:
-    """Set ``metrics[key] = value`` in ``WS/metrics.json`` atomically, keeping the other keys."""
-    return update_metrics(ws, {key: value})
-
-
-def update_metrics(ws: str | Path, update: dict[str, Any]) -> Path:
-    """Merge ``update`` into ``WS/metrics.json`` atomically, keeping the keys other stages wrote.
-
-    Raises:
-        InputError: an existing ``metrics.json`` that is not a JSON object (it is left untouched).
-    """
-    from t2m.io.workspace import atomic_write_text
-
-    path = Path(ws) / "metrics.json"
-    data: dict[str, Any] = {}
-    if path.is_file():
-        try:
-            data = json.loads(path.read_text(encoding="utf-8"))
-        except (json.JSONDecodeError, UnicodeDecodeError):
-            raise InputError(f"{path}: not valid JSON; move it away to let t2m write a new one") from None
-        if not isinstance(data, dict):
-            raise InputError(f"{path}: expected a JSON object")
-    data.update(update)
-    atomic_write_text(path, json.dumps(data, indent=1, default=_json_default) + "\n")
-    return path
-
-
-def _json_default(o: Any) -> Any:
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
 
 
 def format_table(report: dict[str, Any]) -> str:

@@ -6,8 +6,10 @@
   right-view matcher and ``cv2.ximgproc.DisparityWLSFilter`` (opencv-contrib),
   a left-right consistency check, sub-pixel disparity (1/16 px) and metric depth
   ``z = fB / d`` with ``fB`` from the rectified projection matrices.
-* :class:`PrecomputedDepth` — depth maps a user brings: a folder of
-  ``NNNNNN.npy`` (float, **metres**) or ``NNNNNN.png`` (16-bit, **millimetres**).
+* :class:`PrecomputedDepth` — depth maps a user brings, one per frame, from a
+  :class:`DepthMaps` reader (the files, a folder of ``NNNNNN.npy`` in **metres**
+  or 16-bit ``NNNNNN.png`` in **millimetres**, are read by
+  :class:`t2m.io.depth.DepthFolder`).
 
 Depth follows DESIGN.md: (H, W) float32 metres in the rectified left camera,
 0 = invalid. A pixel is valid when the matcher found a disparity, it passes the
@@ -21,8 +23,7 @@ import abc
 import logging
 import math
 from dataclasses import dataclass
-from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import cv2
 import numpy as np
@@ -41,10 +42,6 @@ SGBM_MODES = {
 }
 #: OpenCV disparities are fixed point with this many steps per pixel.
 DISP_SCALE = 16
-#: Depth per unit of a 16-bit PNG depth map, metres (the files hold millimetres).
-PNG_DEPTH_UNIT_M = 1e-3
-#: A ``.npy`` depth map whose median valid value exceeds this (m) is taken for millimetres and refused.
-NPY_IMPLAUSIBLE_M = 10.0
 
 
 @dataclass(frozen=True)
@@ -82,7 +79,7 @@ class DepthEstimator(abc.ABC):
         """
 
     def estimate_frame(self, frame: Any) -> DepthResult:
-        """Depth of a :class:`~t2m.io.sources.Frame` (rectified); by default :meth:`estimate`."""
+        """Depth of a :class:`~t2m.geometry.rig.Frame` (rectified); by default :meth:`estimate`."""
         return self.estimate(frame.left, frame.right, frame.mask)
 
 
@@ -263,85 +260,40 @@ class SGBMDepth(DepthEstimator):
         return DepthResult(depth=depth, disparity=disp, valid=valid)
 
 
-class PrecomputedDepth(DepthEstimator):
-    """Depth maps from a folder, one per frame, named by the frame index.
+class DepthMaps(Protocol):
+    """Where :class:`PrecomputedDepth` gets its maps (:class:`t2m.io.depth.DepthFolder` reads them from files)."""
 
-    * ``NNNNNN.npy``: (H, W) float32/float64 **metres**; NaN, inf and 0 are invalid.
-    * ``NNNNNN.png``: (H, W) 16-bit unsigned **millimetres** (OpenCV/KITTI-style); 0 is invalid.
+    def read(self, index: int) -> np.ndarray:
+        """The map of frame ``index``: (H, W) float32 metres, 0 = invalid (no range or mask applied)."""
+
+    def path(self, index: int) -> Any:
+        """What names the map of frame ``index`` in messages (its file)."""
+
+
+class PrecomputedDepth(DepthEstimator):
+    """Depth maps a user brings, one per frame, by frame index.
 
     Maps must be in the rectified left camera at the processed size. The tool
     mask and the depth range ``[min_depth, max_depth]`` are applied as for SGBM.
 
     Args:
-        folder: the folder of maps.
+        maps: the maps (:class:`DepthMaps`; for a folder of ``NNNNNN.npy`` /
+            ``NNNNNN.png`` files, :class:`t2m.io.depth.DepthFolder`).
         fB: px·m of the rectified rig, to report a disparity (``fB / z``); None: disparity 0.
         config: the ``depth`` section (depth range), or None for the defaults.
-
-    Raises:
-        InputError: the folder is missing or holds no ``.npy``/``.png`` maps.
     """
 
-    def __init__(self, folder: str | Path, fB: float | None = None, config: DepthConfig | None = None):
-        self.folder = Path(folder)
-        if not self.folder.is_dir():
-            raise InputError(f"{self.folder}: depth folder not found")
-        if not any(p.suffix.lower() in (".npy", ".png") for p in self.folder.iterdir()):
-            raise InputError(f"{self.folder}: no depth maps (expected NNNNNN.npy in metres or 16-bit NNNNNN.png in mm)")
+    def __init__(self, maps: DepthMaps, fB: float | None = None, config: DepthConfig | None = None):
+        self.maps = maps
         self.fB = None if fB is None else float(fB)
         self.config = (config if config is not None else DepthConfig()).validate()
 
-    def path(self, index: int) -> Path:
-        """The map file of frame ``index``.
-
-        Raises:
-            InputError: neither ``NNNNNN.npy`` nor ``NNNNNN.png`` exists, or both do.
-        """
-        npy, png = self.folder / f"{int(index):06d}.npy", self.folder / f"{int(index):06d}.png"
-        if npy.is_file() and png.is_file():
-            raise InputError(f"{npy}: both {npy.name} and {png.name} exist; keep one")
-        if npy.is_file():
-            return npy
-        if png.is_file():
-            return png
-        raise InputError(f"{npy}: depth map of frame {index} not found (expected {npy.name} in metres or 16-bit {png.name} in mm)")
-
-    def read(self, index: int) -> np.ndarray:
-        """The map of frame ``index`` as (H, W) float32 metres, 0 = invalid (no range or mask applied)."""
-        p = self.path(index)
-        if p.suffix == ".npy":
-            try:
-                a = np.load(p, allow_pickle=False)
-            except (ValueError, OSError) as exc:
-                raise InputError(f"{p}: not a readable .npy file ({exc.__class__.__name__})") from None
-            if a.ndim == 3 and a.shape[2] == 1:
-                a = a[..., 0]
-            if a.ndim != 2 or not np.issubdtype(a.dtype, np.floating):
-                raise InputError(f"{p}: expected an (H, W) float array of metres, got {a.dtype} {a.shape}")
-            a = np.where(np.isfinite(a), a, 0.0).astype(np.float32)
-            if (a < 0).any():
-                raise InputError(f"{p}: negative depth values (expected metres >= 0, 0 = invalid)")
-            pos = a[a > 0]
-            if pos.size and float(np.median(pos)) > NPY_IMPLAUSIBLE_M:
-                raise InputError(
-                    f"{p}: median depth {float(np.median(pos)):.4g} m is implausible; .npy maps must be in metres "
-                    "(16-bit .png maps are millimetres)"
-                )
-            return a
-        img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
-        if img is None:
-            raise InputError(f"{p}: unreadable or corrupt PNG")
-        if img.ndim != 2 or img.dtype != np.uint16:
-            raise InputError(
-                f"{p}: expected a single-channel 16-bit PNG of millimetres, got {img.dtype} with shape {img.shape}"
-            )
-        return img.astype(np.float32) * np.float32(PNG_DEPTH_UNIT_M)
-
     def load(self, index: int, shape: tuple[int, int] | None = None, mask: np.ndarray | None = None) -> DepthResult:
         """Frame ``index`` as a :class:`DepthResult`, checked against ``shape`` (H, W) and masked."""
-        z = self.read(index)
+        z = self.maps.read(index)
         if shape is not None and z.shape != tuple(shape):
             raise InputError(
-                f"{self.path(index)}: depth map is {z.shape[1]}x{z.shape[0]} but the frames are {shape[1]}x{shape[0]}"
+                f"{self.maps.path(index)}: depth map is {z.shape[1]}x{z.shape[0]} but the frames are {shape[1]}x{shape[0]}"
             )
         m = _check_mask(mask, z.shape, "PrecomputedDepth.load")
         cfg = self.config
@@ -363,8 +315,14 @@ class PrecomputedDepth(DepthEstimator):
         return self.load(frame.index, shape=np.asarray(frame.left).shape[:2], mask=frame.mask)
 
 
-def make_estimator(config: DepthConfig, fB: float, precomputed: str | Path | None = None) -> DepthEstimator:
-    """The estimator a run asks for: :class:`PrecomputedDepth` when a folder is given, else :class:`SGBMDepth`."""
+def make_estimator(config: DepthConfig, fB: float, precomputed: DepthMaps | None = None) -> DepthEstimator:
+    """The estimator a run asks for: :class:`PrecomputedDepth` when maps are given, else :class:`SGBMDepth`.
+
+    Args:
+        config: the ``depth`` section.
+        fB: px·m of the rectified rig.
+        precomputed: precomputed maps (e.g. ``t2m.io.depth.DepthFolder(DIR)``), or None for SGBM.
+    """
     if precomputed is not None:
         return PrecomputedDepth(precomputed, fB=fB, config=config)
     return SGBMDepth(fB, config)

@@ -29,11 +29,9 @@ is always reported as ``sigma_theta_uniform``.
 
 from __future__ import annotations
 
-import csv
-import io
 import logging
 from dataclasses import dataclass
-from typing import Any, Iterable
+from typing import Any
 
 import numpy as np
 
@@ -42,16 +40,13 @@ from t2m.errors import InputError
 __all__ = [
     "GateResult",
     "GATE_WEIGHTINGS",
-    "GATE_CSV_COLUMNS",
     "circular_std",
     "motion_gate",
-    "gate_csv",
 ]
 
 log = logging.getLogger(__name__)
 
 GATE_WEIGHTINGS = ("uniform", "magnitude", "confidence", "magnitude_confidence")
-GATE_CSV_COLUMNS = ("frame", "sigma_theta", "gate", "median_flow_px")
 
 # Flow vectors shorter than this have no direction at all (px); they are
 # dropped from the direction statistics.
@@ -85,7 +80,7 @@ class GateResult:
     frame: int | None = None
 
     def row(self) -> dict[str, Any]:
-        """A ``WS/gate.csv`` row: frame, sigma_theta, gate (0/1), median_flow_px."""
+        """A ``WS/gate.csv`` row (:func:`t2m.io.gate.write_gate_csv`): frame, sigma_theta, gate (0/1), median_flow_px."""
         return {"frame": self.frame, "sigma_theta": self.sigma_theta, "gate": int(self.gate),
                 "median_flow_px": self.median_flow_px}
 
@@ -181,18 +176,3 @@ def motion_gate(prev: Any, cur: Any, weights: Any = None, tau: float = 0.38, *,
     sigma, R = circular_std(theta, w)
     gate = bool(sigma <= tau)
     return GateResult(sigma, R, gate, median_flow, m, "moving" if gate else "dispersed", sigma_u, frame)
-
-
-def gate_csv(results: Iterable[GateResult]) -> str:
-    """``WS/gate.csv`` text: header ``frame,sigma_theta,gate,median_flow_px``, one row per frame.
-
-    Undefined σθ is written as ``nan``; write the text with
-    ``t2m.io.workspace.atomic_write_text``.
-    """
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow(GATE_CSV_COLUMNS)
-    for r in results:
-        row = r.row()
-        w.writerow([row["frame"], f"{row['sigma_theta']:.6g}", row["gate"], f"{row['median_flow_px']:.6g}"])
-    return buf.getvalue()

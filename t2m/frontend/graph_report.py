@@ -1,8 +1,9 @@
 """Pose-graph inspection (``t2m graph WS``): factor residuals per frame and plots.
 
-Works on what :func:`t2m.frontend.posegraph.read_g2o` reads back, so any
+Works on what :func:`t2m.io.g2o.read_g2o` reads back, so any
 ``posegraph.g2o`` written by t2m (or a plain SE3:QUAT g2o file) can be
-inspected without re-running the front end.
+inspected without re-running the front end. :func:`report_figure` builds the
+plot; :func:`t2m.io.figures.save_figure` writes it.
 """
 
 from __future__ import annotations
@@ -95,28 +96,28 @@ def totals(residuals: list[FactorResidual]) -> dict[str, dict[str, float]]:
     return out
 
 
-def plot_report(path: Any, frames: np.ndarray, T_w_c: np.ndarray, gate_rows: list[tuple[int, float, int]],
-                tau: float, gt: np.ndarray | None = None,
-                psnr: tuple[np.ndarray, np.ndarray] | None = None) -> None:
-    """Write a PNG: camera position per axis (with ground truth), σθ with τ and the gate, and PSNR.
+def report_figure(frames: np.ndarray, T_w_c: np.ndarray, gate_rows: list[tuple[int, float, int]],
+                  tau: float, gt: np.ndarray | None = None,
+                  psnr: tuple[np.ndarray, np.ndarray] | None = None) -> Any:
+    """The report figure: camera position per axis (with ground truth), σθ with τ and the gate, and PSNR.
+
+    Save it with :func:`t2m.io.figures.save_figure` (which also closes it).
 
     Args:
-        path: output PNG (written atomically).
         frames: (N,) frame indices of ``T_w_c``.
         T_w_c: (N, 4, 4) estimated camera-to-world poses.
         gate_rows: ``(frame, sigma_theta, gate)`` per frame.
         tau: the gate threshold τ, rad.
         gt: (M, 4, 4) ground-truth poses indexed by frame, or None.
         psnr: ``(frames, dB)`` of the renders, drawn in a third panel when given.
-    """
-    import io
 
+    Returns:
+        A ``matplotlib.figure.Figure`` (Agg backend).
+    """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from t2m.io.workspace import atomic_write_bytes
 
     rows = 3 if psnr is not None else 2
     fig, axes = plt.subplots(rows, 1, figsize=(9, 6.5 if rows == 2 else 8.5), sharex=True,
@@ -151,7 +152,4 @@ def plot_report(path: Any, frames: np.ndarray, T_w_c: np.ndarray, gate_rows: lis
         ax.grid(alpha=0.3)
     axes[-1].set_xlabel("frame")
     fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    plt.close(fig)
-    atomic_write_bytes(path, buf.getvalue())
+    return fig

@@ -20,27 +20,24 @@ nowhere else. Covariances are for the right perturbation ``T = T̂ exp(ξ^)``,
 GTSAM's convention (``Pose3.localCoordinates``) and that of
 :func:`t2m.geometry.align.estimate_rigid_robust`.
 
-``WS/posegraph.g2o``: ``VERTEX_SE3:QUAT`` and ``EDGE_SE3:QUAT`` lines (readable
-by ``gtsam.readG2o`` and g2o; information matrices in g2o's [translation,
-rotation] order), plus ``# t2m`` comment lines carrying what plain g2o cannot:
-the kind of each edge (odometry / static), robust kernels and the priors.
-:func:`read_g2o` reads both back.
+``WS/posegraph.g2o`` is written and read by :mod:`t2m.io.g2o` (``write_g2o``,
+``read_g2o``) from what :meth:`PoseGraph.current_poses` and
+:meth:`PoseGraph.factor_records` give; a file read back is a :class:`G2oGraph`.
 """
 
 from __future__ import annotations
 
 import logging
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import gtsam
 import numpy as np
 
 from t2m.errors import InputError
-from t2m.geometry.se3 import _as_pose, matrix_to_quat_wxyz, quat_wxyz_to_matrix
+from t2m.geometry.se3 import _as_pose
 
-__all__ = ["PoseGraph", "FactorRow", "G2oGraph", "read_g2o", "KERNELS", "to_gtsam_cov",
+__all__ = ["PoseGraph", "FactorRow", "GraphFactor", "G2oGraph", "KERNELS", "to_gtsam_cov",
            "from_gtsam_cov"]
 
 log = logging.getLogger(__name__)
@@ -98,6 +95,28 @@ class FactorRow:
     trans_residual: float
     rot_residual: float
     kernel: str
+
+
+@dataclass(frozen=True)
+class GraphFactor:
+    """One factor as added to the graph (what ``posegraph.g2o`` stores of it).
+
+    Attributes:
+        kind: ``anchor`` | ``prior`` | ``odometry`` | ``static`` (or the ``kind`` given to
+            :meth:`PoseGraph.add_prior`).
+        keys: (i,) for priors, (i, j) for between-factors.
+        measured: (4, 4) float64 ``T_w_c`` of a prior, ``T_ci_cj`` of a between-factor.
+        cov: (6, 6) float64 covariance in [ρ, φ] order (right perturbation), as used.
+        kernel: the robust kernel (``none`` for Gaussian).
+        kernel_k: the kernel's parameter (0 without one).
+    """
+
+    kind: str
+    keys: tuple[int, ...]
+    measured: np.ndarray
+    cov: np.ndarray
+    kernel: str
+    kernel_k: float
 
 
 @dataclass
@@ -316,61 +335,25 @@ class PoseGraph:
                                   float(np.linalg.norm(e[3:])), float(np.linalg.norm(e[:3])), r.kernel))
         return rows
 
-    # ------------------------------------------------------------------ g2o
-    def write_g2o(self, path: str | Path) -> None:
-        """Write the graph and the current estimate (initial pose where not yet optimised) as g2o, atomically."""
-        from t2m.io.workspace import atomic_write_text
+    # ------------------------------------------------------------------ export
+    def current_poses(self) -> dict[int, np.ndarray]:
+        """Frame → (4, 4) float64 ``T_w_c`` of every node, in the order added.
 
-        lines = ["# t2m pose graph: VERTEX_SE3:QUAT = T_w_c per frame; EDGE_SE3:QUAT = T_ci_cj;",
-                 "# information in g2o order [translation, rotation]; '# t2m' lines: edge kinds, kernels, priors"]
-        for i in self._frames:
-            T = self.estimate(i) if self._estimate.exists(_key(i)) else self._initial[i]
-            lines.append(f"VERTEX_SE3:QUAT {i} {_pose_str(T)}")
-        for r in self._records:
-            info = np.linalg.inv(r.cov)
-            info = 0.5 * (info + info.T)
-            upper = " ".join(f"{v:.17g}" for v in info[np.triu_indices(6)])
-            meta = f"{r.kernel} {r.kernel_k:.17g}"
-            if len(r.keys) == 2:
-                lines.append(f"# t2m EDGE {r.kind} {r.keys[0]} {r.keys[1]} {meta}")
-                lines.append(f"EDGE_SE3:QUAT {r.keys[0]} {r.keys[1]} {_pose_str(r.measured)} {upper}")
-            else:
-                lines.append(f"# t2m PRIOR {r.kind} {r.keys[0]} {meta} {_pose_str(r.measured)} {upper}")
-        atomic_write_text(path, "\n".join(lines) + "\n")
+        The current estimate where a frame is optimised, else its initial pose
+        (what ``posegraph.g2o`` stores as vertices).
+        """
+        return {i: self.estimate(i) if self._estimate.exists(_key(i)) else self._initial[i].copy()
+                for i in self._frames}
 
-
-def _pose_str(T: np.ndarray) -> str:
-    q = matrix_to_quat_wxyz(T[:3, :3])  # (w, x, y, z); g2o writes x y z w
-    vals = list(T[:3, 3]) + [q[1], q[2], q[3], q[0]]
-    return " ".join(f"{v:.17g}" for v in vals)
-
-
-def _pose_from(vals: list[str], where: str) -> np.ndarray:
-    try:
-        x, y, z, qx, qy, qz, qw = (float(v) for v in vals)
-    except ValueError:
-        raise InputError(f"{where}: expected 7 numbers x y z qx qy qz qw") from None
-    T = np.eye(4)
-    T[:3, :3] = quat_wxyz_to_matrix(np.array([qw, qx, qy, qz]))
-    T[:3, 3] = [x, y, z]
-    return T
-
-
-def _info_from(vals: list[str], where: str) -> np.ndarray:
-    try:
-        u = np.array([float(v) for v in vals])
-    except ValueError:
-        raise InputError(f"{where}: bad information matrix entry") from None
-    if u.size != 21:
-        raise InputError(f"{where}: expected 21 information entries, got {u.size}")
-    info = np.zeros((6, 6))
-    info[np.triu_indices(6)] = u
-    return info + np.triu(info, 1).T
+    def factor_records(self) -> list[GraphFactor]:
+        """Every factor added, in order, as :class:`GraphFactor` (copies; the graph is unchanged)."""
+        return [GraphFactor(r.kind, tuple(r.keys), r.measured.copy(), r.cov.copy(), r.kernel, float(r.kernel_k))
+                for r in self._records]
 
 
 @dataclass
 class G2oGraph:
-    """A pose graph read back from ``posegraph.g2o`` (t2m order [ρ, φ] throughout).
+    """A pose graph read back from ``posegraph.g2o`` by :func:`t2m.io.g2o.read_g2o` (t2m order [ρ, φ] throughout).
 
     Attributes:
         poses: frame → (4, 4) T_w_c.
@@ -382,41 +365,3 @@ class G2oGraph:
     poses: dict[int, np.ndarray] = field(default_factory=dict)
     edges: list[tuple[str, int, int, np.ndarray, np.ndarray, str]] = field(default_factory=list)
     priors: list[tuple[str, int, np.ndarray, np.ndarray, str]] = field(default_factory=list)
-
-
-def read_g2o(path: str | Path) -> G2oGraph:
-    """Read a g2o file written by :meth:`PoseGraph.write_g2o` (or any SE3:QUAT g2o file).
-
-    Raises:
-        InputError: the file is missing or a line is malformed (names file and line).
-    """
-    path = Path(path)
-    if not path.is_file():
-        raise InputError(f"{path}: pose graph not found (written by `t2m odometry`)")
-    g = G2oGraph()
-    pending: tuple[str, str] | None = None  # (kind, kernel) of the next EDGE line
-    for n, line in enumerate(path.read_text().splitlines(), 1):
-        where = f"{path}:{n}"
-        parts = line.split()
-        if not parts:
-            continue
-        try:
-            if parts[:2] == ["#", "t2m"] and len(parts) > 2 and parts[2] == "EDGE":
-                pending = (parts[3], parts[6])
-            elif parts[:2] == ["#", "t2m"] and len(parts) > 2 and parts[2] == "PRIOR":
-                kind, i, kernel = parts[3], int(parts[4]), parts[5]
-                g.priors.append((kind, i, _pose_from(parts[7:14], where), _info_from(parts[14:], where), kernel))
-            elif parts[0].startswith("#"):
-                continue
-            elif parts[0] == "VERTEX_SE3:QUAT":
-                g.poses[int(parts[1])] = _pose_from(parts[2:9], where)
-            elif parts[0] == "EDGE_SE3:QUAT":
-                kind, kernel = pending if pending else ("between", "none")
-                pending = None
-                g.edges.append((kind, int(parts[1]), int(parts[2]), _pose_from(parts[3:10], where),
-                                _info_from(parts[10:], where), kernel))
-            else:
-                raise InputError(f"{where}: unknown g2o record {parts[0]!r}")
-        except (IndexError, ValueError):
-            raise InputError(f"{where}: malformed line") from None
-    return g

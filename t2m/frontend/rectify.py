@@ -11,14 +11,15 @@ The rectified left camera differs from the raw one by the rotation ``R1``
 mapped with :attr:`StereoRectifier.T_rect_raw` and
 :meth:`StereoRectifier.rectify_points_left`.
 
-Persistence: ``t2m rectify DATA --out WS`` writes ``WS/rectification.json``
-(:meth:`StereoRectifier.save`); later stages call :func:`open_rectified` to
-re-open the sequence with the same maps. See ``docs/frontend-stereo.md``.
+Persistence: :meth:`StereoRectifier.to_dict` / :meth:`StereoRectifier.from_dict`
+turn a rectifier into the plain record of ``WS/rectification.json`` and back;
+the file itself is written and read by :mod:`t2m.io.rectification`
+(``write_rectification``, ``load_rectifier``, ``open_rectified``, which
+re-opens the sequence with the same maps). See ``docs/frontend-stereo.md``.
 """
 
 from __future__ import annotations
 
-import json
 import logging
 from pathlib import Path
 from typing import Any, Iterator
@@ -27,14 +28,11 @@ import cv2
 import numpy as np
 
 from t2m.errors import CalibrationError, InputError
-from t2m.io.calibration import StereoCalibration, validate_calibration
-from t2m.io.sources import Frame
+from t2m.geometry.rig import Frame, StereoCalibration, validate_calibration
 
 log = logging.getLogger(__name__)
 
-#: File name of the rectification record in a workspace.
-RECTIFICATION_FILE = "rectification.json"
-#: Format version of ``rectification.json``.
+#: Format version of the :meth:`StereoRectifier.to_dict` record (``rectification.json``).
 RECTIFICATION_VERSION = 1
 #: Largest deviation (px) of a remap from the pixel grid for which it is skipped as an identity.
 IDENTITY_MAP_TOL_PX = 1e-4
@@ -59,7 +57,7 @@ class StereoRectifier:
     """Rectification of one stereo rig, maps built once.
 
     Args:
-        calib: the raw rig (:class:`~t2m.io.calibration.StereoCalibration`).
+        calib: the raw rig (:class:`~t2m.geometry.rig.StereoCalibration`).
         size: (width, height) of the rectified output, px, or None for the
             calibration's size. The intrinsics are rescaled to ``size`` first
             (:meth:`StereoCalibration.resized`, same aspect ratio expected) and
@@ -88,7 +86,7 @@ class StereoRectifier:
             (the right camera displaced mostly along y).
 
     Example:
-        >>> from t2m.io.calibration import make_calibration
+        >>> from t2m.geometry.rig import make_calibration
         >>> r = StereoRectifier(make_calibration((64, 48), fx=50.0, baseline=0.005))
         >>> bool(r.is_identity), round(r.fB, 4), round(r.baseline, 4)
         (True, 0.25, 0.005)
@@ -310,7 +308,7 @@ class StereoRectifier:
         }
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any], where: str | Path = RECTIFICATION_FILE) -> "StereoRectifier":
+    def from_dict(cls, data: dict[str, Any], where: str | Path = "rectification.json") -> "StereoRectifier":
         """Rebuild the rectifier of a :meth:`to_dict` record and check it reproduces the stored K and fB.
 
         Raises:
@@ -343,51 +341,6 @@ class StereoRectifier:
                 f"(fB {rect.fB:.6g} vs {fB_stored:.6g}); rerun `t2m rectify`"
             )
         return rect
-
-    def save(self, ws: Any, source: str | Path | None = None) -> Path:
-        """Write ``WS/rectification.json`` atomically and return its path.
-
-        Args:
-            ws: a :class:`~t2m.io.workspace.Workspace` or a folder path.
-            source: the sequence path, so later stages can re-open it.
-        """
-        from t2m.io.workspace import Workspace, atomic_write_text
-
-        ws = ws if isinstance(ws, Workspace) else Workspace(ws)
-        path = ws.path(RECTIFICATION_FILE)
-        atomic_write_text(path, json.dumps(self.to_dict(source), indent=2) + "\n")
-        return path
-
-    @classmethod
-    def load(cls, ws: Any) -> "StereoRectifier":
-        """Rebuild the rectifier stored in ``WS/rectification.json`` (see :func:`read_rectification`)."""
-        return cls.from_dict(read_rectification(ws), where=_record_path(ws))
-
-
-def _record_path(ws: Any) -> Path:
-    from t2m.io.workspace import Workspace
-
-    root = ws.root if isinstance(ws, Workspace) else Path(ws)  # (a Path has a .root too: "/")
-    return root / RECTIFICATION_FILE
-
-
-def read_rectification(ws: Any) -> dict[str, Any]:
-    """The parsed ``WS/rectification.json``.
-
-    Raises:
-        InputError: the file is missing (the message says to run ``t2m rectify``
-            first) or is not valid JSON.
-    """
-    path = _record_path(ws)
-    if not path.is_file():
-        raise InputError(f"{path} not found: run `t2m rectify DATA --out {path.parent}` first")
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise InputError(f"{path}: not valid JSON ({exc.__class__.__name__}); rerun `t2m rectify`") from None
-    if not isinstance(data, dict):
-        raise InputError(f"{path}: expected a JSON object")
-    return data
 
 
 class RectifiedSource:
@@ -487,44 +440,6 @@ class RectifiedSource:
     def __repr__(self) -> str:
         w, h = self.size
         return f"RectifiedSource({self.source!r}, size={w}x{h}, fB={self.fB:.4g})"
-
-
-def open_rectified(ws: Any) -> RectifiedSource:
-    """Re-open the sequence of a workspace, rectified as ``t2m rectify`` recorded it.
-
-    Reads ``WS/rectification.json``, opens its ``source`` at the recorded size
-    (with the recorded calibration file, if it was not the folder's default),
-    and checks that the sequence's calibration is still the recorded one.
-
-    Raises:
-        InputError: ``WS/rectification.json`` is missing (run ``t2m rectify``
-            first), malformed, has no source, or the calibration changed since.
-        SequenceError, CalibrationError: the sequence cannot be opened.
-    """
-    from t2m.io.sources import open_sequence
-
-    path = _record_path(ws)
-    data = read_rectification(ws)
-    rect = StereoRectifier.from_dict(data, where=path)
-    src_path = data.get("source")
-    if not src_path:
-        raise InputError(f"{path}: has no source sequence; rerun `t2m rectify DATA --out {path.parent}`")
-    calib_file = (data.get("calibration") or {}).get("file")
-    source = open_sequence(src_path, calibration=calib_file, size=rect.size)
-    c, r = source.calibration, rect.calibration
-    same = all(
-        np.allclose(np.asarray(getattr(c, k)).reshape(-1), np.asarray(getattr(r, k)).reshape(-1), rtol=1e-9, atol=1e-12)
-        if np.asarray(getattr(c, k)).size == np.asarray(getattr(r, k)).size
-        else False
-        for k in ("K_left", "K_right", "dist_left", "dist_right", "R", "T")
-    )
-    if not same:
-        source.close()
-        raise InputError(
-            f"{path}: the calibration of {src_path} differs from the one recorded by `t2m rectify`; "
-            f"rerun `t2m rectify {src_path} --out {path.parent}`"
-        )
-    return RectifiedSource(source, rect)
 
 
 def vertical_offset(left: Any, right: Any, mask: Any = None, max_features: int = 2000) -> dict[str, Any]:

@@ -1,4 +1,8 @@
-"""Stereo calibration: one dataclass and readers/writers for the formats users have.
+"""Stereo calibration files: readers and writers for the formats users have.
+
+The data type, :class:`~t2m.geometry.rig.StereoCalibration`, and its contract
+check, :func:`~t2m.geometry.rig.validate_calibration`, live in
+:mod:`t2m.geometry.rig`; this module reads and writes them.
 
 Formats (see ``docs/formats.md``):
 
@@ -21,22 +25,17 @@ from __future__ import annotations
 
 import configparser
 import logging
-from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from t2m.errors import CalibrationError, InputError
+from t2m.geometry.rig import StereoCalibration, validate_calibration
 from t2m.io.workspace import atomic_write_text
 
 log = logging.getLogger(__name__)
 
-#: Largest accepted ``max|R^T R - I|`` (files store R with a few digits only).
-ROTATION_ORTHO_TOL = 1e-4
-#: ``R`` closer than this to the identity (max abs entry difference) and no
-#: distortion make a rig "rectified-looking".
-RECTIFIED_R_TOL = 1e-6
 #: Names tried, in order, when a sequence folder is searched for its calibration.
 CALIBRATION_NAMES = (
     "StereoCalibration.ini",
@@ -52,210 +51,6 @@ CALIBRATION_NAMES = (
 _LENGTH_UNITS = {"mm": 1e-3, "m": 1.0}
 _INI_SECTIONS = ("StereoLeft", "StereoRight")
 _N_KC = 8
-
-
-@dataclass(frozen=True)
-class StereoCalibration:
-    """Intrinsics and extrinsics of a stereo rig, in SI units.
-
-    Attributes:
-        image_size: (width, height) in pixels of each view.
-        K_left: (3, 3) float64 intrinsics of the left camera.
-        dist_left: (n,) float64 OpenCV distortion coefficients
-            (k1, k2, p1, p2[, k3[, k4, k5, k6]]) of the left camera.
-        K_right: (3, 3) float64 intrinsics of the right camera.
-        dist_right: (n,) float64 distortion of the right camera.
-        R: (3, 3) float64 rotation, left camera to right camera.
-        T: (3,) float64 translation in metres, ``X_right = R @ X_left + T``.
-        source: the file the calibration was read from, if any.
-    """
-
-    image_size: tuple[int, int]
-    K_left: np.ndarray
-    dist_left: np.ndarray
-    K_right: np.ndarray
-    dist_right: np.ndarray
-    R: np.ndarray
-    T: np.ndarray
-    source: Path | None = field(default=None, compare=False)
-
-    @property
-    def baseline(self) -> float:
-        """Distance between the two optical centres, metres."""
-        return float(np.linalg.norm(self.T))
-
-    @property
-    def T_right_left(self) -> np.ndarray:
-        """(4, 4) float64 pose mapping left-camera points to the right camera."""
-        T = np.eye(4)
-        T[:3, :3] = self.R
-        T[:3, 3] = self.T
-        return T
-
-    @property
-    def has_distortion(self) -> bool:
-        """True when any distortion coefficient of either camera is nonzero."""
-        return bool(np.any(np.asarray(self.dist_left) != 0) or np.any(np.asarray(self.dist_right) != 0))
-
-    @property
-    def looks_rectified(self) -> bool:
-        """True when ``R`` is the identity (to :data:`RECTIFIED_R_TOL`) and there is no distortion.
-
-        Such a rig needs no rectification maps beyond an identity remap.
-        """
-        return bool(np.max(np.abs(np.asarray(self.R) - np.eye(3))) <= RECTIFIED_R_TOL and not self.has_distortion)
-
-    def resized(self, width: int, height: int) -> "StereoCalibration":
-        """The same rig seen through images resized to ``width`` x ``height`` pixels.
-
-        Intrinsics scale about pixel corners, with the OpenCV pixel-centre
-        convention (a pixel's centre at integer coordinates):
-        ``x' = s_x (x + 0.5) - 0.5``, ``f_x' = s_x f_x`` (same in y).
-        Distortion (in normalised coordinates) and extrinsics are unchanged.
-
-        Args:
-            width: new image width, px (> 0).
-            height: new image height, px (> 0).
-
-        Returns:
-            A new :class:`StereoCalibration` with ``image_size == (width, height)``.
-
-        Example:
-            >>> c = make_calibration((640, 480), fx=500.0, baseline=0.005)
-            >>> float(c.resized(320, 240).K_left[0, 2])  # the image centre stays the centre
-            159.5
-        """
-        width, height = int(width), int(height)
-        if width <= 0 or height <= 0:
-            raise InputError(f"resized: width and height must be positive, got {width}x{height}")
-        w0, h0 = self.image_size
-        sx, sy = width / w0, height / h0
-
-        def scale(K: np.ndarray) -> np.ndarray:
-            K2 = np.array(K, dtype=np.float64, copy=True)
-            K2[0, 0] *= sx
-            K2[0, 1] *= sx
-            K2[1, 1] *= sy
-            K2[0, 2] = sx * (K[0, 2] + 0.5) - 0.5
-            K2[1, 2] = sy * (K[1, 2] + 0.5) - 0.5
-            return K2
-
-        return replace(self, image_size=(width, height), K_left=scale(self.K_left), K_right=scale(self.K_right))
-
-    def summary(self) -> dict[str, Any]:
-        """A JSON-ready description of the rig (left camera intrinsics).
-
-        Returns:
-            dict with ``width``, ``height`` (px), ``fx``, ``fy``, ``cx``, ``cy``
-            (px, left camera), ``baseline_m`` (m), ``fB_px_m`` (f_x times the
-            baseline, px·m: disparity d px is depth ``fB_px_m / d`` m on a
-            rectified rig), ``distortion`` (bool), ``rectified_like`` (bool,
-            see :attr:`looks_rectified`) and ``source`` (str or None).
-        """
-        K = self.K_left
-        return {
-            "width": int(self.image_size[0]),
-            "height": int(self.image_size[1]),
-            "fx": float(K[0, 0]),
-            "fy": float(K[1, 1]),
-            "cx": float(K[0, 2]),
-            "cy": float(K[1, 2]),
-            "baseline_m": self.baseline,
-            "fB_px_m": float(K[0, 0]) * self.baseline,
-            "distortion": self.has_distortion,
-            "rectified_like": self.looks_rectified,
-            "source": None if self.source is None else str(self.source),
-        }
-
-
-def make_calibration(
-    image_size: tuple[int, int],
-    fx: float,
-    baseline: float,
-    fy: float | None = None,
-    cx: float | None = None,
-    cy: float | None = None,
-) -> StereoCalibration:
-    """An ideal rectified rig: identical pinhole cameras, no distortion, right camera at +x.
-
-    Args:
-        image_size: (width, height), px.
-        fx: focal length, px; ``fy`` defaults to ``fx``.
-        baseline: metres (> 0); ``T = (-baseline, 0, 0)`` (OpenCV convention).
-        cx, cy: principal point, px; default the image centre ``(w - 1) / 2``.
-    """
-    w, h = int(image_size[0]), int(image_size[1])
-    fy = fx if fy is None else fy
-    cx = (w - 1) / 2.0 if cx is None else cx
-    cy = (h - 1) / 2.0 if cy is None else cy
-    K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
-    calib = StereoCalibration(
-        image_size=(w, h),
-        K_left=K,
-        dist_left=np.zeros(5),
-        K_right=K.copy(),
-        dist_right=np.zeros(5),
-        R=np.eye(3),
-        T=np.array([-float(baseline), 0.0, 0.0]),
-    )
-    return validate_calibration(calib, "make_calibration")
-
-
-def validate_calibration(calib: StereoCalibration, where: str | Path | None = None) -> StereoCalibration:
-    """Check a calibration's contract and return it with float64 arrays.
-
-    Args:
-        calib: the calibration to check.
-        where: the file (or argument) named in error messages; defaults to
-            ``calib.source``.
-
-    Raises:
-        CalibrationError: non-positive size or focal length, non-finite
-            values, wrong shapes, or ``R`` not a rotation.
-    """
-    where = where if where is not None else (calib.source if calib.source is not None else "calibration")
-
-    def bad(problem: str) -> CalibrationError:
-        return CalibrationError(f"{where}: {problem}")
-
-    try:
-        w, h = (int(v) for v in calib.image_size)
-    except (TypeError, ValueError):
-        raise bad(f"image size must be (width, height), got {calib.image_size!r}") from None
-    if w <= 0 or h <= 0:
-        raise bad(f"image size must be positive, got {w}x{h}")
-    arrays = {}
-    for name, shape in (("K_left", (3, 3)), ("K_right", (3, 3)), ("R", (3, 3)), ("T", (3,))):
-        a = np.asarray(getattr(calib, name), dtype=np.float64)
-        if name == "T":
-            a = a.reshape(-1) if a.size == 3 else a
-        if a.shape != shape:
-            raise bad(f"{name} must have shape {shape}, got {a.shape}")
-        if not np.all(np.isfinite(a)):
-            raise bad(f"{name} has non-finite values")
-        arrays[name] = a
-    for name in ("dist_left", "dist_right"):
-        d = np.asarray(getattr(calib, name), dtype=np.float64).reshape(-1)
-        if d.size not in (0, 4, 5, 8, 12, 14):
-            raise bad(f"{name} must have 4, 5, 8, 12 or 14 coefficients (OpenCV), got {d.size}")
-        if not np.all(np.isfinite(d)):
-            raise bad(f"{name} has non-finite values")
-        arrays[name] = d
-    for name in ("K_left", "K_right"):
-        K = arrays[name]
-        if K[0, 0] <= 0 or K[1, 1] <= 0:
-            raise bad(f"{name}: focal lengths must be positive, got fx={K[0, 0]}, fy={K[1, 1]}")
-        if not np.allclose(K[2], [0.0, 0.0, 1.0]) or K[1, 0] != 0:
-            raise bad(f"{name} must be upper triangular with last row [0, 0, 1], got {K.tolist()}")
-    R = arrays["R"]
-    ortho = float(np.max(np.abs(R.T @ R - np.eye(3))))
-    if ortho > ROTATION_ORTHO_TOL:
-        raise bad(f"R is not orthonormal (max |R^T R - I| = {ortho:.3g} > {ROTATION_ORTHO_TOL:g})")
-    if np.linalg.det(R) <= 0:
-        raise bad(f"R is a reflection, not a rotation (det R = {np.linalg.det(R):.6g})")
-    if np.linalg.norm(arrays["T"]) == 0:
-        raise bad("T is zero: the two cameras coincide (baseline 0)")
-    return replace(calib, image_size=(w, h), **arrays)
 
 
 # --------------------------------------------------------------------------- StereoMIS .ini

@@ -23,7 +23,6 @@ from __future__ import annotations
 import abc
 import logging
 import re
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator
 
@@ -31,7 +30,8 @@ import cv2
 import numpy as np
 
 from t2m.errors import InputError, SequenceError
-from t2m.io.calibration import StereoCalibration, find_calibration, read_calibration
+from t2m.geometry.rig import Frame, StereoCalibration
+from t2m.io.calibration import find_calibration, read_calibration
 from t2m.io.trajectory import read_tum
 
 log = logging.getLogger(__name__)
@@ -42,25 +42,6 @@ _FRAME_RE = re.compile(r"^(\d+)([lr])$")
 #: Largest |calibration width x (frame height / calibration height) - frame width|, px,
 #: for which a calibration at another size is rescaled rather than refused.
 ASPECT_TOL_PX = 1.0
-
-
-@dataclass(frozen=True)
-class Frame:
-    """One stereo frame.
-
-    Attributes:
-        index: position in the source, 0-based.
-        left: (H, W, 3) float32 RGB in [0, 1], left view.
-        right: (H, W, 3) float32 RGB in [0, 1], right view.
-        mask: (H, W) bool, True = tissue (usable pixel), or None without masks.
-        timestamp: seconds or frame index (the frame index for every layout here).
-    """
-
-    index: int
-    left: np.ndarray
-    right: np.ndarray
-    mask: np.ndarray | None
-    timestamp: float
 
 
 def _to_rgb_float(img: np.ndarray | None, path: Path) -> np.ndarray:

@@ -41,7 +41,7 @@ from scipy.spatial.transform import Rotation
 
 from t2m.config import DEFORM_MODES, MOTION_MODES, SynthConfig
 from t2m.errors import InputError
-from t2m.io.calibration import StereoCalibration
+from t2m.geometry.rig import StereoCalibration
 from t2m.synthetic import motion as mo
 from t2m.synthetic.texture import make_tissue_texture, sample_texture
 

@@ -151,7 +151,7 @@ def make_sequence(root: Path, poses: np.ndarray) -> Path:
 
 def test_eval_image_metrics_from_renders(tmp_path, capsys):
     from t2m.eval.image_metrics import masked_psnr, masked_ssim
-    from t2m.frontend.rectify import open_rectified
+    from t2m.io.rectification import open_rectified
     from t2m.io.sources import read_image_rgb
     from t2m.io.workspace import atomic_write_image
 

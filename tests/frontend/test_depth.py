@@ -1,11 +1,13 @@
-"""Depth: SGBM accuracy on the synthetic tool scene, masks and bad input, precomputed maps, the CLI stage."""
+"""Depth: SGBM accuracy on the synthetic tool scene, masks and bad input, precomputed maps, the CLI stage.
+
+Reading precomputed map files (``t2m.io.depth``) is tested in ``tests/io/test_depth_maps.py``.
+"""
 
 from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
 
-import cv2
 import numpy as np
 import pytest
 
@@ -91,52 +93,35 @@ def test_disparity_range_and_bad_input():
         est.estimate(np.zeros((20, 30, 3), np.float32), np.zeros((20, 30, 3), np.float32), np.ones((5, 5), bool))
 
 
-def test_precomputed_round_trip_and_errors(tmp_path: Path):
-    rng = np.random.default_rng(2)
-    z = rng.uniform(0.04, 0.12, (12, 16)).astype(np.float32)
-    z[0, 0] = 0.0
-    d = tmp_path / "maps"
-    d.mkdir()
-    np.save(d / "000000.npy", z)
-    cv2.imwrite(str(d / "000001.png"), np.rint(z * 1000).astype(np.uint16))
-    cfg = DepthConfig()
-    est = make_estimator(cfg, fB=1.2, precomputed=d)
+class _Maps:
+    """In-memory :class:`t2m.frontend.depth.DepthMaps` (the file reader is tested in tests/io)."""
+
+    def __init__(self, maps):
+        self.maps = maps
+
+    def read(self, index):
+        return self.maps[index]
+
+    def path(self, index):
+        return f"maps/{index:06d}"
+
+
+def test_precomputed_applies_range_mask_and_disparity():
+    z = np.full((12, 16), 0.08, np.float32)
+    z[0, 0], z[0, 1], z[0, 2] = 0.0, 0.01, 0.5  # invalid, below and above the default 3-20 cm range
+    est = make_estimator(DepthConfig(), fB=1.2, precomputed=_Maps({3: z}))
     assert isinstance(est, PrecomputedDepth)
     mask = np.ones_like(z, bool)
     mask[5, 5] = False
-    a = est.load(0, shape=z.shape, mask=mask)
-    np.testing.assert_array_equal(a.depth[mask & (z > 0)], z[mask & (z > 0)])
-    assert not a.valid[0, 0] and not a.valid[5, 5] and a.disparity[1, 1] == pytest.approx(1.2 / z[1, 1])
-    b = est.load(1, shape=z.shape)
-    np.testing.assert_allclose(b.depth[b.valid], z[b.valid], atol=0.5e-3 + 1e-7)  # mm quantisation
-    frame = type("F", (), {"index": 0, "left": np.zeros((12, 16, 3), np.float32), "mask": None})()
-    assert est.estimate_frame(frame).valid.sum() == z.size - 1
+    r = est.load(3, shape=z.shape, mask=mask)
+    assert not r.valid[0, :3].any() and not r.valid[5, 5] and r.valid.sum() == z.size - 4
+    np.testing.assert_array_equal(r.depth[r.valid], z[r.valid])
+    assert r.disparity[1, 1] == pytest.approx(1.2 / 0.08) and r.disparity[0, 0] == 0
+    assert (PrecomputedDepth(_Maps({3: z})).load(3).disparity == 0).all()  # no fB: no disparity
+    with pytest.raises(InputError, match="maps/000003: depth map is 16x12 but the frames are 20x12"):
+        est.load(3, shape=(12, 20))
     with pytest.raises(InputError, match="frame index"):
-        est.estimate(frame.left, frame.left)
-    with pytest.raises(InputError, match=r"000007\.npy: depth map of frame 7 not found"):
-        est.load(7)
-    with pytest.raises(InputError, match="but the frames are 20x12"):
-        est.load(0, shape=(12, 20))
-    np.save(d / "000001.npy", z)
-    with pytest.raises(InputError, match="both"):
-        est.load(1)
-    np.save(d / "000002.npy", z * 1000)
-    with pytest.raises(InputError, match="must be in metres"):
-        est.load(2)
-    np.save(d / "000003.npy", -z)
-    with pytest.raises(InputError, match="negative"):
-        est.load(3)
-    np.save(d / "000004.npy", np.rint(z * 1000).astype(np.int32))
-    with pytest.raises(InputError, match="float array of metres"):
-        est.load(4)
-    cv2.imwrite(str(d / "000005.png"), np.zeros((12, 16), np.uint8))
-    with pytest.raises(InputError, match="16-bit PNG of millimetres"):
-        est.load(5)
-    with pytest.raises(InputError, match="depth folder not found"):
-        PrecomputedDepth(tmp_path / "nope")
-    (tmp_path / "empty").mkdir()
-    with pytest.raises(InputError, match="no depth maps"):
-        PrecomputedDepth(tmp_path / "empty")
+        est.estimate(np.zeros((12, 16, 3), np.float32), np.zeros((12, 16, 3), np.float32))
 
 
 def test_depth_stage_on_a_workspace(tmp_path: Path, capsys):

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from t2m.errors import InputError
-from t2m.frontend.gate import GATE_CSV_COLUMNS, circular_std, gate_csv, motion_gate
+from t2m.frontend.gate import circular_std, motion_gate
 from t2m.frontend.tracking import LKTracker
 
 PAPER_TAU = 0.38
@@ -85,17 +85,16 @@ def test_bad_input_raises(kwargs, fragment):
         motion_gate(**kwargs)
 
 
-def test_circular_std_and_csv():
+def test_circular_std_and_row():
     assert circular_std([0.0, np.pi])[0] > 8  # R = 0 up to rounding
     assert circular_std([0.0, np.pi / 2, np.pi, 3 * np.pi / 2])[0] > 8
     with pytest.raises(InputError):
         circular_std([])
     prev = np.random.default_rng(3).uniform(0, 100, (20, 2))
-    rows = [motion_gate(prev, prev + [1.0, 0.0], frame=1), motion_gate(prev, prev, frame=2)]
-    text = gate_csv(rows)
-    lines = text.splitlines()
-    assert lines[0] == ",".join(GATE_CSV_COLUMNS)
-    assert lines[1].startswith("1,0,1,") and lines[2].startswith("2,nan,0,0")
+    row = motion_gate(prev, prev + [1.0, 0.0], frame=1).row()  # a gate.csv row (written by t2m.io.gate)
+    assert list(row) == ["frame", "sigma_theta", "gate", "median_flow_px"]
+    assert (row["frame"], row["sigma_theta"], row["gate"]) == (1, 0.0, 1)
+    assert row["median_flow_px"] == pytest.approx(1.0)
 
 
 def gate_series(seq, **kwargs):

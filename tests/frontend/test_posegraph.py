@@ -1,15 +1,17 @@
-"""GTSAM pose graph: static segments, priors, robust odometry, g2o round trip; the whole front-end chain."""
+"""GTSAM pose graph: static segments, priors, robust odometry, its export; the whole front-end chain.
+
+The ``posegraph.g2o`` round trip is in ``tests/io/test_g2o.py``.
+"""
 
 from __future__ import annotations
 
-import gtsam
 import numpy as np
 import pytest
 
 from t2m.config import Config, PoseGraphConfig
 from t2m.errors import DegenerateError, InputError
 from t2m.frontend.gate import motion_gate
-from t2m.frontend.posegraph import PoseGraph, read_g2o, to_gtsam_cov
+from t2m.frontend.posegraph import GraphFactor, PoseGraph, to_gtsam_cov
 from t2m.frontend.tracking import LKTracker
 from t2m.geometry.align import estimate_rigid_robust, lift_correspondences
 from t2m.geometry.se3 import pose_distance, se3_exp, se3_inverse
@@ -100,40 +102,28 @@ def test_robust_kernel_downweights_an_outlier_odometry():
     assert err_robust < 0.1 * err_plain
 
 
-def test_g2o_round_trip(tmp_path):
+def test_export_poses_and_factor_records():
     g = PoseGraph()
     g.add_frame(0, np.eye(4))
     g.add_frame(1, step_pose(1))
-    cov = np.diag([1e-8, 2e-8, 3e-8, 1e-6, 2e-6, 3e-6])
-    cov[0, 4] = cov[4, 0] = 5e-8
-    g.add_odometry(0, 1, step_pose(1), cov)
-    g.add_frame(2, step_pose(1))
-    g.add_static(1, 2)
-    g.add_prior(2, step_pose(1), np.r_[[1e-3] * 3, [1e-2] * 3])
+    g.add_odometry(0, 1, step_pose(1), ODO_COV)
     g.update()
-    path = tmp_path / "posegraph.g2o"
-    g.write_g2o(path)
-    back = read_g2o(path)
-    assert sorted(back.poses) == [0, 1, 2]
-    for i, T in back.poses.items():
-        np.testing.assert_allclose(T, g.estimate(i), atol=1e-12)
-    kinds = [e[0] for e in back.edges]
-    assert kinds == ["odometry", "static"]
-    odo = back.edges[0]
-    np.testing.assert_allclose(odo[3], step_pose(1), atol=1e-12)
-    # the stored information is the inverse of the covariance actually used (floored)
-    used = cov + np.diag(np.r_[[1e-5] * 3, [1e-4] * 3] ** 2)
-    np.testing.assert_allclose(odo[4], np.linalg.inv(used), rtol=1e-9)
-    assert odo[5] == "huber" and [p[0] for p in back.priors] == ["anchor", "prior"]
-    # plain GTSAM reads the same file (comment lines skipped)
-    graph, values = gtsam.readG2o(str(path), True)
-    assert values.size() == 3 and graph.size() >= 2
-    np.testing.assert_allclose(values.atPose3(1).matrix(), g.estimate(1), atol=1e-12)
-    with pytest.raises(InputError, match="not found"):
-        read_g2o(tmp_path / "missing.g2o")
-    (tmp_path / "bad.g2o").write_text("VERTEX_SE3:QUAT 0 1 2\n")
-    with pytest.raises(InputError, match="bad.g2o:1"):
-        read_g2o(tmp_path / "bad.g2o")
+    g.add_frame(2, step_pose(2))  # not optimised yet: its initial pose is exported
+    g.add_static(1, 2)
+    poses = g.current_poses()
+    assert list(poses) == [0, 1, 2]
+    np.testing.assert_array_equal(poses[1], g.estimate(1))
+    np.testing.assert_array_equal(poses[2], step_pose(2))
+    recs = g.factor_records()
+    assert all(isinstance(r, GraphFactor) for r in recs)
+    assert [(r.kind, r.keys, r.kernel) for r in recs] == [("anchor", (0,), "none"), ("odometry", (0, 1), "huber"),
+                                                          ("static", (1, 2), "none")]
+    np.testing.assert_array_equal(recs[1].measured, step_pose(1))
+    floor = np.diag(np.r_[[1e-5] * 3, [1e-4] * 3] ** 2)  # the default sigma floors, added to the covariance
+    np.testing.assert_allclose(recs[1].cov, ODO_COV + floor, rtol=1e-12)
+    recs[1].measured[0, 3] = 99.0  # copies: the graph is unchanged
+    poses[2][0, 3] = 99.0
+    assert g.factor_records()[1].measured[0, 3] != 99.0 and g.current_poses()[2][0, 3] != 99.0
 
 
 def test_covariance_order_and_bad_input():

@@ -1,9 +1,9 @@
-"""Rectification: epipolar alignment on a distorted synthetic rig, identity, masks, sizes, persistence."""
+"""Rectification: epipolar alignment on a distorted synthetic rig, identity, masks, sizes, the record dict.
+
+The ``rectification.json`` file and ``open_rectified`` are tested in ``tests/io/test_rectification.py``.
+"""
 
 from __future__ import annotations
-
-import json
-from pathlib import Path
 
 import cv2
 import numpy as np
@@ -11,15 +11,9 @@ import pytest
 
 from t2m.config import SynthConfig
 from t2m.errors import InputError
-from t2m.frontend.rectify import (
-    RECTIFICATION_FILE,
-    RectifiedSource,
-    StereoRectifier,
-    open_rectified,
-    vertical_offset,
-)
-from t2m.io.calibration import make_calibration
-from t2m.synthetic import SyntheticScene, write_sequence
+from t2m.frontend.rectify import RectifiedSource, StereoRectifier, vertical_offset
+from t2m.geometry.rig import make_calibration
+from t2m.synthetic import SyntheticScene
 
 MAX_VERTICAL_OFFSET_PX = 0.3  # the issue's acceptance figure
 GT_VERTICAL_TOL_PX = 1e-3  # exact projections: only the lens-model inversion error remains
@@ -119,41 +113,17 @@ def test_resize_matches_a_resized_calibration():
         StereoRectifier(big, size=(320, 240))
 
 
-def test_save_load_and_open_rectified(tmp_path: Path):
-    cfg = SynthConfig(width=160, height=128, frames=2, deform="tool", distort=True, pngs=True, seed=1)
-    write_sequence(cfg, tmp_path / "seq", progress=False)
-    from t2m.io.sources import open_sequence
-
-    src = open_sequence(tmp_path / "seq")
-    rect = StereoRectifier(src.calibration)
-    rect.save(tmp_path / "ws", source=tmp_path / "seq")
-    rec = json.loads((tmp_path / "ws" / RECTIFICATION_FILE).read_text())
-    assert rec["size"] == [160, 128] and rec["fB_px_m"] == pytest.approx(rect.fB)
-    back = StereoRectifier.load(tmp_path / "ws")
+def test_record_dict_round_trip(distorted):
+    _, _, rect = distorted
+    rec = rect.to_dict(source="/data/seq")
+    assert rec["source"] == "/data/seq" and rec["size"] == [320, 256] and rec["fB_px_m"] == rect.fB
+    back = StereoRectifier.from_dict(rec, where="ws/rectification.json")
     np.testing.assert_array_equal(back._map_left[0], rect._map_left[0])
-    with open_rectified(tmp_path / "ws") as rs:
-        assert isinstance(rs, RectifiedSource) and len(rs) == 2 and rs.size == (160, 128)
-        f = rs.frame(1)
-        ref = rect.rectify_pair(src.frame(1).left, src.frame(1).right)
-        np.testing.assert_array_equal(f.left, ref[0])
-        assert f.mask.dtype == bool and f.index == 1
-        np.testing.assert_allclose(rs.poses, src.poses @ np.linalg.inv(rect.T_rect_raw))
-        np.testing.assert_allclose(rs.poses[:, :3, 3], src.poses[:, :3, 3])  # same optical centre
-        assert rs.calibration.looks_rectified
-    # a stale workspace: the sequence's calibration changed since `t2m rectify`
-    ini = tmp_path / "seq" / "StereoCalibration.ini"
-    ini.write_text(ini.read_text().replace("fc_x=", "fc_x=1", 1))
-    with pytest.raises(InputError, match="differs from the one recorded"):
-        open_rectified(tmp_path / "ws")
-
-
-def test_missing_record_names_file_and_stage(tmp_path: Path):
-    with pytest.raises(InputError, match=r"ws/rectification\.json not found: run `t2m rectify DATA --out .*ws` first"):
-        open_rectified(tmp_path / "ws")
-    (tmp_path / "ws").mkdir()
-    (tmp_path / "ws" / RECTIFICATION_FILE).write_text("{not json")
-    with pytest.raises(InputError, match="not valid JSON"):
-        StereoRectifier.load(tmp_path / "ws")
+    np.testing.assert_array_equal(back.K, rect.K)
+    with pytest.raises(InputError, match="ws/rectification.json: unsupported version"):
+        StereoRectifier.from_dict({**rec, "version": 99}, where="ws/rectification.json")
+    with pytest.raises(InputError, match="malformed rectification record"):
+        StereoRectifier.from_dict({k: v for k, v in rec.items() if k != "K"}, where="ws/rectification.json")
 
 
 def test_bad_arguments():

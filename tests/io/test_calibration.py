@@ -9,10 +9,9 @@ import numpy as np
 import pytest
 
 from t2m.errors import CalibrationError
+from t2m.geometry.rig import make_calibration
 from t2m.io.calibration import (
-    StereoCalibration,
     find_calibration,
-    make_calibration,
     read_calibration,
     read_opencv_calibration,
     read_stereomis_ini,
@@ -208,19 +207,6 @@ def test_find_calibration_names_the_folder(tmp_path: Path, kit):
     assert find_calibration(tmp_path).name == "StereoCalibration.ini"  # StereoMIS first
 
 
-def test_resized_keeps_pixel_centre_convention():
-    c = make_calibration((640, 512), fx=400.0, baseline=0.005, cx=300.0, cy=250.0)
-    r = c.resized(320, 256)
-    assert r.image_size == (320, 256)
-    # x' = s (x + 0.5) - 0.5, f' = s f
-    np.testing.assert_allclose(r.K_left, [[200.0, 0, 0.5 * 300.5 - 0.5], [0, 200.0, 0.5 * 250.5 - 0.5], [0, 0, 1]])
-    # the image centre maps to the image centre, and a round trip restores K
-    centre = make_calibration((640, 512), fx=400.0, baseline=0.005).resized(320, 256)
-    assert centre.K_left[0, 2] == pytest.approx((320 - 1) / 2) and centre.K_left[1, 2] == pytest.approx((256 - 1) / 2)
-    np.testing.assert_allclose(r.resized(640, 512).K_left, c.K_left, atol=EXACT)
-    np.testing.assert_array_equal(r.T, c.T)
-
-
 def test_summary_values(tmp_path: Path, kit):
     c = read_stereomis_ini(kit.write_ini(tmp_path / "calib.ini"))
     s = c.summary()
@@ -228,13 +214,3 @@ def test_summary_values(tmp_path: Path, kit):
     assert s["baseline_m"] == pytest.approx(np.linalg.norm(kit.INI_T_MM) * 1e-3)
     assert s["fB_px_m"] == pytest.approx(40.5 * s["baseline_m"])
     assert s["distortion"] is True and s["rectified_like"] is False and s["source"] == str(tmp_path / "calib.ini")
-
-
-def test_validation_of_constructed_calibration():
-    from t2m.io.calibration import validate_calibration
-
-    good = make_calibration((64, 48), fx=50.0, baseline=0.005)
-    with pytest.raises(CalibrationError, match="K_left: focal lengths must be positive"):
-        validate_calibration(StereoCalibration(**{**good.__dict__, "K_left": np.diag([0.0, 50.0, 1.0])}))
-    with pytest.raises(CalibrationError, match="T must have shape"):
-        validate_calibration(StereoCalibration(**{**good.__dict__, "T": np.zeros(2)}))

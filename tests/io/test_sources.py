@@ -213,7 +213,8 @@ def test_calibration_same_aspect_is_rescaled(tmp_path: Path, kit, caplog):
 
 
 def test_opencv_yaml_without_size_takes_frame_size(tmp_path: Path, kit):
-    from t2m.io.calibration import make_calibration, write_opencv_calibration
+    from t2m.geometry.rig import make_calibration
+    from t2m.io.calibration import write_opencv_calibration
 
     seq = kit.make_frames_seq(tmp_path / "seq", n=2)
     (seq / "StereoCalibration.ini").unlink()

@@ -1,0 +1,124 @@
+"""Depth map files: precomputed maps a user brings (``t2m depth WS --precomputed DIR``).
+
+A folder holds one map per frame, named by the frame index:
+
+* ``NNNNNN.npy``: (H, W) float32/float64 **metres**; NaN, inf and 0 are invalid.
+* ``NNNNNN.png``: (H, W) 16-bit unsigned **millimetres** (OpenCV/KITTI-style); 0 is invalid.
+
+:class:`DepthFolder` reads them as (H, W) float32 metres, 0 = invalid, for
+:class:`t2m.frontend.depth.PrecomputedDepth` (which applies the depth range and
+the tool mask); :func:`open_precomputed` builds that estimator on a folder.
+Every error names the file.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from t2m.config import DepthConfig
+from t2m.errors import InputError
+from t2m.frontend.depth import PrecomputedDepth
+
+__all__ = ["PNG_DEPTH_UNIT_M", "NPY_IMPLAUSIBLE_M", "DepthFolder", "read_depth_map", "open_precomputed"]
+
+#: Depth per unit of a 16-bit PNG depth map, metres (the files hold millimetres).
+PNG_DEPTH_UNIT_M = 1e-3
+#: A ``.npy`` depth map whose median valid value exceeds this (m) is taken for millimetres and refused.
+NPY_IMPLAUSIBLE_M = 10.0
+
+
+def read_depth_map(path: str | Path) -> np.ndarray:
+    """One map file (``.npy`` in metres or 16-bit ``.png`` in millimetres) as (H, W) float32 metres, 0 = invalid.
+
+    Raises:
+        InputError: an unreadable file, a non-float or non-2D ``.npy``, negative
+            values, a ``.npy`` whose median exceeds :data:`NPY_IMPLAUSIBLE_M`
+            (millimetres saved as ``.npy``), or a PNG that is not single-channel 16-bit.
+    """
+    p = Path(path)
+    if p.suffix == ".npy":
+        try:
+            a = np.load(p, allow_pickle=False)
+        except (ValueError, OSError) as exc:
+            raise InputError(f"{p}: not a readable .npy file ({exc.__class__.__name__})") from None
+        if a.ndim == 3 and a.shape[2] == 1:
+            a = a[..., 0]
+        if a.ndim != 2 or not np.issubdtype(a.dtype, np.floating):
+            raise InputError(f"{p}: expected an (H, W) float array of metres, got {a.dtype} {a.shape}")
+        a = np.where(np.isfinite(a), a, 0.0).astype(np.float32)
+        if (a < 0).any():
+            raise InputError(f"{p}: negative depth values (expected metres >= 0, 0 = invalid)")
+        pos = a[a > 0]
+        if pos.size and float(np.median(pos)) > NPY_IMPLAUSIBLE_M:
+            raise InputError(
+                f"{p}: median depth {float(np.median(pos)):.4g} m is implausible; .npy maps must be in metres "
+                "(16-bit .png maps are millimetres)"
+            )
+        return a
+    img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise InputError(f"{p}: unreadable or corrupt PNG")
+    if img.ndim != 2 or img.dtype != np.uint16:
+        raise InputError(
+            f"{p}: expected a single-channel 16-bit PNG of millimetres, got {img.dtype} with shape {img.shape}"
+        )
+    return img.astype(np.float32) * np.float32(PNG_DEPTH_UNIT_M)
+
+
+class DepthFolder:
+    """A folder of precomputed depth maps, one per frame (see the module docstring).
+
+    Implements :class:`t2m.frontend.depth.DepthMaps`.
+
+    Args:
+        folder: the folder of maps.
+
+    Raises:
+        InputError: the folder is missing or holds no ``.npy``/``.png`` maps.
+    """
+
+    def __init__(self, folder: str | Path):
+        self.folder = Path(folder)
+        if not self.folder.is_dir():
+            raise InputError(f"{self.folder}: depth folder not found")
+        if not any(p.suffix.lower() in (".npy", ".png") for p in self.folder.iterdir()):
+            raise InputError(f"{self.folder}: no depth maps (expected NNNNNN.npy in metres or 16-bit NNNNNN.png in mm)")
+
+    def path(self, index: int) -> Path:
+        """The map file of frame ``index``.
+
+        Raises:
+            InputError: neither ``NNNNNN.npy`` nor ``NNNNNN.png`` exists, or both do.
+        """
+        npy, png = self.folder / f"{int(index):06d}.npy", self.folder / f"{int(index):06d}.png"
+        if npy.is_file() and png.is_file():
+            raise InputError(f"{npy}: both {npy.name} and {png.name} exist; keep one")
+        if npy.is_file():
+            return npy
+        if png.is_file():
+            return png
+        raise InputError(f"{npy}: depth map of frame {index} not found (expected {npy.name} in metres or 16-bit {png.name} in mm)")
+
+    def read(self, index: int) -> np.ndarray:
+        """The map of frame ``index`` as (H, W) float32 metres, 0 = invalid (no range or mask applied)."""
+        return read_depth_map(self.path(index))
+
+    def __repr__(self) -> str:
+        return f"DepthFolder({str(self.folder)!r})"
+
+
+def open_precomputed(folder: str | Path, fB: float | None = None, config: DepthConfig | None = None) -> PrecomputedDepth:
+    """:class:`~t2m.frontend.depth.PrecomputedDepth` on the maps of ``folder`` (a :class:`DepthFolder`).
+
+    Args:
+        folder: the folder of maps.
+        fB: px·m of the rectified rig, to report a disparity; None: disparity 0.
+        config: the ``depth`` section (depth range), or None for the defaults.
+
+    Raises:
+        InputError: as :class:`DepthFolder`.
+    """
+    return PrecomputedDepth(DepthFolder(folder), fB=fB, config=config)

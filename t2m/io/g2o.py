@@ -1,0 +1,120 @@
+"""``WS/posegraph.g2o``: the pose graph of the front end, written and read back.
+
+``VERTEX_SE3:QUAT`` and ``EDGE_SE3:QUAT`` lines (readable by ``gtsam.readG2o``
+and g2o; information matrices in g2o's [translation, rotation] order), plus
+``# t2m`` comment lines carrying what plain g2o cannot: the kind of each edge
+(odometry / static), robust kernels and the priors. :func:`write_g2o` writes a
+:class:`~t2m.frontend.posegraph.PoseGraph`; :func:`read_g2o` reads both kinds of
+line back into a :class:`~t2m.frontend.posegraph.G2oGraph`.
+
+Quaternions: g2o writes ``qx qy qz qw``; t2m's are (w, x, y, z) inside.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from t2m.errors import InputError
+from t2m.frontend.posegraph import G2oGraph
+from t2m.geometry.se3 import matrix_to_quat_wxyz, quat_wxyz_to_matrix
+from t2m.io.workspace import atomic_write_text
+
+if TYPE_CHECKING:
+    from t2m.frontend.posegraph import PoseGraph
+
+__all__ = ["write_g2o", "read_g2o", "G2oGraph"]
+
+
+def write_g2o(path: str | Path, graph: "PoseGraph") -> None:
+    """Write the graph and its current estimate (initial pose where not yet optimised) as g2o, atomically.
+
+    Args:
+        path: the ``.g2o`` file.
+        graph: the pose graph (:meth:`PoseGraph.current_poses` and :meth:`PoseGraph.factor_records`
+            are written; covariances become information matrices).
+    """
+    lines = ["# t2m pose graph: VERTEX_SE3:QUAT = T_w_c per frame; EDGE_SE3:QUAT = T_ci_cj;",
+             "# information in g2o order [translation, rotation]; '# t2m' lines: edge kinds, kernels, priors"]
+    for i, T in graph.current_poses().items():
+        lines.append(f"VERTEX_SE3:QUAT {i} {_pose_str(T)}")
+    for r in graph.factor_records():
+        info = np.linalg.inv(r.cov)
+        info = 0.5 * (info + info.T)
+        upper = " ".join(f"{v:.17g}" for v in info[np.triu_indices(6)])
+        meta = f"{r.kernel} {r.kernel_k:.17g}"
+        if len(r.keys) == 2:
+            lines.append(f"# t2m EDGE {r.kind} {r.keys[0]} {r.keys[1]} {meta}")
+            lines.append(f"EDGE_SE3:QUAT {r.keys[0]} {r.keys[1]} {_pose_str(r.measured)} {upper}")
+        else:
+            lines.append(f"# t2m PRIOR {r.kind} {r.keys[0]} {meta} {_pose_str(r.measured)} {upper}")
+    atomic_write_text(path, "\n".join(lines) + "\n")
+
+
+def _pose_str(T: np.ndarray) -> str:
+    q = matrix_to_quat_wxyz(T[:3, :3])  # (w, x, y, z); g2o writes x y z w
+    vals = list(T[:3, 3]) + [q[1], q[2], q[3], q[0]]
+    return " ".join(f"{v:.17g}" for v in vals)
+
+
+def _pose_from(vals: list[str], where: str) -> np.ndarray:
+    try:
+        x, y, z, qx, qy, qz, qw = (float(v) for v in vals)
+    except ValueError:
+        raise InputError(f"{where}: expected 7 numbers x y z qx qy qz qw") from None
+    T = np.eye(4)
+    T[:3, :3] = quat_wxyz_to_matrix(np.array([qw, qx, qy, qz]))
+    T[:3, 3] = [x, y, z]
+    return T
+
+
+def _info_from(vals: list[str], where: str) -> np.ndarray:
+    try:
+        u = np.array([float(v) for v in vals])
+    except ValueError:
+        raise InputError(f"{where}: bad information matrix entry") from None
+    if u.size != 21:
+        raise InputError(f"{where}: expected 21 information entries, got {u.size}")
+    info = np.zeros((6, 6))
+    info[np.triu_indices(6)] = u
+    return info + np.triu(info, 1).T
+
+
+def read_g2o(path: str | Path) -> G2oGraph:
+    """Read a g2o file written by :func:`write_g2o` (or any SE3:QUAT g2o file).
+
+    Raises:
+        InputError: the file is missing or a line is malformed (names file and line).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: pose graph not found (written by `t2m odometry`)")
+    g = G2oGraph()
+    pending: tuple[str, str] | None = None  # (kind, kernel) of the next EDGE line
+    for n, line in enumerate(path.read_text().splitlines(), 1):
+        where = f"{path}:{n}"
+        parts = line.split()
+        if not parts:
+            continue
+        try:
+            if parts[:2] == ["#", "t2m"] and len(parts) > 2 and parts[2] == "EDGE":
+                pending = (parts[3], parts[6])
+            elif parts[:2] == ["#", "t2m"] and len(parts) > 2 and parts[2] == "PRIOR":
+                kind, i, kernel = parts[3], int(parts[4]), parts[5]
+                g.priors.append((kind, i, _pose_from(parts[7:14], where), _info_from(parts[14:], where), kernel))
+            elif parts[0].startswith("#"):
+                continue
+            elif parts[0] == "VERTEX_SE3:QUAT":
+                g.poses[int(parts[1])] = _pose_from(parts[2:9], where)
+            elif parts[0] == "EDGE_SE3:QUAT":
+                kind, kernel = pending if pending else ("between", "none")
+                pending = None
+                g.edges.append((kind, int(parts[1]), int(parts[2]), _pose_from(parts[3:10], where),
+                                _info_from(parts[10:], where), kernel))
+            else:
+                raise InputError(f"{where}: unknown g2o record {parts[0]!r}")
+        except (IndexError, ValueError):
+            raise InputError(f"{where}: malformed line") from None
+    return g
