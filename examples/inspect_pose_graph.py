@@ -17,8 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from t2m.cli.graph import read_gate_csv
-from t2m.frontend.posegraph import read_g2o
+from t2m.io.gate import read_gate_csv
+from t2m.io.g2o import read_g2o
 from t2m.geometry.se3 import so3_log
 
 

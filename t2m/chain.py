@@ -93,7 +93,7 @@ class FrontEnd:
     @classmethod
     def from_workspace(cls, ws: str | Path, config: Config, **kw: Any) -> "FrontEnd":
         """Re-open the sequence of a workspace with the rectification the run recorded there."""
-        from t2m.frontend.rectify import open_rectified
+        from t2m.io.rectification import open_rectified
 
         rectified = open_rectified(ws)
         try:

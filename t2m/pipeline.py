@@ -252,21 +252,20 @@ class Pipeline:
     # ------------------------------------------------------------------ outputs
     def write_tables(self) -> None:
         """Rewrite trajectory.tum, odometry.tum, gate.csv and the per-frame part of metrics.json."""
-        from t2m.frontend.gate import gate_csv
         from t2m.geometry.trajectory import Trajectory
+        from t2m.io.gate import write_gate_csv
         from t2m.io.trajectory import save_trajectory
-        from t2m.io.workspace import atomic_write_text
 
         traj = self.front.trajectory("raw")
         if len(traj):
             save_trajectory(self.ws.path("trajectory.tum"), traj)
             odo = Trajectory.from_poses(self.odometry_poses, "rect")
             save_trajectory(self.ws.path("odometry.tum"), odo.to("raw", self.rect.T_rect_raw))
-        atomic_write_text(self.ws.path("gate.csv"), gate_csv([r.gate for r in self.odo.results if r.gate is not None]))
+        write_gate_csv(self.ws.path("gate.csv"), [r.gate for r in self.odo.results if r.gate is not None])
         self._merge_metrics({"frames": [r.as_dict() for r in self.records], "summary": self.summary()})
 
     def _merge_metrics(self, update: dict[str, Any]) -> None:
-        from t2m.eval.evaluate import update_metrics
+        from t2m.io.metrics import update_metrics
 
         update_metrics(self.ws.root, update)
 
@@ -276,10 +275,11 @@ class Pipeline:
 
     def export(self) -> dict[str, Any]:
         """Write tracks, pose graph, 3DGS PLY, mesh, point cloud + QA at the end of a run."""
+        from t2m.io.g2o import write_g2o
         from t2m.io.tracks import write_tracks
 
         write_tracks(self.ws.path("tracks.npz"), self.odo.tracks.arrays(), self.rect.K)
-        self.odo.graph.write_g2o(self.ws.path("posegraph.g2o"))
+        write_g2o(self.ws.path("posegraph.g2o"), self.odo.graph)
         return export_map(self.mapper, self.ws.root, list(self.front.trajectory("rect").T_w_c), self.cfg)
 
     # ------------------------------------------------------------------ checkpoints
@@ -330,10 +330,12 @@ class Pipeline:
         """Process the frames online and export; returns the summary (also in ``metrics.json``)."""
         from tqdm import tqdm
 
+        from t2m.io.rectification import write_rectification
+
         self._open()
         try:
             save_config(self.cfg, self.ws.path("config.yaml"))
-            self.rect.save(self.ws, source=self.data.resolve())
+            write_rectification(self.ws, self.rect, source=self.data.resolve())
             first = self._restore() if self.resume else 0
             if not self.resume and (self.ws.root / CHECKPOINT).is_file():
                 (self.ws.root / CHECKPOINT).unlink()  # a fresh run must not leave a stale checkpoint
@@ -377,16 +379,18 @@ def run_odometry(data: str | Path, ws: str | Path, config: Config, prior: str | 
     from tqdm import tqdm
 
     from t2m.chain import FrontEnd
-    from t2m.frontend.gate import gate_csv
+    from t2m.io.g2o import write_g2o
+    from t2m.io.gate import write_gate_csv
+    from t2m.io.rectification import write_rectification
     from t2m.io.tracks import write_tracks
     from t2m.io.trajectory import read_pose_prior, save_trajectory
-    from t2m.io.workspace import Workspace, atomic_save_npy, atomic_write_text
+    from t2m.io.workspace import Workspace, atomic_save_npy
 
     ws = Workspace(ws)
     save = (lambda t, d: atomic_save_npy(ws.frame_path("depth", t, "npy"), d)) if save_depth else None
     with FrontEnd.open(data, config, size=size, **plugins) as fe:
         priors = read_pose_prior(prior, range(len(fe)), len(fe)) if prior else {}
-        fe.rectifier.save(ws, source=Path(data).resolve())
+        write_rectification(ws, fe.rectifier, source=Path(data).resolve())
         save_config(config, ws.path("config.yaml"))
         bar = tqdm(total=len(fe), desc="odometry", unit="frame", disable=not progress)
         depth_s = []
@@ -400,9 +404,9 @@ def run_odometry(data: str | Path, ws: str | Path, config: Config, prior: str | 
         bar.close()
         save_trajectory(ws.path("odometry.tum"), fe.trajectory("raw"))
     odo = fe.odometry
-    atomic_write_text(ws.path("gate.csv"), gate_csv([r.gate for r in odo.results if r.gate is not None]))
+    write_gate_csv(ws.path("gate.csv"), [r.gate for r in odo.results if r.gate is not None])
     write_tracks(ws.path("tracks.npz"), odo.tracks.arrays(), fe.K)
-    odo.graph.write_g2o(ws.path("posegraph.g2o"))
+    write_g2o(ws.path("posegraph.g2o"), odo.graph)
     statuses = [str(r.status) for r in odo.results]
     ms = {"depth": 1e3 * float(np.median(depth_s))}
     ms.update({k: 1e3 * float(np.median([r.seconds[k] for r in odo.results if k in r.seconds] or [0.0]))
@@ -413,7 +417,7 @@ def run_odometry(data: str | Path, ws: str | Path, config: Config, prior: str | 
 
 def _workspace_gates(path: Path) -> dict[int, tuple[float, bool]]:
     """``{frame: (sigma_theta, gate)}`` of WS/gate.csv (empty, with a warning, when missing)."""
-    from t2m.cli.graph import read_gate_csv
+    from t2m.io.gate import read_gate_csv
 
     if not path.is_file():
         log.warning("%s not found: the gate is taken as closed on every frame (pose never refined)", path)
@@ -436,7 +440,7 @@ def map_workspace(ws: str | Path, config: Config, frames: int | None = None, pro
 
     from tqdm import tqdm
 
-    from t2m.frontend.rectify import open_rectified
+    from t2m.io.rectification import open_rectified
     from t2m.io.tracks import consecutive_pairs, read_tracks
     from t2m.io.trajectory import load_trajectory, save_trajectory
     from t2m.io.workspace import Workspace, atomic_write_text
@@ -555,7 +559,7 @@ def export_workspace(ws: str | Path, config: Config, out: str | Path | None = No
     and their refined poses under ``out/colmap``. Returns what :func:`export_map` returns,
     plus ``colmap`` and ``last_frame``.
     """
-    from t2m.frontend.rectify import open_rectified
+    from t2m.io.rectification import open_rectified
     from t2m.io.colmap import write_colmap_model
     from t2m.io.trajectory import load_trajectory
     from t2m.io.workspace import Workspace, atomic_write_image
