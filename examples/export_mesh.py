@@ -14,7 +14,7 @@ from pathlib import Path
 import open3d as o3d
 
 from t2m.config import load_config
-from t2m.pipeline import export_workspace
+from t2m.stages import export_workspace
 
 
 def main(argv: list[str] | None = None) -> int:

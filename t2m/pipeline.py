@@ -188,10 +188,9 @@ class Pipeline:
 
     # ------------------------------------------------------------------ one frame
     def _front(self, t: int, depth: np.ndarray | None = None) -> Any:
-        from t2m.io.workspace import atomic_save_npy
+        from t2m.io.depth import write_workspace_depth
 
-        save = None if depth is not None else (
-            lambda i, d: atomic_save_npy(self.ws.frame_path("depth", i, "npy"), d))
+        save = None if depth is not None else (lambda i, d: write_workspace_depth(self.ws.root, i, d))
         step = self.front.step(t, self.priors.get(t), depth=depth, on_depth=save)
         self.odometry_poses[t] = step.result.T_w_c.copy()
         return step
@@ -305,14 +304,14 @@ class Pipeline:
         if state["fingerprint"] != self.fingerprint:
             raise InputError(f"{self.ws.root}: the checkpoint belongs to another sequence or frame range "
                              f"than {self.data}; use a fresh --out folder or drop --resume")
+        from t2m.io.depth import read_workspace_depth
+
         last = int(state["last_frame"])
         done = self.frames[: self.frames.index(last) + 1]
         self.refined = {int(k): np.asarray(v) for k, v in state["refined"].items()}
         for t in done:  # deterministic replay of the front end from the saved depth maps
-            depth_path = self.ws.root / "depth" / f"{t:06d}.npy"
-            if not depth_path.is_file():
-                raise InputError(f"{depth_path}: missing; the workspace does not match its checkpoint")
-            self._front(t, depth=np.load(depth_path))
+            self._front(t, depth=read_workspace_depth(self.ws.root, t,
+                                                      "missing; the workspace does not match its checkpoint"))
             if t in self.refined:
                 self.odo.add_measurement(t, self.refined[t], self.cfg.run.refine_sigma_trans,
                                          self.cfg.run.refine_sigma_rot)
@@ -360,139 +359,6 @@ class Pipeline:
             return summary
         finally:
             self.close()
-
-
-def run_odometry(data: str | Path, ws: str | Path, config: Config, prior: str | Path | None = None,
-                 size: tuple[int, int] | None = None, save_depth: bool = True, progress: bool = False,
-                 **plugins: Any) -> dict[str, Any]:
-    """``t2m odometry``: the front end alone over a whole sequence, into a workspace.
-
-    Writes WS/odometry.tum (raw left camera), gate.csv, tracks.npz, posegraph.g2o,
-    depth/ (unless ``save_depth`` is False), rectification.json and config.yaml.
-    ``plugins``: ``estimator`` / ``tracker`` for :class:`~t2m.chain.FrontEnd`.
-
-    Returns:
-        ``frames``, ``statuses`` (count per status), ``use_gate``, ``prior`` (bool),
-        ``ms_median`` (per stage: depth, track, gate, align, graph; over the frames where
-        the stage ran).
-    """
-    from tqdm import tqdm
-
-    from t2m.chain import FrontEnd
-    from t2m.io.g2o import write_g2o
-    from t2m.io.gate import write_gate_csv
-    from t2m.io.rectification import write_rectification
-    from t2m.io.tracks import write_tracks
-    from t2m.io.trajectory import read_pose_prior, save_trajectory
-    from t2m.io.workspace import Workspace, atomic_save_npy
-
-    ws = Workspace(ws)
-    save = (lambda t, d: atomic_save_npy(ws.frame_path("depth", t, "npy"), d)) if save_depth else None
-    with FrontEnd.open(data, config, size=size, **plugins) as fe:
-        priors = read_pose_prior(prior, range(len(fe)), len(fe)) if prior else {}
-        write_rectification(ws, fe.rectifier, source=Path(data).resolve())
-        save_config(config, ws.path("config.yaml"))
-        bar = tqdm(total=len(fe), desc="odometry", unit="frame", disable=not progress)
-        depth_s = []
-        for t in range(len(fe)):
-            step = fe.step(t, priors.get(t), on_depth=save)
-            depth_s.append(step.seconds["depth"])
-            bar.update(1)
-            if step.result.gate is not None:
-                g = step.result.gate
-                bar.set_postfix_str(f"σθ={g.sigma_theta:.2f} gate={int(g.gate)} {step.result.status}")
-        bar.close()
-        save_trajectory(ws.path("odometry.tum"), fe.trajectory("raw"))
-    odo = fe.odometry
-    write_gate_csv(ws.path("gate.csv"), [r.gate for r in odo.results if r.gate is not None])
-    write_tracks(ws.path("tracks.npz"), odo.tracks.arrays(), fe.K)
-    write_g2o(ws.path("posegraph.g2o"), odo.graph)
-    statuses = [str(r.status) for r in odo.results]
-    ms = {"depth": 1e3 * float(np.median(depth_s))}
-    ms.update({k: 1e3 * float(np.median([r.seconds[k] for r in odo.results if k in r.seconds] or [0.0]))
-               for k in ("track", "gate", "align", "graph")})
-    return {"frames": len(odo.results), "statuses": {s: statuses.count(s) for s in dict.fromkeys(statuses)},
-            "use_gate": odo.use_gate, "prior": bool(priors), "ms_median": ms}
-
-
-def _workspace_gates(path: Path) -> dict[int, tuple[float, bool]]:
-    """``{frame: (sigma_theta, gate)}`` of WS/gate.csv (empty, with a warning, when missing)."""
-    from t2m.io.gate import read_gate_csv
-
-    if not path.is_file():
-        log.warning("%s not found: the gate is taken as closed on every frame (pose never refined)", path)
-        return {}
-    return {f: (s, bool(g)) for f, s, g in read_gate_csv(path)}
-
-
-def map_workspace(ws: str | Path, config: Config, frames: int | None = None, progress: bool = False
-                  ) -> dict[str, Any]:
-    """``t2m map``: the mapper over what ``t2m odometry`` left in a workspace.
-
-    Reads the recorded rectification, WS/depth/, WS/odometry.tum (pose init), WS/gate.csv
-    (g_t) and WS/tracks.npz (correspondences); writes WS/trajectory.tum (refined, raw left
-    camera), WS/renders/ and WS/mapping.json (``frames``: the records of ``t2m run`` plus the
-    mapper's counts and losses; ``summary``: :func:`summarise` plus the pose-refined count,
-    the statuses and the ablation flags). Each frame goes through :class:`MappingStage`, as in
-    ``t2m run``. Returns the summary.
-    """
-    import json
-
-    from tqdm import tqdm
-
-    from t2m.io.rectification import open_rectified
-    from t2m.io.tracks import consecutive_pairs, read_tracks
-    from t2m.io.trajectory import load_trajectory, save_trajectory
-    from t2m.io.workspace import Workspace, atomic_write_text
-    from t2m.geometry.trajectory import Trajectory
-
-    ws = Workspace(ws)
-    odo_path = ws.path("odometry.tum")
-    if not odo_path.is_file():
-        raise InputError(f"{odo_path}: not found: run `t2m odometry DATA --out {ws.root}` first")
-    odo = load_trajectory(odo_path)
-    if frames is not None:
-        odo = odo.head(frames)
-    gates = _workspace_gates(ws.path("gate.csv"))
-    pairs = {}
-    if ws.path("tracks.npz").is_file():
-        pairs = {f: (q0, q1, w) for _, f, q0, q1, w in consecutive_pairs(read_tracks(ws.path("tracks.npz")))}
-    else:
-        log.warning("%s not found: no track-anchored deformation init and no L_trk", ws.path("tracks.npz"))
-
-    records, rows, refined = [], [], {}
-    with open_rectified(ws.root) as source:
-        rect = source.rectifier
-        stage = MappingStage(ws, source.K, source.size, config)
-        init = odo.to("rect", rect.T_rect_raw)
-        bar = tqdm(total=len(init), desc="map", unit="frame", disable=not progress)
-        for t, T_init in zip(init.frames.tolist(), init.T_w_c):
-            if not 0 <= t < len(source):
-                raise InputError(f"{odo_path}: frame {t} is outside the sequence (0..{len(source) - 1})")
-            dpath = ws.frame_path("depth", t, "npy")
-            if not dpath.is_file():
-                raise InputError(f"{dpath}: depth not found: rerun `t2m odometry` without --no-depth-files")
-            sigma, gate = gates.get(t, (float("nan"), False))
-            m = stage.process(t, source.frame(t), np.load(dpath), T_init, gate, pairs.get(t))
-            refined[t] = m.T_w_c
-            rec = FrameRecord(frame=t, status=m.status, gate=int(gate), sigma_theta=float(sigma), psnr=float(m.psnr),
-                              n_gaussians=m.n_gaussians, pose_optimised=m.pose_optimised,
-                              seconds={"mapping": m.seconds})
-            records.append(rec)
-            rows.append({**rec.as_dict(), "n_anchors": m.n_anchors, "n_added": m.n_added, "n_pruned": m.n_pruned,
-                         "iterations": m.iterations, "losses": m.losses})
-            bar.update(1)
-            bar.set_postfix_str(f"PSNR {m.psnr:.1f} N {m.n_gaussians}")
-        bar.close()
-        save_trajectory(ws.path("trajectory.tum"), Trajectory.from_poses(refined, "rect").to("raw", rect.T_rect_raw))
-    mc = config.mapping
-    summary = {**summarise(records), "pose_refined_frames": int(sum(r.pose_optimised for r in records)),
-               "statuses": {s: sum(r.status == s for r in records) for s in dict.fromkeys(r.status for r in records)},
-               "ablation": {"no_pose_opt": mc.no_pose_opt, "no_gating": mc.no_gating,
-                            "no_deformation": mc.no_deformation}}
-    atomic_write_text(ws.path("mapping.json"), json.dumps({"summary": summary, "frames": rows}, indent=1,
-                                                          default=float) + "\n")
-    return summary
 
 
 def export_gaussians(g: dict[str, np.ndarray], path: str | Path) -> int:
@@ -548,50 +414,6 @@ def export_map(mapper: Any, out_dir: str | Path, T_w_c_rect: list[np.ndarray], c
         write_pointcloud_qa(out_dir, cloud, qa)
         out["pointcloud"] = qa
     return out
-
-
-def export_workspace(ws: str | Path, config: Config, out: str | Path | None = None, ply: bool = True,
-                     mesh: bool = True, pointcloud: bool = True, colmap: bool = False) -> dict[str, Any]:
-    """``t2m export``: restore a run's map from its checkpoint and export it into ``out`` (default WS).
-
-    Only the poses of WS/trajectory.tum up to the checkpoint's last frame are used (the ones
-    the checkpointed map has seen). ``colmap``: a COLMAP model of the rectified left frames
-    and their refined poses under ``out/colmap``. Returns what :func:`export_map` returns,
-    plus ``colmap`` and ``last_frame``.
-    """
-    from t2m.io.rectification import open_rectified
-    from t2m.io.colmap import write_colmap_model
-    from t2m.io.trajectory import load_trajectory
-    from t2m.io.workspace import Workspace, atomic_write_image
-    from t2m.mapping.gaussians import sh_to_rgb
-    from t2m.mapping.mapper import Mapper
-
-    ws = Path(ws)
-    out = Workspace(ws if out is None else out)
-    state = load_checkpoint(ws)
-    m = state["mapper"]
-    mapper = Mapper(np.asarray(m["K"]), int(m["width"]), int(m["height"]), config)
-    mapper.load_state_dict(m)
-    if not (ws / "trajectory.tum").is_file():
-        raise InputError(f"{ws / 'trajectory.tum'}: not found (written by `t2m run`)")
-    traj = load_trajectory(ws / "trajectory.tum")
-    traj = traj.head(int(np.searchsorted(traj.frames, int(state["last_frame"]), side="right")))
-    with open_rectified(ws) as source:
-        T_rect = list(traj.to("rect", source.rectifier.T_rect_raw).T_w_c)
-        done = export_map(mapper, out.root, T_rect, config, ply=ply, mesh=mesh, pointcloud=pointcloud)
-        if colmap:
-            names = []
-            for f in traj.frames.tolist():
-                name = f"{f:06d}.png"
-                atomic_write_image(out.path("colmap", "images", name), render_to_uint8(source.frame(f).left))
-                names.append(name)
-            g = mapper.gaussian_arrays()
-            write_colmap_model(out.path("colmap", "sparse", "0"), mapper.K, mapper.width, mapper.height,
-                               np.stack(T_rect), names, g["means"].astype(np.float64),
-                               np.clip(sh_to_rgb(g["f_dc"]), 0, 1))
-            done["colmap"] = {"images": len(names), "points": int(len(g["means"]))}
-    done["last_frame"] = int(state["last_frame"])
-    return done
 
 
 def load_checkpoint(ws: str | Path) -> dict[str, Any]:

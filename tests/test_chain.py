@@ -13,7 +13,7 @@ from t2m.eval.trajectory_metrics import trajectory_errors
 from t2m.frontend.depth import DepthEstimator, make_estimator
 from t2m.io.sources import open_sequence
 from t2m.io.trajectory import load_trajectory
-from t2m.pipeline import run_odometry
+from t2m.stages import run_odometry
 from t2m.synthetic import write_sequence
 
 SYNTH_CONFIG = DEFAULT_CONFIG.parent / "synthetic.yaml"

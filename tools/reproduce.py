@@ -107,12 +107,13 @@ def _frontend_and_open3d(ws: Path) -> dict:
     from t2m.eval.baselines import open3d_rgbd_odometry
     from t2m.eval.trajectory_metrics import trajectory_errors
     from t2m.chain import FrontEnd
+    from t2m.io.depth import read_workspace_depth
 
     cfg = load_config(DEFAULT_CONFIG.parent / "synthetic.yaml")
     # the rectification the run recorded: the very frames it saw, with the depth maps it saved
     with FrontEnd.from_workspace(ws, cfg) as fe:
         rect, gt = fe.rectifier, fe.raw.poses  # raw left camera, as the trajectories below
-        steps = [fe.step(t, depth=np.load(ws / "depth" / f"{t:06d}.npy")) for t in range(len(fe))]
+        steps = [fe.step(t, depth=read_workspace_depth(ws, t)) for t in range(len(fe))]
         front = trajectory_errors(fe.trajectory("raw").T_w_c, gt).as_dict()
     frames, depths = [s.frame for s in steps], [s.depth for s in steps]
     T_o3d, _ = open3d_rgbd_odometry([f.left for f in frames], depths, rect.K, rect.T_rect_raw)

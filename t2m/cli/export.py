@@ -33,8 +33,8 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Parse, call :func:`t2m.pipeline.export_workspace`, print; T2MErrors propagate to ``t2m.cli.main``."""
-    from t2m.pipeline import export_workspace
+    """Parse, call :func:`t2m.stages.export_workspace`, print; T2MErrors propagate to ``t2m.cli.main``."""
+    from t2m.stages import export_workspace
 
     ws = require_workspace(Path(args.ws), f"t2m run DATA --out {args.ws}")
     cfg = workspace_config(args, ws)

@@ -27,28 +27,19 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Gate every frame and write gate.csv; T2MErrors propagate to ``t2m.cli.main``."""
-    from t2m.frontend.gate import motion_gate
-    from t2m.io.gate import write_gate_csv
-    from t2m.io.tracks import consecutive_pairs, read_tracks
+    """Parse, call :func:`t2m.stages.gate_workspace`, print; T2MErrors propagate to ``t2m.cli.main``."""
+    from t2m.stages import gate_workspace
 
     ws = require_workspace(Path(args.ws), f"t2m rectify DATA --out {args.ws}")
     cfg = workspace_config(args, ws)
     if args.tau is not None:
         cfg.gate.tau = float(args.tau)
-    g = cfg.gate
-    data = read_tracks(ws / "tracks.npz")
-    results = [
-        motion_gate(q0, q1, w, tau=g.tau, weighting=g.weighting, min_flow_px=g.min_flow_px,
-                    min_tracks=g.min_tracks, frame=f)
-        for _, f, q0, q1, w in consecutive_pairs(data)
-    ]
-    write_gate_csv(ws / "gate.csv", results)
+    results = gate_workspace(ws, cfg)
     n_open = sum(r.gate for r in results)
-    reasons = {}
+    reasons: dict[str, int] = {}
     for r in results:
         reasons[r.reason] = reasons.get(r.reason, 0) + 1
     print(f"t2m gate: {len(results)} frames, gate open (camera moving) on {n_open}; "
-          + ", ".join(f"{k} {v}" for k, v in reasons.items()) + f" (tau = {g.tau:g})")
+          + ", ".join(f"{k} {v}" for k, v in reasons.items()) + f" (tau = {cfg.gate.tau:g})")
     print(f"t2m gate: wrote {ws / 'gate.csv'}")
     return 0

@@ -35,8 +35,8 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Parse, call :func:`t2m.pipeline.map_workspace`, print; T2MErrors propagate to ``t2m.cli.main``."""
-    from t2m.pipeline import map_workspace
+    """Parse, call :func:`t2m.stages.map_workspace`, print; T2MErrors propagate to ``t2m.cli.main``."""
+    from t2m.stages import map_workspace
 
     ws_path = require_workspace(Path(args.ws), f"t2m odometry DATA --out {args.ws}")
     cfg = workspace_config(args, ws_path)

@@ -33,8 +33,8 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Parse, call :func:`t2m.pipeline.run_odometry`, print; T2MErrors propagate to ``t2m.cli.main``."""
-    from t2m.pipeline import run_odometry
+    """Parse, call :func:`t2m.stages.run_odometry`, print; T2MErrors propagate to ``t2m.cli.main``."""
+    from t2m.stages import run_odometry
 
     cfg = load_config(getattr(args, "config", None), getattr(args, "overrides", []) or [])
     if args.no_gate:

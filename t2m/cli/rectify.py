@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import Any
 
 from t2m.cli.common import parse_size
-from t2m.config import load_config, save_config
+from t2m.config import load_config
 
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
@@ -30,26 +30,16 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Rectify, record, print the summary; T2MErrors propagate to ``t2m.cli.main``."""
-    from t2m.frontend.rectify import RectifiedSource, StereoRectifier, vertical_offset
-    from t2m.io.rectification import write_rectification
-    from t2m.io.sources import open_sequence
-    from t2m.io.workspace import Workspace
+    """Parse, call :func:`t2m.stages.rectify_sequence`, print; T2MErrors propagate to ``t2m.cli.main``."""
+    from t2m.stages import rectify_sequence
 
     cfg = load_config(getattr(args, "config", None), getattr(args, "overrides", []) or [])
     if args.alpha is not None:
         cfg.rectify.alpha = float(args.alpha)
         cfg.validate()
     size = parse_size(args.size) if args.size is not None else None
-    ws = Workspace(args.out)
-    with open_sequence(args.data, size=size) as source:
-        rect = StereoRectifier(source.calibration, alpha=cfg.rectify.alpha)
-        frame = RectifiedSource(source, rect).frame(0)
-        offset = vertical_offset(frame.left, frame.right, frame.mask)
-        record = write_rectification(ws, rect, source=Path(args.data).resolve())
-        save_config(cfg, ws.path("config.yaml"))
-        n = len(source)
-    s = rect.summary()
+    s = rectify_sequence(args.data, args.out, cfg, size=size)
+    offset = s["offset"]
     check = (
         f"vertical offset of {offset['matches']} SIFT matches on frame 0: median {offset['median_px']:.3f} px, "
         f"90th percentile {offset['p90_px']:.3f} px"
@@ -57,10 +47,11 @@ def run(args: argparse.Namespace) -> int:
         else f"vertical offset: too few SIFT matches on frame 0 ({offset['matches']}) to check"
     )
     print(
-        f"t2m rectify: {n} frames {s['width']}x{s['height']}{' (identity: already rectified)' if s['identity'] else ''}; "
+        f"t2m rectify: {s['frames']} frames {s['width']}x{s['height']}"
+        f"{' (identity: already rectified)' if s['identity'] else ''}; "
         f"rectified fx {s['fx']:.2f} px, cx {s['cx']:.2f}, cy {s['cy']:.2f}, baseline {s['baseline_mm']:.3f} mm, "
         f"fB {s['fB_px_m']:.4f} px*m, valid area {100 * s['valid_fraction']:.1f} %\n"
         f"t2m rectify: {check}\n"
-        f"t2m rectify: wrote {record} and {ws.path('config.yaml')}"
+        f"t2m rectify: wrote {s['record']} and {Path(args.out) / 'config.yaml'}"
     )
     return 0

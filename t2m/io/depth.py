@@ -1,4 +1,9 @@
-"""Depth map files: precomputed maps a user brings (``t2m depth WS --precomputed DIR``).
+"""Depth map files: a workspace's own maps (``WS/depth/NNNNNN.npy``) and precomputed maps a user
+brings (``t2m depth WS --precomputed DIR``).
+
+``WS/depth/NNNNNN.npy`` is what a run writes (:func:`write_workspace_depth`): (H, W)
+float32 metres of the rectified left view, 0 = invalid, bit-exact what the depth
+stage gave; :func:`read_workspace_depth` reads it back for the later stages.
 
 A folder holds one map per frame, named by the frame index:
 
@@ -22,10 +27,13 @@ from t2m.config import DepthConfig
 from t2m.errors import InputError
 from t2m.frontend.depth import PrecomputedDepth
 
-__all__ = ["PNG_DEPTH_UNIT_M", "NPY_IMPLAUSIBLE_M", "DepthFolder", "read_depth_map", "open_precomputed"]
+__all__ = ["PNG_DEPTH_UNIT_M", "NPY_IMPLAUSIBLE_M", "DepthFolder", "read_depth_map", "open_precomputed",
+           "workspace_depth_path", "write_workspace_depth", "read_workspace_depth"]
 
 #: Depth per unit of a 16-bit PNG depth map, metres (the files hold millimetres).
 PNG_DEPTH_UNIT_M = 1e-3
+WS_DEPTH = "depth"
+
 #: A ``.npy`` depth map whose median valid value exceeds this (m) is taken for millimetres and refused.
 NPY_IMPLAUSIBLE_M = 10.0
 
@@ -122,3 +130,33 @@ def open_precomputed(folder: str | Path, fB: float | None = None, config: DepthC
         InputError: as :class:`DepthFolder`.
     """
     return PrecomputedDepth(DepthFolder(folder), fB=fB, config=config)
+
+
+def workspace_depth_path(ws: str | Path, index: int) -> Path:
+    """``WS/depth/NNNNNN.npy`` of frame ``index``."""
+    return Path(ws) / WS_DEPTH / f"{int(index):06d}.npy"
+
+
+def write_workspace_depth(ws: str | Path, index: int, depth: np.ndarray) -> Path:
+    """Write frame ``index``'s depth into the workspace atomically; returns the path."""
+    from t2m.io.workspace import atomic_save_npy
+
+    path = workspace_depth_path(ws, index)
+    atomic_save_npy(path, depth)
+    return path
+
+
+def read_workspace_depth(ws: str | Path, index: int, missing: str = "not found") -> np.ndarray:
+    """Frame ``index``'s depth as the run saved it.
+
+    Args:
+        missing: what the InputError says after the path when the file is absent
+            (e.g. which command writes it).
+    """
+    path = workspace_depth_path(ws, index)
+    if not path.is_file():
+        raise InputError(f"{path}: {missing}")
+    try:
+        return np.load(path)
+    except (OSError, ValueError) as exc:
+        raise InputError(f"{path}: unreadable depth map ({exc.__class__.__name__})") from None

@@ -7,7 +7,6 @@ answer from the scene's construction.
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import cv2
 import numpy as np
@@ -215,7 +214,7 @@ def test_tool_mask_covers_tool_pixels(tool_frame):
     for rgb, mask in ((tool_frame.left, tool_frame.mask_left), (tool_frame.right, tool_frame.mask_right)):
         tool = ~mask
         assert 0.01 < tool.mean() < 0.3, f"tool covers {tool.mean():.1%} of the view"
-        r, g, b = rgb[..., 0], rgb[..., 1], rgb[..., 2]
+        r, g = rgb[..., 0], rgb[..., 1]
         greyish = g > 0.9 * r  # steel: G ~ R; tissue: G < 0.7 R
         assert np.all(~mask[greyish]), "grey (tool-coloured) pixels must be masked out"
         assert greyish[tool].mean() > 0.95, "masked-out pixels are the grey tool"

@@ -1,0 +1,310 @@
+"""Each stage alone, over a workspace: the Python API behind ``t2m rectify | depth | track | gate |
+odometry | map | export``.
+
+``t2m run`` (:class:`t2m.pipeline.Pipeline`) does the stages online, frame by frame; these
+functions run one stage over a whole sequence, reading what earlier stages left in the
+workspace (DESIGN.md, Workspace) and writing its own files there. They share the pieces of
+the online loop: :class:`t2m.chain.FrontEnd` (the front-end chain) and
+:class:`t2m.pipeline.MappingStage` (the mapper and its renders). Each returns a summary dict
+that its CLI module prints.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from t2m.config import Config, save_config
+from t2m.errors import InputError
+from t2m.pipeline import FrameRecord, MappingStage, export_map, load_checkpoint, render_to_uint8, summarise
+
+log = logging.getLogger(__name__)
+
+
+def rectify_sequence(data: str | Path, ws: str | Path, config: Config,
+                     size: tuple[int, int] | None = None) -> dict[str, Any]:
+    """``t2m rectify``: rectify a sequence once, record it (WS/rectification.json, config.yaml).
+
+    Returns the rectifier's ``summary()`` plus ``frames``, ``offset`` (the vertical offset
+    of SIFT matches on frame 0, :func:`~t2m.frontend.rectify.vertical_offset`) and ``record``
+    (the path written).
+    """
+    from t2m.frontend.rectify import RectifiedSource, StereoRectifier, vertical_offset
+    from t2m.io.rectification import write_rectification
+    from t2m.io.sources import open_sequence
+    from t2m.io.workspace import Workspace
+
+    ws = Workspace(ws)
+    with open_sequence(data, size=size) as source:
+        rect = StereoRectifier(source.calibration, alpha=config.rectify.alpha)
+        frame = RectifiedSource(source, rect).frame(0)
+        offset = vertical_offset(frame.left, frame.right, frame.mask)
+        record = write_rectification(ws, rect, source=Path(data).resolve())
+        save_config(config, ws.path("config.yaml"))
+        n = len(source)
+    return {**rect.summary(), "frames": n, "offset": offset, "record": record}
+
+
+def depth_workspace(ws: str | Path, config: Config, precomputed: str | Path | None = None,
+                    progress: bool = False) -> dict[str, Any]:
+    """``t2m depth``: a depth map per frame of a rectified workspace into WS/depth/.
+
+    ``precomputed``: a folder of the user's own maps (:class:`~t2m.io.depth.DepthFolder`)
+    instead of SGBM. Returns ``coverage`` (per frame: the fraction of usable pixels with
+    depth), ``empty`` (frames with none) and ``seconds`` (per frame).
+    """
+    from tqdm import tqdm
+
+    from t2m.frontend.depth import make_estimator
+    from t2m.io.depth import DepthFolder, write_workspace_depth
+    from t2m.io.rectification import open_rectified
+    from t2m.io.workspace import Workspace
+
+    ws = Workspace(ws)
+    coverage, empty, seconds = [], [], []
+    with open_rectified(ws) as source:
+        maps = DepthFolder(precomputed) if precomputed is not None else None
+        estimator = make_estimator(config.depth, source.fB, maps)
+        for frame in tqdm(source, total=len(source), desc="depth", unit="frame", disable=not progress, leave=False):
+            t0 = time.perf_counter()
+            result = estimator.estimate_frame(frame)
+            seconds.append(time.perf_counter() - t0)
+            write_workspace_depth(ws.root, frame.index, result.depth)
+            usable = frame.mask if frame.mask is not None else np.ones(result.valid.shape, bool)
+            n_usable = int(usable.sum())
+            coverage.append(float((result.valid & usable).sum() / n_usable) if n_usable else 0.0)
+            if not result.valid.any():
+                empty.append(frame.index)
+                log.warning("frame %d: depth invalid everywhere (written as zeros; later stages skip it)", frame.index)
+    save_config(config, ws.path("config.yaml"))
+    return {"coverage": coverage, "empty": empty, "seconds": seconds}
+
+
+def track_workspace(ws: str | Path, config: Config, progress: bool = False) -> dict[str, Any]:
+    """``t2m track``: LK tracks over a rectified workspace into WS/tracks.npz (lifted where WS/depth/ exists).
+
+    Returns ``frames``, ``pairs`` (correspondences per frame) and ``lifted`` (frames lifted with depth).
+    """
+    from tqdm import tqdm
+
+    from t2m.frontend.odometry import lift_pixels
+    from t2m.frontend.tracking import LKTracker, TrackLog
+    from t2m.io.depth import read_workspace_depth, workspace_depth_path
+    from t2m.io.rectification import open_rectified
+    from t2m.io.tracks import write_tracks
+    from t2m.io.workspace import Workspace
+
+    ws = Workspace(ws)
+    tracker = LKTracker(config.tracking)
+    recorder = TrackLog()
+    frames, lifted, n_pairs = [], 0, []
+    with open_rectified(ws) as source:
+        for frame in tqdm(source, total=len(source), desc="track", unit="frame", disable=not progress):
+            corr = tracker.step(frame.index, frame.left, frame.mask)
+            n_pairs.append(len(corr))
+            ids, uv, conf = tracker.live()
+            P = None
+            if workspace_depth_path(ws.root, frame.index).is_file():
+                P = lift_pixels(uv, read_workspace_depth(ws.root, frame.index), source.K, config.align)
+                lifted += 1
+            recorder.add(frame.index, ids, uv, conf, P)
+            frames.append(frame.index)
+        K = source.K
+    write_tracks(ws.path("tracks.npz"), recorder.arrays(), K)
+    return {"frames": frames, "pairs": n_pairs, "lifted": lifted}
+
+
+def gate_workspace(ws: str | Path, config: Config) -> list[Any]:
+    """``t2m gate``: the motion gate of every frame from WS/tracks.npz into WS/gate.csv; returns the GateResults."""
+    from t2m.frontend.gate import motion_gate
+    from t2m.io.gate import write_gate_csv
+    from t2m.io.tracks import consecutive_pairs, read_tracks
+
+    ws = Path(ws)
+    g = config.gate
+    results = [motion_gate(q0, q1, w, tau=g.tau, weighting=g.weighting, min_flow_px=g.min_flow_px,
+                           min_tracks=g.min_tracks, frame=f)
+               for _, f, q0, q1, w in consecutive_pairs(read_tracks(ws / "tracks.npz"))]
+    write_gate_csv(ws / "gate.csv", results)
+    return results
+
+
+def run_odometry(data: str | Path, ws: str | Path, config: Config, prior: str | Path | None = None,
+                 size: tuple[int, int] | None = None, save_depth: bool = True, progress: bool = False,
+                 **plugins: Any) -> dict[str, Any]:
+    """``t2m odometry``: the front end alone over a whole sequence, into a workspace.
+
+    Writes WS/odometry.tum (raw left camera), gate.csv, tracks.npz, posegraph.g2o,
+    depth/ (unless ``save_depth`` is False), rectification.json and config.yaml.
+    ``plugins``: ``estimator`` / ``tracker`` for :class:`~t2m.chain.FrontEnd`.
+
+    Returns:
+        ``frames``, ``statuses`` (count per status), ``use_gate``, ``prior`` (bool),
+        ``ms_median`` (per stage: depth, track, gate, align, graph; over the frames where
+        the stage ran).
+    """
+    from tqdm import tqdm
+
+    from t2m.chain import FrontEnd
+    from t2m.io.g2o import write_g2o
+    from t2m.io.gate import write_gate_csv
+    from t2m.io.rectification import write_rectification
+    from t2m.io.tracks import write_tracks
+    from t2m.io.trajectory import read_pose_prior, save_trajectory
+    from t2m.io.depth import write_workspace_depth
+    from t2m.io.workspace import Workspace
+
+    ws = Workspace(ws)
+    save = (lambda t, d: write_workspace_depth(ws.root, t, d)) if save_depth else None
+    with FrontEnd.open(data, config, size=size, **plugins) as fe:
+        priors = read_pose_prior(prior, range(len(fe)), len(fe)) if prior else {}
+        write_rectification(ws, fe.rectifier, source=Path(data).resolve())
+        save_config(config, ws.path("config.yaml"))
+        bar = tqdm(total=len(fe), desc="odometry", unit="frame", disable=not progress)
+        depth_s = []
+        for t in range(len(fe)):
+            step = fe.step(t, priors.get(t), on_depth=save)
+            depth_s.append(step.seconds["depth"])
+            bar.update(1)
+            if step.result.gate is not None:
+                g = step.result.gate
+                bar.set_postfix_str(f"σθ={g.sigma_theta:.2f} gate={int(g.gate)} {step.result.status}")
+        bar.close()
+        save_trajectory(ws.path("odometry.tum"), fe.trajectory("raw"))
+    odo = fe.odometry
+    write_gate_csv(ws.path("gate.csv"), [r.gate for r in odo.results if r.gate is not None])
+    write_tracks(ws.path("tracks.npz"), odo.tracks.arrays(), fe.K)
+    write_g2o(ws.path("posegraph.g2o"), odo.graph)
+    statuses = [str(r.status) for r in odo.results]
+    ms = {"depth": 1e3 * float(np.median(depth_s))}
+    ms.update({k: 1e3 * float(np.median([r.seconds[k] for r in odo.results if k in r.seconds] or [0.0]))
+               for k in ("track", "gate", "align", "graph")})
+    return {"frames": len(odo.results), "statuses": {s: statuses.count(s) for s in dict.fromkeys(statuses)},
+            "use_gate": odo.use_gate, "prior": bool(priors), "ms_median": ms}
+
+
+def _workspace_gates(path: Path) -> dict[int, tuple[float, bool]]:
+    """``{frame: (sigma_theta, gate)}`` of WS/gate.csv (empty, with a warning, when missing)."""
+    from t2m.io.gate import read_gate_csv
+
+    if not path.is_file():
+        log.warning("%s not found: the gate is taken as closed on every frame (pose never refined)", path)
+        return {}
+    return {f: (s, bool(g)) for f, s, g in read_gate_csv(path)}
+
+
+def map_workspace(ws: str | Path, config: Config, frames: int | None = None, progress: bool = False
+                  ) -> dict[str, Any]:
+    """``t2m map``: the mapper over what ``t2m odometry`` left in a workspace.
+
+    Reads the recorded rectification, WS/depth/, WS/odometry.tum (pose init), WS/gate.csv
+    (g_t) and WS/tracks.npz (correspondences); writes WS/trajectory.tum (refined, raw left
+    camera), WS/renders/ and WS/mapping.json (``frames``: the records of ``t2m run`` plus the
+    mapper's counts and losses; ``summary``: :func:`summarise` plus the pose-refined count,
+    the statuses and the ablation flags). Each frame goes through :class:`MappingStage`, as in
+    ``t2m run``. Returns the summary.
+    """
+    import json
+
+    from tqdm import tqdm
+
+    from t2m.io.depth import read_workspace_depth
+    from t2m.io.rectification import open_rectified
+    from t2m.io.tracks import consecutive_pairs, read_tracks
+    from t2m.io.trajectory import load_trajectory, save_trajectory
+    from t2m.io.workspace import Workspace, atomic_write_text
+    from t2m.geometry.trajectory import Trajectory
+
+    ws = Workspace(ws)
+    odo_path = ws.path("odometry.tum")
+    if not odo_path.is_file():
+        raise InputError(f"{odo_path}: not found: run `t2m odometry DATA --out {ws.root}` first")
+    odo = load_trajectory(odo_path)
+    if frames is not None:
+        odo = odo.head(frames)
+    gates = _workspace_gates(ws.path("gate.csv"))
+    pairs = {}
+    if ws.path("tracks.npz").is_file():
+        pairs = {f: (q0, q1, w) for _, f, q0, q1, w in consecutive_pairs(read_tracks(ws.path("tracks.npz")))}
+    else:
+        log.warning("%s not found: no track-anchored deformation init and no L_trk", ws.path("tracks.npz"))
+
+    records, rows, refined = [], [], {}
+    with open_rectified(ws.root) as source:
+        rect = source.rectifier
+        stage = MappingStage(ws, source.K, source.size, config)
+        init = odo.to("rect", rect.T_rect_raw)
+        bar = tqdm(total=len(init), desc="map", unit="frame", disable=not progress)
+        for t, T_init in zip(init.frames.tolist(), init.T_w_c):
+            if not 0 <= t < len(source):
+                raise InputError(f"{odo_path}: frame {t} is outside the sequence (0..{len(source) - 1})")
+            depth = read_workspace_depth(ws.root, t, "depth not found: rerun `t2m odometry` without --no-depth-files")
+            sigma, gate = gates.get(t, (float("nan"), False))
+            m = stage.process(t, source.frame(t), depth, T_init, gate, pairs.get(t))
+            refined[t] = m.T_w_c
+            rec = FrameRecord(frame=t, status=m.status, gate=int(gate), sigma_theta=float(sigma), psnr=float(m.psnr),
+                              n_gaussians=m.n_gaussians, pose_optimised=m.pose_optimised,
+                              seconds={"mapping": m.seconds})
+            records.append(rec)
+            rows.append({**rec.as_dict(), "n_anchors": m.n_anchors, "n_added": m.n_added, "n_pruned": m.n_pruned,
+                         "iterations": m.iterations, "losses": m.losses})
+            bar.update(1)
+            bar.set_postfix_str(f"PSNR {m.psnr:.1f} N {m.n_gaussians}")
+        bar.close()
+        save_trajectory(ws.path("trajectory.tum"), Trajectory.from_poses(refined, "rect").to("raw", rect.T_rect_raw))
+    mc = config.mapping
+    summary = {**summarise(records), "pose_refined_frames": int(sum(r.pose_optimised for r in records)),
+               "statuses": {s: sum(r.status == s for r in records) for s in dict.fromkeys(r.status for r in records)},
+               "ablation": {"no_pose_opt": mc.no_pose_opt, "no_gating": mc.no_gating,
+                            "no_deformation": mc.no_deformation}}
+    atomic_write_text(ws.path("mapping.json"), json.dumps({"summary": summary, "frames": rows}, indent=1,
+                                                          default=float) + "\n")
+    return summary
+
+
+def export_workspace(ws: str | Path, config: Config, out: str | Path | None = None, ply: bool = True,
+                     mesh: bool = True, pointcloud: bool = True, colmap: bool = False) -> dict[str, Any]:
+    """``t2m export``: restore a run's map from its checkpoint and export it into ``out`` (default WS).
+
+    Only the poses of WS/trajectory.tum up to the checkpoint's last frame are used (the ones
+    the checkpointed map has seen). ``colmap``: a COLMAP model of the rectified left frames
+    and their refined poses under ``out/colmap``. Returns what :func:`export_map` returns,
+    plus ``colmap`` and ``last_frame``.
+    """
+    from t2m.io.rectification import open_rectified
+    from t2m.io.colmap import write_colmap_model
+    from t2m.io.trajectory import load_trajectory
+    from t2m.io.workspace import Workspace, atomic_write_image
+    from t2m.mapping.gaussians import sh_to_rgb
+    from t2m.mapping.mapper import Mapper
+
+    ws = Path(ws)
+    out = Workspace(ws if out is None else out)
+    state = load_checkpoint(ws)
+    m = state["mapper"]
+    mapper = Mapper(np.asarray(m["K"]), int(m["width"]), int(m["height"]), config)
+    mapper.load_state_dict(m)
+    if not (ws / "trajectory.tum").is_file():
+        raise InputError(f"{ws / 'trajectory.tum'}: not found (written by `t2m run`)")
+    traj = load_trajectory(ws / "trajectory.tum")
+    traj = traj.head(int(np.searchsorted(traj.frames, int(state["last_frame"]), side="right")))
+    with open_rectified(ws) as source:
+        T_rect = list(traj.to("rect", source.rectifier.T_rect_raw).T_w_c)
+        done = export_map(mapper, out.root, T_rect, config, ply=ply, mesh=mesh, pointcloud=pointcloud)
+        if colmap:
+            names = []
+            for f in traj.frames.tolist():
+                name = f"{f:06d}.png"
+                atomic_write_image(out.path("colmap", "images", name), render_to_uint8(source.frame(f).left))
+                names.append(name)
+            g = mapper.gaussian_arrays()
+            write_colmap_model(out.path("colmap", "sparse", "0"), mapper.K, mapper.width, mapper.height,
+                               np.stack(T_rect), names, g["means"].astype(np.float64),
+                               np.clip(sh_to_rgb(g["f_dc"]), 0, 1))
+            done["colmap"] = {"images": len(names), "points": int(len(g["means"]))}
+    done["last_frame"] = int(state["last_frame"])
+    return done
