@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 from scipy.ndimage import gaussian_filter
 
+from t2m.checks import as_mask
 from t2m.errors import InputError
 
 #: Gaussian window of SSIM: σ in px, and the truncation (3.5 σ → radius 5, an 11-px window).
@@ -54,10 +55,7 @@ def _prepare(pred: Any, target: Any, mask: Any, fn: str) -> tuple[np.ndarray, np
     if mask is None:
         m = np.ones(p.shape[:2], bool)
     else:
-        m = np.asarray(mask)
-        if m.shape != p.shape[:2]:
-            raise InputError(f"{fn}: mask must have shape {p.shape[:2]} (the images' H, W), got {m.shape}")
-        m = m.astype(bool)
+        m = as_mask(mask, "mask", fn, p.shape[:2], cast=True)
     if not m.any():
         raise InputError(f"{fn}: the mask has no tissue pixels")
     return p, t, m

@@ -27,6 +27,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from t2m.checks import as_mask
 from t2m.config import DepthConfig
 from t2m.errors import InputError
 
@@ -102,12 +103,7 @@ def _grey_u8(img: Any, name: str) -> np.ndarray:
 
 
 def _check_mask(mask: Any, shape: tuple[int, int], fn: str) -> np.ndarray | None:
-    if mask is None:
-        return None
-    m = np.asarray(mask)
-    if m.shape != shape:
-        raise InputError(f"{fn}: mask must have shape {shape}, got {m.shape}")
-    return m.astype(bool, copy=False)
+    return as_mask(mask, "mask", fn, shape, cast=True)
 
 
 def disparity_range(fB: float, min_depth: float, max_depth: float) -> tuple[int, int]:

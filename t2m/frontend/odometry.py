@@ -35,13 +35,14 @@ from typing import Any
 
 import numpy as np
 
+from t2m.checks import as_intrinsics, as_pose
 from t2m.config import Config
 from t2m.errors import DegenerateError, InputError
 from t2m.frontend.gate import GateResult, motion_gate
 from t2m.frontend.posegraph import PoseGraph
 from t2m.frontend.tracking import Correspondences, LKTracker, PointTracker, TrackLog
 from t2m.geometry.align import AlignResult, estimate_rigid_robust, lift_correspondences, refine_reprojection
-from t2m.geometry.se3 import _as_pose, se3_inverse
+from t2m.geometry.se3 import se3_inverse
 
 __all__ = ["StereoOdometry", "FrameResult", "STATUSES", "lift_pixels"]
 
@@ -120,10 +121,8 @@ class StereoOdometry:
     def __init__(self, K: Any, T_rect_raw: Any = None, config: Config | None = None,
                  tracker: PointTracker | None = None, use_gate: bool | None = None):
         self.cfg = config if config is not None else Config()
-        self.K = np.asarray(K, np.float64)
-        if self.K.shape != (3, 3) or not np.isfinite(self.K).all() or self.K[0, 0] <= 0 or self.K[1, 1] <= 0:
-            raise InputError(f"StereoOdometry: K must be a finite (3, 3) intrinsics matrix, got {self.K.shape}")
-        self.T_rect_raw = np.eye(4) if T_rect_raw is None else _as_pose(T_rect_raw, "T_rect_raw", "StereoOdometry")
+        self.K = as_intrinsics(K, "K", "StereoOdometry", upper_triangular=False)
+        self.T_rect_raw = np.eye(4) if T_rect_raw is None else as_pose(T_rect_raw, "T_rect_raw", "StereoOdometry")
         self.T_raw_rect = se3_inverse(self.T_rect_raw)
         self.tracker = tracker if tracker is not None else LKTracker(self.cfg.tracking)
         self.use_gate = bool(self.cfg.odometry.use_gate if use_gate is None else use_gate)
@@ -165,7 +164,7 @@ class StereoOdometry:
         t0 = time.perf_counter()
         corr = self.tracker.step(index, image, mask)
         seconds["track"] = time.perf_counter() - t0
-        prior_rect = None if prior_T_w_c is None else self._to_rect(_as_pose(prior_T_w_c, "prior_T_w_c", "step"))
+        prior_rect = None if prior_T_w_c is None else self._to_rect(as_pose(prior_T_w_c, "prior_T_w_c", "StereoOdometry.step"))
         depth_ok = bool((depth > 0).any())
 
         if self._prev_index is None:
@@ -274,7 +273,7 @@ class StereoOdometry:
         Returns:
             the frame's new estimate (raw left camera).
         """
-        T = self._to_rect(_as_pose(T_w_c, "T_w_c", "StereoOdometry.add_measurement"))
+        T = self._to_rect(as_pose(T_w_c, "T_w_c", "StereoOdometry.add_measurement"))
         self.graph.add_prior(index, T, sigmas=np.r_[[sigma_trans] * 3, [sigma_rot] * 3], robust=False,
                             kind="refined")
         self.graph.update()

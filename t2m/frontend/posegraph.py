@@ -37,8 +37,9 @@ from typing import Any
 import gtsam
 import numpy as np
 
+from t2m.checks import as_pose
 from t2m.errors import InputError
-from t2m.geometry.se3 import _as_pose, matrix_to_quat_wxyz, quat_wxyz_to_matrix
+from t2m.geometry.se3 import matrix_to_quat_wxyz, quat_wxyz_to_matrix
 
 __all__ = ["PoseGraph", "FactorRow", "G2oGraph", "read_g2o", "KERNELS", "to_gtsam_cov",
            "from_gtsam_cov"]
@@ -163,7 +164,7 @@ class PoseGraph:
         (m and rad) at this pose. Every later frame needs a factor to an
         existing node (odometry, static or prior) before :meth:`update`.
         """
-        T = _as_pose(T_w_c_init, "T_w_c_init", "PoseGraph.add_frame")
+        T = as_pose(T_w_c_init, "T_w_c_init", "PoseGraph.add_frame")
         i = int(i)
         if i in self._initial:
             raise InputError(f"PoseGraph.add_frame: frame {i} already has a node")
@@ -218,7 +219,7 @@ class PoseGraph:
             robust: wrap the noise in ``odometry_kernel``.
         """
         i, j = self._check_node(i, "add_odometry"), self._check_node(j, "add_odometry")
-        T = _as_pose(T_ci_cj, "T_ci_cj", "PoseGraph.add_odometry")
+        T = as_pose(T_ci_cj, "T_ci_cj", "PoseGraph.add_odometry")
         C = self._check_cov(covariance, "add_odometry")
         floor = np.r_[[self.cfg.min_sigma_trans] * 3, [self.cfg.min_sigma_rot] * 3]
         C = C + np.diag(floor ** 2)  # a floor that keeps the correlations
@@ -245,7 +246,7 @@ class PoseGraph:
                 pipeline uses ``refined`` for the mapper's refined poses).
         """
         i = self._check_node(i, "add_prior")
-        T = _as_pose(T_w_c, "T_w_c", "PoseGraph.add_prior")
+        T = as_pose(T_w_c, "T_w_c", "PoseGraph.add_prior")
         if sigmas is None:
             sig = np.r_[[self.cfg.prior_sigma_trans] * 3, [self.cfg.prior_sigma_rot] * 3]
             C = np.diag(sig ** 2)

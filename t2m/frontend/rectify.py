@@ -26,6 +26,7 @@ from typing import Any, Iterator
 import cv2
 import numpy as np
 
+from t2m.checks import as_mask
 from t2m.errors import CalibrationError, InputError
 from t2m.io.calibration import StereoCalibration, validate_calibration
 from t2m.io.sources import Frame
@@ -231,8 +232,7 @@ class StereoRectifier:
             (H, W) bool at :attr:`size`; False where the source is outside the raw image.
         """
         m = np.asarray(mask)
-        if m.ndim != 2:
-            raise InputError(f"rectify_mask: mask must be (H, W) bool, got shape {m.shape}")
+        as_mask(m, "mask", "rectify_mask", cast=True)  # (H, W); the dtype is cast to uint8 as before
         m8 = m.astype(np.uint8)
         if (m.shape[1], m.shape[0]) == self.input_size and self.input_size != self.size:
             m8 = cv2.resize(m8, self.size, interpolation=cv2.INTER_NEAREST)

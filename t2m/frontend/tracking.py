@@ -39,6 +39,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from t2m.checks import as_image, as_mask
 from t2m.errors import InputError
 
 __all__ = [
@@ -147,17 +148,8 @@ class PointTracker(abc.ABC):
 
 def check_frame(image: Any, mask: Any, fn: str) -> tuple[np.ndarray, np.ndarray | None]:
     """Check a float RGB image (H, W, 3) and an optional (H, W) bool mask; raise InputError."""
-    img = np.asarray(image)
-    if img.ndim != 3 or img.shape[2] != 3 or not np.issubdtype(img.dtype, np.floating):
-        raise InputError(f"{fn}: image must be (H, W, 3) float RGB in [0, 1], got "
-                         f"{img.dtype} {tuple(img.shape)}")
-    if mask is None:
-        return img, None
-    m = np.asarray(mask)
-    if m.shape != img.shape[:2] or m.dtype != np.bool_:
-        raise InputError(f"{fn}: mask must be (H, W) = {img.shape[:2]} bool (True = tissue), "
-                         f"got {m.dtype} {tuple(m.shape)}")
-    return img, m
+    img = as_image(image, "image", fn)
+    return img, as_mask(mask, "mask", fn, img.shape[:2])
 
 
 class _WindowBuffer:

@@ -19,8 +19,8 @@ from typing import Any
 
 import numpy as np
 
+from t2m.checks import as_float64
 from t2m.errors import DegenerateError, InputError
-from t2m.geometry.se3 import _as_float64
 
 __all__ = [
     "AlignResult",
@@ -87,12 +87,12 @@ class AlignResult:
 
     def apply(self, P_src: Any) -> np.ndarray:
         """Map (..., 3) src points to dst: ``s R P + t`` (float64)."""
-        P = _as_float64(P_src, "P_src", "AlignResult.apply", (3,), allow_nan=True)
+        P = as_float64(P_src, "P_src", "AlignResult.apply", (3,), allow_nan=True)
         return self.scale * P @ self.rotation.T + self.translation
 
 
 def _as_points(P: Any, name: str) -> np.ndarray:
-    arr = _as_float64(P, name, "umeyama", ())
+    arr = as_float64(P, name, "umeyama", ())
     if arr.ndim != 2 or arr.shape[1] != 3:
         raise InputError(f"umeyama: {name} must have shape (N, 3), got {arr.shape}")
     return arr
@@ -155,7 +155,7 @@ def umeyama(src: Any, dst: Any, weights: Any = None, with_scale: bool = False, *
     if weights is None:
         w = np.ones(n)
     else:
-        w = _as_float64(weights, "weights", "umeyama", (n,), batched=False)
+        w = as_float64(weights, "weights", "umeyama", (n,), batched=False)
         if (w < 0).any():
             raise InputError("umeyama: weights must be >= 0")
     used = int(np.count_nonzero(w > 0))
@@ -415,8 +415,8 @@ def estimate_rigid_robust(P_src: Any, P_dst: Any, confidence: Any = None, *,
         (True, [0.001, 0.0, 0.0])
     """
     fn = "estimate_rigid_robust"
-    src = _as_float64(P_src, "P_src", fn, (), allow_nan=True)
-    dst = _as_float64(P_dst, "P_dst", fn, (), allow_nan=True)
+    src = as_float64(P_src, "P_src", fn, (), allow_nan=True)
+    dst = as_float64(P_dst, "P_dst", fn, (), allow_nan=True)
     if src.ndim != 2 or src.shape[1] != 3 or src.shape != dst.shape:
         raise InputError(f"{fn}: P_src and P_dst must both have shape (N, 3), got "
                          f"{src.shape} and {dst.shape}")
@@ -424,7 +424,7 @@ def estimate_rigid_robust(P_src: Any, P_dst: Any, confidence: Any = None, *,
     if confidence is None:
         conf = np.ones(n)
     else:
-        conf = _as_float64(confidence, "confidence", fn, (n,), batched=False)
+        conf = as_float64(confidence, "confidence", fn, (n,), batched=False)
         if (conf < 0).any():
             raise InputError(f"{fn}: confidence must be >= 0")
     if not threshold > 0 or not np.isfinite(threshold):
@@ -562,13 +562,13 @@ def lift_correspondences(prev_uv: Any, cur_uv: Any, depth_prev: Any, depth_cur: 
     from t2m.geometry.camera import _as_depth, lift
 
     fn = "lift_correspondences"
-    a = _as_float64(prev_uv, "prev_uv", fn, (2,))
-    b = _as_float64(cur_uv, "cur_uv", fn, (2,))
+    a = as_float64(prev_uv, "prev_uv", fn, (2,))
+    b = as_float64(cur_uv, "cur_uv", fn, (2,))
     if a.ndim != 2 or a.shape != b.shape:
         raise InputError(f"{fn}: prev_uv and cur_uv must both have shape (M, 2), got "
                          f"{a.shape} and {b.shape}")
     m = a.shape[0]
-    conf = np.ones(m) if confidence is None else _as_float64(confidence, "confidence", fn, (m,), batched=False)
+    conf = np.ones(m) if confidence is None else as_float64(confidence, "confidence", fn, (m,), batched=False)
 
     def read(depth: Any, uv: np.ndarray, name: str) -> np.ndarray:
         d = _as_depth(depth, fn).astype(np.float64)

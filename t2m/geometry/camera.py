@@ -23,8 +23,8 @@ from typing import Any
 import numpy as np
 import torch
 
+from t2m.checks import as_float64, as_intrinsics, as_pose, check_tensor
 from t2m.errors import InputError
-from t2m.geometry.se3 import _as_float64, _as_pose, _check_tensor
 
 __all__ = [
     "intrinsics",
@@ -39,16 +39,6 @@ __all__ = [
 ]
 
 _SAMPLE_MODES = ("nearest", "bilinear")
-
-
-def _as_K(K: Any, fn: str) -> np.ndarray:
-    K = _as_float64(K, "K", fn, (3, 3), batched=False)
-    if K[2, 0] != 0.0 or K[2, 1] != 0.0 or K[2, 2] != 1.0 or K[1, 0] != 0.0:
-        raise InputError(f"{fn}: K must be upper triangular with K[2, 2] = 1, got\n{K}")
-    if K[0, 0] <= 0.0 or K[1, 1] <= 0.0:
-        raise InputError(f"{fn}: K must have fx = K[0, 0] > 0 and fy = K[1, 1] > 0, "
-                         f"got fx={K[0, 0]:g}, fy={K[1, 1]:g}")
-    return K
 
 
 def _as_depth(depth: Any, fn: str) -> np.ndarray:
@@ -73,7 +63,7 @@ def intrinsics(fx: float, fy: float, cx: float, cy: float) -> np.ndarray:
     Returns:
         (3, 3) float64 ``[[fx, 0, cx], [0, fy, cy], [0, 0, 1]]``.
     """
-    vals = _as_float64([fx, fy, cx, cy], "fx, fy, cx, cy", "intrinsics", (4,), batched=False)
+    vals = as_float64([fx, fy, cx, cy], "fx, fy, cx, cy", "intrinsics", (4,), batched=False)
     if vals[0] <= 0 or vals[1] <= 0:
         raise InputError(f"intrinsics: fx and fy must be > 0, got fx={fx}, fy={fy}")
     return np.array([[vals[0], 0.0, vals[2]], [0.0, vals[1], vals[3]], [0.0, 0.0, 1.0]])
@@ -93,8 +83,8 @@ def scale_intrinsics(K: Any, sx: float, sy: float) -> np.ndarray:
     Returns:
         (3, 3) float64 intrinsics of the resized image.
     """
-    K = _as_K(K, "scale_intrinsics")
-    s = _as_float64([sx, sy], "sx, sy", "scale_intrinsics", (2,), batched=False)
+    K = as_intrinsics(K, "K", "scale_intrinsics")
+    s = as_float64([sx, sy], "sx, sy", "scale_intrinsics", (2,), batched=False)
     if (s <= 0).any():
         raise InputError(f"scale_intrinsics: sx and sy must be > 0, got sx={sx}, sy={sy}")
     out = K.copy()
@@ -117,8 +107,8 @@ def project(P_c: Any, K: Any) -> tuple[np.ndarray, np.ndarray]:
         ``z <= 0``; and (..., ) float64 depth z of each point (metres), the
         validity flag being ``z > 0``.
     """
-    P_c = _as_float64(P_c, "P_c", "project", (3,))
-    K = _as_K(K, "project")
+    P_c = as_float64(P_c, "P_c", "project", (3,))
+    K = as_intrinsics(K, "K", "project")
     z = P_c[..., 2]
     valid = z > 0.0
     z_safe = np.where(valid, z, 1.0)[..., None]
@@ -141,9 +131,9 @@ def lift(uv: Any, depth_values: Any, K: Any) -> np.ndarray:
         (..., 3) float64 points ``z K⁻¹ [u, v, 1]`` in the camera frame; NaN rows
         where the depth is 0.
     """
-    uv = _as_float64(uv, "uv", "lift", (2,))
-    d = _as_float64(depth_values, "depth_values", "lift", ())
-    K = _as_K(K, "lift")
+    uv = as_float64(uv, "uv", "lift", (2,))
+    d = as_float64(depth_values, "depth_values", "lift", ())
+    K = as_intrinsics(K, "K", "lift")
     if d.shape != uv.shape[:-1]:
         raise InputError(f"lift: depth_values must have shape {uv.shape[:-1]} (one per uv), "
                          f"got {d.shape}")
@@ -186,8 +176,8 @@ def transform_points(T_a_b: Any, P_b: Any) -> np.ndarray:
     Returns:
         P_a with the shape of ``P_b`` (batch dims broadcast), float64.
     """
-    T = _as_pose(T_a_b, "T_a_b", "transform_points")
-    P = _as_float64(P_b, "P_b", "transform_points", (3,), allow_nan=True)
+    T = as_pose(T_a_b, "T_a_b", "transform_points")
+    P = as_float64(P_b, "P_b", "transform_points", (3,), allow_nan=True)
     R, t = T[..., :3, :3], T[..., None, :3, 3]
     if P.ndim == 1:  # a single point (3,)
         return transform_points(T, P[None])[..., 0, :]
@@ -214,7 +204,7 @@ def sample_depth(depth: Any, uv: Any, mode: str = "nearest") -> np.ndarray:
         the needed depth pixels are invalid.
     """
     d = _as_depth(depth, "sample_depth")
-    uv = _as_float64(uv, "uv", "sample_depth", (2,), allow_nan=True)
+    uv = as_float64(uv, "uv", "sample_depth", (2,), allow_nan=True)
     if mode not in _SAMPLE_MODES:
         raise InputError(f"sample_depth: mode must be one of {_SAMPLE_MODES}, got {mode!r}")
     H, W = d.shape
@@ -255,7 +245,7 @@ def project_torch(P_c: torch.Tensor, K: torch.Tensor, *,
         ``(uv, z)``: (..., 2) pixels, NaN where ``z <= 0`` (with zero gradient
         there, never NaN gradient), and (...) depth z.
     """
-    P_c = _check_tensor(P_c, "P_c", "project_torch", (3,), check_finite)
+    P_c = check_tensor(P_c, "P_c", "project_torch", (3,), check_finite)
     if not isinstance(K, torch.Tensor) or tuple(K.shape) != (3, 3):
         raise InputError(f"project_torch: K must be a (3, 3) torch.Tensor, got "
                          f"{type(K).__name__} {tuple(getattr(K, 'shape', ()))}")
@@ -280,8 +270,8 @@ def transform_points_torch(T_a_b: torch.Tensor, P_b: torch.Tensor, *,
     Returns:
         (..., N, 3) points in frame a.
     """
-    T = _check_tensor(T_a_b, "T_a_b", "transform_points_torch", (4, 4), check_finite)
-    P = _check_tensor(P_b, "P_b", "transform_points_torch", (3,), check_finite=False)
+    T = check_tensor(T_a_b, "T_a_b", "transform_points_torch", (4, 4), check_finite)
+    P = check_tensor(P_b, "P_b", "transform_points_torch", (3,), check_finite=False)
     if P.dtype != T.dtype:
         raise InputError(f"transform_points_torch: T_a_b ({T.dtype}) and P_b ({P.dtype}) "
                          f"must have the same dtype")

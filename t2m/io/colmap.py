@@ -26,6 +26,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from t2m.checks import as_intrinsics
 from t2m.errors import InputError
 
 #: Largest accepted max |RᵀR − I| of a pose passed to the writer.
@@ -35,9 +36,7 @@ ORTHO_TOL = 1e-6
 def _check_inputs(K: Any, width: int, height: int, T_w_c: Any, image_names: Sequence[str], points_xyz: Any,
                   points_rgb: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     fn = "write_colmap_model"
-    K = np.asarray(K, np.float64)
-    if K.shape != (3, 3) or not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0:
-        raise InputError(f"{fn}: K must be a finite (3, 3) intrinsic matrix with positive focal lengths")
+    K = as_intrinsics(K, "K", fn, upper_triangular=False)
     if abs(K[0, 1]) > 1e-9 or not np.allclose(K[2], [0, 0, 1]):
         raise InputError(f"{fn}: K must be a pinhole matrix (no skew, last row [0, 0, 1])")
     if int(width) <= 0 or int(height) <= 0:

@@ -46,10 +46,11 @@ import numpy as np
 import open3d as o3d
 import torch
 
+from t2m.checks import as_image, as_intrinsics, as_mask, as_pose
 from t2m.config import Config, MappingConfig
 from t2m.errors import InputError
 from t2m.geometry.align import lift_correspondences
-from t2m.geometry.se3 import _as_pose, se3_exp_torch, se3_inverse
+from t2m.geometry.se3 import se3_exp_torch, se3_inverse
 from t2m.mapping import losses
 from t2m.mapping.deformation import AnchorDeformation, anchor_weights
 from t2m.mapping.gaussians import PARAM_NAMES, GaussianModel
@@ -142,9 +143,7 @@ class Mapper:
     def __init__(self, K: Any, width: int, height: int, config: Any = None,
                  device: torch.device | str | None = None, record_curve: bool = False):
         self.cfg = copy.deepcopy(_as_mapping_config(config)).validate()
-        K = np.asarray(K, np.float64)
-        if K.shape != (3, 3) or not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0:
-            raise InputError(f"Mapper: K must be a finite (3, 3) intrinsics matrix with fx, fy > 0, got {K}")
+        K = as_intrinsics(K, "K", "Mapper", upper_triangular=False)
         for name, v in (("width", width), ("height", height)):
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
                 raise InputError(f"Mapper: {name} must be a positive int, got {v!r}")
@@ -167,24 +166,14 @@ class Mapper:
     # ------------------------------------------------------------------ inputs
     def _check_frame(self, image: Any, depth: Any, mask: Any, T_w_c_init: Any) -> tuple[np.ndarray, ...]:
         H, W = self.height, self.width
-        image = np.asarray(image)
-        if image.shape != (H, W, 3) or not np.issubdtype(image.dtype, np.floating):
-            raise InputError(f"Mapper.process: image must be float (H, W, 3) = ({H}, {W}, 3) RGB in [0, 1], "
-                             f"got {image.dtype} {image.shape}")
-        if not np.all(np.isfinite(image)):
-            raise InputError("Mapper.process: image has NaN or inf values")
+        image = as_image(image, "image", "Mapper.process", (H, W), finite=True)
         depth = np.asarray(depth)
         if depth.shape != (H, W) or not np.issubdtype(depth.dtype, np.floating):
             raise InputError(f"Mapper.process: depth must be float (H, W) = ({H}, {W}) metres, got "
                              f"{depth.dtype} {depth.shape}")
         depth = np.where(np.isfinite(depth) & (depth > 0), depth, 0.0).astype(np.float32)
-        if mask is None:
-            mask = np.ones((H, W), bool)
-        mask = np.asarray(mask)
-        if mask.shape != (H, W) or mask.dtype != bool:
-            raise InputError(f"Mapper.process: mask must be bool (H, W) = ({H}, {W}), True = tissue, "
-                             f"got {mask.dtype} {mask.shape}")
-        T = _as_pose(T_w_c_init, "T_w_c_init", "Mapper.process")
+        mask = np.ones((H, W), bool) if mask is None else as_mask(mask, "mask", "Mapper.process", (H, W))
+        T = as_pose(T_w_c_init, "T_w_c_init", "Mapper.process")
         return image.astype(np.float32), depth, mask, T
 
     def _tensor(self, x: np.ndarray, dtype: torch.dtype | None = None) -> torch.Tensor:
@@ -207,7 +196,7 @@ class Mapper:
 
     def render(self, T_w_c: Any) -> dict[str, np.ndarray]:
         """Render the current (deformed) map at camera-to-world ``T_w_c``: rgb, depth, alpha (numpy)."""
-        T = _as_pose(T_w_c, "T_w_c", "Mapper.render")
+        T = as_pose(T_w_c, "T_w_c", "Mapper.render")
         if len(self.gaussians) == 0:
             H, W = self.height, self.width
             return {"rgb": np.zeros((H, W, 3), np.float32), "depth": np.zeros((H, W), np.float32),

@@ -22,6 +22,7 @@ from typing import Any, Iterable
 
 import numpy as np
 
+from t2m.checks import as_intrinsics, as_mask
 from t2m.errors import InputError
 
 #: TSDF voxel size for endoscopy, m.
@@ -30,13 +31,6 @@ DEFAULT_VOXEL = 1e-3
 DEFAULT_TRUNC_VOXELS = 4.0
 #: Poisson: fraction of the lowest-density vertices removed.
 DEFAULT_DENSITY_QUANTILE = 0.02
-
-
-def _check_K(K: Any) -> np.ndarray:
-    K = np.asarray(K, np.float64)
-    if K.shape != (3, 3) or not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0:
-        raise InputError(f"mesh: K must be a finite (3, 3) intrinsic matrix with positive focal lengths, got {K.shape}")
-    return K
 
 
 class TSDFFusion:
@@ -69,7 +63,7 @@ class TSDFFusion:
         import open3d as o3d
         import open3d.core as o3c
 
-        self.K = _check_K(K)
+        self.K = as_intrinsics(K, "K", "TSDFFusion", upper_triangular=False)
         self.width, self.height = int(width), int(height)
         if self.width <= 0 or self.height <= 0:
             raise InputError(f"TSDFFusion: image size must be positive, got {width}x{height}")
@@ -110,9 +104,7 @@ class TSDFFusion:
             raise InputError(f"TSDFFusion.integrate: depth must have shape ({self.height}, {self.width}), got {D.shape}")
         D = np.where(np.isfinite(D) & (D > 0), D, 0.0).astype(np.float32)
         if mask is not None:
-            m = np.asarray(mask, bool)
-            if m.shape != D.shape:
-                raise InputError(f"TSDFFusion.integrate: mask must have shape {D.shape}, got {m.shape}")
+            m = as_mask(mask, "mask", "TSDFFusion.integrate", D.shape, cast=True)
             D = np.where(m, D, 0.0).astype(np.float32)
         if rgb is None:
             C = np.full((self.height, self.width, 3), 0.5, np.float32)
