@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 import torch
@@ -11,6 +13,7 @@ from t2m.errors import InputError
 from t2m.geometry import se3
 from t2m.geometry.se3 import (
     hat,
+    hat_torch,
     make_pose,
     matrix_to_quat_wxyz,
     matrix_to_quat_wxyz_torch,
@@ -32,11 +35,15 @@ from t2m.geometry.se3 import (
     so3_log,
     so3_log_torch,
     vee,
+    vee_torch,
 )
 
 TOL64 = 1e-12  # float64 round trips and identities
 TOL_NEAR_PI = 1e-8  # log near π: conditioning ~ 1/(π − θ) on the input's rounding
 TOL_TORCH = {torch.float64: 1e-12, torch.float32: 2e-6}  # torch vs numpy reference
+ULPS_NP_TORCH = 4 * np.finfo(np.float64).eps  # the same formula in numpy and torch: their sin/matmul differ by ulps
+TOL_ANALYTIC = {torch.float64: 1e-15, torch.float32: 1e-6}
+TOL_SERIES_SWITCH = {torch.float64: 1e-12, torch.float32: 2e-6}  # exp/log coefficients either side of the switch
 SEED = 20240611
 
 
@@ -359,6 +366,71 @@ def test_torch_quat_gradient_is_tangent_to_normalisation():
     q = torch.tensor([0.9, 0.1, -0.3, 0.2], dtype=torch.float64, requires_grad=True)
     (g,) = torch.autograd.grad(quat_wxyz_to_matrix_torch(q)[0, 1], q)
     assert abs(float(g @ q.detach())) < 1e-12  # scaling q does not change R
+
+
+
+# ---------------------------------------------------------------- one formula, two namespaces
+
+
+def test_one_formula_gives_numpy_and_torch_alike():
+    """Each Lie formula is written once over numpy/torch: hat and vee (no rounding) give the same float64
+    bits in both; elsewhere the two libraries' sin, sqrt, division and matmul differ by a few ulps."""
+    rng = np.random.default_rng(SEED)
+    phi, xi, M = random_phi(rng, 200), random_xi(rng, 200), rng.normal(size=(200, 3, 3))
+
+    def t(a):
+        return torch.tensor(a, dtype=torch.float64)
+
+    R = so3_exp(phi)
+    assert np.array_equal(hat(phi), hat_torch(t(phi)).numpy())
+    assert np.array_equal(vee(M), vee_torch(t(M)).numpy())
+    T = se3_exp(xi)
+    q = matrix_to_quat_wxyz(R)
+    for np_out, torch_out in [(R, so3_exp_torch(t(phi))), (T, se3_exp_torch(t(xi))),
+                              (se3_log(T), se3_log_torch(t(T))), (se3_inverse(T), se3_inverse_torch(t(T))),
+                              (quat_wxyz_to_matrix(q), quat_wxyz_to_matrix_torch(t(q))),
+                              (q, matrix_to_quat_wxyz_torch(t(R)))]:
+        assert torch_out.dtype == torch.float64
+        np.testing.assert_allclose(torch_out.numpy(), np_out, rtol=0, atol=ULPS_NP_TORCH)
+
+
+def test_coefficients_at_zero_are_exact_and_continuous_at_the_series_switch():
+    for x, f in ((np.zeros(1), np.float64), (torch.zeros(1, dtype=torch.float64), np.float64),
+                 (torch.zeros(1, dtype=torch.float32), np.float32)):
+        got = [float(c[0]) for c in (*se3._exp_coeffs(x), se3._vinv_coeff(x))]
+        assert got == [float(f(v)) for v in (1.0, 0.5, 1.0 / 6.0, 1.0 / 12.0)]  # A, B, C, D at θ = 0
+    # Just below the switch the series is used, just above the closed form: both match the series
+    # summed to 12 terms (exact in float64 here) within the stated truncation and rounding error.
+    def series(x):
+        A, B, C = (sum((-x) ** k / math.factorial(2 * k + j) for k in range(12)) for j in (1, 2, 3))
+        return A, B, C, 1 / 12 + x / 720 + x ** 2 / 30240 + x ** 3 / 1209600 + x ** 4 / 47900160
+
+    for dtype in (torch.float64, torch.float32):
+        small = se3._SMALL_ANGLE[dtype]
+        for theta in ((1 - 1e-6) * small, (1 + 1e-6) * small):
+            th2 = torch.tensor([theta * theta], dtype=dtype)
+            got = [float(c[0]) for c in (*se3._exp_coeffs(th2), se3._vinv_coeff(th2))]
+            np.testing.assert_allclose(got, series(float(th2[0])), rtol=0, atol=TOL_SERIES_SWITCH[dtype])
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_quarter_turn_about_z_analytic(dtype):
+    """exp of [ρ, φ] = [e_x, (π/2) e_z]: R = the quarter turn, t = V e_x = (2/π, 2/π, 0)."""
+    xi = np.array([1.0, 0.0, 0.0, 0.0, 0.0, np.pi / 2])
+    R_z = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    t_z = np.array([2 / np.pi, 2 / np.pi, 0.0])
+    q_z = np.array([np.cos(np.pi / 4), 0.0, 0.0, np.sin(np.pi / 4)])
+    tol = TOL_ANALYTIC[dtype]
+    for T in (se3_exp(xi), se3_exp_torch(torch.tensor(xi, dtype=dtype)).double().numpy()):
+        np.testing.assert_allclose(T[:3, :3], R_z, atol=tol)
+        np.testing.assert_allclose(T[:3, 3], t_z, atol=tol)
+        assert np.array_equal(T[3], [0.0, 0.0, 0.0, 1.0])
+    for R in (quat_wxyz_to_matrix(q_z), quat_wxyz_to_matrix_torch(torch.tensor(q_z, dtype=dtype)).double().numpy()):
+        np.testing.assert_allclose(R, R_z, atol=tol)
+    np.testing.assert_allclose(se3_log_torch(torch.tensor(se3_exp(xi), dtype=dtype)).double().numpy(), xi,
+                               atol=10 * tol)
+    Ti = se3_inverse_torch(torch.tensor(se3_exp(xi), dtype=dtype)).double().numpy()
+    np.testing.assert_allclose(Ti[:3, :3], R_z.T, atol=tol)
+    np.testing.assert_allclose(Ti[:3, 3], -R_z.T @ t_z, atol=tol)
 
 
 # ---------------------------------------------------------------- contracts
