@@ -20,11 +20,24 @@ from typing import Any
 import yaml
 
 from t2m.errors import ConfigError
+from t2m.options import (
+    AlignRefine,
+    DeformInit,
+    DepthMode,
+    GateWeighting,
+    LRCheck,
+    RansacSampler,
+    RobustKernel,
+    SynthDeform,
+    SynthMotion,
+    choices,
+)
 
 DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "configs" / "default.yaml"
 
-DEFORM_MODES = ("none", "breathing", "tool")
-MOTION_MODES = ("static", "moving", "intermittent")
+# The allowed values of the option fields, from their Literal types (t2m/options.py).
+DEFORM_MODES = choices(SynthDeform)
+MOTION_MODES = choices(SynthMotion)
 
 
 @dataclass
@@ -37,8 +50,8 @@ class SynthConfig:
     fov_x_deg: float = 70.0  # horizontal field of view of the left camera, degrees
     baseline: float = 0.005  # stereo baseline, m (StereoMIS-like ~5 mm)
     distance: float = 0.06  # camera-to-tissue distance at rest, m
-    deform: str = "tool"  # none | breathing | tool
-    motion: str = "intermittent"  # static | moving | intermittent
+    deform: SynthDeform = "tool"  # tissue deformation
+    motion: SynthMotion = "intermittent"  # camera motion (intermittent: static and moving segments)
     breathing_amplitude: float = 0.002  # peak breathing displacement, m
     breathing_period: float = 100.0  # breathing period, frames (4 s at 25 fps: 15 breaths per minute)
     dent_depth: float = 0.004  # maximum depth of the tool dent, m
@@ -90,7 +103,7 @@ class GateConfig:
     """Motion gate, paper eq. 1 (``t2m/frontend/gate.py``)."""
 
     tau: float = 0.38  # g_t = [sigma_theta <= tau], rad (paper default)
-    weighting: str = "uniform"  # uniform (eq. 1 as printed) | magnitude | confidence | magnitude_confidence
+    weighting: GateWeighting = "uniform"  # weights of the flow directions (uniform: eq. 1 as printed)
     min_flow_px: float = 0.1  # median flow below this: directions undefined, camera static (gate closed), px
     min_tracks: int = 10  # fewer correspondences than this: gate closed (pose held, warning)
 
@@ -102,14 +115,14 @@ class AlignConfig:
     threshold: float = 0.002  # inlier distance, m
     max_iterations: int = 1000  # cap on RANSAC hypotheses
     confidence_level: float = 0.999  # probability of drawing one all-inlier sample (adaptive count)
-    kernel: str = "huber"  # huber | cauchy | none (IRLS kernel on the inliers)
+    kernel: RobustKernel = "huber"  # IRLS kernel on the inliers
     irls_iterations: int = 10  # IRLS rounds
     min_inliers: int = 12  # fewer inliers: degenerate (pose held)
-    sampler: str = "pycolmap"  # pycolmap (COLMAP LO-RANSAC, faster, same accuracy after IRLS) | ransac (t2m reference)
+    sampler: RansacSampler = "pycolmap"  # pycolmap (COLMAP LO-RANSAC, faster, same accuracy after IRLS) | ransac (t2m reference)
     min_depth: float = 0.005  # lifted points nearer than this are invalid, m
     max_depth: float = 0.5  # lifted points farther than this are invalid, m
     max_depth_jump: float = 0.05  # relative depth spread of the 2x2 neighbourhood above this: edge, invalid
-    refine: str = "reprojection"  # reprojection (LM on the inliers' 2D error after the 3D fit) | none
+    refine: AlignRefine = "reprojection"  # reprojection (LM on the inliers' 2D error after the 3D fit) | none
 
 
 @dataclass
@@ -118,13 +131,13 @@ class PoseGraphConfig:
 
     anchor_sigma: float = 1.0e-6  # prior on the first frame (m and rad)
     static_sigma: float = 1.0e-6  # zero-motion between-factor when g_t = 0 (m and rad)
-    odometry_kernel: str = "huber"  # huber | cauchy | none, on whitened odometry residuals
+    odometry_kernel: RobustKernel = "huber"  # m-estimator on whitened odometry residuals
     odometry_kernel_k: float = 1.345  # kernel threshold, whitened units
     min_sigma_trans: float = 1.0e-5  # floor on odometry translation sigmas, m
     min_sigma_rot: float = 1.0e-4  # floor on odometry rotation sigmas, rad
     prior_sigma_trans: float = 0.001  # pose-prior translation sigma, m
     prior_sigma_rot: float = 0.01  # pose-prior rotation sigma, rad
-    prior_kernel: str = "huber"  # huber | cauchy | none, on whitened prior residuals
+    prior_kernel: RobustKernel = "huber"  # m-estimator on whitened prior residuals
     prior_kernel_k: float = 1.345  # kernel threshold, whitened units
     relinearize_threshold: float = 0.001  # iSAM2 relinearisation threshold
     relinearize_skip: int = 1  # iSAM2: relinearise every this many updates
@@ -153,8 +166,8 @@ class RectifyConfig:
         return self
 
 
-DEPTH_MODES = ("sgbm", "sgbm_3way", "hh", "hh4")
-LR_CHECKS = ("right", "internal", "off")
+DEPTH_MODES = choices(DepthMode)
+LR_CHECKS = choices(LRCheck)
 
 
 @dataclass
@@ -170,8 +183,8 @@ class DepthConfig:
     speckle_window: int = 100  # largest disparity speckle removed, px (0 = off)
     speckle_range: int = 2  # disparity spread inside one speckle region, px
     pre_filter_cap: int = 63  # SGBM x-derivative clip (1..63)
-    mode: str = "sgbm_3way"  # sgbm | sgbm_3way (fastest, parallel) | hh | hh4
-    lr_check: str = "right"  # left-right check: right (right-view matcher, ~2x the time) | internal (SGBM disp12MaxDiff) | off
+    mode: DepthMode = "sgbm_3way"  # SGBM mode (sgbm_3way: fastest, parallel)
+    lr_check: LRCheck = "right"  # left-right check: right (right-view matcher, ~2x the time) | internal (SGBM disp12MaxDiff) | off
     lr_max_diff: float = 1.0  # largest |d_left(x) - d_right(x - d)| kept, px (rounded up for internal)
     wls: bool = True  # ximgproc DisparityWLSFilter (edge-aware smoothing of the disparity)
     wls_lambda: float = 1000.0  # WLS smoothness weight (larger = smoother)
@@ -198,7 +211,7 @@ class DepthConfig:
         return self
 
 
-DEFORM_INITS = ("tracks", "zero")
+DEFORM_INITS = choices(DeformInit)
 
 
 @dataclass
@@ -224,7 +237,7 @@ class MappingConfig:
     anchor_k: int = 4  # nearest anchors per Gaussian (N of paper eq. 5)
     anchor_alpha: float = 45.0  # alpha of eq. 5, 1/m (predecessor: 4.5 per 0.1 m)
     max_anchors: int = 4000  # no new anchors beyond this many
-    deform_init: str = "tracks"  # tracks (paper eqs. 4-5: from lifted tracked correspondences) | zero
+    deform_init: DeformInit = "tracks"  # tracks (paper eqs. 4-5: from lifted tracked correspondences) | zero
     track_k: int = 4  # tracked points attached to an anchor (nearest within track_radius)
     track_radius: float = 0.004  # largest anchor-to-track distance for an attachment, m (8 mm over-smooths the tool dent)
     track_max_disp: float = 0.01  # lifted track displacements above this are outliers, m
@@ -351,14 +364,15 @@ class Config:
         self.mapping.validate()
         if self.logging.level.upper() not in ("DEBUG", "INFO", "WARNING", "ERROR"):
             raise ConfigError(f"logging.level: unknown level {self.logging.level!r}")
-        for where, value, allowed in (
-            ("gate.weighting", self.gate.weighting, ("uniform", "magnitude", "confidence", "magnitude_confidence")),
-            ("align.kernel", self.align.kernel, ("huber", "cauchy", "none")),
-            ("align.refine", self.align.refine, ("reprojection", "none")),
-            ("align.sampler", self.align.sampler, ("ransac", "pycolmap")),
-            ("posegraph.odometry_kernel", self.posegraph.odometry_kernel, ("huber", "cauchy", "none")),
-            ("posegraph.prior_kernel", self.posegraph.prior_kernel, ("huber", "cauchy", "none")),
+        for where, value, option_type in (
+            ("gate.weighting", self.gate.weighting, GateWeighting),
+            ("align.kernel", self.align.kernel, RobustKernel),
+            ("align.refine", self.align.refine, AlignRefine),
+            ("align.sampler", self.align.sampler, RansacSampler),
+            ("posegraph.odometry_kernel", self.posegraph.odometry_kernel, RobustKernel),
+            ("posegraph.prior_kernel", self.posegraph.prior_kernel, RobustKernel),
         ):
+            allowed = choices(option_type)
             if value not in allowed:
                 raise ConfigError(f"{where}: expected one of {allowed}, got {value!r}")
         if self.tracking.window < 2 or self.tracking.win_size % 2 == 0:
@@ -369,7 +383,13 @@ class Config:
 
 
 def _coerce(value: Any, typ: Any, where: str) -> Any:
-    """Convert a YAML/CLI value to a field type, or raise ConfigError naming ``where``."""
+    """Convert a YAML/CLI value to a field type, or raise ConfigError naming ``where``.
+
+    An option field (a ``Literal`` of strings) is read as a string here; ``validate``
+    checks the value against its choices.
+    """
+    if typing.get_origin(typ) is typing.Literal:
+        typ = str
     if typ is bool:
         if isinstance(value, bool):
             return value

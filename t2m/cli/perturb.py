@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import Any
 
 from t2m.errors import InputError
+from t2m.options import NoiseLevel, NoiseModel, choices
 
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
@@ -25,9 +26,9 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         ),
     )
     p.add_argument("poses", metavar="POSES", help="clean camera-to-world poses (TUM, StereoMIS groundtruth.txt, KITTI)")
-    p.add_argument("--level", choices=("light", "heavy"), default="light", help="noise level (default light)")
+    p.add_argument("--level", choices=choices(NoiseLevel), default="light", help="noise level (default light)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-    p.add_argument("--model", choices=("uniform", "gaussian"), default="uniform",
+    p.add_argument("--model", choices=choices(NoiseModel), default="uniform",
                    help="noise distribution (default uniform, as the public Track2Map code)")
     p.add_argument("--sigma-t-mm", type=float, default=None, metavar="MM", help="override the level's sigma_t, mm")
     p.add_argument("--sigma-r-deg", type=float, default=None, metavar="DEG", help="override the level's sigma_r, degrees")

@@ -51,8 +51,9 @@ import numpy as np
 
 from t2m.errors import InputError
 from t2m.geometry.se3 import so3_exp, so3_log
+from t2m.options import NoiseLevel, NoiseModel, choices
 
-NOISE_MODELS = ("uniform", "gaussian")
+NOISE_MODELS = choices(NoiseModel)
 
 
 @dataclass(frozen=True)
@@ -76,7 +77,7 @@ class NoiseSpec:
 
     sigma_t: float = 0.0006
     sigma_r_deg: float = 0.6
-    model: str = "uniform"
+    model: NoiseModel = "uniform"
     trans_range_scale: float = 2.0
     rot_range_scale: float = 1.8
     noise_first: bool = False
@@ -92,7 +93,7 @@ class NoiseSpec:
 
 
 #: The paper's levels (public configs noisy_pose_1x / noisy_pose_10x).
-NOISE_LEVELS: dict[str, NoiseSpec] = {
+NOISE_LEVELS: dict[NoiseLevel, NoiseSpec] = {
     "light": NoiseSpec(sigma_t=0.0006, sigma_r_deg=0.6),
     "heavy": NoiseSpec(sigma_t=0.006, sigma_r_deg=0.6),
 }

@@ -30,11 +30,12 @@ import numpy as np
 from t2m.checks import as_mask
 from t2m.config import DepthConfig
 from t2m.errors import InputError
+from t2m.options import DepthMode
 
 log = logging.getLogger(__name__)
 
-#: cv2.StereoSGBM modes by config name.
-SGBM_MODES = {
+#: cv2.StereoSGBM modes by config name (the keys are ``choices(DepthMode)``, in order).
+SGBM_MODES: dict[DepthMode, int] = {
     "sgbm": cv2.STEREO_SGBM_MODE_SGBM,
     "sgbm_3way": cv2.STEREO_SGBM_MODE_SGBM_3WAY,
     "hh": cv2.STEREO_SGBM_MODE_HH,

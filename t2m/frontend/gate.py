@@ -38,6 +38,7 @@ from typing import Any, Iterable
 import numpy as np
 
 from t2m.errors import InputError
+from t2m.options import GateWeighting, choices
 
 __all__ = [
     "GateResult",
@@ -50,7 +51,7 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-GATE_WEIGHTINGS = ("uniform", "magnitude", "confidence", "magnitude_confidence")
+GATE_WEIGHTINGS = choices(GateWeighting)
 GATE_CSV_COLUMNS = ("frame", "sigma_theta", "gate", "median_flow_px")
 
 # Flow vectors shorter than this have no direction at all (px); they are
@@ -118,7 +119,7 @@ def circular_std(theta: Any, weights: Any = None) -> tuple[float, float]:
 
 
 def motion_gate(prev: Any, cur: Any, weights: Any = None, tau: float = 0.38, *,
-                weighting: str = "uniform", min_flow_px: float = 0.1, min_tracks: int = 10,
+                weighting: GateWeighting = "uniform", min_flow_px: float = 0.1, min_tracks: int = 10,
                 frame: int | None = None) -> GateResult:
     """Paper eq. 1: gate the pose update on the spread of the flow directions.
 

@@ -40,13 +40,14 @@ import numpy as np
 from t2m.checks import as_pose
 from t2m.errors import InputError
 from t2m.geometry.se3 import matrix_to_quat_wxyz, quat_wxyz_to_matrix
+from t2m.options import RobustKernel, choices
 
 __all__ = ["PoseGraph", "FactorRow", "G2oGraph", "read_g2o", "KERNELS", "to_gtsam_cov",
            "from_gtsam_cov"]
 
 log = logging.getLogger(__name__)
 
-KERNELS = ("huber", "cauchy", "none")
+KERNELS = choices(RobustKernel)
 
 # [ρ, φ] (t2m) <-> [φ, ρ] (GTSAM): the permutation is its own inverse.
 _PERM = np.array([3, 4, 5, 0, 1, 2])
@@ -70,7 +71,7 @@ def _pose3(T: np.ndarray) -> gtsam.Pose3:
     return gtsam.Pose3(np.asarray(T, np.float64))
 
 
-def _robust(base: Any, kernel: str, k: float) -> Any:
+def _robust(base: Any, kernel: RobustKernel, k: float) -> Any:
     if kernel == "huber":
         return gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(k), base)
     if kernel == "cauchy":

@@ -21,6 +21,7 @@ import numpy as np
 
 from t2m.checks import as_float64
 from t2m.errors import DegenerateError, InputError
+from t2m.options import RansacSampler, RobustKernel, choices
 
 __all__ = [
     "AlignResult",
@@ -196,8 +197,8 @@ def umeyama(src: Any, dst: Any, weights: Any = None, with_scale: bool = False, *
 # robust rigid estimation: RANSAC (minimal 3-point samples) + IRLS Umeyama
 # ----------------------------------------------------------------------------
 
-ROBUST_KERNELS = ("huber", "cauchy", "none")
-SAMPLERS = ("ransac", "pycolmap")
+ROBUST_KERNELS = choices(RobustKernel)
+SAMPLERS = choices(RansacSampler)
 
 # A minimal sample is rejected as degenerate when its triangle is this thin:
 # sqrt(λ2/λ1) of its src covariance below the ratio (an equilateral triangle
@@ -233,7 +234,7 @@ def _kabsch_batch(A: np.ndarray, B: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     return R, t
 
 
-def _kernel_weights(u: np.ndarray, kernel: str) -> np.ndarray:
+def _kernel_weights(u: np.ndarray, kernel: RobustKernel) -> np.ndarray:
     """IRLS weights ψ(u)/u of a residual in units of the scale."""
     if kernel == "huber":
         return np.where(u <= _HUBER_K, 1.0, _HUBER_K / np.maximum(u, 1e-300))
@@ -360,9 +361,9 @@ def _pycolmap_hypothesis(src: np.ndarray, dst: np.ndarray, cand: np.ndarray, thr
 
 def estimate_rigid_robust(P_src: Any, P_dst: Any, confidence: Any = None, *,
                           threshold: float = 0.002, max_iterations: int = 1000,
-                          confidence_level: float = 0.999, kernel: str = "huber",
+                          confidence_level: float = 0.999, kernel: RobustKernel = "huber",
                           irls_iterations: int = 10, min_inliers: int = 6,
-                          sampler: str = "pycolmap", seed: int | np.random.Generator | None = 0
+                          sampler: RansacSampler = "pycolmap", seed: int | np.random.Generator | None = 0
                           ) -> AlignResult:
     """Robust rigid transform ``P_dst ≈ R P_src + t`` (paper eq. 2).
 

@@ -1,0 +1,64 @@
+"""The named options of t2m, each set declared once as a ``typing.Literal``.
+
+The configuration (:mod:`t2m.config`) annotates its fields with these types
+and validates against :func:`choices`; the code that implements an option set
+annotates its arguments with the same type and checks against the same tuple.
+This module imports nothing of t2m, so every layer can use it.
+
+Example:
+    >>> choices(RobustKernel)
+    ('huber', 'cauchy', 'none')
+"""
+
+from __future__ import annotations
+
+import typing
+from typing import Literal
+
+__all__ = [
+    "RobustKernel",
+    "RansacSampler",
+    "AlignRefine",
+    "GateWeighting",
+    "DepthMode",
+    "LRCheck",
+    "DeformInit",
+    "SynthDeform",
+    "SynthMotion",
+    "NoiseModel",
+    "NoiseLevel",
+    "choices",
+]
+
+#: Robust kernel on whitened residuals: the IRLS weights of the alignment and
+#: the GTSAM m-estimators of the pose graph (``none`` = plain least squares).
+RobustKernel = Literal["huber", "cauchy", "none"]
+#: Where the RANSAC hypothesis of the alignment comes from: t2m's reference
+#: sampler or COLMAP's LO-RANSAC.
+RansacSampler = Literal["ransac", "pycolmap"]
+#: Refinement after the 3D alignment: LM on the inliers' 2D reprojection error, or none.
+AlignRefine = Literal["reprojection", "none"]
+#: Weighting of the flow directions in the motion gate (paper eq. 1 is ``uniform``).
+GateWeighting = Literal["uniform", "magnitude", "confidence", "magnitude_confidence"]
+#: cv2.StereoSGBM mode.
+DepthMode = Literal["sgbm", "sgbm_3way", "hh", "hh4"]
+#: Left-right consistency check of the depth: right-view matcher, SGBM's internal one, or off.
+LRCheck = Literal["right", "internal", "off"]
+#: Initial anchor displacement of a frame: from the lifted tracks (paper eqs. 4-5) or zero.
+DeformInit = Literal["tracks", "zero"]
+#: Tissue deformation of the synthetic scene.
+SynthDeform = Literal["none", "breathing", "tool"]
+#: Camera motion of the synthetic scene.
+SynthMotion = Literal["static", "moving", "intermittent"]
+#: Distribution of the pose-prior noise (``t2m perturb``; uniform = the public Track2Map code).
+NoiseModel = Literal["uniform", "gaussian"]
+#: The paper's pose-prior noise levels.
+NoiseLevel = Literal["light", "heavy"]
+
+
+def choices(option_type: typing.Any) -> tuple[str, ...]:
+    """The allowed values of a ``Literal`` option type, in declaration order."""
+    values = typing.get_args(option_type)
+    if typing.get_origin(option_type) is not Literal or not values:
+        raise TypeError(f"choices: expected a Literal type, got {option_type!r}")
+    return values
