@@ -3,7 +3,8 @@
 The configuration (:mod:`t2m.config`) annotates its fields with these types
 and validates against :func:`choices`; the code that implements an option set
 annotates its arguments with the same type and checks against the same tuple.
-This module imports nothing of t2m, so every layer can use it.
+Named values that code returns rather than takes (frame statuses) are
+:class:`StrEnum` s. This module imports nothing of t2m, so every layer can use it.
 
 Example:
     >>> choices(RobustKernel)
@@ -12,6 +13,7 @@ Example:
 
 from __future__ import annotations
 
+import enum
 import typing
 from typing import Literal
 
@@ -28,6 +30,7 @@ __all__ = [
     "NoiseModel",
     "NoiseLevel",
     "choices",
+    "StrEnum",
 ]
 
 #: Robust kernel on whitened residuals: the IRLS weights of the alignment and
@@ -62,3 +65,21 @@ def choices(option_type: typing.Any) -> tuple[str, ...]:
     if typing.get_origin(option_type) is not Literal or not values:
         raise TypeError(f"choices: expected a Literal type, got {option_type!r}")
     return values
+
+
+class StrEnum(str, enum.Enum):
+    """``enum.StrEnum`` (Python 3.11) for Python 3.10 too: each member is its value as a string.
+
+    A member compares equal to and hashes as its value, and ``str()``, f-strings
+    and ``json`` write the bare value, so files that held the plain strings keep
+    the same text.
+
+    Example:
+        >>> class Colour(StrEnum):
+        ...     RED = "red"
+        >>> Colour.RED == "red", f"{Colour.RED}", Colour("red") is Colour.RED
+        (True, 'red', True)
+    """
+
+    def __str__(self) -> str:
+        return str(self.value)

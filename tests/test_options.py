@@ -62,3 +62,21 @@ def test_implementations_check_the_same_sets():
     assert SAMPLERS == choices(RansacSampler) and GATE_WEIGHTINGS == choices(GateWeighting)
     assert tuple(SGBM_MODES) == choices(DepthMode) == config_mod.DEPTH_MODES
     assert NOISE_MODELS == choices(NoiseModel) and tuple(NOISE_LEVELS) == choices(NoiseLevel)
+
+
+def test_statuses_are_enums_that_read_as_the_old_strings():
+    import json
+
+    from t2m.frontend.odometry import STATUSES as FRONT_END, FrameStatus
+    from t2m.mapping.mapper import STATUSES as MAPPER, MapStatus
+
+    assert FRONT_END == ("first", "moving", "static", "held_no_depth", "held_no_tracks", "held_degenerate")
+    assert MAPPER == ("first", "mapped", "skipped", "nan")
+    for member in (*FrameStatus, *MapStatus):
+        value = member.value
+        assert member == value and hash(member) == hash(value) and {value: 1}[member] == 1
+        assert str(member) == f"{member}" == value and f"{member:>16}" == f"{value:>16}"
+        assert json.dumps({"status": member}) == json.dumps({"status": value})
+        assert type(member)(value) is member
+    # what t2m run writes into metrics.json
+    assert f"{FrameStatus.MOVING}/{MapStatus.MAPPED}" == "moving/mapped"

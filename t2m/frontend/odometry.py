@@ -43,20 +43,26 @@ from t2m.frontend.posegraph import PoseGraph
 from t2m.frontend.tracking import Correspondences, LKTracker, PointTracker, TrackLog
 from t2m.geometry.align import AlignResult, estimate_rigid_robust, lift_correspondences, refine_reprojection
 from t2m.geometry.se3 import se3_inverse
+from t2m.options import StrEnum
 
-__all__ = ["StereoOdometry", "FrameResult", "STATUSES", "lift_pixels"]
+__all__ = ["StereoOdometry", "FrameResult", "FrameStatus", "STATUSES", "lift_pixels"]
 
 log = logging.getLogger(__name__)
 
-# What happened to a frame (FrameResult.status).
-STATUSES = (
-    "first",  # the first frame: anchors the graph
-    "moving",  # gate open, relative motion from the aligned tracks
-    "static",  # gate closed: pose frozen, static-camera factor
-    "held_no_depth",  # depth invalid everywhere: frame skipped, pose held
-    "held_no_tracks",  # too few tracks survived (tool covers the view, tracking lost): pose held
-    "held_degenerate",  # gate open but the alignment is degenerate: pose held
-)
+
+class FrameStatus(StrEnum):
+    """What happened to a frame (:attr:`FrameResult.status`); a member equals its string value."""
+
+    FIRST = "first"  # the first frame: anchors the graph
+    MOVING = "moving"  # gate open, relative motion from the aligned tracks
+    STATIC = "static"  # gate closed: pose frozen, static-camera factor
+    HELD_NO_DEPTH = "held_no_depth"  # depth invalid everywhere: frame skipped, pose held
+    HELD_NO_TRACKS = "held_no_tracks"  # too few tracks survived (tool covers the view, tracking lost): pose held
+    HELD_DEGENERATE = "held_degenerate"  # gate open but the alignment is degenerate: pose held
+
+
+#: Every status, in order (members, each equal to its string value).
+STATUSES = tuple(FrameStatus)
 
 
 @dataclass
@@ -67,7 +73,7 @@ class FrameResult:
         index: frame index.
         T_w_c: (4, 4) float64 estimate of the raw left camera after the graph update.
         T_w_c_init: (4, 4) the initial value before the update (odometry chained, or the prior).
-        status: one of :data:`STATUSES`.
+        status: a :class:`FrameStatus`.
         gate: the motion gate of the frame (None for the first frame).
         correspondences: the tracked pairs against the previous frame.
         align: the robust alignment when the gate was open and it succeeded.
@@ -78,7 +84,7 @@ class FrameResult:
     index: int
     T_w_c: np.ndarray
     T_w_c_init: np.ndarray
-    status: str
+    status: FrameStatus
     gate: GateResult | None
     correspondences: Correspondences
     align: AlignResult | None = None
@@ -173,7 +179,7 @@ class StereoOdometry:
             self.graph.add_frame(index, T_init)
             self.graph.update()
             seconds["graph"] = time.perf_counter() - t1
-            result = self._finish(index, T_init, "first", None, corr, None, 0, seconds, depth)
+            result = self._finish(index, T_init, FrameStatus.FIRST, None, corr, None, 0, seconds, depth)
             self._prev_index, self._prev_depth = index, depth
             return result
 
@@ -188,11 +194,11 @@ class StereoOdometry:
 
         align, n_lifted, T_ci_cj = None, 0, None
         if not depth_ok:
-            status = "held_no_depth"
+            status = FrameStatus.HELD_NO_DEPTH
             log.warning("frame %d: depth invalid everywhere; frame skipped, pose held", j)
         elif gate.reason == "too_few_tracks":
             # The gate is closed, but rest is not established either: hold loosely.
-            status = "held_no_tracks"
+            status = FrameStatus.HELD_NO_TRACKS
             log.warning("frame %d: only %d tracks survived; pose held", j, gate.n_tracks)
         elif moving:
             t2 = time.perf_counter()
@@ -212,28 +218,28 @@ class StereoOdometry:
                     # frame-j points projected into frame i: one depth's error instead of two
                     inl = valid & align.inliers
                     T_ci_cj = refine_reprojection(T_ci_cj, P_j[inl], corr.prev[inl], self.K)
-                status = "moving"
+                status = FrameStatus.MOVING
             except DegenerateError as exc:
-                status = "held_degenerate"
+                status = FrameStatus.HELD_DEGENERATE
                 log.warning("frame %d: alignment failed (%s); pose held", j, exc)
             seconds["align"] = time.perf_counter() - t2
         else:
-            status = "static"
+            status = FrameStatus.STATIC
 
         t3 = time.perf_counter()
         # The node's initial value (iSAM2's linearisation point): the chained measurement when
         # there is one — a noisy prior (heavy: ~1 cm) is a poor place to linearise, and the
         # mapper starts from this frame's estimate; the prior otherwise (held frames).
-        if status == "moving":
+        if status == FrameStatus.MOVING:
             T_init = T_w_ci @ T_ci_cj
-        elif status == "static":
+        elif status == FrameStatus.STATIC:
             T_init = T_w_ci.copy()
         else:
             T_init = prior_rect if prior_rect is not None else T_w_ci.copy()
         self.graph.add_frame(j, T_init)
-        if status == "moving":
+        if status == FrameStatus.MOVING:
             self.graph.add_odometry(i, j, T_ci_cj, align.covariance)
-        elif status == "static":
+        elif status == FrameStatus.STATIC:
             self.graph.add_static(i, j)
         else:
             # No measurement: a loose zero-motion factor keeps the graph connected.
@@ -248,7 +254,7 @@ class StereoOdometry:
         self._prev_index, self._prev_depth = j, depth
         return result
 
-    def _finish(self, index: int, T_init_rect: np.ndarray, status: str, gate: GateResult | None,
+    def _finish(self, index: int, T_init_rect: np.ndarray, status: FrameStatus, gate: GateResult | None,
                 corr: Correspondences, align: AlignResult | None, n_lifted: int,
                 seconds: dict[str, float], depth: np.ndarray) -> FrameResult:
         ids, uv, conf = self.tracker.live()

@@ -55,17 +55,23 @@ from t2m.mapping import losses
 from t2m.mapping.deformation import AnchorDeformation, anchor_weights
 from t2m.mapping.gaussians import PARAM_NAMES, GaussianModel
 from t2m.mapping.rasterizer import render as rasterize
+from t2m.options import StrEnum
 
-__all__ = ["Mapper", "MapResult", "STATUSES"]
+__all__ = ["Mapper", "MapResult", "MapStatus", "STATUSES"]
 
 log = logging.getLogger(__name__)
 
-STATUSES = (
-    "first",  # the map was seeded from this frame
-    "mapped",  # the frame was optimised
-    "skipped",  # too few valid tissue pixels: nothing added, nothing moved
-    "nan",  # a non-finite loss: the frame's optimisation stopped, previous state kept
-)
+
+class MapStatus(StrEnum):
+    """What the mapper did with a frame (:attr:`MapResult.status`); a member equals its string value."""
+
+    FIRST = "first"  # the map was seeded from this frame
+    MAPPED = "mapped"  # the frame was optimised
+    SKIPPED = "skipped"  # too few valid tissue pixels: nothing added, nothing moved
+    NAN = "nan"  # a non-finite loss: the frame's optimisation stopped, previous state kept
+
+
+STATUSES = tuple(MapStatus)
 
 # Lifted points used by the deformation init and L_trk (metres).
 _MIN_DEPTH, _MAX_DEPTH, _MAX_DEPTH_JUMP = 1e-3, 10.0, 0.05
@@ -538,7 +544,7 @@ class Mapper:
                         "and the pose are left as they are", frame, n_valid, cfg.min_valid_pixels)
             self._prev = {"depth": depth, "mask": mask, "T_w_c": T_init.copy()}
             self.n_frames += 1
-            return result("skipped", T_init.copy())
+            return result(MapStatus.SKIPPED, T_init.copy())
 
         image_t, depth_t = self._tensor(image), self._tensor(depth)
         color_mask, depth_mask = self._tensor(mask, torch.bool), self._tensor(valid, torch.bool)
@@ -557,11 +563,11 @@ class Mapper:
             if not ok:
                 self._restore(snap)
                 self.n_frames += 1
-                return result("nan", T_init.copy(), losses=terms)
+                return result(MapStatus.NAN, T_init.copy(), losses=terms)
             n_pruned = self._prune(frame)
             self._prev = {"depth": depth, "mask": mask, "T_w_c": T_init.copy()}
             self.n_frames += 1
-            return self._finish(result, "first", T_init.copy(), T_c_w_init, image_t, color_mask,
+            return self._finish(result, MapStatus.FIRST, T_init.copy(), T_c_w_init, image_t, color_mask,
                                 n_added=n_added, n_pruned=n_pruned, iterations=cfg.iterations_first,
                                 losses=terms, psnr_curve=curve or [])
 
@@ -612,7 +618,7 @@ class Mapper:
             self._restore(snap)
             self._prev = {"depth": depth, "mask": mask, "T_w_c": T_init.copy()}
             self.n_frames += 1
-            return result("nan", T_init.copy(), losses=terms, iterations=iters, n_track_anchors=n_track)
+            return result(MapStatus.NAN, T_init.copy(), losses=terms, iterations=iters, n_track_anchors=n_track)
         n_pruned = self._prune(frame)
         if optimise_pose:
             T_c_w_np = self._current_T_c_w(delta_xi, T_c_w_init_np)
@@ -621,7 +627,7 @@ class Mapper:
             T_c_w_np, T_w_c = T_c_w_init_np, T_init.copy()  # gate closed: the pose is not touched
         self._prev = {"depth": depth, "mask": mask, "T_w_c": T_w_c.copy()}
         self.n_frames += 1
-        return self._finish(result, "mapped", T_w_c, self._tensor(T_c_w_np), image_t, color_mask,
+        return self._finish(result, MapStatus.MAPPED, T_w_c, self._tensor(T_c_w_np), image_t, color_mask,
                             n_added=n_added, n_pruned=n_pruned, iterations=iters, pose_optimised=optimise_pose,
                             losses=terms, n_track_anchors=n_track, psnr_curve=curve or [])
 
