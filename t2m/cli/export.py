@@ -38,10 +38,10 @@ def run(args: argparse.Namespace) -> int:
     """Export; T2MErrors propagate to ``t2m.cli.main``."""
     from t2m.errors import InputError
     from t2m.frontend.rectify import open_rectified
+    from t2m.imageops import sh_to_rgb, to_uint8
     from t2m.io.colmap import write_colmap_model
     from t2m.io.trajectory import read_tum
     from t2m.io.workspace import Workspace, atomic_write_image
-    from t2m.mapping.gaussians import sh_to_rgb
     from t2m.mapping.mapper import Mapper
     from t2m.pipeline import export_map, load_checkpoint
 
@@ -70,8 +70,7 @@ def run(args: argparse.Namespace) -> int:
             for f in frames:
                 name = f"{f:06d}.png"
                 left = source.frame(int(f)).left
-                atomic_write_image(out.path("colmap", "images", name),
-                                   np.clip(np.rint(left * 255), 0, 255).astype(np.uint8))
+                atomic_write_image(out.path("colmap", "images", name), to_uint8(left, "half_even"))
                 names.append(name)
             g = mapper.gaussian_arrays()
             write_colmap_model(out.path("colmap", "sparse", "0"), mapper.K, mapper.width, mapper.height,

@@ -9,6 +9,7 @@ import numpy as np
 
 from t2m.errors import InputError
 from t2m.geometry.se3 import se3_inverse
+from t2m.imageops import to_uint8
 
 
 def open3d_rgbd_odometry(images: Sequence[np.ndarray], depths: Sequence[np.ndarray], K: Any,
@@ -38,7 +39,7 @@ def open3d_rgbd_odometry(images: Sequence[np.ndarray], depths: Sequence[np.ndarr
 
     def rgbd(rgb: np.ndarray, d: np.ndarray) -> Any:
         return o3d.geometry.RGBDImage.create_from_color_and_depth(
-            o3d.geometry.Image(np.ascontiguousarray((np.clip(rgb, 0, 1) * 255).astype(np.uint8))),
+            o3d.geometry.Image(np.ascontiguousarray(to_uint8(rgb, "floor"))),
             o3d.geometry.Image(np.ascontiguousarray(np.asarray(d, np.float32))),
             depth_scale=1.0, depth_trunc=10.0, convert_rgb_to_intensity=True)
 

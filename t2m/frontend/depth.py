@@ -30,6 +30,7 @@ import numpy as np
 from t2m.checks import as_mask
 from t2m.config import DepthConfig
 from t2m.errors import InputError
+from t2m.imageops import rgb_to_grey, to_uint8
 from t2m.options import DepthMode
 
 log = logging.getLogger(__name__)
@@ -91,7 +92,7 @@ class DepthEstimator(abc.ABC):
 def _grey_u8(img: Any, name: str) -> np.ndarray:
     a = np.asarray(img)
     if a.ndim == 3 and a.shape[2] == 3:
-        a = cv2.cvtColor(a if a.dtype in (np.uint8, np.float32) else a.astype(np.float32), cv2.COLOR_RGB2GRAY)
+        a = rgb_to_grey(a)
     elif a.ndim == 3 and a.shape[2] == 1:
         a = a[..., 0]
     elif a.ndim != 2:
@@ -100,7 +101,7 @@ def _grey_u8(img: Any, name: str) -> np.ndarray:
         return np.ascontiguousarray(a)
     if not np.issubdtype(a.dtype, np.floating):
         raise InputError(f"estimate: {name} must be float in [0, 1] or uint8, got {a.dtype}")
-    return cv2.convertScaleAbs(a, alpha=255.0)  # rounds and saturates to uint8
+    return to_uint8(a, "opencv")  # |x| 255 rounded ties to even, saturated
 
 
 def _check_mask(mask: Any, shape: tuple[int, int], fn: str) -> np.ndarray | None:

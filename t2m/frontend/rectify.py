@@ -28,6 +28,7 @@ import numpy as np
 
 from t2m.checks import as_mask
 from t2m.errors import CalibrationError, InputError
+from t2m.imageops import rgb_to_grey, to_uint8
 from t2m.io.calibration import StereoCalibration, validate_calibration
 from t2m.io.sources import Frame
 
@@ -547,8 +548,8 @@ def vertical_offset(left: Any, right: Any, mask: Any = None, max_features: int =
     def grey(img: Any) -> np.ndarray:
         a = np.asarray(img)
         if a.dtype != np.uint8:
-            a = np.clip(np.asarray(a, np.float32) * 255.0 + 0.5, 0, 255).astype(np.uint8)
-        return cv2.cvtColor(a, cv2.COLOR_RGB2GRAY) if a.ndim == 3 else a
+            a = to_uint8(np.asarray(a, np.float32), "half_up")
+        return rgb_to_grey(a) if a.ndim == 3 else a
 
     gl, gr = grey(left), grey(right)
     sift = cv2.SIFT_create(nfeatures=int(max_features))

@@ -41,6 +41,7 @@ import numpy as np
 
 from t2m.checks import as_image, as_mask
 from t2m.errors import InputError
+from t2m.imageops import rgb_to_grey, to_uint8
 
 __all__ = [
     "Correspondences",
@@ -234,8 +235,7 @@ class LKTracker(PointTracker):
 
     # ------------------------------------------------------------------ per frame
     def _prepare(self, image: np.ndarray, mask: np.ndarray | None) -> tuple[np.ndarray, Any, np.ndarray]:
-        img = image if image.dtype == np.float32 else image.astype(np.float32)
-        grey = cv2.convertScaleAbs(cv2.cvtColor(img, cv2.COLOR_RGB2GRAY), alpha=255.0)  # rounds, saturates
+        grey = to_uint8(rgb_to_grey(image), "opencv")  # float32 grey, |x| 255 rounded ties to even, saturated
         # The Python binding of calcOpticalFlowPyrLK does not accept the pyramid
         # list of cv2.buildOpticalFlowPyramid, so OpenCV builds the pyramids
         # inside each call; the grey image is still converted once per frame.

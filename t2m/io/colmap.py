@@ -28,6 +28,7 @@ import numpy as np
 
 from t2m.checks import as_intrinsics
 from t2m.errors import InputError
+from t2m.imageops import to_uint8
 
 #: Largest accepted max |RᵀR − I| of a pose passed to the writer.
 ORTHO_TOL = 1e-6
@@ -70,7 +71,7 @@ def _check_inputs(K: Any, width: int, height: int, T_w_c: Any, image_names: Sequ
             C = np.asarray(C, np.float64)
             if not np.all(np.isfinite(C)) or C.min(initial=0) < 0 or C.max(initial=0) > 1:
                 raise InputError(f"{fn}: float points_rgb must be in [0, 1] (or pass uint8)")
-            C = np.clip(C * 255.0 + 0.5, 0, 255).astype(np.uint8)
+            C = to_uint8(C, "half_up")
     return K, T, P, C
 
 

@@ -30,10 +30,8 @@ from typing import Any
 import numpy as np
 
 from t2m.errors import InputError
+from t2m.imageops import SH_C0, rgb_to_sh, sh_to_rgb  # noqa: F401 (SH_C0: part of this module's API)
 from t2m.io.workspace import atomic_write_bytes
-
-#: SH degree-0 basis constant, 1 / (2 sqrt(pi)).
-SH_C0 = 0.28209479177387814
 
 _PLY_TYPES = {
     "char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1",
@@ -57,12 +55,12 @@ def rgb_to_sh_dc(rgb: Any) -> np.ndarray:
         >>> float(rgb_to_sh_dc([0.5, 0.5, 0.5])[0])
         0.0
     """
-    return ((np.asarray(rgb, np.float64) - 0.5) / SH_C0).astype(np.float32)
+    return rgb_to_sh(np.asarray(rgb, np.float64)).astype(np.float32)
 
 
 def sh_dc_to_rgb(f_dc: Any) -> np.ndarray:
     """Colour of an SH degree-0 coefficient: ``0.5 + C0 * f_dc`` (unclipped), float32."""
-    return (0.5 + SH_C0 * np.asarray(f_dc, np.float64)).astype(np.float32)
+    return sh_to_rgb(np.asarray(f_dc, np.float64)).astype(np.float32)
 
 
 def gaussian_property_names(sh_degree: int = 0) -> list[str]:

@@ -24,12 +24,10 @@ import open3d as o3d
 import torch
 
 from t2m.errors import InputError
+from t2m.imageops import SH_C0, rgb_to_sh, sh_to_rgb  # noqa: F401 (part of this module's API)
 
 __all__ = ["SH_C0", "GaussianModel", "rgb_to_sh", "sh_to_rgb", "knn_mean_distance",
            "lift_pixels_world", "PARAM_NAMES", "AUX_NAMES"]
-
-# Degree-0 real spherical harmonic, 1 / (2 sqrt(pi)): colour = 0.5 + SH_C0 * f_dc (3DGS).
-SH_C0 = 0.28209479177387814
 
 # The per-Gaussian tensors, in the order state_dict() and the optimiser use them.
 PARAM_NAMES = ("means", "quats", "log_scales", "opacity_logits", "f_dc")
@@ -38,16 +36,6 @@ AUX_NAMES = ("visits", "last_seen")
 
 # Opacity logits are clamped to this range when seeded (sigmoid(±9.2) ≈ 1e-4 from 0/1).
 _LOGIT_LIMIT = 9.2
-
-
-def rgb_to_sh(rgb: np.ndarray | torch.Tensor) -> Any:
-    """RGB in [0, 1] → SH DC coefficient ``(rgb − 0.5) / SH_C0``."""
-    return (rgb - 0.5) / SH_C0
-
-
-def sh_to_rgb(f_dc: np.ndarray | torch.Tensor) -> Any:
-    """SH DC coefficient → RGB ``0.5 + SH_C0 · f_dc`` (not clamped)."""
-    return 0.5 + SH_C0 * f_dc
 
 
 def knn_mean_distance(points: np.ndarray, k: int = 3, others: np.ndarray | None = None) -> np.ndarray:

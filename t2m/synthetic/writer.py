@@ -38,6 +38,7 @@ from tqdm import tqdm
 from t2m import __version__
 from t2m.config import Config, SynthConfig
 from t2m.errors import InputError
+from t2m.imageops import to_uint8
 from t2m.io.calibration import write_stereomis_ini
 from t2m.io.trajectory import write_tum
 from t2m.io.workspace import atomic_save_npy, atomic_save_npz, atomic_write_image, atomic_write_text
@@ -77,16 +78,16 @@ class SynthResult:
     render_seconds: float
 
 
-def to_uint8(image: np.ndarray) -> np.ndarray:
-    """float [0, 1] -> uint8 with rounding and clipping."""
-    return np.clip(np.rint(np.asarray(image, np.float32) * 255.0), 0, 255).astype(np.uint8)
+def _frame_uint8(image: np.ndarray) -> np.ndarray:
+    """float [0, 1] -> uint8, in float32, ties to even, clipped."""
+    return to_uint8(np.asarray(image, np.float32), "half_even")
 
 
 def noisy_uint8(image: np.ndarray, sigma: float, rng: np.random.Generator) -> np.ndarray:
     """Add N(0, sigma²) noise (image units) and quantise to uint8."""
     if sigma <= 0:
-        return to_uint8(image)
-    return to_uint8(image + rng.standard_normal(image.shape).astype(np.float32) * np.float32(sigma))
+        return _frame_uint8(image)
+    return _frame_uint8(image + rng.standard_normal(image.shape).astype(np.float32) * np.float32(sigma))
 
 
 def frame_noise_rng(seed: int, t: int) -> np.random.Generator:
@@ -226,8 +227,8 @@ def write_sequence(
                 atomic_write_image(out / "video_frames" / f"{t:06d}r.png", noisy_r)
             atomic_write_image(out / "masks" / f"{t:06d}l.png", fr.mask_left.astype(np.uint8) * 255)
             atomic_write_image(out / "gt" / "mask_right" / f"{t:06d}.png", fr.mask_right.astype(np.uint8) * 255)
-            atomic_write_image(out / "gt" / "left" / f"{t:06d}.png", to_uint8(fr.left))
-            atomic_write_image(out / "gt" / "right" / f"{t:06d}.png", to_uint8(fr.right))
+            atomic_write_image(out / "gt" / "left" / f"{t:06d}.png", _frame_uint8(fr.left))
+            atomic_write_image(out / "gt" / "right" / f"{t:06d}.png", _frame_uint8(fr.right))
             atomic_save_npy(out / "gt" / "depth" / f"{t:06d}.npy", fr.depth_left)
             atomic_save_npy(out / "gt" / "depth_right" / f"{t:06d}.npy", fr.depth_right)
         if writer is not None:
