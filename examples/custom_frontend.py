@@ -21,6 +21,7 @@ from t2m.chain import FrontEnd
 from t2m.config import DEFAULT_CONFIG, load_config
 from t2m.frontend.depth import DepthEstimator, DepthResult
 from t2m.frontend.tracking import Correspondences, LKTracker, PointTracker
+from t2m.imageops import rgb_to_grey, to_uint8
 from t2m.pipeline import Pipeline
 from t2m.synthetic import write_sequence
 
@@ -33,7 +34,7 @@ class BlockMatchingDepth(DepthEstimator):
         self.bm = cv2.StereoBM_create(numDisparities=num_disparities, blockSize=block_size)
 
     def estimate(self, left, right, mask=None) -> DepthResult:
-        grey = [cv2.cvtColor(np.clip(a * 255.0, 0, 255).astype(np.uint8), cv2.COLOR_RGB2GRAY) for a in (left, right)]
+        grey = [rgb_to_grey(to_uint8(a)) for a in (left, right)]
         disparity = self.bm.compute(grey[0], grey[1]).astype(np.float32) / 16.0  # fixed point, 4 bits
         valid = disparity > 0.5
         if mask is not None:

@@ -76,11 +76,6 @@ def sequence_fingerprint(source: Any, frames: list[int]) -> str:
     return h.hexdigest()[:16]
 
 
-def render_to_uint8(render: np.ndarray) -> np.ndarray:
-    """A float RGB render in [0, 1] as the uint8 image ``WS/renders/`` holds (rounded to nearest)."""
-    return np.clip(np.rint(render * 255.0), 0, 255).astype(np.uint8)
-
-
 class MappingStage:
     """The mapper of a run and what it leaves per frame: shared by ``t2m run`` and ``t2m map``.
 
@@ -99,11 +94,12 @@ class MappingStage:
     def process(self, t: int, frame: Any, depth: np.ndarray, T_w_c_init: np.ndarray, gate_open: bool,
                 correspondences: Any) -> Any:
         """Map rectified frame ``t`` from ``T_w_c_init`` (rectified camera); write its render."""
+        from t2m.imageops import to_uint8
         from t2m.io.workspace import atomic_write_image
 
         m = self.mapper.process(t, frame.left, depth, frame.mask, T_w_c_init, gate_open, correspondences)
         if self.cfg.run.save_renders and m.render is not None:
-            atomic_write_image(self.ws.frame_path("renders", t, "png"), render_to_uint8(m.render))
+            atomic_write_image(self.ws.frame_path("renders", t, "png"), to_uint8(m.render))
         return m
 
 
@@ -393,7 +389,7 @@ def export_mesh(mapper: Any, path: str | Path, T_w_c_rect: list[np.ndarray], vox
 def export_map(mapper: Any, out_dir: str | Path, T_w_c_rect: list[np.ndarray], cfg: Config,
                ply: bool = True, mesh: bool = True, pointcloud: bool = True) -> dict[str, Any]:
     """``gaussians.ply``, ``mesh.ply`` and ``pointcloud.ply`` + ``qa.json`` of a map into ``out_dir``."""
-    from t2m.mapping.gaussians import sh_to_rgb
+    from t2m.imageops import sh_to_rgb
     from t2m.qa.pointcloud import pointcloud_qa, write_pointcloud_qa
 
     out_dir = Path(out_dir)

@@ -20,7 +20,8 @@ import numpy as np
 
 from t2m.config import Config, save_config
 from t2m.errors import InputError
-from t2m.pipeline import FrameRecord, MappingStage, export_map, load_checkpoint, render_to_uint8, summarise
+from t2m.imageops import to_uint8
+from t2m.pipeline import FrameRecord, MappingStage, export_map, load_checkpoint, summarise
 
 log = logging.getLogger(__name__)
 
@@ -279,7 +280,7 @@ def export_workspace(ws: str | Path, config: Config, out: str | Path | None = No
     from t2m.io.colmap import write_colmap_model
     from t2m.io.trajectory import load_trajectory
     from t2m.io.workspace import Workspace, atomic_write_image
-    from t2m.mapping.gaussians import sh_to_rgb
+    from t2m.imageops import sh_to_rgb
     from t2m.mapping.mapper import Mapper
 
     ws = Path(ws)
@@ -299,7 +300,7 @@ def export_workspace(ws: str | Path, config: Config, out: str | Path | None = No
             names = []
             for f in traj.frames.tolist():
                 name = f"{f:06d}.png"
-                atomic_write_image(out.path("colmap", "images", name), render_to_uint8(source.frame(f).left))
+                atomic_write_image(out.path("colmap", "images", name), to_uint8(source.frame(f).left, "half_even"))
                 names.append(name)
             g = mapper.gaussian_arrays()
             write_colmap_model(out.path("colmap", "sparse", "0"), mapper.K, mapper.width, mapper.height,

@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 
 from t2m.errors import InputError
+from t2m.options import GateWeighting, choices
 
 __all__ = [
     "GateResult",
@@ -46,7 +47,7 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-GATE_WEIGHTINGS = ("uniform", "magnitude", "confidence", "magnitude_confidence")
+GATE_WEIGHTINGS = choices(GateWeighting)
 
 # Flow vectors shorter than this have no direction at all (px); they are
 # dropped from the direction statistics.
@@ -113,7 +114,7 @@ def circular_std(theta: Any, weights: Any = None) -> tuple[float, float]:
 
 
 def motion_gate(prev: Any, cur: Any, weights: Any = None, tau: float = 0.38, *,
-                weighting: str = "uniform", min_flow_px: float = 0.1, min_tracks: int = 10,
+                weighting: GateWeighting = "uniform", min_flow_px: float = 0.1, min_tracks: int = 10,
                 frame: int | None = None) -> GateResult:
     """Paper eq. 1: gate the pose update on the spread of the flow directions.
 

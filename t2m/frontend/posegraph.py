@@ -34,15 +34,16 @@ from typing import Any
 import gtsam
 import numpy as np
 
+from t2m.checks import as_pose
 from t2m.errors import InputError
-from t2m.geometry.se3 import _as_pose
+from t2m.options import RobustKernel, choices
 
 __all__ = ["PoseGraph", "FactorRow", "GraphFactor", "G2oGraph", "KERNELS", "to_gtsam_cov",
            "from_gtsam_cov"]
 
 log = logging.getLogger(__name__)
 
-KERNELS = ("huber", "cauchy", "none")
+KERNELS = choices(RobustKernel)
 
 # [ρ, φ] (t2m) <-> [φ, ρ] (GTSAM): the permutation is its own inverse.
 _PERM = np.array([3, 4, 5, 0, 1, 2])
@@ -66,7 +67,7 @@ def _pose3(T: np.ndarray) -> gtsam.Pose3:
     return gtsam.Pose3(np.asarray(T, np.float64))
 
 
-def _robust(base: Any, kernel: str, k: float) -> Any:
+def _robust(base: Any, kernel: RobustKernel, k: float) -> Any:
     if kernel == "huber":
         return gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(k), base)
     if kernel == "cauchy":
@@ -182,7 +183,7 @@ class PoseGraph:
         (m and rad) at this pose. Every later frame needs a factor to an
         existing node (odometry, static or prior) before :meth:`update`.
         """
-        T = _as_pose(T_w_c_init, "T_w_c_init", "PoseGraph.add_frame")
+        T = as_pose(T_w_c_init, "T_w_c_init", "PoseGraph.add_frame")
         i = int(i)
         if i in self._initial:
             raise InputError(f"PoseGraph.add_frame: frame {i} already has a node")
@@ -237,7 +238,7 @@ class PoseGraph:
             robust: wrap the noise in ``odometry_kernel``.
         """
         i, j = self._check_node(i, "add_odometry"), self._check_node(j, "add_odometry")
-        T = _as_pose(T_ci_cj, "T_ci_cj", "PoseGraph.add_odometry")
+        T = as_pose(T_ci_cj, "T_ci_cj", "PoseGraph.add_odometry")
         C = self._check_cov(covariance, "add_odometry")
         floor = np.r_[[self.cfg.min_sigma_trans] * 3, [self.cfg.min_sigma_rot] * 3]
         C = C + np.diag(floor ** 2)  # a floor that keeps the correlations
@@ -264,7 +265,7 @@ class PoseGraph:
                 pipeline uses ``refined`` for the mapper's refined poses).
         """
         i = self._check_node(i, "add_prior")
-        T = _as_pose(T_w_c, "T_w_c", "PoseGraph.add_prior")
+        T = as_pose(T_w_c, "T_w_c", "PoseGraph.add_prior")
         if sigmas is None:
             sig = np.r_[[self.cfg.prior_sigma_trans] * 3, [self.cfg.prior_sigma_rot] * 3]
             C = np.diag(sig ** 2)

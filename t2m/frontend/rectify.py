@@ -27,9 +27,11 @@ from typing import Any, Iterator
 import cv2
 import numpy as np
 
+from t2m.checks import as_mask
 from t2m.errors import CalibrationError, InputError
 from t2m.geometry.rig import Frame, StereoCalibration, validate_calibration
 from t2m.geometry.se3 import se3_inverse
+from t2m.imageops import rgb_to_grey, to_uint8
 
 log = logging.getLogger(__name__)
 
@@ -243,8 +245,7 @@ class StereoRectifier:
             (H, W) bool at :attr:`size`; False where the source is outside the raw image.
         """
         m = np.asarray(mask)
-        if m.ndim != 2:
-            raise InputError(f"rectify_mask: mask must be (H, W) bool, got shape {m.shape}")
+        as_mask(m, "mask", "rectify_mask", cast=True)  # (H, W); the dtype is cast to uint8 as before
         m8 = m.astype(np.uint8)
         if (m.shape[1], m.shape[0]) == self.input_size and self.input_size != self.size:
             m8 = cv2.resize(m8, self.size, interpolation=cv2.INTER_NEAREST)
@@ -476,8 +477,8 @@ def vertical_offset(left: Any, right: Any, mask: Any = None, max_features: int =
     def grey(img: Any) -> np.ndarray:
         a = np.asarray(img)
         if a.dtype != np.uint8:
-            a = np.clip(np.asarray(a, np.float32) * 255.0 + 0.5, 0, 255).astype(np.uint8)
-        return cv2.cvtColor(a, cv2.COLOR_RGB2GRAY) if a.ndim == 3 else a
+            a = to_uint8(np.asarray(a, np.float32), "half_up")
+        return rgb_to_grey(a) if a.ndim == 3 else a
 
     gl, gr = grey(left), grey(right)
     sift = cv2.SIFT_create(nfeatures=int(max_features))

@@ -39,7 +39,9 @@ from typing import Any
 import cv2
 import numpy as np
 
+from t2m.checks import as_image, as_mask
 from t2m.errors import InputError
+from t2m.imageops import rgb_to_grey, to_uint8
 
 __all__ = [
     "Correspondences",
@@ -147,17 +149,8 @@ class PointTracker(abc.ABC):
 
 def check_frame(image: Any, mask: Any, fn: str) -> tuple[np.ndarray, np.ndarray | None]:
     """Check a float RGB image (H, W, 3) and an optional (H, W) bool mask; raise InputError."""
-    img = np.asarray(image)
-    if img.ndim != 3 or img.shape[2] != 3 or not np.issubdtype(img.dtype, np.floating):
-        raise InputError(f"{fn}: image must be (H, W, 3) float RGB in [0, 1], got "
-                         f"{img.dtype} {tuple(img.shape)}")
-    if mask is None:
-        return img, None
-    m = np.asarray(mask)
-    if m.shape != img.shape[:2] or m.dtype != np.bool_:
-        raise InputError(f"{fn}: mask must be (H, W) = {img.shape[:2]} bool (True = tissue), "
-                         f"got {m.dtype} {tuple(m.shape)}")
-    return img, m
+    img = as_image(image, "image", fn)
+    return img, as_mask(mask, "mask", fn, img.shape[:2])
 
 
 class _WindowBuffer:
@@ -242,8 +235,7 @@ class LKTracker(PointTracker):
 
     # ------------------------------------------------------------------ per frame
     def _prepare(self, image: np.ndarray, mask: np.ndarray | None) -> tuple[np.ndarray, Any, np.ndarray]:
-        img = image if image.dtype == np.float32 else image.astype(np.float32)
-        grey = cv2.convertScaleAbs(cv2.cvtColor(img, cv2.COLOR_RGB2GRAY), alpha=255.0)  # rounds, saturates
+        grey = to_uint8(rgb_to_grey(image), "opencv")  # float32 grey, |x| 255 rounded ties to even, saturated
         # The Python binding of calcOpticalFlowPyrLK does not accept the pyramid
         # list of cv2.buildOpticalFlowPyramid, so OpenCV builds the pyramids
         # inside each call; the grey image is still converted once per frame.

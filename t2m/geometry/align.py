@@ -21,9 +21,10 @@ from typing import Any
 
 import numpy as np
 
+from t2m.checks import as_float64
 from t2m.config import AlignConfig
 from t2m.errors import DegenerateError, InputError
-from t2m.geometry.se3 import _as_float64
+from t2m.options import RansacSampler, RobustKernel, choices
 
 __all__ = [
     "AlignResult",
@@ -93,12 +94,12 @@ class AlignResult:
 
     def apply(self, P_src: Any) -> np.ndarray:
         """Map (..., 3) src points to dst: ``s R P + t`` (float64)."""
-        P = _as_float64(P_src, "P_src", "AlignResult.apply", (3,), allow_nan=True)
+        P = as_float64(P_src, "P_src", "AlignResult.apply", (3,), allow_nan=True)
         return self.scale * P @ self.rotation.T + self.translation
 
 
 def _as_points(P: Any, name: str) -> np.ndarray:
-    arr = _as_float64(P, name, "umeyama", ())
+    arr = as_float64(P, name, "umeyama", ())
     if arr.ndim != 2 or arr.shape[1] != 3:
         raise InputError(f"umeyama: {name} must have shape (N, 3), got {arr.shape}")
     return arr
@@ -161,7 +162,7 @@ def umeyama(src: Any, dst: Any, weights: Any = None, with_scale: bool = False, *
     if weights is None:
         w = np.ones(n)
     else:
-        w = _as_float64(weights, "weights", "umeyama", (n,), batched=False)
+        w = as_float64(weights, "weights", "umeyama", (n,), batched=False)
         if (w < 0).any():
             raise InputError("umeyama: weights must be >= 0")
     used = int(np.count_nonzero(w > 0))
@@ -202,8 +203,8 @@ def umeyama(src: Any, dst: Any, weights: Any = None, with_scale: bool = False, *
 # robust rigid estimation: RANSAC (minimal 3-point samples) + IRLS Umeyama
 # ----------------------------------------------------------------------------
 
-ROBUST_KERNELS = ("huber", "cauchy", "none")
-SAMPLERS = ("ransac", "pycolmap")
+ROBUST_KERNELS = choices(RobustKernel)
+SAMPLERS = choices(RansacSampler)
 
 # A minimal sample is rejected as degenerate when its triangle is this thin:
 # sqrt(λ2/λ1) of its src covariance below the ratio (an equilateral triangle
@@ -239,7 +240,7 @@ def _kabsch_batch(A: np.ndarray, B: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     return R, t
 
 
-def _kernel_weights(u: np.ndarray, kernel: str) -> np.ndarray:
+def _kernel_weights(u: np.ndarray, kernel: RobustKernel) -> np.ndarray:
     """IRLS weights ψ(u)/u of a residual in units of the scale."""
     if kernel == "huber":
         return np.where(u <= _HUBER_K, 1.0, _HUBER_K / np.maximum(u, 1e-300))
@@ -366,9 +367,9 @@ def _pycolmap_hypothesis(src: np.ndarray, dst: np.ndarray, cand: np.ndarray, thr
 
 def estimate_rigid_robust(P_src: Any, P_dst: Any, confidence: Any = None, *,
                           threshold: float = 0.002, max_iterations: int = 1000,
-                          confidence_level: float = 0.999, kernel: str = "huber",
+                          confidence_level: float = 0.999, kernel: RobustKernel = "huber",
                           irls_iterations: int = 10, min_inliers: int = 6,
-                          sampler: str = "pycolmap", seed: int | np.random.Generator | None = 0
+                          sampler: RansacSampler = "pycolmap", seed: int | np.random.Generator | None = 0
                           ) -> AlignResult:
     """Robust rigid transform ``P_dst ≈ R P_src + t`` (paper eq. 2).
 
@@ -421,8 +422,8 @@ def estimate_rigid_robust(P_src: Any, P_dst: Any, confidence: Any = None, *,
         (True, [0.001, 0.0, 0.0])
     """
     fn = "estimate_rigid_robust"
-    src = _as_float64(P_src, "P_src", fn, (), allow_nan=True)
-    dst = _as_float64(P_dst, "P_dst", fn, (), allow_nan=True)
+    src = as_float64(P_src, "P_src", fn, (), allow_nan=True)
+    dst = as_float64(P_dst, "P_dst", fn, (), allow_nan=True)
     if src.ndim != 2 or src.shape[1] != 3 or src.shape != dst.shape:
         raise InputError(f"{fn}: P_src and P_dst must both have shape (N, 3), got "
                          f"{src.shape} and {dst.shape}")
@@ -430,7 +431,7 @@ def estimate_rigid_robust(P_src: Any, P_dst: Any, confidence: Any = None, *,
     if confidence is None:
         conf = np.ones(n)
     else:
-        conf = _as_float64(confidence, "confidence", fn, (n,), batched=False)
+        conf = as_float64(confidence, "confidence", fn, (n,), batched=False)
         if (conf < 0).any():
             raise InputError(f"{fn}: confidence must be >= 0")
     if not threshold > 0 or not np.isfinite(threshold):
@@ -624,13 +625,13 @@ def lift_correspondences(prev_uv: Any, cur_uv: Any, depth_prev: Any, depth_cur: 
     from t2m.geometry.camera import _as_depth, lift
 
     fn = "lift_correspondences"
-    a = _as_float64(prev_uv, "prev_uv", fn, (2,))
-    b = _as_float64(cur_uv, "cur_uv", fn, (2,))
+    a = as_float64(prev_uv, "prev_uv", fn, (2,))
+    b = as_float64(cur_uv, "cur_uv", fn, (2,))
     if a.ndim != 2 or a.shape != b.shape:
         raise InputError(f"{fn}: prev_uv and cur_uv must both have shape (M, 2), got "
                          f"{a.shape} and {b.shape}")
     m = a.shape[0]
-    conf = np.ones(m) if confidence is None else _as_float64(confidence, "confidence", fn, (m,), batched=False)
+    conf = np.ones(m) if confidence is None else as_float64(confidence, "confidence", fn, (m,), batched=False)
     given = {"min_depth": min_depth, "max_depth": max_depth, "max_depth_jump": max_depth_jump}
     limits = dataclasses.replace(limits, **{k: v for k, v in given.items() if v is not None})
 

@@ -56,25 +56,32 @@ import numpy as np
 import open3d as o3d
 import torch
 
+from t2m.checks import as_image, as_intrinsics, as_mask, as_pose
 from t2m.config import Config, MappingConfig
 from t2m.errors import InputError
 from t2m.geometry.align import MAPPER_LIFT_LIMITS, lift_correspondences
-from t2m.geometry.se3 import _as_pose, se3_exp, se3_exp_torch, se3_inverse
+from t2m.geometry.se3 import se3_exp, se3_exp_torch, se3_inverse
 from t2m.mapping import losses
 from t2m.mapping.deformation import AnchorDeformation, anchor_weights
 from t2m.mapping.gaussians import PARAM_NAMES, GaussianModel
 from t2m.mapping.rasterizer import render as rasterize
+from t2m.options import StrEnum
 
-__all__ = ["Mapper", "MapResult", "STATUSES"]
+__all__ = ["Mapper", "MapResult", "MapStatus", "STATUSES"]
 
 log = logging.getLogger(__name__)
 
-STATUSES = (
-    "first",  # the map was seeded from this frame
-    "mapped",  # the frame was optimised
-    "skipped",  # too few valid tissue pixels: nothing added, nothing moved
-    "nan",  # a non-finite loss: the frame's optimisation stopped, previous state kept
-)
+
+class MapStatus(StrEnum):
+    """What the mapper did with a frame (:attr:`MapResult.status`); a member equals its string value."""
+
+    FIRST = "first"  # the map was seeded from this frame
+    MAPPED = "mapped"  # the frame was optimised
+    SKIPPED = "skipped"  # too few valid tissue pixels: nothing added, nothing moved
+    NAN = "nan"  # a non-finite loss: the frame's optimisation stopped, previous state kept
+
+
+STATUSES = tuple(MapStatus)
 
 @dataclass
 class MapResult:
@@ -211,9 +218,7 @@ class Mapper:
     def __init__(self, K: Any, width: int, height: int, config: Any = None,
                  device: torch.device | str | None = None, record_curve: bool = False):
         self.cfg = copy.deepcopy(_as_mapping_config(config)).validate()
-        K = np.asarray(K, np.float64)
-        if K.shape != (3, 3) or not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0:
-            raise InputError(f"Mapper: K must be a finite (3, 3) intrinsics matrix with fx, fy > 0, got {K}")
+        K = as_intrinsics(K, "K", "Mapper", upper_triangular=False)
         for name, v in (("width", width), ("height", height)):
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
                 raise InputError(f"Mapper: {name} must be a positive int, got {v!r}")
@@ -236,24 +241,14 @@ class Mapper:
     # ------------------------------------------------------------------ inputs
     def _check_frame(self, image: Any, depth: Any, mask: Any, T_w_c_init: Any) -> tuple[np.ndarray, ...]:
         H, W = self.height, self.width
-        image = np.asarray(image)
-        if image.shape != (H, W, 3) or not np.issubdtype(image.dtype, np.floating):
-            raise InputError(f"Mapper.process: image must be float (H, W, 3) = ({H}, {W}, 3) RGB in [0, 1], "
-                             f"got {image.dtype} {image.shape}")
-        if not np.all(np.isfinite(image)):
-            raise InputError("Mapper.process: image has NaN or inf values")
+        image = as_image(image, "image", "Mapper.process", (H, W), finite=True)
         depth = np.asarray(depth)
         if depth.shape != (H, W) or not np.issubdtype(depth.dtype, np.floating):
             raise InputError(f"Mapper.process: depth must be float (H, W) = ({H}, {W}) metres, got "
                              f"{depth.dtype} {depth.shape}")
         depth = np.where(np.isfinite(depth) & (depth > 0), depth, 0.0).astype(np.float32)
-        if mask is None:
-            mask = np.ones((H, W), bool)
-        mask = np.asarray(mask)
-        if mask.shape != (H, W) or mask.dtype != bool:
-            raise InputError(f"Mapper.process: mask must be bool (H, W) = ({H}, {W}), True = tissue, "
-                             f"got {mask.dtype} {mask.shape}")
-        T = _as_pose(T_w_c_init, "T_w_c_init", "Mapper.process")
+        mask = np.ones((H, W), bool) if mask is None else as_mask(mask, "mask", "Mapper.process", (H, W))
+        T = as_pose(T_w_c_init, "T_w_c_init", "Mapper.process")
         return image.astype(np.float32), depth, mask, T
 
     def _tensor(self, x: np.ndarray, dtype: torch.dtype | None = None) -> torch.Tensor:
@@ -276,7 +271,7 @@ class Mapper:
 
     def render(self, T_w_c: Any) -> dict[str, np.ndarray]:
         """Render the current (deformed) map at camera-to-world ``T_w_c``: rgb, depth, alpha (numpy)."""
-        T = _as_pose(T_w_c, "T_w_c", "Mapper.render")
+        T = as_pose(T_w_c, "T_w_c", "Mapper.render")
         if len(self.gaussians) == 0:
             H, W = self.height, self.width
             return {"rgb": np.zeros((H, W, 3), np.float32), "depth": np.zeros((H, W), np.float32),
@@ -687,7 +682,7 @@ class Mapper:
         if n_valid < self.cfg.min_valid_pixels:
             log.warning("mapper: frame %d: %d tissue pixels with valid depth (< %d): nothing added, the scene "
                         "and the pose are left as they are", fr.index, n_valid, self.cfg.min_valid_pixels)
-            return self._end_frame(fr, "skipped", T_init.copy())
+            return self._end_frame(fr, MapStatus.SKIPPED, T_init.copy())
         tg = self._targets(fr)
         snap = self._snapshot()
         if len(self.gaussians) == 0:
@@ -712,9 +707,9 @@ class Mapper:
         if not ok:
             self._restore(snap)
             # A failed seeding keeps the previous-frame record as it was (the next frame seeds again).
-            return self._end_frame(fr, "nan", fr.T_w_c_init.copy(), record_prev=False, losses=terms)
+            return self._end_frame(fr, MapStatus.NAN, fr.T_w_c_init.copy(), record_prev=False, losses=terms)
         n_pruned = self._prune()
-        return self._end_frame(fr, "first", fr.T_w_c_init.copy(), **self._final_render(tg, tg.T_c_w_init),
+        return self._end_frame(fr, MapStatus.FIRST, fr.T_w_c_init.copy(), **self._final_render(tg, tg.T_c_w_init),
                                n_added=n_added, n_pruned=n_pruned, iterations=cfg.iterations_first,
                                losses=terms, psnr_curve=tg.curve or [])
 
@@ -741,7 +736,7 @@ class Mapper:
             iters += cfg.iterations
         if not ok:
             self._restore(snap)
-            return self._end_frame(fr, "nan", fr.T_w_c_init.copy(), losses=terms, iterations=iters,
+            return self._end_frame(fr, MapStatus.NAN, fr.T_w_c_init.copy(), losses=terms, iterations=iters,
                                    n_track_anchors=n_track)
         n_pruned = self._prune()
         if optimise_pose:
@@ -749,7 +744,7 @@ class Mapper:
             T_w_c = se3_inverse(T_c_w_np)
         else:
             T_c_w_np, T_w_c = tg.T_c_w_init_np, fr.T_w_c_init.copy()  # gate closed: the pose is not touched
-        return self._end_frame(fr, "mapped", T_w_c, **self._final_render(tg, self._tensor(T_c_w_np)),
+        return self._end_frame(fr, MapStatus.MAPPED, T_w_c, **self._final_render(tg, self._tensor(T_c_w_np)),
                                n_added=n_added, n_pruned=n_pruned, iterations=iters, pose_optimised=optimise_pose,
                                losses=terms, n_track_anchors=n_track, psnr_curve=tg.curve or [])
 
