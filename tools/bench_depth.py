@@ -51,8 +51,8 @@ def middlebury(depth_cfg) -> dict:
     disp, consistent = est.disparity(left, right)
     seconds = time.perf_counter() - t0
     g = np.isfinite(gt)
-    out = {"size": [int(left.shape[1]), int(left.shape[0])], "gt_pixels": int(g.sum()), "disparity_range": est.disparity_range,
-           "ms": seconds * 1e3}
+    out = {"size": [int(left.shape[1]), int(left.shape[0])], "gt_pixels": int(g.sum()),
+           "disparity_range": est.disparity_range, "ms": seconds * 1e3}
     for name, valid in (("validated", consistent & (disp > 0)), ("dense_wls", disp > 0)):
         err = np.abs(disp - np.where(g, gt, 0.0))
         bad = ~valid[g] | (err[g] > BAD_THRESHOLD_PX)
@@ -65,14 +65,16 @@ def middlebury(depth_cfg) -> dict:
 
 
 def synthetic(depth_cfg, size: tuple[int, int], reps: int, frames=(0, 14, 29)) -> dict:
-    scene = SyntheticScene(SynthConfig(width=size[0], height=size[1], frames=30, deform="tool", motion="moving", seed=0))
+    scene = SyntheticScene(SynthConfig(width=size[0], height=size[1], frames=30, deform="tool", motion="moving",
+                                       seed=0))
     rect = StereoRectifier(_rig(scene))
     est = SGBMDepth.from_rectifier(rect, depth_cfg)
     rng = np.random.default_rng(0)
     errs, covs, times = [], [], []
     for t in frames:
         f = scene.render(t)
-        left, right = (np.clip(v + rng.normal(0, NOISE_SIGMA, v.shape), 0, 1).astype(np.float32) for v in (f.left, f.right))
+        left, right = (np.clip(v + rng.normal(0, NOISE_SIGMA, v.shape), 0, 1).astype(np.float32)
+                       for v in (f.left, f.right))
         for _ in range(reps):
             t0 = time.perf_counter()
             res = est.estimate(left, right, f.mask_left)
@@ -109,14 +111,18 @@ def main() -> None:
     lines = [
         "| benchmark | figure | value |",
         "|---|---|---|",
-        f"| Middlebury Motorcycle (741x500, 0..63 px) | bad-2.0, holes = bad (validated depth) | {mb['validated']['bad2_percent']:.2f} % |",
-        f"| | MAE on valid / coverage | {mb['validated']['mae_px']:.3f} px / {mb['validated']['coverage_percent']:.1f} % |",
-        f"| | bad-2.0 of the dense WLS disparity | {mb['dense_wls']['bad2_percent']:.2f} % (MAE {mb['dense_wls']['mae_px']:.3f} px) |",
+        f"| Middlebury Motorcycle (741x500, 0..63 px) | bad-2.0, holes = bad (validated depth) "
+        f"| {mb['validated']['bad2_percent']:.2f} % |",
+        f"| | MAE on valid / coverage | {mb['validated']['mae_px']:.3f} px "
+        f"/ {mb['validated']['coverage_percent']:.1f} % |",
+        f"| | bad-2.0 of the dense WLS disparity | {mb['dense_wls']['bad2_percent']:.2f} % "
+        f"(MAE {mb['dense_wls']['mae_px']:.3f} px) |",
     ]
     for s in res["synthetic"]:
         lines += [
             f"| synthetic tool {s['size'][0]}x{s['size'][1]} (d {s['disparity_range'][0]}+{s['disparity_range'][1]}) "
-            f"| median rel. depth error / tissue coverage | {s['median_rel_error_percent']:.3f} % / {s['tissue_coverage_percent']:.1f} % |",
+            f"| median rel. depth error / tissue coverage | {s['median_rel_error_percent']:.3f} % "
+            f"/ {s['tissue_coverage_percent']:.1f} % |",
             f"| | time per frame (median) | {s['ms_per_frame_median']:.1f} ms |",
         ]
     table = "\n".join(lines)

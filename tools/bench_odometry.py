@@ -79,7 +79,8 @@ def main(argv=None) -> int:
     for r in rows:
         acc = "-" if r["gate_accuracy"] is None else f"{100 * r['gate_accuracy']:.1f} %"
         pa = "-" if r["prior_ate_unaligned_mm"] is None else f"{r['prior_ate_unaligned_mm']:.3f}"
-        print(f"{r['seed']:>4} {r['gate']:<31} {r['prior']:<6} {r['ate_rmse_mm']:7.3f} {r['ate_rmse_unaligned_mm']:8.3f} "
+        print(f"{r['seed']:>4} {r['gate']:<31} {r['prior']:<6} {r['ate_rmse_mm']:7.3f} "
+              f"{r['ate_rmse_unaligned_mm']:8.3f} "
               f"{r['rpe_trans_rmse_mm']:7.3f} {acc:>8} {r['static_drift_mm']:15.4f} {pa:>14}")
     out.mkdir(parents=True, exist_ok=True)
     (out / "bench_odometry.json").write_text(json.dumps({"args": vars(args), "rows": rows}, indent=1))

@@ -179,7 +179,8 @@ def _plot(path: Path, rows: list[dict], key: str, xlabel: str) -> None:
     plt.close(fig)
 
 
-def main(argv=None) -> int:
+def _parse_args(argv) -> argparse.Namespace:
+    """The command line (see the module docstring)."""
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--quick", action="store_true", help="160x128, 24 frames, one seed, fewer iterations")
     p.add_argument("--seeds", type=int, nargs="+", default=None, help="scene / noise seeds (default: 0)")
@@ -187,26 +188,19 @@ def main(argv=None) -> int:
     p.add_argument("--out", default="bench_out/reproduce")
     p.add_argument("--doc", default=None, help="page to write (default: docs/benchmarks.md for the full suite, "
                    "OUT/quick/benchmarks.md for --quick, so a quick run never replaces the committed page)")
-    args = p.parse_args(argv)
-    logging.basicConfig(level=logging.ERROR)
-    t_start = time.time()
-    quick = args.quick
-    seeds = args.seeds or ([0] if quick else [0, 1])
-    size, frames = ((160, 128), 24) if quick else ((320, 256), 60)
-    speed = SPEED["quick" if quick else "full"]
-    threads = max(1, (os.cpu_count() or 1) // args.jobs)
-    lengths = (12, 24, 48) if quick else (50, 100, 300)
-    sizes = ((160, 128), (320, 256)) if quick else ((160, 128), (320, 256), (640, 512))
-    out = Path(args.out) / ("quick" if quick else "full")
-    out.mkdir(parents=True, exist_ok=True)
-    args.doc = args.doc or str(out / "benchmarks.md" if quick else ROOT / "docs" / "benchmarks.md")
+    return p.parse_args(argv)
 
+
+def _table_jobs(out: Path, seeds: list[int], frames: int, size: tuple[int, int], speed: list[str]) -> list[tuple]:
+    """Write the sequences and the perturbed priors; returns every run of tables 1-3 as an independent job.
+
+    A job is (name, seed, setting, prior, seq, ws, overrides, prior file, with the baselines).
+    """
     from t2m.eval.noise import perturb_poses
     from t2m.io.sources import open_sequence
     from t2m.io.trajectory import write_tum
 
-    # Sequences and priors first (cheap), then every run of tables 1-3 as an independent job.
-    jobs = []  # (name, seed, setting, prior, seq, ws, overrides, prior file, with the baselines)
+    jobs = []
     for name in SUITE:
         for seed in seeds:
             seq = _sequence(out, name, seed, frames, size)
@@ -221,15 +215,24 @@ def main(argv=None) -> int:
             for abl, prior in settings:
                 jobs.append((name, seed, abl, prior, seq, out / "ws" / seq.name / f"{abl}_{prior}",
                              speed + ABLATIONS[abl], prior_files[prior], (abl, prior) == ("full", "none")))
-    print(f"{len(jobs)} runs on {args.jobs} worker(s), {threads} torch thread(s) each", file=sys.stderr)
+    return jobs
+
+
+def _run_jobs(jobs: list[tuple], n_workers: int, threads: int, t_start: float) -> dict:
+    """Run ``jobs`` on ``n_workers`` spawned processes; returns {(name, seed, setting, prior): result}."""
     done: dict = {}
-    with ProcessPoolExecutor(args.jobs, mp_context=multiprocessing.get_context("spawn"),
+    with ProcessPoolExecutor(n_workers, mp_context=multiprocessing.get_context("spawn"),
                              initializer=_worker_init, initargs=(threads,)) as pool:
         futures = {pool.submit(_job, *j[4:]): j[:4] for j in jobs}
         for n, fut in enumerate(as_completed(futures), 1):
             done[futures[fut]] = fut.result()
             print(f"[{n}/{len(jobs)}] {' / '.join(map(str, futures[fut]))} ({time.time() - t_start:.0f} s)",
                   file=sys.stderr)
+    return done
+
+
+def _collect_tables(done: dict, seeds: list[int]) -> dict:
+    """Group the finished runs into the cells of tables 1 (``t1``), 2 (``t2``) and 3 (``t3``), seeds as lists."""
     results: dict = {"t1": {}, "t2": {}, "t3": {}}
     for name in SUITE:
         for seed in seeds:
@@ -242,19 +245,17 @@ def main(argv=None) -> int:
                 if prior in ("light", "heavy"):
                     results["t3"].setdefault((name, abl, prior), []).append(
                         {"psnr": r["images"].get("psnr_mean_db"), "ate": r["trajectory"]["ate_rmse_mm"]})
-    cost_len = [_cost(out, n, size, speed) for n in lengths]
-    cost_res = [_cost(out, frames, s, speed) for s in sizes]
-    plots = Path(args.doc).parent / "benchmarks"  # beside the generated page
-    plots.mkdir(parents=True, exist_ok=True)
-    tag = "quick" if quick else "full"
-    _plot(plots / f"cost_length_{tag}.png", cost_len, "frames", "frames")
-    _plot(plots / f"cost_resolution_{tag}.png", cost_res, "size", "resolution")
+    return results
 
+
+def _run_meta(args: argparse.Namespace, quick: bool, seeds: list[int], frames: int, size: tuple[int, int],
+              speed: list[str], threads: int, t_start: float) -> dict:
+    """The command, machine, versions and settings written into the page and the JSON."""
     import cv2
     import open3d as o3d
     import torch
 
-    meta = {"command": "python tools/reproduce.py" + (" --quick" if quick else ""), "seeds": seeds,
+    return {"command": "python tools/reproduce.py" + (" --quick" if quick else ""), "seeds": seeds,
             "frames": frames, "size": f"{size[0]}x{size[1]}", "mapping overrides": speed,
             "machine": f"{platform.platform()}, {platform.processor() or platform.machine()}, "
                        f"{os.cpu_count()} cores; tables 1-3: {args.jobs} worker(s) x {threads} torch thread(s), "
@@ -262,12 +263,20 @@ def main(argv=None) -> int:
             "versions": {"python": platform.python_version(), "torch": torch.__version__, "open3d": o3d.__version__,
                          "opencv": cv2.__version__, "numpy": np.__version__},
             "minutes": round((time.time() - t_start) / 60, 1)}
-    doc = [f"# Benchmarks ({'quick' if quick else 'full'} suite)", "",
-           f"Generated by `{meta['command']}` — do not edit by hand. Machine: {meta['machine']}; "
-           f"versions: {', '.join(f'{k} {v}' for k, v in meta['versions'].items())}; seeds {seeds}; "
-           f"{frames} frames at {meta['size']}; mapping overrides {speed}; config `configs/synthetic.yaml`; "
-           f"took {meta['minutes']} min. Cells: median over seeds [min–max].", "",
-           "## Table 1 analogue — reconstruction under pose priors (PSNR dB / SSIM on tissue)", "",
+
+
+def _doc_header(meta: dict, quick: bool, seeds: list[int], frames: int, speed: list[str]) -> list[str]:
+    """The page's title and its provenance paragraph."""
+    return [f"# Benchmarks ({'quick' if quick else 'full'} suite)", "",
+            f"Generated by `{meta['command']}` — do not edit by hand. Machine: {meta['machine']}; "
+            f"versions: {', '.join(f'{k} {v}' for k, v in meta['versions'].items())}; seeds {seeds}; "
+            f"{frames} frames at {meta['size']}; mapping overrides {speed}; config `configs/synthetic.yaml`; "
+            f"took {meta['minutes']} min. Cells: median over seeds [min–max].", ""]
+
+
+def _doc_tables(results: dict) -> list[str]:
+    """Markdown of the table 1, 2 and 3 analogues."""
+    doc = ["## Table 1 analogue — reconstruction under pose priors (PSNR dB / SSIM on tissue)", "",
            "| sequence | " + " | ".join(PRIORS) + " |", "|---|" + "---|" * len(PRIORS)]
     for name in SUITE:
         cells = [f"{_cell([i.get('psnr_mean_db') for i in results['t1'][(name, pr)]])} / "
@@ -290,16 +299,56 @@ def main(argv=None) -> int:
             cells = [f"{_cell([r['psnr'] for r in results['t3'][(name, a, prior)]])} / "
                      f"{_cell([r['ate'] for r in results['t3'][(name, a, prior)]], '.3f')}" for a in ABLATIONS]
             doc.append(f"| {name} | {prior} | " + " | ".join(cells) + " |")
-    doc += ["", "## Cost — seconds per frame by stage (median) and peak RSS", "",
-            "| frames | size | total | mapping | depth | front end | Gaussians | peak RSS MB |", "|---|---|---|---|---|---|---|---|"]
+    return doc
+
+
+def _doc_cost(cost_len: list[dict], cost_res: list[dict], tag: str) -> list[str]:
+    """Markdown of the cost table, its note and the two plots."""
+    doc = ["", "## Cost — seconds per frame by stage (median) and peak RSS", "",
+           "| frames | size | total | mapping | depth | front end | Gaussians | peak RSS MB |",
+           "|---|---|---|---|---|---|---|---|"]
     for r in cost_len + cost_res:
         s = r["seconds_median"]
         doc.append(f"| {r['frames']} | {r['size']} | {s.get('total', 0):.3f} | {s.get('mapping', 0):.3f} | "
-                   f"{s.get('depth', 0):.3f} | {s.get('frontend', 0):.3f} | {r['n_gaussians']} | {r['peak_rss_mb']:.0f} |")
+                   f"{s.get('depth', 0):.3f} | {s.get('frontend', 0):.3f} | {r['n_gaussians']} | "
+                   f"{r['peak_rss_mb']:.0f} |")
     doc += ["", "Peak RSS is that of the whole `t2m run` process (imports of torch, Open3D, GTSAM and OpenCV "
             "included), read from `getrusage` in a subprocess per run.", "",
             f"![cost against sequence length](benchmarks/cost_length_{tag}.png)",
             f"![cost against resolution](benchmarks/cost_resolution_{tag}.png)", ""]
+    return doc
+
+
+def main(argv=None) -> int:
+    args = _parse_args(argv)
+    logging.basicConfig(level=logging.ERROR)
+    t_start = time.time()
+    quick = args.quick
+    seeds = args.seeds or ([0] if quick else [0, 1])
+    size, frames = ((160, 128), 24) if quick else ((320, 256), 60)
+    speed = SPEED["quick" if quick else "full"]
+    threads = max(1, (os.cpu_count() or 1) // args.jobs)
+    lengths = (12, 24, 48) if quick else (50, 100, 300)
+    sizes = ((160, 128), (320, 256)) if quick else ((160, 128), (320, 256), (640, 512))
+    out = Path(args.out) / ("quick" if quick else "full")
+    out.mkdir(parents=True, exist_ok=True)
+    args.doc = args.doc or str(out / "benchmarks.md" if quick else ROOT / "docs" / "benchmarks.md")
+
+    # Sequences and priors first (cheap), then every run of tables 1-3 as an independent job.
+    jobs = _table_jobs(out, seeds, frames, size, speed)
+    print(f"{len(jobs)} runs on {args.jobs} worker(s), {threads} torch thread(s) each", file=sys.stderr)
+    done = _run_jobs(jobs, args.jobs, threads, t_start)
+    results = _collect_tables(done, seeds)
+    cost_len = [_cost(out, n, size, speed) for n in lengths]
+    cost_res = [_cost(out, frames, s, speed) for s in sizes]
+    plots = Path(args.doc).parent / "benchmarks"  # beside the generated page
+    plots.mkdir(parents=True, exist_ok=True)
+    tag = "quick" if quick else "full"
+    _plot(plots / f"cost_length_{tag}.png", cost_len, "frames", "frames")
+    _plot(plots / f"cost_resolution_{tag}.png", cost_res, "size", "resolution")
+
+    meta = _run_meta(args, quick, seeds, frames, size, speed, threads, t_start)
+    doc = _doc_header(meta, quick, seeds, frames, speed) + _doc_tables(results) + _doc_cost(cost_len, cost_res, tag)
     Path(args.doc).write_text("\n".join(doc))
     flat = {"meta": meta, "t1": {" | ".join(k): v for k, v in results["t1"].items()},
             "t2": results["t2"], "t3": {" | ".join(k): v for k, v in results["t3"].items()},

@@ -30,7 +30,8 @@ def open3d_rgbd_odometry(images: Sequence[np.ndarray], depths: Sequence[np.ndarr
     import open3d as o3d
 
     if len(images) != len(depths) or len(images) == 0:
-        raise InputError(f"open3d_rgbd_odometry: need as many images as depth maps, got {len(images)} and {len(depths)}")
+        raise InputError(f"open3d_rgbd_odometry: need as many images as depth maps, "
+                         f"got {len(images)} and {len(depths)}")
     K = np.asarray(K, np.float64)
     h, w = np.asarray(depths[0]).shape
     intr = o3d.camera.PinholeCameraIntrinsic(w, h, K[0, 0], K[1, 1], K[0, 2], K[1, 2])

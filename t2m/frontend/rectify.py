@@ -140,11 +140,14 @@ class StereoRectifier:
         self.baseline = self.fB / float(self.K[0, 0])
 
         # Float maps: sub-pixel exact for images, and a nearest lookup that rounds (not floors) for masks.
-        self._map_left = cv2.initUndistortRectifyMap(calib.K_left, calib.dist_left, self.R1, self.P1, self.size, cv2.CV_32FC1)
-        self._map_right = cv2.initUndistortRectifyMap(calib.K_right, calib.dist_right, self.R2, self.P2, self.size, cv2.CV_32FC1)
+        self._map_left = cv2.initUndistortRectifyMap(calib.K_left, calib.dist_left, self.R1, self.P1, self.size,
+                                                     cv2.CV_32FC1)
+        self._map_right = cv2.initUndistortRectifyMap(calib.K_right, calib.dist_right, self.R2, self.P2, self.size,
+                                                      cv2.CV_32FC1)
         gx, gy = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
         dev = max(
-            float(np.max(np.abs(m[0] - gx))) + float(np.max(np.abs(m[1] - gy))) for m in (self._map_left, self._map_right)
+            float(np.max(np.abs(m[0] - gx))) + float(np.max(np.abs(m[1] - gy)))
+            for m in (self._map_left, self._map_right)
         )
         self.is_identity = dev <= IDENTITY_MAP_TOL_PX
         mx, my = self._map_left
@@ -255,7 +258,8 @@ class StereoRectifier:
         mx, my = self._map_left
         return cv2.remap(m8, mx, my, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0) != 0
 
-    def _rectify_points(self, uv: Any, K: np.ndarray, dist: np.ndarray, R: np.ndarray, P: np.ndarray, fn: str) -> np.ndarray:
+    def _rectify_points(self, uv: Any, K: np.ndarray, dist: np.ndarray, R: np.ndarray, P: np.ndarray,
+                        fn: str) -> np.ndarray:
         a = np.asarray(uv, dtype=np.float64)
         if a.shape[-1:] != (2,):
             raise InputError(f"{fn}: uv must have shape (..., 2), got {a.shape}")
@@ -332,7 +336,8 @@ class StereoRectifier:
         """
         try:
             if data.get("version") != RECTIFICATION_VERSION:
-                raise InputError(f"{where}: unsupported version {data.get('version')!r} (expected {RECTIFICATION_VERSION})")
+                raise InputError(f"{where}: unsupported version {data.get('version')!r} "
+                                 f"(expected {RECTIFICATION_VERSION})")
             c = data["calibration"]
             calib = StereoCalibration(
                 image_size=tuple(int(v) for v in c["image_size"]),
@@ -350,7 +355,8 @@ class StereoRectifier:
         except (KeyError, TypeError, ValueError) as exc:
             raise InputError(f"{where}: malformed rectification record ({exc.__class__.__name__}: {exc})") from None
         rect = cls(calib, size=size, alpha=alpha)
-        if not (np.allclose(rect.K, K_stored, rtol=REBUILD_RTOL, atol=1e-9) and np.isclose(rect.fB, fB_stored, rtol=REBUILD_RTOL)):
+        if not (np.allclose(rect.K, K_stored, rtol=REBUILD_RTOL, atol=1e-9)
+                and np.isclose(rect.fB, fB_stored, rtol=REBUILD_RTOL)):
             raise InputError(
                 f"{where}: rebuilding the maps gives K/fB different from the stored ones "
                 f"(fB {rect.fB:.6g} vs {fB_stored:.6g}); rerun `t2m rectify`"
@@ -380,7 +386,8 @@ class RectifiedSource:
         if src_size not in (rectifier.size, rectifier.input_size):
             raise InputError(
                 f"RectifiedSource: the source yields {src_size[0]}x{src_size[1]} frames but the rectifier "
-                f"expects {rectifier.size[0]}x{rectifier.size[1]} (or {rectifier.input_size[0]}x{rectifier.input_size[1]})"
+                f"expects {rectifier.size[0]}x{rectifier.size[1]} "
+                f"(or {rectifier.input_size[0]}x{rectifier.input_size[1]})"
             )
         self.source = source
         self.rectifier = rectifier

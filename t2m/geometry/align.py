@@ -365,6 +365,83 @@ def _pycolmap_hypothesis(src: np.ndarray, dst: np.ndarray, cand: np.ndarray, thr
     return M[:, :3].copy(), M[:, 3].copy(), 0
 
 
+def _check_robust_inputs(fn: str, P_src: Any, P_dst: Any, confidence: Any, threshold: float,
+                         confidence_level: float, kernel: RobustKernel, sampler: RansacSampler,
+                         max_iterations: int, irls_iterations: int,
+                         min_inliers: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Validate the arguments of :func:`estimate_rigid_robust`; returns (src, dst, conf) as float64.
+
+    Raises InputError on bad shapes, negative confidences or bad parameters.
+    """
+    src = as_float64(P_src, "P_src", fn, (), allow_nan=True)
+    dst = as_float64(P_dst, "P_dst", fn, (), allow_nan=True)
+    if src.ndim != 2 or src.shape[1] != 3 or src.shape != dst.shape:
+        raise InputError(f"{fn}: P_src and P_dst must both have shape (N, 3), got "
+                         f"{src.shape} and {dst.shape}")
+    n = src.shape[0]
+    if confidence is None:
+        conf = np.ones(n)
+    else:
+        conf = as_float64(confidence, "confidence", fn, (n,), batched=False)
+        if (conf < 0).any():
+            raise InputError(f"{fn}: confidence must be >= 0")
+    if not threshold > 0 or not np.isfinite(threshold):
+        raise InputError(f"{fn}: threshold must be a positive distance in metres, got {threshold}")
+    if not 0.0 < confidence_level < 1.0:
+        raise InputError(f"{fn}: confidence_level must be in (0, 1), got {confidence_level}")
+    if kernel not in ROBUST_KERNELS:
+        raise InputError(f"{fn}: kernel must be one of {ROBUST_KERNELS}, got {kernel!r}")
+    if sampler not in SAMPLERS:
+        raise InputError(f"{fn}: sampler must be one of {SAMPLERS}, got {sampler!r}")
+    if max_iterations < 1 or irls_iterations < 1 or min_inliers < 3:
+        raise InputError(f"{fn}: need max_iterations >= 1, irls_iterations >= 1 and "
+                         f"min_inliers >= 3, got {max_iterations}, {irls_iterations}, {min_inliers}")
+    return src, dst, conf
+
+
+def _masked_residuals(src_v: np.ndarray, dst_v: np.ndarray, valid: np.ndarray,
+                      R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Point distances ``‖dst − (R src + t)‖`` (N,), with ``inf`` at the invalid rows."""
+    r = np.linalg.norm(dst_v - (src_v @ R.T + t), axis=1)
+    r[~valid] = np.inf
+    return r
+
+
+def _irls_refine(fn: str, src_v: np.ndarray, dst_v: np.ndarray, valid: np.ndarray, conf: np.ndarray,
+                 R: np.ndarray, t: np.ndarray, threshold: float, kernel: RobustKernel,
+                 irls_iterations: int, min_inliers: int) -> tuple[AlignResult, np.ndarray, np.ndarray]:
+    """IRLS stage of :func:`estimate_rigid_robust` from the hypothesis (R, t).
+
+    Weighted Umeyama on the points within ``threshold``, weights ``ω_k · ψ(u_k)/u_k``
+    with a MAD scale; returns (last Umeyama result, its residuals (N,), last weights (N,)).
+    Raises DegenerateError when fewer than ``min_inliers`` points are within the threshold.
+    """
+    n = valid.shape[0]
+    n_valid = int(np.count_nonzero(valid))
+    r = _masked_residuals(src_v, dst_v, valid, R, t)
+    sigma_floor = _SIGMA_FLOOR_REL * threshold
+    res = None
+    w = np.zeros(n)
+    for _ in range(irls_iterations):
+        inl = r < threshold
+        k = int(inl.sum())
+        if k < min_inliers:
+            raise DegenerateError(f"{fn}: only {k} inliers within {threshold:g} m of {n_valid} "
+                                  f"valid points (need {min_inliers})")
+        scale = max(1.4826 * float(np.median(r[inl])), sigma_floor)
+        w = np.zeros(n)
+        w[inl] = conf[inl] * _kernel_weights(r[inl] / scale, kernel)
+        res = umeyama(src_v, dst_v, w)
+        dR = np.linalg.norm(res.rotation - R)
+        dt = np.linalg.norm(res.translation - t)
+        R, t = res.rotation, res.translation
+        r = _masked_residuals(src_v, dst_v, valid, R, t)
+        if dR + dt < _IRLS_TOL:
+            break
+    assert res is not None  # irls_iterations >= 1 (checked by _check_robust_inputs)
+    return res, r, w
+
+
 def estimate_rigid_robust(P_src: Any, P_dst: Any, confidence: Any = None, *,
                           threshold: float = 0.002, max_iterations: int = 1000,
                           confidence_level: float = 0.999, kernel: RobustKernel = "huber",
@@ -422,29 +499,9 @@ def estimate_rigid_robust(P_src: Any, P_dst: Any, confidence: Any = None, *,
         (True, [0.001, 0.0, 0.0])
     """
     fn = "estimate_rigid_robust"
-    src = as_float64(P_src, "P_src", fn, (), allow_nan=True)
-    dst = as_float64(P_dst, "P_dst", fn, (), allow_nan=True)
-    if src.ndim != 2 or src.shape[1] != 3 or src.shape != dst.shape:
-        raise InputError(f"{fn}: P_src and P_dst must both have shape (N, 3), got "
-                         f"{src.shape} and {dst.shape}")
+    src, dst, conf = _check_robust_inputs(fn, P_src, P_dst, confidence, threshold, confidence_level,
+                                          kernel, sampler, max_iterations, irls_iterations, min_inliers)
     n = src.shape[0]
-    if confidence is None:
-        conf = np.ones(n)
-    else:
-        conf = as_float64(confidence, "confidence", fn, (n,), batched=False)
-        if (conf < 0).any():
-            raise InputError(f"{fn}: confidence must be >= 0")
-    if not threshold > 0 or not np.isfinite(threshold):
-        raise InputError(f"{fn}: threshold must be a positive distance in metres, got {threshold}")
-    if not 0.0 < confidence_level < 1.0:
-        raise InputError(f"{fn}: confidence_level must be in (0, 1), got {confidence_level}")
-    if kernel not in ROBUST_KERNELS:
-        raise InputError(f"{fn}: kernel must be one of {ROBUST_KERNELS}, got {kernel!r}")
-    if sampler not in SAMPLERS:
-        raise InputError(f"{fn}: sampler must be one of {SAMPLERS}, got {sampler!r}")
-    if max_iterations < 1 or irls_iterations < 1 or min_inliers < 3:
-        raise InputError(f"{fn}: need max_iterations >= 1, irls_iterations >= 1 and "
-                         f"min_inliers >= 3, got {max_iterations}, {irls_iterations}, {min_inliers}")
     rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
 
     valid = np.isfinite(src).all(1) & np.isfinite(dst).all(1) & (conf > 0)
@@ -466,32 +523,8 @@ def estimate_rigid_robust(P_src: Any, P_dst: Any, confidence: Any = None, *,
         R, t, hyps = _pycolmap_hypothesis(src_v, dst_v, cand, threshold, max_iterations,
                                           confidence_level, rng)
 
-    def residuals(R: np.ndarray, t: np.ndarray) -> np.ndarray:
-        r = np.linalg.norm(dst_v - (src_v @ R.T + t), axis=1)
-        r[~valid] = np.inf
-        return r
-
-    r = residuals(R, t)
-    sigma_floor = _SIGMA_FLOOR_REL * threshold
-    res = None
-    w = np.zeros(n)
-    for _ in range(irls_iterations):
-        inl = r < threshold
-        k = int(inl.sum())
-        if k < min_inliers:
-            raise DegenerateError(f"{fn}: only {k} inliers within {threshold:g} m of {cand.size} "
-                                  f"valid points (need {min_inliers})")
-        scale = max(1.4826 * float(np.median(r[inl])), sigma_floor)
-        w = np.zeros(n)
-        w[inl] = conf[inl] * _kernel_weights(r[inl] / scale, kernel)
-        res = umeyama(src_v, dst_v, w)
-        dR = np.linalg.norm(res.rotation - R)
-        dt = np.linalg.norm(res.translation - t)
-        R, t = res.rotation, res.translation
-        r = residuals(R, t)
-        if dR + dt < _IRLS_TOL:
-            break
-    assert res is not None  # irls_iterations >= 1 (checked above)
+    res, r, w = _irls_refine(fn, src_v, dst_v, valid, conf, R, t, threshold, kernel,
+                             irls_iterations, min_inliers)
     inliers = r < threshold
     res.residuals = np.where(valid, r, np.nan)
     res.inliers = inliers

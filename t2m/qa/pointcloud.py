@@ -169,7 +169,8 @@ def pointcloud_qa(points: Any, colors: Any = None, normals: Any = None, nb_neigh
         if camera_location is not None:
             cam = np.asarray(camera_location, np.float64).reshape(-1)
             if cam.shape != (3,) or not np.all(np.isfinite(cam)):
-                raise InputError(f"pointcloud_qa: camera_location must be a finite (3,) point, got {np.shape(camera_location)}")
+                raise InputError(f"pointcloud_qa: camera_location must be a finite (3,) point, "
+                                 f"got {np.shape(camera_location)}")
             cleaned.orient_normals_towards_camera_location(cam)
             how = "towards_camera"
         else:

@@ -82,7 +82,8 @@ def _check_cfg(cfg: SynthConfig) -> None:
     if cfg.motion not in MOTION_MODES:
         raise InputError(f"synth.motion: expected one of {MOTION_MODES}, got {cfg.motion!r}")
     if cfg.frames < 1 or cfg.width < 16 or cfg.height < 16:
-        raise InputError(f"synth: need frames >= 1 and a size of at least 16x16, got {cfg.frames}, {cfg.width}x{cfg.height}")
+        raise InputError(f"synth: need frames >= 1 and a size of at least 16x16, "
+                         f"got {cfg.frames}, {cfg.width}x{cfg.height}")
 
 
 def distort_normalized(xy: np.ndarray, dist: np.ndarray) -> np.ndarray:
@@ -152,7 +153,8 @@ def make_rig(cfg: SynthConfig) -> StereoCalibration:
     f = (W / 2.0) / np.tan(np.deg2rad(cfg.fov_x_deg) / 2.0)
     K = np.array([[f, 0.0, (W - 1) / 2.0], [0.0, f, (H - 1) / 2.0], [0.0, 0.0, 1.0]])
     if not cfg.distort:
-        return StereoCalibration((W, H), K, np.zeros(5), K.copy(), np.zeros(5), np.eye(3), np.array([-cfg.baseline, 0.0, 0.0]))
+        return StereoCalibration((W, H), K, np.zeros(5), K.copy(), np.zeros(5), np.eye(3),
+                                 np.array([-cfg.baseline, 0.0, 0.0]))
     K_r = K.copy()
     K_r[0, 0] *= RIGHT_FOCAL_SCALE
     K_r[1, 1] *= RIGHT_FOCAL_SCALE
@@ -276,7 +278,8 @@ class SyntheticScene:
     def _height(self, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Relief h(u, v) and its gradient; h(0, 0) = 0."""
         phase = uv @ self._relief_k.T + self._relief_phase  # (..., K)
-        h = 0.5 * CURVATURE * np.sum(uv * uv, -1) + np.sum(self._relief_amp * (np.sin(phase) - np.sin(self._relief_phase)), -1)
+        h = (0.5 * CURVATURE * np.sum(uv * uv, -1)
+             + np.sum(self._relief_amp * (np.sin(phase) - np.sin(self._relief_phase)), -1))
         grad = CURVATURE * uv + (self._relief_amp * np.cos(phase)) @ self._relief_k
         return h, grad
 
@@ -424,7 +427,8 @@ class SyntheticScene:
             n0, t0 = self._normal0, self._tangent0
         else:
             _, n0, t0 = self._rest_surface(uv)
-        d = mo.breathing_displacement(uv, n0, t0, float(t), cfg.breathing_amplitude, cfg.breathing_period, self._breath_phase)
+        d = mo.breathing_displacement(uv, n0, t0, float(t), cfg.breathing_amplitude, cfg.breathing_period,
+                                      self._breath_phase)
         if cfg.deform == "tool":
             depth = mo.dent_depth_at(float(t), cfg.dent_depth, cfg.dent_period)
             d = d + mo.dent_displacement(uv, n0, DENT_CENTER_UV, cfg.dent_radius, depth)
@@ -546,7 +550,9 @@ class SyntheticScene:
             uv[tissue] = uv_t
             u0, _, v0, _ = self.patch
             albedo = sample_texture(
-                self.texture, ((uv_t[:, 0] - u0) / self.texel).astype(np.float32), ((uv_t[:, 1] - v0) / self.texel).astype(np.float32)
+                self.texture,
+                ((uv_t[:, 0] - u0) / self.texel).astype(np.float32),
+                ((uv_t[:, 1] - v0) / self.texel).astype(np.float32),
             )
             n = np.einsum("nk,nkd->nd", w, normals[self.triangles[f]])
             n /= np.linalg.norm(n, axis=1, keepdims=True)

@@ -26,7 +26,8 @@ from t2m.errors import InputError
 
 # Tissue colours, linear RGB in [0, 1].
 TISSUE_BASE_RGB = np.array([0.78, 0.40, 0.37], dtype=np.float32)  # pinkish red parenchyma
-TISSUE_HUE_RGB = np.array([0.035, -0.02, -0.015], dtype=np.float32)  # low-frequency hue shift per unit noise (x brightness)
+# low-frequency hue shift per unit noise (x brightness)
+TISSUE_HUE_RGB = np.array([0.035, -0.02, -0.015], dtype=np.float32)
 VESSEL_RGB = np.array([0.50, 0.10, 0.14], dtype=np.float32)  # dark red vessels
 LUMINANCE_CONTRAST = 0.18  # relative brightness std of the multi-scale noise
 VESSEL_OPACITY = 0.75  # blend weight of a vessel core over the parenchyma
@@ -107,7 +108,8 @@ def vessel_map(
     diag = float(np.hypot(rows, cols))
     for g, sigma in enumerate(sigmas):
         canvas = np.zeros((rows, cols), np.float32)
-        n = int(np.ceil(count / n_groups)) if g < n_groups - 1 else count - int(np.ceil(count / n_groups)) * (n_groups - 1)
+        n = (int(np.ceil(count / n_groups)) if g < n_groups - 1
+             else count - int(np.ceil(count / n_groups)) * (n_groups - 1))
         for _ in range(max(n, 0)):
             step = max(1.0, sigma)
             length = rng.uniform(0.25, 0.75) * diag

@@ -130,7 +130,9 @@ def _scene_json(scene: sc.SyntheticScene, cfg: SynthConfig, video: Path | None) 
         "rectified": not cfg.distort,
         "fB": float(rig.K_left[0, 0] * rig.baseline) if not cfg.distort else None,
         "world_frame": "left camera of frame 0 (OpenCV axes: x right, y down, z forward), metres",
-        "ground_truth_camera": "raw left camera (distorted, unrectified)" if cfg.distort else "left camera (rectified rig)",
+        "ground_truth_camera": (
+            "raw left camera (distorted, unrectified)" if cfg.distort else "left camera (rectified rig)"
+        ),
         "depth": "z of the first hit in each camera, float32 m, 0 = no hit; tool pixels carry the tool depth",
         "video": video.name if video is not None else None,
         "video_fourcc": VIDEO_FOURCC if video is not None else None,
@@ -153,6 +155,56 @@ def _scene_json(scene: sc.SyntheticScene, cfg: SynthConfig, video: Path | None) 
         },
         "tracks": int(len(scene.track_uv)),
     }
+
+
+def _write_rig_and_poses(out: Path, scene: sc.SyntheticScene, T: int) -> None:
+    """Write the calibration, the TUM trajectory, the left/right GT poses and ``camera_moving.csv``."""
+    write_stereomis_ini(out / "StereoCalibration.ini", scene.rig)
+    T_w_c = np.array(scene.poses_left())
+    write_tum(out / "groundtruth.txt", T_w_c, timestamps=np.arange(T, dtype=np.float64))
+    atomic_save_npy(out / "gt" / "poses_left.npy", T_w_c)
+    atomic_save_npy(out / "gt" / "poses_right.npy", np.stack([scene.pose_right(t) for t in range(T)]))
+    moving = scene.camera_moving()
+    atomic_write_text(
+        out / "gt" / "camera_moving.csv",
+        "frame,camera_moving\n" + "".join(f"{t},{int(m)}\n" for t, m in enumerate(moving)),
+    )
+
+
+def _open_video(out: Path, cfg: SynthConfig) -> tuple[Path | None, cv2.VideoWriter | None, Path | None]:
+    """Open the stacked-video writer in the temporary folder; returns (video_path, writer, tmp_video).
+
+    All three are None with ``cfg.pngs``. Raises InputError when OpenCV cannot encode ``VIDEO_FOURCC``.
+    """
+    video_path = None if cfg.pngs else out / f"{out.name}.mp4"
+    writer = None
+    tmp_video = None
+    if video_path is not None:
+        tmp_video = out / _TMP_DIR / video_path.name
+        tmp_video.parent.mkdir(parents=True, exist_ok=True)
+        writer = cv2.VideoWriter(str(tmp_video), cv2.VideoWriter_fourcc(*VIDEO_FOURCC), float(cfg.fps),
+                                 (cfg.width, 2 * cfg.height))
+        if not writer.isOpened():
+            raise InputError(f"{tmp_video}: this OpenCV build cannot write '{VIDEO_FOURCC}' video (use --pngs)")
+    return video_path, writer, tmp_video
+
+
+def _write_frame(out: Path, t: int, fr: sc.StereoFrame, cfg: SynthConfig, writer: cv2.VideoWriter | None) -> None:
+    """Write frame ``t``: the noisy stereo pair (video or PNGs), the masks, GT views and GT depths."""
+    rng = frame_noise_rng(cfg.seed, t)
+    noisy_l = noisy_uint8(fr.left, cfg.noise_sigma, rng)
+    noisy_r = noisy_uint8(fr.right, cfg.noise_sigma, rng)
+    if writer is not None:
+        writer.write(cv2.cvtColor(np.vstack([noisy_l, noisy_r]), cv2.COLOR_RGB2BGR))
+    else:
+        atomic_write_image(out / "video_frames" / f"{t:06d}l.png", noisy_l)
+        atomic_write_image(out / "video_frames" / f"{t:06d}r.png", noisy_r)
+    atomic_write_image(out / "masks" / f"{t:06d}l.png", fr.mask_left.astype(np.uint8) * 255)
+    atomic_write_image(out / "gt" / "mask_right" / f"{t:06d}.png", fr.mask_right.astype(np.uint8) * 255)
+    atomic_write_image(out / "gt" / "left" / f"{t:06d}.png", _frame_uint8(fr.left))
+    atomic_write_image(out / "gt" / "right" / f"{t:06d}.png", _frame_uint8(fr.right))
+    atomic_save_npy(out / "gt" / "depth" / f"{t:06d}.npy", fr.depth_left)
+    atomic_save_npy(out / "gt" / "depth_right" / f"{t:06d}.npy", fr.depth_right)
 
 
 def write_sequence(
@@ -181,26 +233,8 @@ def write_sequence(
     _prepare_out(out, overwrite)
     W, H, T = cfg.width, cfg.height, cfg.frames
 
-    write_stereomis_ini(out / "StereoCalibration.ini", scene.rig)
-    T_w_c = np.array(scene.poses_left())
-    write_tum(out / "groundtruth.txt", T_w_c, timestamps=np.arange(T, dtype=np.float64))
-    atomic_save_npy(out / "gt" / "poses_left.npy", T_w_c)
-    atomic_save_npy(out / "gt" / "poses_right.npy", np.stack([scene.pose_right(t) for t in range(T)]))
-    moving = scene.camera_moving()
-    atomic_write_text(
-        out / "gt" / "camera_moving.csv",
-        "frame,camera_moving\n" + "".join(f"{t},{int(m)}\n" for t, m in enumerate(moving)),
-    )
-
-    video_path = None if cfg.pngs else out / f"{out.name}.mp4"
-    writer = None
-    tmp_video = None
-    if video_path is not None:
-        tmp_video = out / _TMP_DIR / video_path.name
-        tmp_video.parent.mkdir(parents=True, exist_ok=True)
-        writer = cv2.VideoWriter(str(tmp_video), cv2.VideoWriter_fourcc(*VIDEO_FOURCC), float(cfg.fps), (W, 2 * H))
-        if not writer.isOpened():
-            raise InputError(f"{tmp_video}: this OpenCV build cannot write '{VIDEO_FOURCC}' video (use --pngs)")
+    _write_rig_and_poses(out, scene, T)
+    video_path, writer, tmp_video = _open_video(out, cfg)
 
     N = len(scene.track_uv)
     points = np.zeros((T, N, 2), np.float32)
@@ -215,22 +249,9 @@ def write_sequence(
             fr = scene.render(t, tracks=True)
             render_s += time.perf_counter() - t0
             tr = fr.tracks
-            points[t], visible[t], points_3d[t], points_cam[t] = tr["points"], tr["visible"], tr["points_3d"], tr["points_cam"]
-
-            rng = frame_noise_rng(cfg.seed, t)
-            noisy_l = noisy_uint8(fr.left, cfg.noise_sigma, rng)
-            noisy_r = noisy_uint8(fr.right, cfg.noise_sigma, rng)
-            if writer is not None:
-                writer.write(cv2.cvtColor(np.vstack([noisy_l, noisy_r]), cv2.COLOR_RGB2BGR))
-            else:
-                atomic_write_image(out / "video_frames" / f"{t:06d}l.png", noisy_l)
-                atomic_write_image(out / "video_frames" / f"{t:06d}r.png", noisy_r)
-            atomic_write_image(out / "masks" / f"{t:06d}l.png", fr.mask_left.astype(np.uint8) * 255)
-            atomic_write_image(out / "gt" / "mask_right" / f"{t:06d}.png", fr.mask_right.astype(np.uint8) * 255)
-            atomic_write_image(out / "gt" / "left" / f"{t:06d}.png", _frame_uint8(fr.left))
-            atomic_write_image(out / "gt" / "right" / f"{t:06d}.png", _frame_uint8(fr.right))
-            atomic_save_npy(out / "gt" / "depth" / f"{t:06d}.npy", fr.depth_left)
-            atomic_save_npy(out / "gt" / "depth_right" / f"{t:06d}.npy", fr.depth_right)
+            points[t], visible[t] = tr["points"], tr["visible"]
+            points_3d[t], points_cam[t] = tr["points_3d"], tr["points_cam"]
+            _write_frame(out, t, fr, cfg, writer)
         if writer is not None:
             writer.release()
             writer = None

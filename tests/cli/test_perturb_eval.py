@@ -54,7 +54,8 @@ def test_perturb_is_reproducible_and_keeps_the_first_frame(tmp_path, capsys):
     s2, noisy = read_tum(outs["a"])
     np.testing.assert_array_equal(s2, stamps)
     np.testing.assert_allclose(noisy[0], clean[0], atol=1e-12)
-    err = lambda p: np.linalg.norm(read_tum(p)[1][1:, :3, 3] - clean[1:, :3, 3], axis=1).mean()
+    def err(p):
+        return np.linalg.norm(read_tum(p)[1][1:, :3, 3] - clean[1:, :3, 3], axis=1).mean()
     assert err(outs["light"]) < 0.3 * err(outs["a"])
     assert 1e-3 < err(outs["a"]) < 2e-2  # heavy: per-axis uniform in +-12 mm -> mean norm ~ 8.5 mm
 
@@ -198,7 +199,8 @@ def test_eval_bad_input(tmp_path, capsys):
     one_error(capsys, cli_main.main(["eval", str(ws), "--gt", str(tmp_path / "far.tum")]), "only 0 of its 5 poses")
     (ws / "metrics.json").write_text("{torn")
     write_tum(tmp_path / "gt.tum", trajectory(5))
-    one_error(capsys, cli_main.main(["eval", str(ws), "--gt", str(tmp_path / "gt.tum")]), "metrics.json", "not valid JSON")
+    one_error(capsys, cli_main.main(["eval", str(ws), "--gt", str(tmp_path / "gt.tum")]), "metrics.json",
+              "not valid JSON")
     assert (ws / "metrics.json").read_text() == "{torn"
     seq = make_sequence(tmp_path / "seq", trajectory(N))
     (seq / "groundtruth.txt").unlink()

@@ -104,7 +104,8 @@ def test_resize_matches_a_resized_calibration():
     np.testing.assert_allclose(a.K, b.K, rtol=1e-12) and np.testing.assert_allclose(a.fB, b.fB)
     assert a.fB == pytest.approx(0.5 * StereoRectifier(big).fB, rel=1e-3)
     uv_big = np.array([[100.0, 200.0], [500.0, 50.0]])
-    np.testing.assert_allclose(a.rectify_points_left(uv_big), b.rectify_points_left((uv_big + 0.5) / 2 - 0.5), atol=1e-9)
+    np.testing.assert_allclose(a.rectify_points_left(uv_big), b.rectify_points_left((uv_big + 0.5) / 2 - 0.5),
+                               atol=1e-9)
     img = np.zeros((512, 640, 3), np.float32)
     assert a.rectify_pair(img, img)[0].shape == (256, 320, 3)  # input at the calibration's size is resized
     with pytest.raises(InputError, match="expected 320x256"):

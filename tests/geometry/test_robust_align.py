@@ -12,7 +12,8 @@ from t2m.geometry.se3 import pose_distance, se3_exp, se3_inverse, se3_log
 
 MAX_ROT_DEG = 0.05  # issue 3 acceptance (30 % outliers + noise)
 MAX_TRANS_M = 0.05e-3
-NOISE_M = 0.05e-3  # per-axis inlier noise, m (the acceptance figure is stated at this level; see tools/bench_align.py for others)
+# per-axis inlier noise, m (the acceptance figure is stated at this level; see tools/bench_align.py for others)
+NOISE_M = 0.05e-3
 OUTLIER_FRACTION = 0.3
 SEED = 5
 
@@ -84,7 +85,8 @@ def test_covariance_matches_monte_carlo():
     pred = np.mean(covs, 0)
     np.testing.assert_allclose(np.sqrt(np.diag(emp)), np.sqrt(np.diag(pred)), rtol=0.15)
     # the full matrix too (correlations between translation and rotation are strong here)
-    corr = lambda C: C / np.sqrt(np.outer(np.diag(C), np.diag(C)))
+    def corr(C):
+        return C / np.sqrt(np.outer(np.diag(C), np.diag(C)))
     np.testing.assert_allclose(corr(emp), corr(pred), atol=0.15)
 
 

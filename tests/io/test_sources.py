@@ -192,7 +192,8 @@ def test_calibration_missing_or_wrong_size(tmp_path: Path, kit):
     with pytest.raises(CalibrationError, match=f"^{seq}: no calibration file found"):
         open_sequence(seq)
     kit.write_ideal_ini(seq, 64, 40)
-    with pytest.raises(SequenceError, match=r"calibration is for 64x40 images but the frames .* are 32x24, a different aspect ratio"):
+    with pytest.raises(SequenceError, match=r"calibration is for 64x40 images but the frames .* "
+                                            r"are 32x24, a different aspect ratio"):
         open_sequence(seq)
 
 

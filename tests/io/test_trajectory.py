@@ -73,7 +73,8 @@ def test_we_read_evos_tum_file(tmp_path: Path):
     from evo.tools import file_interface
 
     T = random_poses(10, seed=2)
-    file_interface.write_tum_trajectory_file(str(tmp_path / "evo.tum"), PoseTrajectory3D(poses_se3=list(T), timestamps=np.arange(10.0)))
+    file_interface.write_tum_trajectory_file(str(tmp_path / "evo.tum"),
+                                             PoseTrajectory3D(poses_se3=list(T), timestamps=np.arange(10.0)))
     _, T2 = read_tum(tmp_path / "evo.tum")
     # evo writes with limited digits; agree to that precision
     assert max(manifold_error(T, T2)) < 1e-6

@@ -31,7 +31,8 @@ def test_seed_one_per_stride_pixel_on_tissue_with_depth():
     want = sum(1 for r in range(0, 24, 2) for c in range(0, 32, 2) if c >= 8 and not (r == 0 and c == 8))
     assert len(p["means"]) == want
     uv = p["means"][:, :2] / p["means"][:, 2:] * 40.0 + K[:2, 2]
-    assert np.allclose(uv, np.rint(uv), atol=1e-9) and (np.rint(uv) % 2 == 0).all() and np.allclose(p["means"][:, 2], 0.1)
+    assert (np.allclose(uv, np.rint(uv), atol=1e-9) and (np.rint(uv) % 2 == 0).all()
+            and np.allclose(p["means"][:, 2], 0.1))
     # colours are the image's, as SH DC
     r, c = int(round(uv[0, 1])), int(round(uv[0, 0]))
     np.testing.assert_allclose(sh_to_rgb(p["f_dc"][0]), image[r, c], atol=1e-6)

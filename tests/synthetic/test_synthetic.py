@@ -60,7 +60,8 @@ def warp_right_to_left(frame, fB: float):
     mx, my = xr.astype(np.float32), ys.astype(np.float32)
     warped = cv2.remap(frame.right, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
     zr = cv2.remap(frame.depth_right, mx, my, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-    mr = cv2.remap(frame.mask_right.astype(np.uint8), mx, my, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    mr = cv2.remap(frame.mask_right.astype(np.uint8), mx, my, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT,
+                   borderValue=0)
     # Non-occluded tissue: both pixels are tissue, inside the right image, and the right
     # view sees the same surface there (its depth agrees with the left-derived one).
     ok = frame.mask_left & (mr > 0) & (xr >= 1) & (xr <= W - 2) & (np.abs(zr - z) < DEPTH_AGREE_M)
@@ -330,14 +331,16 @@ def test_write_read_roundtrip_and_identical_reruns(tmp_path):
     r1 = write_sequence(c, tmp_path / "a", progress=False)
     write_sequence(c, tmp_path / "b", progress=False)
     assert r1.frames == 4 and r1.video is None
-    for rel in ("video_frames/000003l.png", "gt/depth/000002.npy", "gt/tracks.npz", "masks/000001l.png", "groundtruth.txt"):
+    for rel in ("video_frames/000003l.png", "gt/depth/000002.npy", "gt/tracks.npz", "masks/000001l.png",
+                "groundtruth.txt"):
         assert (tmp_path / "a" / rel).read_bytes() == (tmp_path / "b" / rel).read_bytes(), rel
     out = tmp_path / "a"
     with open_sequence(out) as src:
         assert len(src) == 4 and tuple(src.size) == (W, H)
         np.testing.assert_allclose(src.poses, np.load(out / "gt" / "poses_left.npy"), atol=1e-9)
         frames = list(src)
-    assert frames[1].mask is not None and np.array_equal(frames[1].mask, cv2.imread(str(out / "masks/000001l.png"), 0) > 0)
+    assert frames[1].mask is not None
+    assert np.array_equal(frames[1].mask, cv2.imread(str(out / "masks/000001l.png"), 0) > 0)
     clean = cv2.cvtColor(cv2.imread(str(out / "gt/left/000001.png")), cv2.COLOR_BGR2RGB).astype(np.float32) / 255
     resid = frames[1].left - clean
     assert 1.0 / 255 < resid.std() < 3.0 / 255, "written frames carry noise_sigma noise"
@@ -410,7 +413,8 @@ def test_distorted_pair_rectifies_with_opencv():
     fr = scene.render(2)
     rig = scene.rig
     R1, R2, P1, P2, _, _, _ = cv2.stereoRectify(
-        rig.K_left, rig.dist_left, rig.K_right, rig.dist_right, (W, H), rig.R, rig.T.reshape(3, 1), flags=cv2.CALIB_ZERO_DISPARITY, alpha=0
+        rig.K_left, rig.dist_left, rig.K_right, rig.dist_right, (W, H), rig.R, rig.T.reshape(3, 1),
+        flags=cv2.CALIB_ZERO_DISPARITY, alpha=0
     )
     m1 = cv2.initUndistortRectifyMap(rig.K_left, rig.dist_left, R1, P1, (W, H), cv2.CV_32FC1)
     m2 = cv2.initUndistortRectifyMap(rig.K_right, rig.dist_right, R2, P2, (W, H), cv2.CV_32FC1)
@@ -432,7 +436,8 @@ def test_distorted_pair_rectifies_with_opencv():
     assert mad < 3.0 / 255, f"rectified stereo residual {mad * 255:.2f}/255"
     # Without the distortion model the same check fails: the lens model is really in the images.
     R1b, R2b, P1b, P2b, _, _, _ = cv2.stereoRectify(
-        rig.K_left, np.zeros(5), rig.K_right, np.zeros(5), (W, H), rig.R, rig.T.reshape(3, 1), flags=cv2.CALIB_ZERO_DISPARITY, alpha=0
+        rig.K_left, np.zeros(5), rig.K_right, np.zeros(5), (W, H), rig.R, rig.T.reshape(3, 1),
+        flags=cv2.CALIB_ZERO_DISPARITY, alpha=0
     )
     m1b = cv2.initUndistortRectifyMap(rig.K_left, np.zeros(5), R1b, P1b, (W, H), cv2.CV_32FC1)
     m2b = cv2.initUndistortRectifyMap(rig.K_right, np.zeros(5), R2b, P2b, (W, H), cv2.CV_32FC1)
