@@ -12,6 +12,8 @@ Later stages add their own section dataclass here and a field on ``Config``.
 from __future__ import annotations
 
 import dataclasses
+import fnmatch
+import math
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -161,9 +163,7 @@ class RectifyConfig:
     alpha: float = 0.0  # cv2.stereoRectify free scaling: 0 = only valid pixels (zoomed), 1 = every source pixel kept
 
     def validate(self) -> "RectifyConfig":
-        if not 0.0 <= self.alpha <= 1.0:
-            raise ConfigError(f"rectify.alpha: expected 0..1, got {self.alpha}")
-        return self
+        return validate_section(self)
 
 
 DEPTH_MODES = choices(DepthMode)
@@ -191,24 +191,7 @@ class DepthConfig:
     wls_sigma: float = 1.0  # WLS colour sensitivity (smaller = stops at weaker edges)
 
     def validate(self) -> "DepthConfig":
-        if not 0.0 < self.min_depth < self.max_depth:
-            raise ConfigError(f"depth: need 0 < min_depth < max_depth, got {self.min_depth}, {self.max_depth}")
-        if self.block_size < 1 or self.block_size % 2 == 0 or self.block_size > 25:
-            raise ConfigError(f"depth.block_size: expected an odd number 1..25, got {self.block_size}")
-        if not 0.0 <= self.p1 < self.p2:
-            raise ConfigError(f"depth: need 0 <= p1 < p2, got p1={self.p1}, p2={self.p2}")
-        if self.lr_check not in LR_CHECKS:
-            raise ConfigError(f"depth.lr_check: expected one of {LR_CHECKS}, got {self.lr_check!r}")
-        if self.mode not in DEPTH_MODES:
-            raise ConfigError(f"depth.mode: expected one of {DEPTH_MODES}, got {self.mode!r}")
-        if not 1 <= self.pre_filter_cap <= 63:
-            raise ConfigError(f"depth.pre_filter_cap: expected 1..63, got {self.pre_filter_cap}")
-        for name in ("uniqueness", "speckle_window", "speckle_range"):
-            if getattr(self, name) < 0:
-                raise ConfigError(f"depth.{name}: must be >= 0, got {getattr(self, name)}")
-        if self.lr_max_diff < 0 or self.wls_lambda < 0 or self.wls_sigma <= 0:
-            raise ConfigError("depth: lr_max_diff and wls_lambda must be >= 0 and wls_sigma > 0")
-        return self
+        return validate_section(self)
 
 
 DEFORM_INITS = choices(DeformInit)
@@ -269,30 +252,7 @@ class MappingConfig:
     seed: int = 0  # seed of the anchor sampling
 
     def validate(self) -> "MappingConfig":
-        for name in ("iterations", "iterations_first", "pose_iterations", "min_valid_pixels"):
-            if getattr(self, name) < 0:
-                raise ConfigError(f"mapping.{name}: must be >= 0, got {getattr(self, name)}")
-        for name in ("seed_stride", "add_stride", "anchor_subsample", "anchor_k", "track_k", "max_gaussians",
-                     "max_anchors"):
-            if getattr(self, name) < 1:
-                raise ConfigError(f"mapping.{name}: must be >= 1, got {getattr(self, name)}")
-        if not 0.0 < self.init_opacity < 1.0:
-            raise ConfigError(f"mapping.init_opacity: expected 0..1 (exclusive), got {self.init_opacity}")
-        if not 0.0 <= self.prune_opacity < 1.0 or not 0.0 < self.add_alpha <= 1.0:
-            raise ConfigError("mapping: need 0 <= prune_opacity < 1 and 0 < add_alpha <= 1")
-        if self.deform_init not in DEFORM_INITS:
-            raise ConfigError(f"mapping.deform_init: expected one of {DEFORM_INITS}, got {self.deform_init!r}")
-        if not 0.0 <= self.pose_alpha < 1.0:
-            raise ConfigError(f"mapping.pose_alpha: must be in [0, 1), got {self.pose_alpha}")
-        for name in ("scale_factor", "track_radius", "track_max_disp"):
-            if not getattr(self, name) > 0:
-                raise ConfigError(f"mapping.{name}: must be positive, got {getattr(self, name)}")
-        for name in ("anchor_alpha", "w_color", "w_depth", "w_rigid", "w_iso", "w_rot", "w_trk", "w_pose_prior",
-                     "lr_means", "lr_translation", "lr_dquat", "lr_f_dc", "lr_scales", "lr_quats", "lr_opacity",
-                     "lr_pose_trans", "lr_pose_rot", "lr_pose_joint", "freeze_slope"):
-            if not getattr(self, name) >= 0:
-                raise ConfigError(f"mapping.{name}: must be >= 0, got {getattr(self, name)}")
-        return self
+        return validate_section(self)
 
 
 @dataclass
@@ -329,64 +289,232 @@ class Config:
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
 
-    def validate(self) -> "Config":
-        """Check values that a type alone cannot; raise ConfigError."""
-        s = self.synth
-        if s.deform not in DEFORM_MODES:
-            raise ConfigError(f"synth.deform: expected one of {DEFORM_MODES}, got {s.deform!r}")
-        if s.motion not in MOTION_MODES:
-            raise ConfigError(f"synth.motion: expected one of {MOTION_MODES}, got {s.motion!r}")
-        if s.frames < 1 or s.width < 16 or s.height < 16:
-            raise ConfigError(
-                f"synth: need frames >= 1 and a size of at least 16x16, got "
-                f"{s.frames} frames of {s.width}x{s.height}"
-            )
-        if s.width % 2 or s.height % 2:
-            raise ConfigError(f"synth: width and height must be even, got {s.width}x{s.height}")
-        if s.baseline <= 0 or s.distance <= 0:
-            raise ConfigError("synth: baseline and distance must be positive")
-        if not 10.0 <= s.fov_x_deg <= 120.0:
-            raise ConfigError(f"synth.fov_x_deg: expected 10..120 degrees, got {s.fov_x_deg}")
-        for name in ("breathing_period", "dent_period", "dent_radius", "fps", "track_step_px"):
-            if getattr(s, name) <= 0:
-                raise ConfigError(f"synth.{name}: must be positive, got {getattr(s, name)}")
-        for name in ("breathing_amplitude", "dent_depth", "relief", "speed", "noise_sigma"):
-            if getattr(s, name) < 0:
-                raise ConfigError(f"synth.{name}: must be >= 0, got {getattr(s, name)}")
-        if s.segment_frames < 1:
-            raise ConfigError(f"synth.segment_frames: must be >= 1, got {s.segment_frames}")
-        if not 0.0 <= s.shading <= 1.0:
-            raise ConfigError(f"synth.shading: expected 0..1, got {s.shading}")
-        if s.texture_wavelength_px < 3.0:
-            raise ConfigError(f"synth.texture_wavelength_px: must be >= 3 px (aliasing below), got {s.texture_wavelength_px}")
-        self.rectify.validate()
-        self.depth.validate()
-        self.mapping.validate()
-        if self.logging.level.upper() not in ("DEBUG", "INFO", "WARNING", "ERROR"):
-            raise ConfigError(f"logging.level: unknown level {self.logging.level!r}")
-        for where, value, option_type in (
-            ("gate.weighting", self.gate.weighting, GateWeighting),
-            ("align.kernel", self.align.kernel, RobustKernel),
-            ("align.refine", self.align.refine, AlignRefine),
-            ("align.sampler", self.align.sampler, RansacSampler),
-            ("posegraph.odometry_kernel", self.posegraph.odometry_kernel, RobustKernel),
-            ("posegraph.prior_kernel", self.posegraph.prior_kernel, RobustKernel),
-        ):
-            allowed = choices(option_type)
-            if value not in allowed:
-                raise ConfigError(f"{where}: expected one of {allowed}, got {value!r}")
-        if self.tracking.window < 2 or self.tracking.win_size % 2 == 0:
-            raise ConfigError("tracking: window must be >= 2 and win_size odd")
-        if self.gate.tau <= 0 or self.align.threshold <= 0:
-            raise ConfigError("gate.tau and align.threshold must be positive")
+    def validate(self, origins: dict[str, str] | None = None) -> "Config":
+        """Check every field against :data:`LIMITS` and :data:`ORDERED`; raise ConfigError.
+
+        Args:
+            origins: ``"section.key"`` -> where the value came from (a file, ``--set ...``,
+                an option such as ``--every``), named in the message; see :func:`load_config`.
+        """
+        for name in SECTIONS:
+            validate_section(getattr(self, name), origins)
+        for lo_key, hi_key in ORDERED:
+            lo, hi = _get(self, lo_key), _get(self, hi_key)
+            if not lo < hi:
+                key = max((lo_key, hi_key), key=lambda k: _rank((origins or {}).get(k)))
+                raise ConfigError(f"{_label(key, origins)}: need {lo_key} < {hi_key}, got {lo} and {hi}")
         return self
+
+
+# --------------------------------------------------------------------------- validation, one table
+
+INT32_MAX = 2**31 - 1  # every int field must fit the int32 that OpenCV / torch / GTSAM take
+MAX_IMAGE_SIDE = 8192  # px; also the bound of ``--size`` (t2m/cli/common.py)
+MAX_ITERATIONS = 100_000  # per-frame iteration counts above this would not finish
+
+
+@dataclass(frozen=True)
+class Limit:
+    """The allowed values of one numeric field: ``lo..hi`` (each end in or out), optionally odd or even.
+
+    Every float must also be finite and every int fit in int32, whatever the limit.
+    """
+
+    lo: float = -math.inf
+    hi: float = math.inf
+    lo_open: bool = False  # True: lo itself is refused
+    hi_open: bool = False  # True: hi itself is refused
+    parity: str = ""  # "odd" | "even" | "" (ints only)
+
+    def describe(self) -> str:
+        """The range as a user reads it: ``> 0``, ``in [1, 25]``, ``an odd integer in [3, 255]``."""
+        lo, hi = math.isfinite(self.lo), math.isfinite(self.hi)
+        if lo and hi:
+            text = f"in {'(' if self.lo_open else '['}{_num(self.lo)}, {_num(self.hi)}{')' if self.hi_open else ']'}"
+        elif lo:
+            text = f"{'>' if self.lo_open else '>='} {_num(self.lo)}"
+        elif hi:
+            text = f"{'<' if self.hi_open else '<='} {_num(self.hi)}"
+        else:
+            text = "a finite number"
+        return f"an {self.parity} integer {text}" if self.parity else text
+
+    def problem(self, value: float) -> str | None:
+        """None when ``value`` is allowed, else what is wrong with it."""
+        if isinstance(value, float) and not math.isfinite(value):
+            return f"must be a finite number, got {value}"
+        if isinstance(value, int) and abs(value) > INT32_MAX:
+            return f"must be {self.describe()}, got {value:.3g} (beyond the int32 range)"
+        below = value < self.lo or (self.lo_open and value == self.lo)
+        above = value > self.hi or (self.hi_open and value == self.hi)
+        odd_even = self.parity and (value % 2 == 1) != (self.parity == "odd")
+        if below or above or odd_even:
+            return f"must be {self.describe()}, got {value}"
+        return None
+
+
+def _num(x: float) -> str:
+    """A bound as written in a message: ``100000``, ``0.5``, ``1e-06``."""
+    return str(int(x)) if float(x).is_integer() and abs(x) < 1e15 else f"{x:g}"
+
+
+POS = Limit(0.0, lo_open=True)
+NONNEG = Limit(0.0)
+FINITE = Limit()
+AT_LEAST_1 = Limit(1)
+UNIT = Limit(0.0, 1.0)
+SEED = NONNEG
+ITERATIONS = Limit(0, MAX_ITERATIONS)
+
+# "section.key" (or an fnmatch pattern, tried after the exact keys, in order) -> Limit. Every int / float
+# field of Config needs an entry (tests/test_config.py checks); bool and option (Literal) fields are
+# checked by type. A new field: add its line here.
+LIMITS: dict[str, Limit] = {
+    "synth.frames": Limit(1, 1_000_000),
+    "synth.width": Limit(16, MAX_IMAGE_SIDE, parity="even"),
+    "synth.height": Limit(16, MAX_IMAGE_SIDE, parity="even"),
+    "synth.fov_x_deg": Limit(10.0, 120.0),
+    "synth.baseline": POS,
+    "synth.distance": POS,
+    "synth.shading": UNIT,
+    "synth.texture_wavelength_px": Limit(3.0),  # aliasing below 3 px
+    "synth.segment_frames": AT_LEAST_1,
+    "synth.seed": SEED,
+    "synth.breathing_period": POS,
+    "synth.dent_period": POS,
+    "synth.dent_radius": POS,
+    "synth.fps": POS,
+    "synth.track_step_px": POS,
+    "synth.breathing_amplitude": NONNEG,
+    "synth.dent_depth": NONNEG,
+    "synth.relief": NONNEG,
+    "synth.speed": NONNEG,
+    "synth.noise_sigma": NONNEG,
+    "tracking.window": Limit(2, 10_000),
+    "tracking.cell_px": Limit(1, MAX_IMAGE_SIDE),
+    "tracking.corner_quality": Limit(0.0, 1.0, lo_open=True),
+    "tracking.corner_block": Limit(1, 31),
+    "tracking.win_size": Limit(3, 255, parity="odd"),
+    "tracking.pyramid_levels": Limit(0, 16),
+    "tracking.min_eig": NONNEG,
+    "tracking.mask_dilate_px": Limit(0, MAX_IMAGE_SIDE),
+    "tracking.border_px": Limit(0, MAX_IMAGE_SIDE // 2),  # and < half the frame: t2m/frontend/tracking.py
+    "tracking.*": POS,  # fb_max_px, fb_scale_px, photo_max, photo_scale
+    "gate.tau": POS,  # rad; finite (inf would open the gate on every frame)
+    "gate.min_flow_px": NONNEG,
+    "gate.min_tracks": AT_LEAST_1,
+    "align.max_iterations": Limit(1, 10_000_000),
+    "align.confidence_level": Limit(0.0, 1.0, lo_open=True, hi_open=True),
+    "align.irls_iterations": Limit(0, 10_000),
+    "align.min_inliers": Limit(3),  # a rigid fit needs 3 points
+    "align.*": POS,  # threshold, min_depth, max_depth, max_depth_jump
+    "posegraph.relinearize_threshold": NONNEG,
+    "posegraph.relinearize_skip": AT_LEAST_1,
+    "posegraph.*": POS,  # sigmas (0 makes the system indeterminate) and kernel thresholds
+    "odometry.extra_iterations": Limit(0, 10_000),
+    "odometry.seed": SEED,
+    "odometry.*": POS,  # hold sigmas
+    "rectify.alpha": UNIT,
+    "depth.block_size": Limit(1, 25, parity="odd"),
+    "depth.p1": NONNEG,
+    "depth.uniqueness": Limit(0, 100),
+    "depth.speckle_window": Limit(0, 100_000),
+    "depth.speckle_range": Limit(0, 1000),
+    "depth.pre_filter_cap": Limit(1, 63),
+    "depth.lr_max_diff": NONNEG,
+    "depth.wls_lambda": NONNEG,
+    "depth.*": POS,  # min_depth, max_depth, p2, wls_sigma
+    "mapping.iterations": ITERATIONS,
+    "mapping.iterations_first": ITERATIONS,
+    "mapping.pose_iterations": ITERATIONS,
+    "mapping.pose_alpha": Limit(0.0, 1.0, hi_open=True),
+    "mapping.add_alpha": Limit(0.0, 1.0, lo_open=True),
+    "mapping.init_opacity": Limit(0.0, 1.0, lo_open=True, hi_open=True),
+    "mapping.prune_opacity": Limit(0.0, 1.0, hi_open=True),
+    "mapping.min_valid_pixels": NONNEG,
+    "mapping.seed": SEED,
+    "mapping.freeze_visits": FINITE,
+    "mapping.scale_factor": POS,
+    "mapping.track_radius": POS,
+    "mapping.track_max_disp": POS,
+    "mapping.*_stride": AT_LEAST_1,
+    "mapping.anchor_subsample": AT_LEAST_1,
+    "mapping.anchor_k": AT_LEAST_1,
+    "mapping.track_k": AT_LEAST_1,
+    "mapping.max_*": AT_LEAST_1,  # max_gaussians, max_anchors
+    "mapping.*": NONNEG,  # anchor_alpha, the loss weights w_*, the learning rates lr_*, freeze_slope
+    "run.keyframe_every": Limit(1, 1_000_000),
+    "run.keyframe_max_gap": AT_LEAST_1,
+    "run.checkpoint_every": NONNEG,
+    "run.keyframe_min_flow_px": NONNEG,
+    "run.*": POS,  # refine sigmas, mesh_voxel, mesh_trunc
+}
+
+# Pairs "a < b" checked after the single fields.
+ORDERED: tuple[tuple[str, str], ...] = (
+    ("depth.min_depth", "depth.max_depth"),
+    ("depth.p1", "depth.p2"),
+    ("align.min_depth", "align.max_depth"),
+)
+
+# String fields with a fixed set of values that are not Literal types (compared case-insensitively).
+STRING_CHOICES: dict[str, tuple[str, ...]] = {"logging.level": ("DEBUG", "INFO", "WARNING", "ERROR")}
+
+SECTIONS: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(Config))
+_SECTION_OF: dict[type, str] = {typing.get_type_hints(Config)[name]: name for name in SECTIONS}
+
+
+def limit_of(key: str) -> Limit | None:
+    """The :data:`LIMITS` entry of ``"section.key"``: the exact key, else the first matching pattern."""
+    if key in LIMITS:
+        return LIMITS[key]
+    return next((lim for pat, lim in LIMITS.items() if "*" in pat and fnmatch.fnmatchcase(key, pat)), None)
+
+
+def _label(key: str, origins: dict[str, str] | None) -> str:
+    """How an error names ``key``: ``FILE: key``, ``--set key=value`` (already naming it) or the key alone."""
+    where = (origins or {}).get(key)
+    if where is None:
+        return key
+    return where if where.startswith("-") else f"{where}: {key}"
+
+
+def _rank(origin: str | None) -> int:
+    """Which origin an error about two keys names: an option or ``--set`` over a file over the defaults."""
+    return 0 if origin is None else 2 if origin.startswith("-") else 1
+
+
+def _get(cfg: Config, key: str) -> Any:
+    section, name = key.split(".", 1)
+    return getattr(getattr(cfg, section), name)
+
+
+def validate_section(section: Any, origins: dict[str, str] | None = None) -> Any:
+    """Check one section dataclass (e.g. ``cfg.depth``) against :data:`LIMITS`; return it or raise ConfigError."""
+    prefix = _SECTION_OF[type(section)]
+    hints = typing.get_type_hints(type(section))
+    for f in dataclasses.fields(section):
+        key, value, typ = f"{prefix}.{f.name}", getattr(section, f.name), hints[f.name]
+        problem = None
+        if typing.get_origin(typ) is typing.Literal:
+            if value not in typing.get_args(typ):
+                problem = f"expected one of {typing.get_args(typ)}, got {value!r}"
+        elif key in STRING_CHOICES:
+            if str(value).upper() not in STRING_CHOICES[key]:
+                problem = f"expected one of {STRING_CHOICES[key]}, got {value!r}"
+        elif typ in (int, float) and not isinstance(value, bool):
+            lim = limit_of(key)
+            problem = (lim or FINITE).problem(value)
+        if problem:
+            raise ConfigError(f"{_label(key, origins)}: {problem}")
+    return section
 
 
 def _coerce(value: Any, typ: Any, where: str) -> Any:
     """Convert a YAML/CLI value to a field type, or raise ConfigError naming ``where``.
 
     An option field (a ``Literal`` of strings) is read as a string here; ``validate``
-    checks the value against its choices.
+    checks the value against its choices (and every number against :data:`LIMITS`).
     """
     if typing.get_origin(typ) is typing.Literal:
         typ = str
@@ -396,22 +524,8 @@ def _coerce(value: Any, typ: Any, where: str) -> Any:
         if isinstance(value, str) and value.lower() in ("true", "yes", "on", "1", "false", "no", "off", "0"):
             return value.lower() in ("true", "yes", "on", "1")
         raise ConfigError(f"{where}: expected true/false, got {value!r}")
-    if typ is int:
-        if isinstance(value, bool):
-            raise ConfigError(f"{where}: expected an integer, got {value!r}")
-        try:
-            if isinstance(value, float) and not value.is_integer():
-                raise ValueError
-            return int(value)
-        except (TypeError, ValueError):
-            raise ConfigError(f"{where}: expected an integer, got {value!r}") from None
-    if typ is float:
-        if isinstance(value, bool):
-            raise ConfigError(f"{where}: expected a number, got {value!r}")
-        try:
-            return float(value)
-        except (TypeError, ValueError):
-            raise ConfigError(f"{where}: expected a number, got {value!r}") from None
+    if typ in (int, float):
+        return _number(value, typ, where)
     if typ is str:
         if isinstance(value, (dict, list)):
             raise ConfigError(f"{where}: expected a string, got {value!r}")
@@ -419,64 +533,107 @@ def _coerce(value: Any, typ: Any, where: str) -> Any:
     return value
 
 
-def _apply(section_obj: Any, updates: dict[str, Any], where: str) -> None:
-    hints = typing.get_type_hints(type(section_obj))
-    names = {f.name for f in dataclasses.fields(section_obj)}
-    for key, value in updates.items():
-        if key not in names:
-            raise ConfigError(f"{where}: unknown key {key!r} (known: {', '.join(sorted(names))})")
-        typ = hints[key]
-        if dataclasses.is_dataclass(typ):
-            if not isinstance(value, dict):
-                raise ConfigError(f"{where}.{key}: expected a mapping")
-            _apply(getattr(section_obj, key), value, f"{where}.{key}")
-        else:
-            setattr(section_obj, key, _coerce(value, typ, f"{where}.{key}"))
+def _number(value: Any, typ: type, where: str) -> Any:
+    """``value`` as an int or float; a whole float (``1e30``, ``2.0``) is an integer, its size is LIMITS' job."""
+    kind = "an integer" if typ is int else "a number"
+    if isinstance(value, bool) or isinstance(value, (dict, list)) or value is None:
+        raise ConfigError(f"{where}: expected {kind}, got {value!r}")
+    try:
+        number = float(value) if isinstance(value, str) else value  # YAML reads "1e5" (no dot) as a string
+        if typ is float:
+            return float(number)
+        if isinstance(number, float):
+            if not math.isfinite(number):
+                raise ConfigError(f"{where}: expected {kind}, got {value!r}")
+            if not number.is_integer():
+                raise ConfigError(f"{where}: expected {kind}, got {value!r} (not a whole number)")
+        return int(number)
+    except (TypeError, ValueError, OverflowError):
+        raise ConfigError(f"{where}: expected {kind}, got {value!r}") from None
 
 
-def update_from_dict(cfg: Config, data: dict[str, Any], where: str = "config") -> Config:
-    """Apply a nested mapping of overrides to ``cfg`` in place and return it."""
+def _apply(cfg: "Config", updates: dict[str, Any], origin: str, origins: dict[str, str]) -> None:
+    """Set ``updates`` (section -> key -> value) on ``cfg``; ``origins[section.key] = origin`` for each."""
+    sections = {f.name for f in dataclasses.fields(cfg)}
+    for section, values in updates.items():
+        if section not in sections:
+            raise ConfigError(f"{origin}: unknown section {section!r} (known: {', '.join(sorted(sections))})")
+        if not isinstance(values, dict):
+            raise ConfigError(f"{_label(section, {section: origin})}: expected a mapping of keys, got {values!r}")
+        obj = getattr(cfg, section)
+        hints = typing.get_type_hints(type(obj))
+        for key, value in values.items():
+            dotted = f"{section}.{key}"
+            label = _label(dotted, {dotted: origin})
+            if key not in hints or not any(f.name == key for f in dataclasses.fields(obj)):
+                known = ", ".join(sorted(f.name for f in dataclasses.fields(obj)))
+                raise ConfigError(f"{label}: unknown key (known in {section}: {known})")
+            setattr(obj, key, _coerce(value, hints[key], label))
+            origins[dotted] = origin
+
+
+def update_from_dict(cfg: Config, data: dict[str, Any], where: str = "config",
+                     origins: dict[str, str] | None = None) -> Config:
+    """Apply a nested mapping of overrides to ``cfg`` in place and return it.
+
+    Args:
+        where: named in errors (a file, ``--set KEY=VALUE``).
+        origins: filled with ``"section.key" -> where`` for each value set.
+    """
     if not isinstance(data, dict):
-        raise ConfigError(f"{where}: expected a mapping of sections")
-    _apply(cfg, data, where)
+        raise ConfigError(f"{where}: expected a mapping of sections, got {type(data).__name__}")
+    _apply(cfg, data, where, origins if origins is not None else {})
     return cfg
 
 
+def _read_yaml(p: Path) -> Any:
+    """The YAML document of a config file, or a ConfigError naming it."""
+    if not p.is_file():
+        raise ConfigError(f"{p}: configuration file not found")
+    try:
+        return yaml.safe_load(p.read_bytes().decode("utf-8-sig")) or {}
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{p}: not UTF-8 text (byte {exc.start}); a configuration is a YAML text file") from None
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        at = f" at line {mark.line + 1}" if mark is not None else ""
+        raise ConfigError(f"{p}: not valid YAML{at} ({exc.__class__.__name__})") from None
+    except (OSError, RecursionError, ValueError) as exc:
+        raise ConfigError(f"{p}: cannot read ({getattr(exc, 'strerror', None) or exc.__class__.__name__})") from None
+
+
+def parse_override(item: str) -> dict[str, Any]:
+    """``"section.key=value"`` -> ``{section: {key: value}}`` (value parsed as a YAML scalar)."""
+    dotted, sep, raw = item.partition("=")
+    parts = dotted.strip().split(".")
+    if not sep or len(parts) != 2 or not all(parts):
+        raise ConfigError(f"--set {item!r}: expected section.key=value")
+    try:
+        value = yaml.safe_load(raw) if raw.strip() != "" else ""
+    except (yaml.YAMLError, ValueError, RecursionError):
+        value = raw
+    return {parts[0]: {parts[1]: value}}
+
+
 def load_config(path: str | Path | None = None, overrides: typing.Sequence[str] = ()) -> Config:
-    """Defaults, then ``configs/default.yaml`` (if shipped), then ``path``, then overrides.
+    """Defaults, then ``configs/default.yaml`` (if shipped), then ``path``, then overrides; validated.
 
     Args:
         path: a YAML file with a subset of the sections, or None.
         overrides: ``"section.key=value"`` strings (values parsed as YAML scalars).
+
+    Raises:
+        ConfigError: naming the file or the ``--set`` and the key: unreadable or non-UTF-8 file, bad
+            YAML, unknown section or key, a value of the wrong type or outside :data:`LIMITS`.
     """
-    cfg = Config()
-    for p in [DEFAULT_CONFIG if DEFAULT_CONFIG.exists() else None, path]:
-        if p is None:
-            continue
-        p = Path(p)
-        if not p.is_file():
-            raise ConfigError(f"{p}: configuration file not found")
-        try:
-            data = yaml.safe_load(p.read_text()) or {}
-        except yaml.YAMLError as exc:
-            raise ConfigError(f"{p}: not valid YAML ({exc.__class__.__name__})") from None
-        update_from_dict(cfg, data, where=str(p))
+    cfg, origins = Config(), {}
+    if DEFAULT_CONFIG.exists():
+        update_from_dict(cfg, _read_yaml(DEFAULT_CONFIG), where=str(DEFAULT_CONFIG))
+    if path is not None:
+        update_from_dict(cfg, _read_yaml(Path(path)), where=str(path), origins=origins)
     for item in overrides:
-        if "=" not in item or "." not in item.split("=", 1)[0]:
-            raise ConfigError(f"--set {item!r}: expected section.key=value")
-        dotted, raw = item.split("=", 1)
-        try:
-            value = yaml.safe_load(raw) if raw != "" else ""
-        except yaml.YAMLError:
-            value = raw
-        nested: dict[str, Any] = {}
-        cur = nested
-        parts = dotted.split(".")
-        for part in parts[:-1]:
-            cur = cur.setdefault(part, {})
-        cur[parts[-1]] = value
-        update_from_dict(cfg, nested, where=f"--set {dotted}")
-    return cfg.validate()
+        update_from_dict(cfg, parse_override(item), where=f"--set {item}", origins=origins)
+    return cfg.validate(origins)
 
 
 def save_config(cfg: Config, path: str | Path) -> None:

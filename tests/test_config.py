@@ -5,7 +5,11 @@ from pathlib import Path
 import pytest
 import yaml
 
-from t2m.config import DEFAULT_CONFIG, Config, load_config, save_config
+import dataclasses
+import math
+import typing
+
+from t2m.config import DEFAULT_CONFIG, LIMITS, SECTIONS, Config, limit_of, load_config, save_config
 from t2m.errors import ConfigError
 
 
@@ -33,8 +37,8 @@ def test_save_then_load_round_trip(tmp_path: Path):
 @pytest.mark.parametrize(
     "override, fragment",
     [
-        ("synth.nope=1", "unknown key 'nope'"),
-        ("nosection.key=1", "unknown key 'nosection'"),
+        ("synth.nope=1", "synth.nope=1: unknown key"),
+        ("nosection.key=1", "unknown section 'nosection'"),
         ("synth.frames=abc", "expected an integer"),
         ("synth.frames=1.5", "expected an integer"),
         ("synth.distort=maybe", "expected true/false"),
@@ -58,3 +62,84 @@ def test_bad_files(tmp_path: Path):
     wrong.write_text("synth:\n  width: twenty\n")
     with pytest.raises(ConfigError, match=r"wrong.yaml.*synth.width"):
         load_config(wrong)
+
+
+@pytest.mark.parametrize(
+    "override, message",
+    [
+        ("posegraph.anchor_sigma=0", "--set posegraph.anchor_sigma=0: must be > 0, got 0.0"),
+        ("posegraph.static_sigma=nan", "--set posegraph.static_sigma=nan: must be a finite number, got nan"),
+        ("posegraph.prior_sigma_rot=-0.1", "--set posegraph.prior_sigma_rot=-0.1: must be > 0, got -0.1"),
+        ("depth.wls_lambda=nan", "--set depth.wls_lambda=nan: must be a finite number, got nan"),
+        ("gate.tau=inf", "--set gate.tau=inf: must be a finite number, got inf"),
+        ("gate.tau=nan", "--set gate.tau=nan: must be a finite number, got nan"),
+        ("tracking.border_px=100000", "--set tracking.border_px=100000: must be in [0, 4096], got 100000"),
+        ("align.min_depth=0.6", "--set align.min_depth=0.6: need align.min_depth < align.max_depth, got 0.6 and 0.5"),
+        ("mapping.iterations=1.0e+23", "--set mapping.iterations=1.0e+23: must be in [0, 100000], got 1e+23"),
+        ("mapping.iterations=1e30", "--set mapping.iterations=1e30: must be in [0, 100000], got 1e+30"),
+        ("run.checkpoint_every=-1", "--set run.checkpoint_every=-1: must be >= 0, got -1"),
+        ("run.keyframe_every=0", "--set run.keyframe_every=0: must be in [1, 1000000], got 0"),
+        ("tracking.win_size=4", "--set tracking.win_size=4: must be an odd integer in [3, 255], got 4"),
+        ("gate.nosuch=1", "--set gate.nosuch=1: unknown key (known in gate: "),
+        ("gate.tau=abc", "--set gate.tau=abc: expected a number, got 'abc'"),
+        ("a.b=x", "--set a.b=x: unknown section 'a' (known: align, "),
+        ("gate.tau.x=1", "--set 'gate.tau.x=1': expected section.key=value"),
+        ("gate.weighting=nope", "--set gate.weighting=nope: expected one of ("),
+        ("synth.frames=.inf", "--set synth.frames=.inf: expected an integer, got inf"),
+    ],
+)
+def test_every_value_is_checked_at_load_time(override, message):
+    # Issue 16.4 / 16.17 / 14.6: refused at load time, naming the --set once (not "gate.tau.gate.tau").
+    with pytest.raises(ConfigError) as exc:
+        load_config(None, [override])
+    assert str(exc.value).startswith(message), str(exc.value)
+    assert str(exc.value).count(override.split("=")[0]) == 1 or override.startswith("align")
+
+
+def test_file_errors_name_the_file_and_the_key(tmp_path: Path):
+    f = tmp_path / "c.yaml"
+    f.write_text("posegraph:\n  anchor_sigma: .nan\n")
+    with pytest.raises(ConfigError, match=r"^.*c\.yaml: posegraph\.anchor_sigma: must be a finite number, got nan$"):
+        load_config(f)
+    f.write_text("depth:\n  min_depth: 0.3\n")
+    with pytest.raises(ConfigError, match=r"c\.yaml: depth\.min_depth: need depth\.min_depth < depth\.max_depth"):
+        load_config(f)
+    # the override wins the blame when it makes the pair inconsistent
+    f.write_text("depth:\n  min_depth: 0.05\n")
+    with pytest.raises(ConfigError, match=r"^--set depth\.max_depth=0\.04: need depth\.min_depth < depth\.max_depth"):
+        load_config(f, ["depth.max_depth=0.04"])
+
+
+def test_non_utf8_config_is_one_error(tmp_path: Path):
+    f = tmp_path / "latin1.yaml"
+    f.write_bytes("# r\xe9glages\ngate:\n  tau: 0.3\n".encode("latin-1"))
+    with pytest.raises(ConfigError, match=r"latin1\.yaml: not UTF-8 text"):
+        load_config(f)
+
+
+def test_every_numeric_field_has_a_declared_limit():
+    # A new int/float field needs its line in t2m.config.LIMITS (a pattern counts).
+    missing = []
+    for section in SECTIONS:
+        cls = type(getattr(Config(), section))
+        hints = typing.get_type_hints(cls)
+        for f in dataclasses.fields(cls):
+            if hints[f.name] in (int, float) and limit_of(f"{section}.{f.name}") is None:
+                missing.append(f"{section}.{f.name}")
+    assert missing == []
+    assert all(pat.split(".")[0] in SECTIONS for pat in LIMITS)
+
+
+def test_defaults_satisfy_their_limits_and_boundaries_hold():
+    cfg = Config().validate()
+    assert cfg == load_config()
+    assert limit_of("mapping.lr_means").problem(0.0) is None and limit_of("mapping.lr_means").problem(-1e-9)
+    assert limit_of("align.confidence_level").problem(1.0) and limit_of("align.confidence_level").problem(0.999) is None
+    assert limit_of("gate.tau").problem(math.inf) and limit_of("gate.tau").problem(1e-9) is None
+
+
+def test_section_validate_uses_the_table():
+    from t2m.config import DepthConfig
+
+    with pytest.raises(ConfigError, match=r"^depth\.wls_lambda: must be a finite number, got nan$"):
+        DepthConfig(wls_lambda=math.nan).validate()
