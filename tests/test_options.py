@@ -39,7 +39,7 @@ def test_every_option_field_defaults_to_a_choice_and_refuses_others():
     cfg = Config()
     for section, name, typ in _option_fields():
         assert getattr(getattr(cfg, section), name) in choices(typ)
-        with pytest.raises(ConfigError, match=re.escape(f"{section}.{name}: expected one of {choices(typ)}, got 'bogus'")):
+        with pytest.raises(ConfigError, match=re.escape(f"--set {section}.{name}=bogus: expected one of {choices(typ)}, got 'bogus'")):
             load_config(overrides=[f"{section}.{name}=bogus"])
         for value in choices(typ):  # and every choice passes (YAML would read a bare `off` as false)
             cfg = update_from_dict(Config(), {section: {name: value}}).validate()
@@ -47,7 +47,7 @@ def test_every_option_field_defaults_to_a_choice_and_refuses_others():
 
 
 def test_option_values_are_read_as_strings():
-    with pytest.raises(ConfigError, match=r"align\.kernel: expected one of .*, got '1'"):
+    with pytest.raises(ConfigError, match=r"align\.kernel=1: expected one of .*, got '1'"):
         load_config(overrides=["align.kernel=1"])
 
 

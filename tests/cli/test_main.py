@@ -1,8 +1,11 @@
 """The `t2m` entry point: known errors are one line and exit 2, bugs keep their traceback."""
 
 import argparse
+import os
+import signal
 import subprocess
 import sys
+import time
 
 import pytest
 
@@ -48,3 +51,61 @@ def test_every_stage_has_help_and_version():
 def test_unknown_command_is_usage_error():
     out = subprocess.run([sys.executable, "-m", "t2m.cli.main", "frobnicate"], capture_output=True, text=True)
     assert out.returncode == 2 and "invalid choice" in out.stderr and "Traceback" not in out.stderr
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["run", "DATA", "--out", "WS", "--start", "abc"],
+         "t2m: error: run: argument --start: invalid int value: 'abc' (see `t2m run --help`)"),
+        (["perturb", "p.txt", "--level", "medium", "--out", "o.txt"],
+         "t2m: error: perturb: argument --level: invalid choice: 'medium' (choose from 'light', 'heavy')"),
+        (["eval", "WS"], "t2m: error: eval: the following arguments are required: --gt"),
+    ],
+)
+def test_argparse_errors_are_one_line_exit_2(capsys, argv, message):
+    # Issue 16.17: not argparse's usage block.
+    with pytest.raises(SystemExit) as exc:
+        cli_main.main(argv)
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(message), err
+
+
+def test_ctrl_c_while_the_parser_is_built_is_exit_130(monkeypatch, capsys):
+    # Issue 16.6: a KeyboardInterrupt during start-up (imports of the stage modules) is no traceback.
+    def interrupted():
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(cli_main, "build_parser", interrupted)
+    assert cli_main.main(["run"]) == 130
+    assert capsys.readouterr().err.strip().splitlines() == ["t2m: interrupted"]
+
+
+def test_sigterm_cleans_up_like_ctrl_c_and_exits_143(monkeypatch, capsys):
+    # Issue 16.6: SIGTERM (timeout, docker stop, SLURM) runs the same clean-up as Ctrl-C.
+    cleaned = []
+
+    def slow(args):
+        try:
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(5)
+            return 0
+        finally:
+            cleaned.append(True)
+
+    before = signal.getsignal(signal.SIGTERM)
+    monkeypatch.setattr(cli_main, "build_parser", _parser_running(slow))
+    t0 = time.monotonic()
+    assert cli_main.main([]) == 143
+    assert time.monotonic() - t0 < 4 and cleaned == [True]
+    assert capsys.readouterr().err.strip().splitlines() == ["t2m: terminated (SIGTERM)"]
+    assert signal.getsignal(signal.SIGTERM) is before  # restored for the caller
+
+
+def test_sigterm_in_a_real_process_is_exit_143():
+    code = ("import os, signal, time\nfrom t2m.cli import main as m\nimport argparse\n"
+            "p = argparse.ArgumentParser(); p.set_defaults(_run=lambda a: (os.kill(os.getpid(), signal.SIGTERM), "
+            "time.sleep(5)), verbose=False, quiet=True)\nm.build_parser = lambda: p\nraise SystemExit(m.main([]))\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 143 and out.stderr.strip() == "t2m: terminated (SIGTERM)", out.stderr
