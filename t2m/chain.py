@@ -69,7 +69,7 @@ class FrontEnd:
         self.raw, self.rectifier, self.cfg = raw, rectifier, config
         self.source = RectifiedSource(raw, rectifier)
         if estimator is None:
-            estimator = make_estimator(config.depth, rectifier.fB)
+            estimator = make_estimator(config.depth, rectifier.fB, width=rectifier.size[0])
         elif not isinstance(estimator, DepthEstimator) and callable(estimator):
             estimator = estimator(rectifier)
         self.estimator = estimator

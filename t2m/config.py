@@ -189,6 +189,7 @@ class DepthConfig:
     wls: bool = True  # ximgproc DisparityWLSFilter (edge-aware smoothing of the disparity)
     wls_lambda: float = 1000.0  # WLS smoothness weight (larger = smoother)
     wls_sigma: float = 1.0  # WLS colour sensitivity (smaller = stops at weaker edges)
+    pair_check: bool = True  # per frame: identical (zero disparity) or swapped views -> warning, no depth
 
     def validate(self) -> "DepthConfig":
         return validate_section(self)

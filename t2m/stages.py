@@ -69,7 +69,7 @@ def depth_workspace(ws: str | Path, config: Config, precomputed: str | Path | No
     coverage, empty, seconds = [], [], []
     with open_rectified(ws) as source:
         maps = DepthFolder(precomputed) if precomputed is not None else None
-        estimator = make_estimator(config.depth, source.fB, maps)
+        estimator = make_estimator(config.depth, source.fB, maps, width=source.size[0])
         for frame in tqdm(source, total=len(source), desc="depth", unit="frame", disable=not progress, leave=False):
             t0 = time.perf_counter()
             result = estimator.estimate_frame(frame)

@@ -7,21 +7,44 @@ import re
 import sys
 from pathlib import Path
 
-from t2m.config import Config, load_config
+from t2m.config import MAX_IMAGE_SIDE, Config, load_config
 from t2m.errors import InputError
 
-_SIZE_RE = re.compile(r"^\s*(\d+)\s*[xX]\s*(\d+)\s*$")
+_SIZE_RE = re.compile(r"^\s*(\d{1,9})\s*[xX]\s*(\d{1,9})\s*$")
+MIN_IMAGE_SIDE = 16  # px: below this no SGBM block, LK window or seeding cell fits
+
+# Path arguments that must not be empty (``Path("")`` is the current folder): dest -> how the CLI names it.
+PATH_ARGS = {"data": "DATA", "ws": "WS", "poses": "POSES", "out": "--out", "gt": "--gt", "prior": "--prior",
+             "config": "--config"}
 
 
 def parse_size(text: str) -> tuple[int, int]:
-    """``"320x256"`` -> (320, 256); anything else is an InputError naming ``--size``."""
+    """``"320x256"`` -> (320, 256); anything else is an InputError naming ``--size``.
+
+    Each side must be in ``MIN_IMAGE_SIDE..MAX_IMAGE_SIDE`` (16..8192 px).
+    """
     m = _SIZE_RE.match(text or "")
     if not m:
         raise InputError(f"--size {text!r}: expected WIDTHxHEIGHT in pixels, e.g. 320x256")
     w, h = int(m.group(1)), int(m.group(2))
-    if w <= 0 or h <= 0:
-        raise InputError(f"--size {text!r}: width and height must be positive")
+    if not (MIN_IMAGE_SIDE <= w <= MAX_IMAGE_SIDE and MIN_IMAGE_SIDE <= h <= MAX_IMAGE_SIDE):
+        raise InputError(
+            f"--size {text!r}: width and height must be {MIN_IMAGE_SIDE}..{MAX_IMAGE_SIDE} px, got {w}x{h}"
+        )
     return w, h
+
+
+def check_paths(args: argparse.Namespace) -> None:
+    """Refuse an empty path argument (``--out ''`` would write into the current folder)."""
+    for dest, name in PATH_ARGS.items():
+        value = getattr(args, dest, None)
+        if isinstance(value, str) and not value.strip():
+            raise InputError(f"{name} {value!r}: empty path (name a file or folder; '.' for the current one)")
+
+
+def stage_config(args: argparse.Namespace) -> Config:
+    """``--config`` then ``--set``, loaded and validated (for stages without a workspace config)."""
+    return load_config(getattr(args, "config", None), getattr(args, "overrides", []) or [])
 
 
 def workspace_config(args: argparse.Namespace, ws: Path) -> Config:

@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from t2m.cli.common import require_workspace
+from t2m.cli.common import require_workspace, workspace_config
 
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
@@ -41,6 +41,7 @@ def run(args: argparse.Namespace) -> int:
     if args.delta < 1:
         raise InputError(f"--delta {args.delta}: must be >= 1")
     ws = require_workspace(Path(args.ws), f"t2m run DATA --out {args.ws}")
+    workspace_config(args, ws)  # --config / --set (or WS/config.yaml) must load and validate
     report = evaluate_workspace(ws, args.gt, delta=args.delta, max_diff=args.max_diff, images=not args.no_images)
     path = merge_metrics(ws, "eval", report)
     print(format_table(report))

@@ -19,6 +19,7 @@ import sys
 from typing import Any, NoReturn
 
 from t2m import __version__
+from t2m.cli.common import check_paths
 from t2m.errors import T2MError
 
 # Stage modules, in the order `t2m --help` lists them.
@@ -103,6 +104,7 @@ def _main(argv: list[str] | None) -> int:
     args = parser.parse_args(argv)
     setup_logging(args.verbose, args.quiet)
     try:
+        check_paths(args)
         return int(args._run(args) or 0)
     except T2MError as exc:
         print(f"t2m: error: {exc}", file=sys.stderr)

@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
+from t2m.cli.common import stage_config
 from t2m.errors import InputError
 from t2m.options import NoiseLevel, NoiseModel, choices
 
@@ -43,6 +44,7 @@ def run(args: argparse.Namespace) -> int:
     from t2m.eval.noise import noise_spec, perturb_poses
     from t2m.io.trajectory import read_trajectory, write_tum
 
+    stage_config(args)  # --config / --set must load and validate (no section is read here)
     src, out = Path(args.poses), Path(args.out)
     if out.exists() and src.exists() and out.resolve() == src.resolve():
         raise InputError(f"--out {out}: is the input file; write the noisy poses elsewhere")

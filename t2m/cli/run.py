@@ -54,7 +54,7 @@ def run(args: argparse.Namespace) -> int:
         cfg.mapping.no_gating = True
     if cfg.mapping.no_gating:
         cfg.odometry.use_gate = False
-    cfg.validate()
+    cfg.validate({"run.keyframe_every": f"--every {args.every}"} if args.every is not None else None)
     size = parse_size(args.size) if args.size is not None else None
     pipe = Pipeline(args.data, args.out, cfg, prior=args.prior, size=size, start=args.start, end=args.end,
                     resume=args.resume)
@@ -63,5 +63,7 @@ def run(args: argparse.Namespace) -> int:
     print(f"t2m run: {s['frames']} frames, gate open on {s.get('gate_open', 0)}, "
           f"{s.get('n_gaussians', 0)} Gaussians, mean PSNR {_f(s.get('psnr_mean'))} dB")
     print("t2m run: median s/frame: " + ", ".join(f"{k} {v:.3f}" for k, v in sec.items()))
-    print(f"t2m run: wrote {pipe.ws.root} (trajectory.tum, gaussians.ply, mesh.ply, metrics.json, ...)")
+    written = [n for n in ("trajectory.tum", "gaussians.ply", "mesh.ply", "pointcloud.ply", "metrics.json")
+               if (pipe.ws.root / n).is_file()]
+    print(f"t2m run: wrote {pipe.ws.root} ({', '.join(written) or 'no outputs'}, ...)")
     return 0

@@ -100,6 +100,7 @@ depth:
   wls: true                 # WLS disparity filter
   wls_lambda: 1000.0        # WLS smoothness
   wls_sigma: 1.0            # WLS colour sensitivity
+  pair_check: true          # per frame: identical or swapped left/right views -> warning, no depth
 
 odometry:
   use_gate: true            # false: the no-gating ablation

@@ -29,7 +29,7 @@ import cv2
 import numpy as np
 
 from t2m.checks import as_mask
-from t2m.config import DepthConfig
+from t2m.config import MAX_IMAGE_SIDE, DepthConfig
 from t2m.errors import InputError
 from t2m.imageops import rgb_to_grey, to_uint8
 from t2m.options import DepthMode
@@ -105,21 +105,88 @@ def _check_mask(mask: Any, shape: tuple[int, int], fn: str) -> np.ndarray | None
     return as_mask(mask, "mask", fn, shape, cast=True)
 
 
-def disparity_range(fB: float, min_depth: float, max_depth: float) -> tuple[int, int]:
+def disparity_range(fB: float, min_depth: float, max_depth: float, width: int | None = None) -> tuple[int, int]:
     """SGBM ``(minDisparity, numDisparities)`` covering depths ``[min_depth, max_depth]``.
 
     ``minDisparity = floor(fB / max_depth)``; the largest disparity is
-    ``ceil(fB / min_depth)``; ``numDisparities`` is rounded up to a multiple of 16.
+    ``ceil(fB / min_depth)``, capped at the image ``width`` (a nearer point is in
+    one view only) or :data:`~t2m.config.MAX_IMAGE_SIDE` without one;
+    ``numDisparities`` is rounded up to a multiple of 16.
+
+    Raises:
+        InputError: ``minDisparity`` reaches that cap: no depth of the range is
+            seen by both cameras (a baseline in the wrong unit, e.g. metres read
+            as millimetres), which would otherwise exhaust memory or hang SGBM.
 
     >>> disparity_range(1.1425, 0.03, 0.20)
     (5, 48)
     """
-    if not (fB > 0 and 0 < min_depth < max_depth):
+    if not (math.isfinite(fB) and fB > 0 and 0 < min_depth < max_depth):
         raise InputError(f"disparity_range: need fB > 0 and 0 < min_depth < max_depth, got {fB}, {min_depth}, {max_depth}")
-    d_min = int(math.floor(fB / max_depth))
-    d_max = int(math.ceil(fB / min_depth))
+    cap = int(width) if width is not None else MAX_IMAGE_SIDE
+    d_min_f, d_max_f = fB / max_depth, fB / min_depth
+    if d_min_f >= cap:
+        raise InputError(
+            f"depth: f*B = {fB:.4g} px*m puts depth.min_depth..max_depth = {min_depth:g}..{max_depth:g} m at "
+            f"disparities {d_min_f:.4g}..{d_max_f:.4g} px, beyond the "
+            f"{'image width' if width is not None else 'largest image side'} ({cap} px): no point of the range is "
+            "seen by both cameras; is the calibration's baseline in millimetres (an endoscope's is 0.5..50 mm)?"
+        )
+    d_min = int(math.floor(d_min_f))
+    d_max = min(int(math.ceil(d_max_f)), cap)
     n = max(DISP_SCALE, int(math.ceil((d_max - d_min + 1) / DISP_SCALE)) * DISP_SCALE)
     return d_min, n
+
+
+#: Degenerate-pair check (:func:`stereo_pair_check`): rows x columns of sampled pixels, tiles per axis, the
+#: fraction of textured tiles whose best shift is <= 0 px that flags a pair, and the least textured tiles.
+PAIR_ROWS, PAIR_COLS, PAIR_TILES, PAIR_FRACTION, PAIR_MIN_TILES = 48, 96, 8, 0.5, 8
+
+
+def stereo_pair_check(left: np.ndarray, right: np.ndarray, max_disparity: int) -> str | None:
+    """Is a rectified pair degenerate? ``"identical"``, ``"swapped"`` or None (looks like a stereo pair).
+
+    A coarse disparity histogram: the image is cut into ``PAIR_TILES`` x ``PAIR_TILES`` tiles,
+    each votes for the horizontal shift ``s`` in ``[-D, D]`` (``D = max_disparity``) that
+    minimises the mean ``|left(x) - right(x - s)|`` over its sampled pixels. A real pair
+    votes for positive disparities (the scene is in front of the rig); when most textured
+    tiles vote 0 the two views are the same image, when they vote negative the views are
+    swapped. Tiles whose cost hardly changes with ``s`` (no texture) abstain. Costs a few
+    ms (``PAIR_ROWS`` x ``PAIR_COLS`` pixels x ``2 D + 1`` shifts).
+
+    Args:
+        left, right: (H, W) uint8 grey, rectified.
+        max_disparity: the largest disparity searched, px.
+    """
+    H, W = left.shape
+    D = int(min(max_disparity, (W - 2 * PAIR_TILES) // 3))
+    if D < 1 or H < PAIR_TILES:
+        return None
+    rows = np.linspace(0, H - 1, min(H, PAIR_ROWS)).astype(np.intp)
+    n_rows = len(rows) // PAIR_TILES * PAIR_TILES
+    cols = np.linspace(D, W - 1 - D, min(W - 2 * D, PAIR_COLS)).astype(np.intp)
+    n_cols = len(cols) // PAIR_TILES * PAIR_TILES
+    rows, cols = rows[:n_rows], cols[:n_cols]
+    L = left[rows][:, cols].astype(np.int16)
+    shifts = np.arange(-D, D + 1)
+    R = right[rows][:, cols[None, :] - shifts[:, None]].astype(np.int16)  # (rows, S, cols)
+    cost = np.abs(R - L[:, None, :])  # int16, (rows, S, cols)
+    cost = cost.reshape(n_rows, len(shifts), PAIR_TILES, n_cols // PAIR_TILES).sum(axis=3, dtype=np.int32)
+    cost = cost.reshape(PAIR_TILES, n_rows // PAIR_TILES, len(shifts), PAIR_TILES).sum(axis=1)
+    tiles = cost.transpose(1, 0, 2).reshape(len(shifts), -1) / float(n_rows * n_cols // PAIR_TILES**2)  # (S, tiles)
+    textured = tiles.max(axis=0) - tiles.min(axis=0) > 2.0  # grey levels
+    if int(textured.sum()) < PAIR_MIN_TILES:
+        return None
+    best = shifts[np.argmin(tiles[:, textured], axis=0)]
+    if float(np.mean(best <= 0)) < PAIR_FRACTION:
+        return None
+    return "identical" if float(np.median(best[best <= 0])) == 0 else "swapped"
+
+
+_PAIR_PROBLEMS = {
+    "identical": "the left and right views are identical (zero disparity everywhere)",
+    "swapped": "the left and right views look swapped (negative disparities)",
+}
 
 
 class SGBMDepth(DepthEstimator):
@@ -141,7 +208,7 @@ class SGBMDepth(DepthEstimator):
         (5, 48)
     """
 
-    def __init__(self, fB: float, config: DepthConfig | None = None):
+    def __init__(self, fB: float, config: DepthConfig | None = None, width: int | None = None):
         cfg = config if config is not None else DepthConfig()
         cfg.validate()
         fB = float(fB)
@@ -149,7 +216,8 @@ class SGBMDepth(DepthEstimator):
             raise InputError(f"SGBMDepth: fB must be a positive number (px·m), got {fB}")
         self.fB = fB
         self.config = cfg
-        self.disparity_range = disparity_range(fB, cfg.min_depth, cfg.max_depth)
+        self.width = None if width is None else int(width)
+        self.disparity_range = disparity_range(fB, cfg.min_depth, cfg.max_depth, self.width)
         d_min, n = self.disparity_range
         self._pad = d_min + n
         bs = cfg.block_size
@@ -185,7 +253,7 @@ class SGBMDepth(DepthEstimator):
     @classmethod
     def from_rectifier(cls, rectifier: Any, config: DepthConfig | None = None) -> "SGBMDepth":
         """An estimator for the rig of a :class:`~t2m.frontend.rectify.StereoRectifier` (its ``fB``)."""
-        return cls(rectifier.fB, config)
+        return cls(rectifier.fB, config, width=rectifier.size[0])
 
     def disparity(self, left: Any, right: Any) -> tuple[np.ndarray, np.ndarray]:
         """Sub-pixel disparity of the left view and the left-right consistency mask.
@@ -205,6 +273,8 @@ class SGBMDepth(DepthEstimator):
         if gl.shape != gr.shape:
             raise InputError(f"estimate: left {gl.shape[::-1]} and right {gr.shape[::-1]} differ in size")
         H, W = gl.shape
+        if self.width is None and self.disparity_range[0] >= W:
+            disparity_range(self.fB, self.config.min_depth, self.config.max_depth, W)  # raises, naming W
         P = self._pad
         dl = self._left.compute(
             cv2.copyMakeBorder(gl, 0, 0, P, 0, cv2.BORDER_REPLICATE), cv2.copyMakeBorder(gr, 0, 0, P, 0, cv2.BORDER_REPLICATE)
@@ -244,11 +314,27 @@ class SGBMDepth(DepthEstimator):
             mask: (H, W) bool, True = tissue, or None.
 
         Returns:
-            :class:`DepthResult` at the input size.
+            :class:`DepthResult` at the input size; no valid pixel (and a warning) when
+            ``depth.pair_check`` finds the views identical or swapped (:func:`stereo_pair_check`).
         """
+        return self._estimate(left, right, mask, "SGBMDepth")
+
+    def estimate_frame(self, frame: Any) -> DepthResult:
+        """:meth:`estimate` of a frame; a degenerate pair's warning names the frame."""
+        return self._estimate(frame.left, frame.right, frame.mask, f"frame {frame.index}")
+
+    def _estimate(self, left: Any, right: Any, mask: Any, where: str) -> DepthResult:
+        cfg = self.config
+        if cfg.pair_check:
+            gl, gr = _grey_u8(left, "left"), _grey_u8(right, "right")
+            problem = stereo_pair_check(gl, gr, sum(self.disparity_range)) if gl.shape == gr.shape else None
+            if problem is not None:
+                log.warning("%s: %s; depth skipped (depth.pair_check)", where, _PAIR_PROBLEMS[problem])
+                _check_mask(mask, gl.shape, "SGBMDepth.estimate")  # the contract holds all the same
+                zero = np.zeros(gl.shape, np.float32)
+                return DepthResult(depth=zero, disparity=zero.copy(), valid=np.zeros(gl.shape, bool))
         disp, consistent = self.disparity(left, right)
         m = _check_mask(mask, disp.shape, "SGBMDepth.estimate")
-        cfg = self.config
         with np.errstate(divide="ignore"):
             z = np.where(disp > 0, np.float32(self.fB) / np.maximum(disp, np.float32(1e-6)), np.float32(0.0))
         valid = consistent & (disp > 0) & (z >= cfg.min_depth) & (z <= cfg.max_depth)
@@ -313,14 +399,16 @@ class PrecomputedDepth(DepthEstimator):
         return self.load(frame.index, shape=np.asarray(frame.left).shape[:2], mask=frame.mask)
 
 
-def make_estimator(config: DepthConfig, fB: float, precomputed: DepthMaps | None = None) -> DepthEstimator:
+def make_estimator(config: DepthConfig, fB: float, precomputed: DepthMaps | None = None,
+                   width: int | None = None) -> DepthEstimator:
     """The estimator a run asks for: :class:`PrecomputedDepth` when maps are given, else :class:`SGBMDepth`.
 
     Args:
         config: the ``depth`` section.
         fB: px·m of the rectified rig.
         precomputed: precomputed maps (e.g. ``t2m.io.depth.DepthFolder(DIR)``), or None for SGBM.
+        width: the rectified image width, px: bounds SGBM's disparity range (:func:`disparity_range`).
     """
     if precomputed is not None:
         return PrecomputedDepth(precomputed, fB=fB, config=config)
-    return SGBMDepth(fB, config)
+    return SGBMDepth(fB, config, width=width)

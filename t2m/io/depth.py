@@ -50,7 +50,7 @@ def read_depth_map(path: str | Path) -> np.ndarray:
     if p.suffix == ".npy":
         try:
             a = np.load(p, allow_pickle=False)
-        except (ValueError, OSError) as exc:
+        except (ValueError, OSError, EOFError) as exc:
             raise InputError(f"{p}: not a readable .npy file ({exc.__class__.__name__})") from None
         if a.ndim == 3 and a.shape[2] == 1:
             a = a[..., 0]
@@ -157,6 +157,10 @@ def read_workspace_depth(ws: str | Path, index: int, missing: str = "not found")
     if not path.is_file():
         raise InputError(f"{path}: {missing}")
     try:
-        return np.load(path)
-    except (OSError, ValueError) as exc:
-        raise InputError(f"{path}: unreadable depth map ({exc.__class__.__name__})") from None
+        a = np.load(path, allow_pickle=False)
+    except (OSError, ValueError, EOFError) as exc:  # EOFError: a zero-byte file; ValueError: a truncated one
+        raise InputError(f"{path}: unreadable depth map ({exc.__class__.__name__}: truncated or not a .npy file; "
+                         "rerun without --resume)") from None
+    if a.ndim != 2 or not np.issubdtype(a.dtype, np.floating):
+        raise InputError(f"{path}: expected an (H, W) float depth map, got {a.dtype} {a.shape}")
+    return a

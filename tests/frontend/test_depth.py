@@ -151,3 +151,50 @@ def test_depth_stage_on_a_workspace(tmp_path: Path, capsys):
     assert cli_main.main(["depth", str(ws), "--precomputed", str(tmp_path / "pre"), "-q"]) == 2
     assert "000000.npy: depth map is 10x10 but the frames are 160x128" in capsys.readouterr().err
     _ = dataclasses  # noqa: F841
+
+
+def test_identical_and_swapped_views_are_detected_and_skipped(tool_scene, caplog):
+    # Issue 16.13: a degenerate pair gave ~20 % spurious depths and no warning.
+    from t2m.frontend.depth import stereo_pair_check
+    from t2m.geometry.rig import Frame
+    from t2m.imageops import to_uint8
+
+    rect, frames = tool_scene
+    est = SGBMDepth.from_rectifier(rect)
+    D = sum(est.disparity_range)
+    grey = lambda a: to_uint8(a.mean(axis=2), "opencv")  # noqa: E731
+    for left, right, _, tissue in frames:
+        assert stereo_pair_check(grey(left), grey(right), D) is None  # a real pair passes
+        assert stereo_pair_check(grey(left), grey(left), D) == "identical"
+        assert stereo_pair_check(grey(right), grey(left), D) == "swapped"
+    left, right, _, tissue = frames[0]
+    with caplog.at_level("WARNING", logger="t2m.frontend.depth"):
+        same = est.estimate_frame(Frame(index=7, left=left, right=left.copy(), mask=tissue, timestamp=7.0))
+        swapped = est.estimate(right, left, tissue)
+    assert not same.valid.any() and not swapped.valid.any() and same.depth.shape == left.shape[:2]
+    messages = [r.getMessage() for r in caplog.records]
+    assert any(m.startswith("frame 7: the left and right views are identical") and "depth skipped" in m
+               for m in messages), messages
+    assert any("look swapped" in m for m in messages), messages
+    off = SGBMDepth.from_rectifier(rect, DepthConfig(pair_check=False)).estimate(left, left.copy(), tissue)
+    assert off.valid.any()  # the check can be turned off (and what it prevents: spurious depths)
+
+
+@pytest.mark.parametrize("baseline_m", [5000.0, 50.0])
+def test_an_absurd_baseline_is_refused_not_an_oom_or_a_hang(baseline_m):
+    # Issue 16.2: 5 km ran out of memory, 50 m hung in SGBM.
+    fB = 500.0 * baseline_m
+    with pytest.raises(InputError, match=r"beyond the image width \(640 px\).*baseline in millimetres"):
+        disparity_range(fB, 0.03, 0.20, width=640)
+    with pytest.raises(InputError, match=r"beyond the largest image side \(8192 px\)"):
+        SGBMDepth(fB)
+
+
+def test_the_disparity_search_stops_at_the_image_width():
+    # 60 mm at f = 500 px: depths from 3 cm need 1000 px of disparity, more than 640 px exist
+    assert disparity_range(30.0, 0.03, 0.20) == (150, 864)
+    d0, n = disparity_range(30.0, 0.03, 0.20, width=640)
+    assert d0 == 150 and n % 16 == 0 and d0 + n - 16 < 640 <= d0 + n
+    est = SGBMDepth(30.0)  # no width: checked on the first pair
+    with pytest.raises(InputError, match=r"beyond the image width \(100 px\)"):
+        est.estimate(np.zeros((20, 100, 3), np.float32), np.zeros((20, 100, 3), np.float32))

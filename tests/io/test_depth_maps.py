@@ -78,3 +78,34 @@ def test_read_depth_map_and_open_precomputed(tmp_path: Path):
     assert isinstance(est, PrecomputedDepth) and isinstance(est.maps, DepthFolder) and est.fB == 1.0
     assert est.maps.path(0) == tmp_path / "000000.npy"
     np.testing.assert_array_equal(est.load(0).depth, a)
+
+
+@pytest.mark.parametrize("cut", [0, 10, 200, -7])
+def test_a_truncated_workspace_depth_map_is_one_error(tmp_path, cut):
+    # Issue 16.5: what `--resume` reads back; a zero-byte file was an EOFError traceback.
+    from t2m.io.depth import read_workspace_depth, workspace_depth_path, write_workspace_depth
+
+    path = write_workspace_depth(tmp_path, 3, np.full((12, 16), 0.05, np.float32))
+    assert read_workspace_depth(tmp_path, 3).shape == (12, 16)
+    data = path.read_bytes()
+    path.write_bytes(data[:cut] if cut >= 0 else data[:len(data) + cut])
+    with pytest.raises(InputError, match=r"000003\.npy: unreadable depth map .*truncated"):
+        read_workspace_depth(tmp_path, 3)
+    assert workspace_depth_path(tmp_path, 3) == path
+
+
+def test_a_workspace_depth_map_of_the_wrong_shape_is_refused(tmp_path):
+    from t2m.io.depth import read_workspace_depth, workspace_depth_path
+
+    workspace_depth_path(tmp_path, 0).parent.mkdir(parents=True)
+    np.save(workspace_depth_path(tmp_path, 0), np.zeros(5, np.int64))
+    with pytest.raises(InputError, match=r"expected an \(H, W\) float depth map, got int64 \(5,\)"):
+        read_workspace_depth(tmp_path, 0)
+
+
+def test_a_truncated_tracks_file_is_one_error(tmp_path):
+    from t2m.io.tracks import read_tracks
+
+    (tmp_path / "tracks.npz").write_bytes(b"PK\x03\x04 truncated")
+    with pytest.raises(InputError, match="not a readable tracks file"):
+        read_tracks(tmp_path / "tracks.npz")
