@@ -24,6 +24,11 @@ __all__ = ["StereoCalibration", "Frame", "make_calibration", "validate_calibrati
 
 #: Largest accepted ``max|R^T R - I|`` (files store R with a few digits only).
 ROTATION_ORTHO_TOL = 1e-4
+#: A focal length above this many times the larger image side (a field of view under 0.06 deg) is no lens: an error.
+MAX_FOCAL_PER_SIDE = 1000.0
+#: What an endoscope's rig looks like; outside, :func:`calibration_warnings` warns (the values are still used).
+PLAUSIBLE_BASELINE_M = (0.5e-3, 50e-3)
+PLAUSIBLE_FOV_DEG = (10.0, 170.0)
 #: ``R`` closer than this to the identity (max abs entry difference) and no
 #: distortion make a rig "rectified-looking".
 RECTIFIED_R_TOL = 1e-6
@@ -185,8 +190,9 @@ def validate_calibration(calib: StereoCalibration, where: str | Path | None = No
             ``calib.source``.
 
     Raises:
-        CalibrationError: non-positive size or focal length, non-finite
-            values, wrong shapes, or ``R`` not a rotation.
+        CalibrationError: non-positive size or focal length, a focal length over
+            :data:`MAX_FOCAL_PER_SIDE` x the image side, non-finite values, wrong
+            shapes, or ``R`` not a rotation.
     """
     where = where if where is not None else (calib.source if calib.source is not None else "calibration")
 
@@ -199,6 +205,22 @@ def validate_calibration(calib: StereoCalibration, where: str | Path | None = No
         raise bad(f"image size must be (width, height), got {calib.image_size!r}") from None
     if w <= 0 or h <= 0:
         raise bad(f"image size must be positive, got {w}x{h}")
+    arrays = _checked_arrays(calib, bad)
+    for name in ("K_left", "K_right"):
+        _check_intrinsics(name, arrays[name], max(w, h), bad)
+    R = arrays["R"]
+    ortho = float(np.max(np.abs(R.T @ R - np.eye(3))))
+    if ortho > ROTATION_ORTHO_TOL:
+        raise bad(f"R is not orthonormal (max |R^T R - I| = {ortho:.3g} > {ROTATION_ORTHO_TOL:g})")
+    if np.linalg.det(R) <= 0:
+        raise bad(f"R is a reflection, not a rotation (det R = {np.linalg.det(R):.6g})")
+    if np.linalg.norm(arrays["T"]) == 0:
+        raise bad("T is zero: the two cameras coincide (baseline 0)")
+    return replace(calib, image_size=(w, h), **arrays)
+
+
+def _checked_arrays(calib: StereoCalibration, bad: Any) -> dict[str, np.ndarray]:
+    """K_left, K_right, R, T and the distortions as float64, shapes and finiteness checked."""
     arrays = {}
     for name, shape in (("K_left", (3, 3)), ("K_right", (3, 3)), ("R", (3, 3)), ("T", (3,))):
         a = np.asarray(getattr(calib, name), dtype=np.float64)
@@ -216,21 +238,42 @@ def validate_calibration(calib: StereoCalibration, where: str | Path | None = No
         if not np.all(np.isfinite(d)):
             raise bad(f"{name} has non-finite values")
         arrays[name] = d
+    return arrays
+
+
+def _check_intrinsics(name: str, K: np.ndarray, side: int, bad: Any) -> None:
+    if K[0, 0] <= 0 or K[1, 1] <= 0:
+        raise bad(f"{name}: focal lengths must be positive, got fx={K[0, 0]}, fy={K[1, 1]}")
+    if max(K[0, 0], K[1, 1]) > MAX_FOCAL_PER_SIDE * side:
+        raise bad(f"{name}: focal length fx={K[0, 0]:.6g}, fy={K[1, 1]:.6g} px is implausible for an image "
+                  f"{side} px wide or high (more than {MAX_FOCAL_PER_SIDE:g} x its side)")
+    if not np.allclose(K[2], [0.0, 0.0, 1.0]) or K[1, 0] != 0:
+        raise bad(f"{name} must be upper triangular with last row [0, 0, 1], got {K.tolist()}")
+
+
+def calibration_warnings(calib: StereoCalibration) -> list[str]:
+    """What looks wrong for a stereo endoscope in a valid calibration (each a sentence; empty: nothing).
+
+    A baseline outside :data:`PLAUSIBLE_BASELINE_M` (0.5..50 mm: probably the wrong unit), a
+    horizontal field of view outside :data:`PLAUSIBLE_FOV_DEG` (10..170 deg) or a principal
+    point outside the image. The readers log these with the file's name.
+    """
+    w, h = (int(v) for v in calib.image_size)
+    out = []
+    b = float(np.linalg.norm(np.asarray(calib.T, np.float64)))
+    lo, hi = PLAUSIBLE_BASELINE_M
+    if not lo <= b <= hi:
+        out.append(f"baseline {b * 1e3:.4g} mm is implausible for an endoscope ({lo * 1e3:g}..{hi * 1e3:g} mm); "
+                   "is T in the file's unit (mm)?")
     for name in ("K_left", "K_right"):
-        K = arrays[name]
-        if K[0, 0] <= 0 or K[1, 1] <= 0:
-            raise bad(f"{name}: focal lengths must be positive, got fx={K[0, 0]}, fy={K[1, 1]}")
-        if not np.allclose(K[2], [0.0, 0.0, 1.0]) or K[1, 0] != 0:
-            raise bad(f"{name} must be upper triangular with last row [0, 0, 1], got {K.tolist()}")
-    R = arrays["R"]
-    ortho = float(np.max(np.abs(R.T @ R - np.eye(3))))
-    if ortho > ROTATION_ORTHO_TOL:
-        raise bad(f"R is not orthonormal (max |R^T R - I| = {ortho:.3g} > {ROTATION_ORTHO_TOL:g})")
-    if np.linalg.det(R) <= 0:
-        raise bad(f"R is a reflection, not a rotation (det R = {np.linalg.det(R):.6g})")
-    if np.linalg.norm(arrays["T"]) == 0:
-        raise bad("T is zero: the two cameras coincide (baseline 0)")
-    return replace(calib, image_size=(w, h), **arrays)
+        K = np.asarray(getattr(calib, name), np.float64)
+        fov = float(np.degrees(2.0 * np.arctan2(w / 2.0, K[0, 0])))
+        if not PLAUSIBLE_FOV_DEG[0] <= fov <= PLAUSIBLE_FOV_DEG[1]:
+            out.append(f"{name}: fx = {K[0, 0]:.6g} px gives a {fov:.3g} deg field of view over {w} px, implausible "
+                       f"for an endoscope ({PLAUSIBLE_FOV_DEG[0]:g}..{PLAUSIBLE_FOV_DEG[1]:g} deg)")
+        if not (0.0 <= K[0, 2] <= w and 0.0 <= K[1, 2] <= h):
+            out.append(f"{name}: principal point ({K[0, 2]:.6g}, {K[1, 2]:.6g}) px is outside the {w}x{h} image")
+    return out
 
 
 @dataclass(frozen=True)

@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 
 from t2m.errors import CalibrationError, InputError
-from t2m.geometry.rig import StereoCalibration, validate_calibration
+from t2m.geometry.rig import StereoCalibration, calibration_warnings, validate_calibration
 from t2m.io.workspace import atomic_write_text
 
 log = logging.getLogger(__name__)
@@ -138,7 +138,15 @@ def read_stereomis_ini(path: str | Path) -> StereoCalibration:
         T=T_mm * _LENGTH_UNITS["mm"],
         source=path,
     )
-    return validate_calibration(calib, path)
+    return _warn_implausible(validate_calibration(calib, path), path)
+
+
+def _warn_implausible(calib: StereoCalibration, path: Path, skip_baseline: bool = False) -> StereoCalibration:
+    """Log :func:`~t2m.geometry.rig.calibration_warnings` naming ``path``; return ``calib``."""
+    for problem in calibration_warnings(calib):
+        if not (skip_baseline and problem.startswith("baseline")):
+            log.warning("%s: %s", path, problem)
+    return calib
 
 
 def write_stereomis_ini(path: str | Path, calib: StereoCalibration) -> None:
@@ -322,7 +330,8 @@ def read_opencv_calibration(
             f"or a width/height pair such as {', '.join('/'.join(p) for p in _SIZE_PAIRS)})"
         )
     T = arrays["T"].reshape(3) * _LENGTH_UNITS[units]
-    if units == "mm" and np.linalg.norm(T) < 0.5e-3:
+    small = units == "mm" and np.linalg.norm(T) < 0.5e-3
+    if small:
         log.warning("%s: baseline %.3g mm is implausibly small; is T in metres? (pass units='m')", path, 1e3 * np.linalg.norm(T))
     calib = StereoCalibration(
         image_size=size,
@@ -334,7 +343,7 @@ def read_opencv_calibration(
         T=T,
         source=path,
     )
-    return validate_calibration(calib, path)
+    return _warn_implausible(validate_calibration(calib, path), path, skip_baseline=small)
 
 
 def write_opencv_calibration(path: str | Path, calib: StereoCalibration, units: str = "mm") -> None:

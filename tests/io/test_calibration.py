@@ -214,3 +214,40 @@ def test_summary_values(tmp_path: Path, kit):
     assert s["baseline_m"] == pytest.approx(np.linalg.norm(kit.INI_T_MM) * 1e-3)
     assert s["fB_px_m"] == pytest.approx(40.5 * s["baseline_m"])
     assert s["distortion"] is True and s["rectified_like"] is False and s["source"] == str(tmp_path / "calib.ini")
+
+
+@pytest.mark.parametrize(
+    "fx, baseline, warned",
+    [
+        (50.0, 0.004, []),
+        (50.0, 5000.0, ["baseline 5e+06 mm is implausible for an endoscope (0.5..50 mm)"]),
+        (50.0, 0.0001, ["baseline 0.1 mm is implausible"]),
+        (5000.0, 0.004, ["K_left: fx = 5000 px gives a 0.733 deg field of view", "K_right: fx = 5000 px"]),
+    ],
+)
+def test_implausible_rigs_are_warned_about_naming_the_file(tmp_path: Path, caplog, fx, baseline, warned):
+    # Issue 16.2: the StereoMIS ini reader warns too (as the OpenCV one did for a small baseline only).
+    path = tmp_path / "StereoCalibration.ini"
+    write_stereomis_ini(path, make_calibration((64, 48), fx=fx, baseline=baseline))
+    with caplog.at_level("WARNING", logger="t2m.io.calibration"):
+        read_stereomis_ini(path)
+    messages = [r.getMessage() for r in caplog.records]
+    assert len(messages) == len(warned), messages
+    for m, fragment in zip(messages, warned):
+        assert m.startswith(f"{path}: ") and fragment in m, m
+
+
+def test_opencv_reader_warns_on_a_large_baseline(tmp_path: Path, caplog):
+    path = tmp_path / "calib.yaml"
+    write_opencv_calibration(path, make_calibration((64, 48), fx=50.0, baseline=0.2))
+    with caplog.at_level("WARNING", logger="t2m.io.calibration"):
+        read_opencv_calibration(path)
+    assert [r.getMessage() for r in caplog.records] == [
+        f"{path}: baseline 200 mm is implausible for an endoscope (0.5..50 mm); is T in the file's unit (mm)?"]
+
+
+def test_an_absurd_focal_length_is_an_error_naming_the_file(tmp_path: Path, kit):
+    # Issue 16.17: fx = 1e300 failed later as "SGBMDepth: fB ... inf", naming no file.
+    path = kit.write_ini(tmp_path / "calib.ini", override={("StereoLeft", "fc_x"): "1e300"})
+    with pytest.raises(CalibrationError, match=rf"^{str(path)}: K_left: focal length fx=1e\+300.*implausible"):
+        read_stereomis_ini(path)
