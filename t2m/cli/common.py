@@ -42,6 +42,15 @@ def check_paths(args: argparse.Namespace) -> None:
             raise InputError(f"{name} {value!r}: empty path (name a file or folder; '.' for the current one)")
 
 
+def check_out_file(out: Path, option: str = "--out") -> None:
+    """An output file's folder must be a folder (or creatable): ``afile/p.txt`` is an InputError, not EEXIST."""
+    for parent in Path(out).parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise InputError(f"{option} {out}: {parent} is a file, not a folder")
+            return
+
+
 def stage_config(args: argparse.Namespace) -> Config:
     """``--config`` then ``--set``, loaded and validated (for stages without a workspace config)."""
     return load_config(getattr(args, "config", None), getattr(args, "overrides", []) or [])

@@ -6,6 +6,9 @@ import argparse
 import json
 from typing import Any
 
+from t2m.cli.common import stage_config
+from t2m.config import Config
+from t2m.io.framecheck import check_decode, check_headers
 from t2m.io.sources import FrameSource, StereoMISVideoSource, open_sequence
 
 
@@ -17,22 +20,38 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         description=(
             "Describe a stereo sequence (StereoMIS video or PNG frames, or left/ + right/ folders): "
             "layout, frame count and size, calibration (focal length, principal point, baseline, f*B), "
-            "ground-truth poses and tool masks. Reads only file headers and the first frame."
+            "ground-truth poses and tool masks, and the disparity range SGBM will search (from the calibration "
+            "and the configuration's depth.min_depth..max_depth). Checks every frame's image header (sizes of "
+            "both views and the masks; a video's first and last frames); --deep decodes every frame."
         ),
     )
     p.add_argument("data", metavar="DATA", help="sequence folder (or a stacked stereo video)")
     p.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    p.add_argument("--deep", action="store_true", help="decode every frame (slow) instead of reading headers")
     return p
 
 
-def describe(source: FrameSource) -> dict[str, Any]:
+def describe(source: FrameSource, config: Config | None = None) -> dict[str, Any]:
     """A JSON-ready description of ``source`` (what ``t2m info`` prints).
+
+    Args:
+        config: the run's configuration; its ``depth`` section gives ``disparity`` (default: the defaults).
 
     Returns:
         dict with ``path``, ``layout``, ``frames``, ``width``, ``height`` (px),
         ``calibration`` (:meth:`StereoCalibration.summary` plus ``baseline_mm``),
+        ``disparity`` (``min_px``, ``max_px`` SGBM searches, ``min_depth``, ``max_depth`` m),
         ``poses`` (count or None) and ``masks`` (bool); ``fps`` for a video.
+
+    Raises:
+        InputError: the depth range cannot be searched at this size (:func:`~t2m.frontend.depth.disparity_range`).
     """
+    from t2m.frontend.depth import disparity_range
+    from t2m.frontend.rectify import StereoRectifier
+
+    depth = (config or Config()).depth
+    rect = StereoRectifier(source.calibration)
+    d_min, n = disparity_range(rect.fB, depth.min_depth, depth.max_depth, rect.size[0])
     calib = source.calibration.summary()
     calib["baseline_mm"] = calib["baseline_m"] * 1e3
     poses = source.poses
@@ -43,6 +62,8 @@ def describe(source: FrameSource) -> dict[str, Any]:
         "width": int(source.size[0]),
         "height": int(source.size[1]),
         "calibration": calib,
+        "disparity": {"min_px": d_min, "max_px": d_min + n - 1, "min_depth": depth.min_depth,
+                      "max_depth": depth.max_depth},
         "poses": None if poses is None else int(len(poses)),
         "masks": bool(source.has_masks),
     }
@@ -53,7 +74,7 @@ def describe(source: FrameSource) -> dict[str, Any]:
 
 def format_table(info: dict[str, Any]) -> str:
     """The human-readable table ``t2m info`` prints for :func:`describe`'s dict."""
-    c = info["calibration"]
+    c, d = info["calibration"], info["disparity"]
     rows = [
         ("path", info["path"]),
         ("layout", info["layout"]),
@@ -65,17 +86,26 @@ def format_table(info: dict[str, Any]) -> str:
         ("  baseline", f"{c['baseline_mm']:.3f} mm"),
         ("  f*B", f"{c['fB_px_m']:.4f} px*m"),
         ("  distortion", "yes" if c["distortion"] else "no"),
-        ("  rectified", "looks rectified (R = I, no distortion)" if c["rectified_like"] else "no (needs rectification)"),
+        ("  rectified",
+         "looks rectified (R = I, no distortion)" if c["rectified_like"] else "no (needs rectification)"),
+        ("disparity", f"{d['min_px']}..{d['max_px']} px searched for {d['min_depth']:g}..{d['max_depth']:g} m "
+                      "(depth.min_depth..max_depth)"),
         ("poses", f"yes ({info['poses']})" if info["poses"] is not None else "no"),
         ("masks", "yes" if info["masks"] else "no"),
     ]
+    if "checked" in info:
+        what = "frames decoded" if info["checked"] == "decoded" else "image headers checked"
+        rows.append(("checked", f"{info['checked_files']} {what}"))
     width = max(len(k) for k, _ in rows)
     return "\n".join(f"{k:<{width}}  {v}" for k, v in rows)
 
 
 def run(args: argparse.Namespace) -> int:
     """Print the description of ``args.data``; T2MErrors propagate to ``t2m.cli.main``."""
+    cfg = stage_config(args)
     with open_sequence(args.data) as source:
-        info = describe(source)
+        info = describe(source, cfg)
+        info["checked"] = "decoded" if args.deep else "headers"
+        info["checked_files"] = check_decode(source) if args.deep else check_headers(source)
     print(json.dumps(info, indent=2) if args.json else format_table(info))
     return 0

@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from t2m.cli.common import stage_config
+from t2m.cli.common import check_out_file, stage_config
 from t2m.errors import InputError
 from t2m.options import NoiseLevel, NoiseModel, choices
 
@@ -50,6 +50,7 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"--out {out}: is the input file; write the noisy poses elsewhere")
     if out.exists() and out.is_dir():
         raise InputError(f"--out {out}: is a folder, expected a file name")
+    check_out_file(out)
     spec = noise_spec(args.level, args.model,
                       sigma_t=None if args.sigma_t_mm is None else args.sigma_t_mm * 1e-3,
                       sigma_r_deg=args.sigma_r_deg)
