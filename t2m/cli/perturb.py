@@ -32,7 +32,8 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--model", choices=choices(NoiseModel), default="uniform",
                    help="noise distribution (default uniform, as the public Track2Map code)")
     p.add_argument("--sigma-t-mm", type=float, default=None, metavar="MM", help="override the level's sigma_t, mm")
-    p.add_argument("--sigma-r-deg", type=float, default=None, metavar="DEG", help="override the level's sigma_r, degrees")
+    p.add_argument("--sigma-r-deg", type=float, default=None, metavar="DEG",
+                   help="override the level's sigma_r, degrees")
     p.add_argument("--out", required=True, metavar="FILE", help="noisy TUM trajectory to write")
     return p
 

@@ -19,9 +19,9 @@ def image_size(path: str | Path) -> tuple[int, int]:
     from PIL import Image, UnidentifiedImageError
 
     p = Path(path)
+    if p.is_file() and p.stat().st_size == 0:
+        raise SequenceError(f"{p}: empty file (0 bytes)")
     try:
-        if p.stat().st_size == 0:
-            raise SequenceError(f"{p}: empty file (0 bytes)")
         with Image.open(p) as img:
             return int(img.size[0]), int(img.size[1])
     except FileNotFoundError:

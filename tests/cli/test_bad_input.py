@@ -147,3 +147,136 @@ def test_subprocess_prints_exactly_one_error_line(tmp_path: Path):
     lines = [ln for ln in out.stderr.splitlines() if ln.strip()]
     assert len([ln for ln in lines if ln.startswith("t2m: error:")]) == 1, out.stderr
     assert lines[-1] == f"t2m: error: {seq / 'groundtruth.txt'}: line 3: expected 8 columns (timestamp tx ty tz qx qy qz qw), got 7"
+
+
+def avi_with_a_corrupt_frame(path: Path, w: int, h: int, n: int, bad: int) -> None:
+    """An MJPEG AVI whose frame ``bad`` is not a JPEG (a file damaged in the middle)."""
+
+    def chunk(cc: bytes, data: bytes) -> bytes:
+        return cc + struct.pack("<I", len(data)) + data + (b"\0" if len(data) % 2 else b"")
+
+    def lst(kind: bytes, payload: bytes) -> bytes:
+        return b"LIST" + struct.pack("<I", len(payload) + 4) + kind + payload
+
+    jpg = cv2.imencode(".jpg", np.full((h, w, 3), 128, np.uint8))[1].tobytes()
+    frames = [jpg if k != bad else b"\xff\xd8" + b"\0" * (len(jpg) - 2) for k in range(n)]
+    avih = struct.pack("<14I", 100_000, 0, 0, 0x10, n, 0, 1, 0, w, h, 0, 0, 0, 0)
+    strh = struct.pack("<4s4sIHHIIIIIIIIhhhh", b"vids", b"MJPG", 0, 0, 0, 0, 1, 10, 0, n, 0, 0xFFFFFFFF, 0, 0, 0, w, h)
+    strf = struct.pack("<IiiHH4sIiiII", 40, w, h, 1, 24, b"MJPG", w * h * 3, 0, 0, 0, 0)
+    hdrl = lst(b"hdrl", chunk(b"avih", avih) + lst(b"strl", chunk(b"strh", strh) + chunk(b"strf", strf)))
+    chunks = [chunk(b"00dc", f) for f in frames]
+    offsets = np.cumsum([4] + [len(c) for c in chunks[:-1]])
+    idx = b"".join(struct.pack("<4sIII", b"00dc", 0x10, int(o), len(f)) for o, f in zip(offsets, frames))
+    body = b"AVI " + hdrl + lst(b"movi", b"".join(chunks)) + chunk(b"idx1", idx)
+    path.write_bytes(b"RIFF" + struct.pack("<I", len(body)) + body)
+
+
+def test_info_checks_every_frame_header(tmp_path: Path, capsys):
+    # Issue 16.18: these passed `t2m info` and failed later in a run.
+    seq = png_seq(tmp_path / "a", n=3)
+    cv2.imwrite(str(seq / "video_frames" / "000000r.png"), np.zeros((H, W + 2, 3), np.uint8))
+    assert_one_error(*run_info(capsys, seq), str(seq / "video_frames" / "000000r.png"),
+                     f"frame 0's right view is {W + 2}x{H}, expected {W}x{H}")
+    seq = png_seq(tmp_path / "b", n=6)
+    (seq / "video_frames" / "000004l.png").write_bytes(b"")
+    assert_one_error(*run_info(capsys, seq), str(seq / "video_frames" / "000004l.png"), "empty file (0 bytes)")
+    seq = png_seq(tmp_path / "c", n=3)
+    assert cli_main.main(["info", str(seq)]) == 0
+    assert "6 image headers checked" in capsys.readouterr().out  # 3 pairs
+    assert cli_main.main(["info", str(seq), "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["checked"] == "headers" and info["checked_files"] == 6
+
+
+def test_info_deep_decodes_a_video_corrupt_in_the_middle(tmp_path: Path, capsys):
+    seq = tmp_path / "vid"
+    seq.mkdir()
+    (seq / "StereoCalibration.ini").write_text(ini(W, H))
+    avi_with_a_corrupt_frame(seq / "vid.avi", W, 2 * H, n=6, bad=3)
+    assert cli_main.main(["info", str(seq)]) == 0  # first and last frames decode
+    capsys.readouterr()
+    rc = cli_main.main(["info", str(seq), "--deep"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert_one_error(rc, err, str(seq / "vid.avi"), "could not decode frame 3")
+
+
+def test_info_shows_the_disparity_search_and_refuses_an_unsearchable_one(tmp_path: Path, capsys):
+    seq = png_seq(tmp_path / "seq", n=2)
+    assert cli_main.main(["info", str(seq), "--json", "--set", "depth.min_depth=0.01"]) == 0
+    d = json.loads(capsys.readouterr().out)["disparity"]
+    assert d == {"min_px": 0, "max_px": 15, "min_depth": 0.01, "max_depth": 0.2}  # f*B = 20 px * 5 mm = 0.1 px*m
+    (seq / "StereoCalibration.ini").write_text(ini().replace("T_0 = -5.0", "T_0 = -5000000.0"))  # 5 km
+    assert_one_error(*run_info(capsys, seq), "beyond the image width (16 px)", "baseline in millimetres")
+
+
+@pytest.mark.parametrize("stage", ["info", "eval", "perturb"])
+def test_info_eval_perturb_load_and_validate_the_config(tmp_path: Path, capsys, stage):
+    # Issue 14.6: these accepted --config / --set and ignored them.
+    seq = png_seq(tmp_path / "seq", n=3)
+    (seq / "groundtruth.txt").write_text("".join(f"{i} 0 0 {0.001 * i} 0 0 0 1\n" for i in range(3)))
+    ws = tmp_path / "ws"
+    ws.mkdir()
+    argv = {"info": ["info", str(seq)], "eval": ["eval", str(ws), "--gt", str(seq)],
+            "perturb": ["perturb", str(seq / "groundtruth.txt"), "--out", str(tmp_path / "p.txt")]}[stage]
+    cases = ((["--config", str(tmp_path / "nonexistent.yaml")], "nonexistent.yaml: configuration file not found"),
+             (["--set", "gate.nosuch=1"], "--set gate.nosuch=1: unknown key (known in gate:"),
+             (["--set", "gate.tau=abc"], "--set gate.tau=abc: expected a number, got 'abc'"))
+    for extra, fragment in cases:
+        rc = cli_main.main(argv + extra)
+        err = capsys.readouterr().err.strip().splitlines()
+        assert_one_error(rc, err, fragment)
+        assert "gate.tau.gate" not in err[-1] and "gate.nosuch.gate" not in err[-1]
+
+
+def test_perturb_out_under_a_file_names_it(tmp_path: Path, capsys):
+    poses = tmp_path / "gt.txt"
+    poses.write_text("".join(f"{i} 0 0 {0.001 * i} 0 0 0 1\n" for i in range(3)))
+    (tmp_path / "afile").write_text("x")
+    rc = cli_main.main(["perturb", str(poses), "--out", str(tmp_path / "afile" / "p.txt")])
+    assert_one_error(rc, capsys.readouterr().err.strip().splitlines(), f"{tmp_path / 'afile'} is a file, not a folder")
+
+
+@pytest.mark.parametrize(
+    "argv, fragment",
+    [
+        (["run", "SEQ", "--out", ""], "--out '': empty path"),
+        (["odometry", "SEQ", "--out", " "], "--out ' ': empty path"),
+        (["info", ""], "DATA '': empty path"),
+        (["run", "SEQ", "--out", "WS", "--size", "100000x100000"],
+         "--size '100000x100000': width and height must be 16..8192 px"),
+        (["run", "SEQ", "--out", "WS", "--size", "12345678901234567890x2"], "expected WIDTHxHEIGHT"),
+        (["run", "SEQ", "--out", "WS", "--size", "1x1"], "must be 16..8192 px, got 1x1"),
+        (["run", "SEQ", "--out", "WS", "--every", "0"], "--every 0: must be in [1, 1000000], got 0"),
+        (["run", "SEQ", "--out", "WS", "--every", "-2"], "--every -2: must be in [1, 1000000], got -2"),
+        (["run", "SEQ", "--out", "WS", "--set", "run.checkpoint_every=-1"],
+         "--set run.checkpoint_every=-1: must be >= 0"),
+    ],
+)
+def test_run_arguments_are_checked_before_anything_is_written(tmp_path: Path, capsys, monkeypatch, argv, fragment):
+    # Issues 16.2, 16.4, 16.12: --out '' wrote into the current folder; huge sizes were OpenCV tracebacks.
+    seq = png_seq(tmp_path / "seq", n=3)
+    monkeypatch.chdir(tmp_path)
+    before = sorted(p.name for p in tmp_path.iterdir())
+    rc = cli_main.main([str(seq) if a == "SEQ" else a for a in argv])
+    assert_one_error(rc, capsys.readouterr().err.strip().splitlines(), fragment)
+    assert sorted(p.name for p in tmp_path.iterdir()) == before  # nothing written
+
+
+def test_run_lists_only_the_outputs_it_wrote(tmp_path: Path, capsys, monkeypatch):
+    # Issue 16.17: "wrote ... mesh.ply" when no mesh was written.
+    import t2m.pipeline
+
+    class FakePipeline:
+        def __init__(self, data, out, cfg, **kw):
+            self.ws = type("WS", (), {"root": Path(out)})()
+
+        def run(self, progress=False):
+            self.ws.root.mkdir()
+            for name in ("trajectory.tum", "gaussians.ply", "metrics.json"):
+                (self.ws.root / name).write_text("x")
+            return {"frames": 3, "seconds_median": {}}
+
+    monkeypatch.setattr(t2m.pipeline, "Pipeline", FakePipeline)
+    assert cli_main.main(["run", str(png_seq(tmp_path / "seq")), "--out", str(tmp_path / "ws")]) == 0
+    last = capsys.readouterr().out.strip().splitlines()[-1]
+    assert last == f"t2m run: wrote {tmp_path / 'ws'} (trajectory.tum, gaussians.ply, metrics.json, ...)"
