@@ -247,6 +247,9 @@ class LKTracker(PointTracker):
             if self._kernel is not None:
                 usable = cv2.erode(usable, self._kernel, borderType=cv2.BORDER_CONSTANT, borderValue=1)
         b = int(self.cfg.border_px)
+        if 2 * b >= min(H, W):
+            raise InputError(f"tracking.border_px = {b}: no pixel of a {W}x{H} image is farther than that from "
+                             f"its edges (at most {(min(H, W) - 1) // 2})")
         if b > 0:
             usable[:b], usable[-b:], usable[:, :b], usable[:, -b:] = 0, 0, 0, 0
         return grey, pyr, usable.astype(bool)

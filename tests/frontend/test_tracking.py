@@ -121,3 +121,11 @@ def test_frame_order_and_size_checked():
         tracker.step(3, img)
     with pytest.raises(InputError, match="reset"):
         tracker.step(4, np.zeros((32, 40, 3), np.float32))
+
+
+def test_a_border_wider_than_the_image_is_an_error():
+    # Issue 16.4: tracking.border_px = 1000 silently left no usable pixel (no tracks, gate closed forever).
+    tracker = LKTracker(TrackingConfig(border_px=40))
+    with pytest.raises(InputError, match=r"tracking.border_px = 40: no pixel of a 80x64 image .* \(at most 31\)"):
+        tracker.step(0, np.full((64, 80, 3), 0.5, np.float32))
+    LKTracker(TrackingConfig(border_px=31)).step(0, np.full((64, 80, 3), 0.5, np.float32))
