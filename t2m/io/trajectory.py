@@ -244,17 +244,18 @@ def read_pose_prior(path: str | Path, frames: "np.ndarray | list[int]", n_frames
     """
     path = Path(path)
     ts, T = read_tum(path)
+    unknown = ts[(ts < -0.5) | (ts >= n_frames - 0.5)]  # compared as floats: 1e30 must not overflow an int
+    if unknown.size:
+        raise TrajectoryError(f"{path}: {unknown.size} pose(s) for unknown frames (e.g. {float(unknown[0]):g}); "
+                              f"the sequence has frames 0..{n_frames - 1}")
     idx = np.rint(ts).astype(np.int64)
-    if np.any(np.abs(ts - idx) > 1e-6):
+    fractional = ts[np.abs(ts - idx) > 1e-6]
+    if fractional.size:
         raise TrajectoryError(f"{path}: the first column must be the frame index; got non-integer values "
-                              f"such as {ts[np.argmax(np.abs(ts - idx))]!r}")
+                              f"such as {float(fractional[0]):g}")
     uniq, counts = np.unique(idx, return_counts=True)
     if (counts > 1).any():
         raise TrajectoryError(f"{path}: frame {int(uniq[counts > 1][0])} has more than one pose")
-    unknown = idx[(idx < 0) | (idx >= n_frames)]
-    if unknown.size:
-        raise TrajectoryError(f"{path}: {unknown.size} pose(s) for unknown frames (e.g. {int(unknown[0])}); "
-                              f"the sequence has frames 0..{n_frames - 1}")
     poses = {int(i): T[k] for k, i in enumerate(idx)}
     missing = [int(f) for f in frames if int(f) not in poses]
     if missing:

@@ -173,3 +173,19 @@ def test_pose_prior_is_strict_about_frames(tmp_path):
     p.write_text("0 0 0 0 0 0 0 1\n1 nan 0 0 0 0 0 1\n")
     with pytest.raises(TrajectoryError, match="non-finite"):
         read_pose_prior(p, range(2), 2)
+
+
+def test_pose_prior_messages_show_plain_numbers(tmp_path):
+    # Issue 16.17: ids were shown as np.float64(2.5), and 1e30 called "non-integer" (an int64 overflow).
+    from t2m.errors import TrajectoryError
+    from t2m.io.trajectory import read_pose_prior
+
+    p = tmp_path / "prior.txt"
+    p.write_text("0 0 0 0 0 0 0 1\n2.5 0 0 0 0 0 0 1\n")
+    with pytest.raises(TrajectoryError, match=r"prior.txt: the first column must be the frame index; got non-integer "
+                                              r"values such as 2.5$"):
+        read_pose_prior(p, range(2), 5)
+    p.write_text("0 0 0 0 0 0 0 1\n1e30 0 0 0 0 0 0 1\n")
+    with pytest.raises(TrajectoryError, match=r"prior.txt: 1 pose\(s\) for unknown frames \(e.g. 1e\+30\); "
+                                              r"the sequence has frames 0..4$"):
+        read_pose_prior(p, range(2), 5)
