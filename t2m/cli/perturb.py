@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
+from t2m.cli.common import check_out_file, stage_config
 from t2m.errors import InputError
 from t2m.options import NoiseLevel, NoiseModel, choices
 
@@ -31,7 +32,8 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--model", choices=choices(NoiseModel), default="uniform",
                    help="noise distribution (default uniform, as the public Track2Map code)")
     p.add_argument("--sigma-t-mm", type=float, default=None, metavar="MM", help="override the level's sigma_t, mm")
-    p.add_argument("--sigma-r-deg", type=float, default=None, metavar="DEG", help="override the level's sigma_r, degrees")
+    p.add_argument("--sigma-r-deg", type=float, default=None, metavar="DEG",
+                   help="override the level's sigma_r, degrees")
     p.add_argument("--out", required=True, metavar="FILE", help="noisy TUM trajectory to write")
     return p
 
@@ -43,11 +45,13 @@ def run(args: argparse.Namespace) -> int:
     from t2m.eval.noise import noise_spec, perturb_poses
     from t2m.io.trajectory import read_trajectory, write_tum
 
+    stage_config(args)  # --config / --set must load and validate (no section is read here)
     src, out = Path(args.poses), Path(args.out)
     if out.exists() and src.exists() and out.resolve() == src.resolve():
         raise InputError(f"--out {out}: is the input file; write the noisy poses elsewhere")
     if out.exists() and out.is_dir():
         raise InputError(f"--out {out}: is a folder, expected a file name")
+    check_out_file(out)
     spec = noise_spec(args.level, args.model,
                       sigma_t=None if args.sigma_t_mm is None else args.sigma_t_mm * 1e-3,
                       sigma_r_deg=args.sigma_r_deg)
