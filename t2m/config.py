@@ -308,6 +308,15 @@ class RunConfig:
     save_renders: bool = True  # write WS/renders/NNNNNN.png
     mesh_voxel: float = 0.001  # TSDF voxel of the exported mesh, m
     mesh_trunc: float = 0.004  # TSDF truncation distance, m
+    mesh_min_component: int = 100  # mesh.ply: connected components of fewer triangles are dropped (0 = keep all)
+    sh_degree: int = 0  # gaussians.ply SH degree: 0 = f_dc only; 1..3 add zero f_rest_* (3: the 45 Inria loaders expect)
+
+    def validate(self) -> "RunConfig":
+        if self.mesh_min_component < 0:
+            raise ConfigError(f"run.mesh_min_component: must be >= 0, got {self.mesh_min_component}")
+        if not 0 <= self.sh_degree <= 3:
+            raise ConfigError(f"run.sh_degree: expected 0..3, got {self.sh_degree}")
+        return self
 
 
 @dataclass
@@ -362,6 +371,7 @@ class Config:
         self.rectify.validate()
         self.depth.validate()
         self.mapping.validate()
+        self.run.validate()
         if self.logging.level.upper() not in ("DEBUG", "INFO", "WARNING", "ERROR"):
             raise ConfigError(f"logging.level: unknown level {self.logging.level!r}")
         for where, value, option_type in (

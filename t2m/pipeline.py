@@ -357,21 +357,31 @@ class Pipeline:
             self.close()
 
 
-def export_gaussians(g: dict[str, np.ndarray], path: str | Path) -> int:
-    """Write ``Mapper.gaussian_arrays()`` as the standard 3DGS PLY; returns the number of Gaussians."""
+def export_gaussians(g: dict[str, np.ndarray], path: str | Path, sh_degree: int = 0) -> int:
+    """Write ``Mapper.gaussian_arrays()`` as the standard 3DGS PLY; returns the number of Gaussians.
+
+    ``sh_degree`` > 0 adds the ``f_rest_*`` properties of that degree, all zero (the
+    map is view-independent): loaders derived from the Inria code assert 45 of them.
+    """
     from t2m.io.ply import write_gaussians_ply
 
-    write_gaussians_ply(path, g["means"], g["f_dc"], g["opacity_logits"], g["log_scales"], g["quats_wxyz"])
-    return int(len(g["means"]))
+    n = len(g["means"])
+    f_rest = np.zeros((n, (sh_degree + 1) ** 2 - 1, 3), np.float32) if sh_degree > 0 else None
+    write_gaussians_ply(path, g["means"], g["f_dc"], g["opacity_logits"], g["log_scales"], g["quats_wxyz"],
+                        f_rest=f_rest)
+    return int(n)
 
 
-def export_mesh(mapper: Any, path: str | Path, T_w_c_rect: list[np.ndarray], voxel: float, trunc: float) -> dict:
+def export_mesh(mapper: Any, path: str | Path, T_w_c_rect: list[np.ndarray], voxel: float, trunc: float,
+                min_component: int = 0) -> dict:
     """TSDF fusion of the map rendered at every given pose (rectified left camera) into ``path``.
 
     The mesh is the map's own surface, consistent across views, rather than the
     noisier per-frame stereo depth; pixels the map covers with alpha < 0.5 are left out.
+    Connected components of fewer than ``min_component`` triangles (floaters) are dropped
+    (:func:`~t2m.qa.mesh.drop_small_components`); the summary counts them.
     """
-    from t2m.qa.mesh import TSDFFusion, mesh_summary, write_mesh
+    from t2m.qa.mesh import TSDFFusion, drop_small_components, mesh_summary, write_mesh
 
     fusion = TSDFFusion(mapper.K, mapper.width, mapper.height, voxel=voxel, sdf_trunc=trunc)
     for T_w_c in T_w_c_rect:
@@ -382,8 +392,11 @@ def export_mesh(mapper: Any, path: str | Path, T_w_c_rect: list[np.ndarray], vox
     if len(mesh.vertices) == 0:
         log.warning("TSDF fusion gave an empty mesh; %s not written", path)
         return {"vertices": 0}
+    mesh, floaters = drop_small_components(mesh, min_component)
+    log.debug("mesh: %d components, %d below %d triangles dropped (%d triangles)", floaters["components"],
+              floaters["components_removed"], min_component, floaters["triangles_removed"])
     write_mesh(path, mesh)
-    return mesh_summary(mesh)
+    return {**mesh_summary(mesh), **floaters, "min_component_triangles": int(min_component)}
 
 
 def export_map(mapper: Any, out_dir: str | Path, T_w_c_rect: list[np.ndarray], cfg: Config,
@@ -396,17 +409,20 @@ def export_map(mapper: Any, out_dir: str | Path, T_w_c_rect: list[np.ndarray], c
     out: dict[str, Any] = {}
     g = mapper.gaussian_arrays()  # the deformed state, once for the PLY and the point cloud
     if ply:
-        out["gaussians"] = export_gaussians(g, out_dir / "gaussians.ply")
+        out["gaussians"] = export_gaussians(g, out_dir / "gaussians.ply", cfg.run.sh_degree)
     n = len(g["means"])
     if n < 4:
         log.warning("the map has %d Gaussians: no mesh or point cloud written", n)
         return out
     if mesh:
-        out["mesh"] = export_mesh(mapper, out_dir / "mesh.ply", T_w_c_rect, cfg.run.mesh_voxel, cfg.run.mesh_trunc)
+        out["mesh"] = export_mesh(mapper, out_dir / "mesh.ply", T_w_c_rect, cfg.run.mesh_voxel, cfg.run.mesh_trunc,
+                                  cfg.run.mesh_min_component)
     if pointcloud:
         cam = T_w_c_rect[0][:3, 3] if len(T_w_c_rect) else None
         cloud, qa = pointcloud_qa(g["means"].astype(np.float64), np.clip(sh_to_rgb(g["f_dc"]), 0, 1),
                                   camera_location=cam)
+        if "mesh" in out:
+            qa["mesh"] = out["mesh"]  # the floaters dropped from mesh.ply, with its bounding box
         write_pointcloud_qa(out_dir, cloud, qa)
         out["pointcloud"] = qa
     return out

@@ -268,16 +268,19 @@ def map_workspace(ws: str | Path, config: Config, frames: int | None = None, pro
 
 
 def export_workspace(ws: str | Path, config: Config, out: str | Path | None = None, ply: bool = True,
-                     mesh: bool = True, pointcloud: bool = True, colmap: bool = False) -> dict[str, Any]:
+                     mesh: bool = True, pointcloud: bool = True, colmap: bool = False,
+                     colmap_text: bool = False) -> dict[str, Any]:
     """``t2m export``: restore a run's map from its checkpoint and export it into ``out`` (default WS).
 
     Only the poses of WS/trajectory.tum up to the checkpoint's last frame are used (the ones
     the checkpointed map has seen). ``colmap``: a COLMAP model of the rectified left frames
-    and their refined poses under ``out/colmap``. Returns what :func:`export_map` returns,
-    plus ``colmap`` and ``last_frame``.
+    and their refined poses under ``out/colmap`` (``sparse/0``, ``images/``, and ``masks/``
+    when the sequence has tool masks or a partial rectified region); ``colmap_text`` adds the
+    ``.txt`` model beside the ``.bin`` one. ``config.run.sh_degree`` sets the PLY's SH degree.
+    Returns what :func:`export_map` returns, plus ``colmap`` and ``last_frame``.
     """
     from t2m.io.rectification import open_rectified
-    from t2m.io.colmap import write_colmap_model
+    from t2m.io.colmap import write_colmap_masks, write_colmap_model
     from t2m.io.trajectory import load_trajectory
     from t2m.io.workspace import Workspace, atomic_write_image
     from t2m.imageops import sh_to_rgb
@@ -297,15 +300,21 @@ def export_workspace(ws: str | Path, config: Config, out: str | Path | None = No
         T_rect = list(traj.to("rect", source.rectifier.T_rect_raw).T_w_c)
         done = export_map(mapper, out.root, T_rect, config, ply=ply, mesh=mesh, pointcloud=pointcloud)
         if colmap:
-            names = []
+            names, masks = [], []
             for f in traj.frames.tolist():
+                frame = source.frame(f)
                 name = f"{f:06d}.png"
-                atomic_write_image(out.path("colmap", "images", name), to_uint8(source.frame(f).left, "half_even"))
+                atomic_write_image(out.path("colmap", "images", name), to_uint8(frame.left, "half_even"))
                 names.append(name)
+                masks.append(frame.mask)
+            if any(m is not None for m in masks):  # trainers want a mask for every image or none
+                full = np.ones((mapper.height, mapper.width), bool)
+                write_colmap_masks(out.path("colmap", "masks"), names, [full if m is None else m for m in masks])
             g = mapper.gaussian_arrays()
             write_colmap_model(out.path("colmap", "sparse", "0"), mapper.K, mapper.width, mapper.height,
                                np.stack(T_rect), names, g["means"].astype(np.float64),
-                               np.clip(sh_to_rgb(g["f_dc"]), 0, 1))
-            done["colmap"] = {"images": len(names), "points": int(len(g["means"]))}
+                               np.clip(sh_to_rgb(g["f_dc"]), 0, 1), text=colmap_text)
+            done["colmap"] = {"images": len(names), "points": int(len(g["means"])),
+                              "masks": int(sum(m is not None for m in masks))}
     done["last_frame"] = int(state["last_frame"])
     return done

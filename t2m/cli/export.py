@@ -27,7 +27,13 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--ply", action="store_true", help="gaussians.ply")
     p.add_argument("--mesh", action="store_true", help="mesh.ply")
     p.add_argument("--pointcloud", action="store_true", help="pointcloud.ply + qa.json")
-    p.add_argument("--colmap", action="store_true", help="COLMAP model under colmap/")
+    p.add_argument("--colmap", action="store_true",
+                   help="COLMAP model under colmap/ (sparse/0 .bin, images/, masks/ when the sequence has tool masks)")
+    p.add_argument("--colmap-text", action="store_true",
+                   help="with --colmap: also the text model (cameras.txt, images.txt, points3D.txt)")
+    p.add_argument("--sh-degree", type=int, choices=range(4), default=None, metavar="D",
+                   help="gaussians.ply SH degree 0..3 (3: zero f_rest_0..44, as Inria-derived loaders expect; "
+                        "default: run.sh_degree)")
     p.add_argument("--out", default=None, metavar="DIR", help="output folder (default: WS)")
     return p
 
@@ -38,10 +44,13 @@ def run(args: argparse.Namespace) -> int:
 
     ws = require_workspace(Path(args.ws), f"t2m run DATA --out {args.ws}")
     cfg = workspace_config(args, ws)
+    if args.sh_degree is not None:
+        cfg.run.sh_degree = args.sh_degree
     out = Path(args.out) if args.out else ws
     want_any = args.ply or args.mesh or args.pointcloud or args.colmap
     ply, mesh, pc = (args.ply, args.mesh, args.pointcloud) if want_any else (True, True, True)
-    done = export_workspace(ws, cfg, out, ply=ply, mesh=mesh, pointcloud=pc, colmap=args.colmap)
+    done = export_workspace(ws, cfg, out, ply=ply, mesh=mesh, pointcloud=pc, colmap=args.colmap,
+                            colmap_text=args.colmap_text)
     parts = []
     if "gaussians" in done:
         parts.append(f"gaussians.ply ({done['gaussians']} Gaussians)")
@@ -50,7 +59,8 @@ def run(args: argparse.Namespace) -> int:
     if "pointcloud" in done:
         parts.append(f"pointcloud.ply + qa.json ({done['pointcloud'].get('points_out', 0)} points)")
     if "colmap" in done:
-        parts.append(f"colmap/ ({done['colmap']['images']} images, {done['colmap']['points']} points)")
+        c = done["colmap"]
+        parts.append(f"colmap/ ({c['images']} images, {c['masks']} masks, {c['points']} points)")
     parts = ", ".join(parts)
     print(f"t2m export: map after frame {done['last_frame']} -> {out}: {parts}")
     return 0

@@ -163,3 +163,5 @@ run:
   save_renders: true        # WS/renders/NNNNNN.png
   mesh_voxel: 0.001         # TSDF voxel of mesh.ply, m
   mesh_trunc: 0.004         # TSDF truncation, m
+  mesh_min_component: 100   # mesh.ply: drop connected components of fewer triangles (floaters; 0 = keep all)
+  sh_degree: 0              # gaussians.ply SH degree (3: zero f_rest_0..44, as Inria-derived loaders expect)

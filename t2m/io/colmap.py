@@ -10,6 +10,14 @@ write them, ``rigs`` and ``frames``: one trivial rig, one frame per image),
 
 Conventions: COLMAP stores ``cam_from_world`` = ``T_c_w`` (world-to-camera),
 OpenCV camera axes (as t2m), quaternions (w, x, y, z) in the text files.
+
+Pixel centres: t2m (as OpenCV) puts the centre of pixel (col u, row v) at image
+coordinates (u, v), so a centred 320-wide camera has cx = 159.5; COLMAP puts the
+upper-left *corner* of the image at (0, 0) and that pixel's centre at (0.5, 0.5)
+(a centred 320-wide COLMAP camera has cx = 160, ``pycolmap.Camera.create``), and
+the trainers that read COLMAP models render pixel (u, v) at (u + 0.5, v + 0.5)
+(gsplat's ``pixel_coords = ... + 0.5``, nerfstudio's ``pixel_offset=0.5``). The
+writer adds :data:`COLMAP_PIXEL_CENTRE` to cx and cy, the reader subtracts it.
 Trainers (Inria 3DGS, gsplat, nerfstudio) expect the scene folder laid out as
 ``<scene>/images/<name>`` and ``<scene>/sparse/0/{cameras,images,points3D}.bin``;
 ``image_names`` are the names under ``images/``.
@@ -32,6 +40,8 @@ from t2m.imageops import to_uint8
 
 #: Largest accepted max |RᵀR − I| of a pose passed to the writer.
 ORTHO_TOL = 1e-6
+#: COLMAP principal point = t2m's (OpenCV's, pixel centres at integers) + this, px.
+COLMAP_PIXEL_CENTRE = 0.5
 
 
 def _check_inputs(K: Any, width: int, height: int, T_w_c: Any, image_names: Sequence[str], points_xyz: Any,
@@ -82,8 +92,9 @@ def build_reconstruction(K: Any, width: int, height: int, T_w_c: Any, image_name
 
     K, T, P, C = _check_inputs(K, width, height, T_w_c, image_names, points_xyz, points_rgb)
     rec = pycolmap.Reconstruction()
+    c = COLMAP_PIXEL_CENTRE  # OpenCV -> COLMAP pixel-centre convention (module docstring)
     cam = pycolmap.Camera(model="PINHOLE", width=int(width), height=int(height),
-                          params=[K[0, 0], K[1, 1], K[0, 2], K[1, 2]], camera_id=1)
+                          params=[K[0, 0], K[1, 1], K[0, 2] + c, K[1, 2] + c], camera_id=1)
     rec.add_camera_with_trivial_rig(cam)  # pycolmap 4: images belong to frames of a rig
     T_c_w = np.linalg.inv(T)
     for i, name in enumerate(image_names):
@@ -105,7 +116,8 @@ def write_colmap_model(out_dir: str | Path, K: Any, width: int, height: int, T_w
 
     Args:
         out_dir: the model folder (e.g. ``WS/colmap/sparse/0``); replaced if it exists.
-        K: (3, 3) intrinsics of the rectified left camera, px (fx, fy, cx, cy used).
+        K: (3, 3) intrinsics of the rectified left camera, px (fx, fy, cx, cy used),
+            t2m/OpenCV convention (written with cx, cy + 0.5: COLMAP's).
         width, height: image size, px.
         T_w_c: (N, 4, 4) camera-to-world poses, metres.
         image_names: N file names (relative to the trainer's ``images/`` folder).
@@ -158,8 +170,9 @@ def read_colmap_model(model_dir: str | Path) -> dict[str, Any]:
     """Read a COLMAP model back into t2m conventions (for tests and checks).
 
     Returns:
-        dict with ``K`` (3, 3), ``width``, ``height``, ``names`` (sorted by
-        image id), ``T_w_c`` (N, 4, 4), ``points_xyz`` (M, 3), ``points_rgb`` (M, 3) uint8.
+        dict with ``K`` (3, 3, t2m/OpenCV pixel centres: COLMAP's cx, cy − 0.5), ``width``,
+        ``height``, ``names`` (sorted by image id), ``T_w_c`` (N, 4, 4), ``points_xyz``
+        (M, 3), ``points_rgb`` (M, 3) uint8.
 
     Raises:
         InputError: the folder does not hold a model with exactly one camera.
@@ -183,7 +196,43 @@ def read_colmap_model(model_dir: str | Path) -> dict[str, Any]:
         M[:3, :4] = rec.images[iid].cam_from_world().matrix()
         T[k] = np.linalg.inv(M)
     pids = sorted(rec.points3D)
-    return {"K": cam.calibration_matrix(), "width": int(cam.width), "height": int(cam.height),
+    K = np.array(cam.calibration_matrix(), np.float64)
+    K[:2, 2] -= COLMAP_PIXEL_CENTRE
+    return {"K": K, "width": int(cam.width), "height": int(cam.height),
             "names": [rec.images[i].name for i in ids], "T_w_c": T,
             "points_xyz": np.array([rec.points3D[p].xyz for p in pids]).reshape(-1, 3),
             "points_rgb": np.array([rec.points3D[p].color for p in pids], np.uint8).reshape(-1, 3)}
+
+
+def write_colmap_masks(masks_dir: str | Path, image_names: Sequence[str], masks: Sequence[Any]) -> Path:
+    """Write one mask per image for the trainers' ``masks/`` folder (nerfstudio ``--masks-path``).
+
+    Each mask is a single-channel 8-bit PNG named like its image with the suffix
+    ``.png`` (nerfstudio's ``(masks/<image name>).with_suffix(".png")``), 255 where
+    the pixel is used (tissue) and 0 where it is ignored (tools, outside the
+    rectified region): nerfstudio reads a mask as ``bool``, nonzero = keep.
+
+    Args:
+        masks_dir: the folder (e.g. ``WS/colmap/masks``), created when missing.
+        image_names: the N names under ``images/``.
+        masks: N (H, W) bool masks (True = keep).
+
+    Returns:
+        ``masks_dir`` as a Path.
+
+    Raises:
+        InputError: mismatched lengths or a mask that is not 2-D.
+    """
+    from t2m.io.workspace import atomic_write_image
+
+    names = [str(n) for n in image_names]
+    masks = list(masks)
+    if len(masks) != len(names):
+        raise InputError(f"write_colmap_masks: {len(names)} image names but {len(masks)} masks")
+    out = Path(masks_dir)
+    for name, m in zip(names, masks):
+        m = np.asarray(m, bool)
+        if m.ndim != 2:
+            raise InputError(f"write_colmap_masks: the mask of {name} must be (H, W), got {m.shape}")
+        atomic_write_image(out / Path(name).with_suffix(".png"), np.where(m, 255, 0).astype(np.uint8))
+    return out

@@ -218,6 +218,41 @@ def mesh_from_points(points: Any, normals: Any = None, colors: Any = None, depth
     return mesh
 
 
+def drop_small_components(mesh: Any, min_triangles: int) -> tuple[Any, dict[str, int]]:
+    """Remove the connected components of a mesh with fewer than ``min_triangles`` triangles (floaters).
+
+    TSDF fusion of a rendered map leaves small closed blobs where a few stray
+    Gaussians were seen from several views; they carry no tissue surface but
+    stretch the bounding box. Components are edge-connected sets of triangles
+    (Open3D ``cluster_connected_triangles``); the largest one is always kept.
+
+    Args:
+        mesh: ``open3d.geometry.TriangleMesh`` (modified in place and returned).
+        min_triangles: components with fewer triangles go; 0 keeps everything.
+
+    Returns:
+        ``(mesh, stats)`` with stats ``components`` (before), ``components_removed``,
+        ``triangles_removed``.
+
+    Raises:
+        InputError: a negative ``min_triangles``.
+    """
+    if int(min_triangles) < 0:
+        raise InputError(f"drop_small_components: min_triangles must be >= 0, got {min_triangles}")
+    if len(mesh.triangles) == 0:
+        return mesh, {"components": 0, "components_removed": 0, "triangles_removed": 0}
+    labels, sizes, _ = mesh.cluster_connected_triangles()
+    labels, sizes = np.asarray(labels), np.asarray(sizes)
+    small = sizes < int(min_triangles)
+    small[int(np.argmax(sizes))] = False  # never drop the whole surface
+    drop = small[labels]
+    if drop.any():
+        mesh.remove_triangles_by_mask(drop)
+        mesh.remove_unreferenced_vertices()
+    return mesh, {"components": int(len(sizes)), "components_removed": int(small.sum()),
+                  "triangles_removed": int(drop.sum())}
+
+
 def mesh_summary(mesh: Any) -> dict[str, Any]:
     """Vertex and triangle counts, bounding box (m) and surface area (cm²) of a mesh."""
     V = np.asarray(mesh.vertices)
