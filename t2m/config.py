@@ -309,7 +309,7 @@ class RunConfig:
     mesh_voxel: float = 0.001  # TSDF voxel of the exported mesh, m
     mesh_trunc: float = 0.004  # TSDF truncation distance, m
     mesh_min_component: int = 100  # mesh.ply: connected components of fewer triangles are dropped (0 = keep all)
-    sh_degree: int = 0  # gaussians.ply SH degree: 0 = f_dc only; 1..3 add zero f_rest_* (3: the 45 Inria loaders expect)
+    sh_degree: int = 0  # gaussians.ply SH degree: 0 = f_dc only; 1..3 add zero f_rest_* (3: the 45 Inria loaders want)
 
     def validate(self) -> "RunConfig":
         if self.mesh_min_component < 0:
