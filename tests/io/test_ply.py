@@ -151,3 +151,58 @@ def test_sh_dc_colour_round_trip():
     rgb = np.random.default_rng(1).uniform(size=(10, 3))
     np.testing.assert_allclose(sh_dc_to_rgb(rgb_to_sh_dc(rgb)), rgb, atol=1e-6)
     assert SH_C0 == pytest.approx(0.5 / np.sqrt(np.pi), abs=1e-16)
+
+
+# graphdeco-inria/gaussian-splatting GaussianModel.construct_list_of_attributes at max_sh_degree 3
+INRIA_SH3 = (["x", "y", "z", "nx", "ny", "nz", "f_dc_0", "f_dc_1", "f_dc_2"] + [f"f_rest_{i}" for i in range(45)]
+             + ["opacity", "scale_0", "scale_1", "scale_2", "rot_0", "rot_1", "rot_2", "rot_3"])
+
+
+def _mapper_arrays(n=25, seed=4):
+    rng = np.random.default_rng(seed)
+    q = rng.normal(size=(n, 4))
+    return {"means": rng.normal(size=(n, 3)).astype(np.float32), "f_dc": rng.normal(size=(n, 3)).astype(np.float32),
+            "opacity_logits": rng.normal(size=n).astype(np.float32),
+            "log_scales": rng.normal(-6, 1, (n, 3)).astype(np.float32),
+            "quats_wxyz": (q / np.linalg.norm(q, axis=1, keepdims=True)).astype(np.float32)}
+
+
+def test_sh_degree_3_export_has_the_inria_layout(tmp_path):
+    """``--sh-degree 3`` / run.sh_degree=3: 45 zero f_rest_* in Inria's order, the rest unchanged."""
+    from plyfile import PlyData
+
+    from t2m.pipeline import export_gaussians
+
+    g = _mapper_arrays()
+    assert export_gaussians(g, tmp_path / "sh3.ply", sh_degree=3) == 25
+    el = PlyData.read(str(tmp_path / "sh3.ply"))["vertex"]
+    names = [p.name for p in el.properties]
+    assert names == INRIA_SH3
+    header = (tmp_path / "sh3.ply").read_bytes().split(b"end_header\n")[0].decode()
+    assert header.count("property float ") == 62 and "binary_little_endian" in header
+    # Inria's load_ply: the f_rest_* it finds must number 3 (max_sh_degree + 1)^2 - 3
+    extra = sorted((n for n in names if n.startswith("f_rest_")), key=lambda s: int(s.split("_")[-1]))
+    assert len(extra) == 3 * (3 + 1) ** 2 - 3
+    assert all(np.all(el[n] == 0) for n in extra)
+    np.testing.assert_array_equal(el["opacity"], g["opacity_logits"])
+    np.testing.assert_array_equal(np.stack([el["rot_0"], el["rot_1"], el["rot_2"], el["rot_3"]], 1), g["quats_wxyz"])
+    back = read_gaussians_ply(tmp_path / "sh3.ply")
+    assert back.sh_degree == 3 and back.f_rest.shape == (25, 15, 3)
+
+
+def test_sh_degree_0_stays_the_default_file(tmp_path):
+    """The default export is unchanged: 17 properties, byte for byte what it was (no f_rest)."""
+    from t2m.config import load_config
+    from t2m.errors import ConfigError
+    from t2m.pipeline import export_gaussians
+
+    g = _mapper_arrays()
+    assert load_config().run.sh_degree == 0
+    export_gaussians(g, tmp_path / "d.ply")
+    write_gaussians_ply(tmp_path / "ref.ply", g["means"], g["f_dc"], g["opacity_logits"], g["log_scales"],
+                        g["quats_wxyz"])
+    assert (tmp_path / "d.ply").read_bytes() == (tmp_path / "ref.ply").read_bytes()
+    export_gaussians(g, tmp_path / "sh1.ply", sh_degree=1)
+    assert read_gaussians_ply(tmp_path / "sh1.ply").f_rest.shape == (25, 3, 3)
+    with pytest.raises(ConfigError, match="run.sh_degree"):
+        load_config(None, ["run.sh_degree=4"])

@@ -123,3 +123,29 @@ def test_bad_input(tmp_path):
         TSDFFusion(K, W, H, voxel=1e-3, sdf_trunc=5e-4)
     with pytest.raises(InputError, match="empty mesh"):
         write_mesh(tmp_path / "m.ply", o3d.geometry.TriangleMesh())
+
+
+def test_small_components_are_dropped_and_counted():
+    """A plane fused from two views plus three small blobs: the blobs go, the bounding box shrinks to the plane."""
+    import open3d as o3d
+
+    from t2m.qa.mesh import drop_small_components
+
+    mesh = mesh_from_rgbd([plane_depth(np.eye(4)), plane_depth(se3_exp(np.r_[0.002, 0, 0, 0, 0, 0]))], None, K,
+                          [np.eye(4), se3_exp(np.r_[0.002, 0, 0, 0, 0, 0])], voxel=VOXEL)
+    n_plane = len(mesh.triangles)
+    for c in ([0.0, 0.0, 0.03], [0.01, 0.005, 0.04], [-0.01, 0.0, 0.095]):  # floaters in front of and behind it
+        blob = o3d.geometry.TriangleMesh.create_sphere(radius=0.001, resolution=4)
+        mesh += blob.translate(c)
+    n_blob = len(blob.triangles)
+    assert mesh_summary(mesh)["bbox_max_m"][2] > 0.09
+    kept, stats = drop_small_components(mesh, 100)
+    assert stats == {"components": 4, "components_removed": 3, "triangles_removed": 3 * n_blob}
+    assert len(kept.triangles) == n_plane and len(kept.vertices) == len(np.unique(np.asarray(kept.triangles)))
+    assert abs(mesh_summary(kept)["bbox_max_m"][2] - 0.06) < 2 * VOXEL
+    same, stats0 = drop_small_components(kept, 0)  # 0 keeps everything
+    assert stats0["components_removed"] == 0 and len(same.triangles) == n_plane
+    _, big = drop_small_components(kept, 10 ** 9)  # the largest component always stays
+    assert big["components_removed"] == 0
+    with pytest.raises(InputError, match="min_triangles"):
+        drop_small_components(kept, -1)
