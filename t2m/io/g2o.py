@@ -8,6 +8,18 @@ and g2o; information matrices in g2o's [translation, rotation] order), plus
 line back into a :class:`~t2m.frontend.posegraph.G2oGraph`.
 
 Quaternions: g2o writes ``qx qy qz qw``; t2m's are (w, x, y, z) inside.
+
+Information matrices are written **in g2o's convention**: g2o's ``EDGE_SE3:QUAT``
+error is ``[t, q_xyz]`` of ``Z⁻¹ X_i⁻¹ X_j`` (``toVectorMQT``: the vector part of the
+unit quaternion, w ≥ 0), and ``q_xyz ≈ φ/2`` for a rotation error φ, while t2m's
+(GTSAM's) error is ``[ρ, φ] = Log(Z⁻¹ X_i⁻¹ X_j)``. The same χ² in both needs
+``Ω_g2o = S Ω S`` with ``S = diag(1, 1, 1, 2, 2, 2)`` (rotation block × 4, the
+translation-rotation blocks × 2): :func:`write_g2o` scales, :func:`read_g2o` scales
+back. GTSAM's own ``readG2o`` only reorders the blocks, so a graph it loads from
+this file weighs rotations 4× more than t2m's (divide the rotation block by 4, or
+read with :func:`read_g2o`). Files written by t2m before this convention (a
+``# t2m pose graph`` header without the ``# t2m information: g2o`` line) are read
+unscaled.
 """
 
 from __future__ import annotations
@@ -25,7 +37,21 @@ from t2m.io.workspace import atomic_write_text
 if TYPE_CHECKING:
     from t2m.frontend.posegraph import PoseGraph
 
-__all__ = ["write_g2o", "read_g2o", "G2oGraph"]
+__all__ = ["write_g2o", "read_g2o", "G2oGraph", "G2O_INFO_SCALE", "to_g2o_information", "from_g2o_information"]
+
+#: Ω_g2o = S Ω S, S = diag(G2O_INFO_SCALE): g2o's quaternion error is half the rotation vector.
+G2O_INFO_SCALE = np.array([1.0, 1.0, 1.0, 2.0, 2.0, 2.0])
+_INFO_MARKER = "# t2m information: g2o"
+
+
+def to_g2o_information(info: np.ndarray) -> np.ndarray:
+    """(6, 6) information of the [ρ, φ] error (t2m/GTSAM) → g2o's, of its [t, q_xyz] error."""
+    return np.asarray(info, np.float64) * np.outer(G2O_INFO_SCALE, G2O_INFO_SCALE)
+
+
+def from_g2o_information(info: np.ndarray) -> np.ndarray:
+    """The inverse of :func:`to_g2o_information`."""
+    return np.asarray(info, np.float64) / np.outer(G2O_INFO_SCALE, G2O_INFO_SCALE)
 
 
 def write_g2o(path: str | Path, graph: "PoseGraph") -> None:
@@ -37,12 +63,13 @@ def write_g2o(path: str | Path, graph: "PoseGraph") -> None:
             are written; covariances become information matrices).
     """
     lines = ["# t2m pose graph: VERTEX_SE3:QUAT = T_w_c per frame; EDGE_SE3:QUAT = T_ci_cj;",
-             "# information in g2o order [translation, rotation]; '# t2m' lines: edge kinds, kernels, priors"]
+             "# information in g2o order [translation, rotation]; '# t2m' lines: edge kinds, kernels, priors",
+             f"{_INFO_MARKER} convention (of the error [t, q_xyz]: the rotation block is 4x GTSAM's)"]
     for i, T in graph.current_poses().items():
         lines.append(f"VERTEX_SE3:QUAT {i} {_pose_str(T)}")
     for r in graph.factor_records():
         info = np.linalg.inv(r.cov)
-        info = 0.5 * (info + info.T)
+        info = to_g2o_information(0.5 * (info + info.T))
         upper = " ".join(f"{v:.17g}" for v in info[np.triu_indices(6)])
         meta = f"{r.kernel} {r.kernel_k:.17g}"
         if len(r.keys) == 2:
@@ -70,7 +97,7 @@ def _pose_from(vals: list[str], where: str) -> np.ndarray:
     return T
 
 
-def _info_from(vals: list[str], where: str) -> np.ndarray:
+def _info_from(vals: list[str], where: str, g2o_convention: bool = True) -> np.ndarray:
     try:
         u = np.array([float(v) for v in vals])
     except ValueError:
@@ -79,11 +106,15 @@ def _info_from(vals: list[str], where: str) -> np.ndarray:
         raise InputError(f"{where}: expected 21 information entries, got {u.size}")
     info = np.zeros((6, 6))
     info[np.triu_indices(6)] = u
-    return info + np.triu(info, 1).T
+    info = info + np.triu(info, 1).T
+    return from_g2o_information(info) if g2o_convention else info
 
 
 def read_g2o(path: str | Path) -> G2oGraph:
     """Read a g2o file written by :func:`write_g2o` (or any SE3:QUAT g2o file).
+
+    Information matrices come back in t2m's convention (of the [ρ, φ] error; module
+    docstring), from g2o's in the file.
 
     Raises:
         InputError: the file is missing or a line is malformed (names file and line).
@@ -93,7 +124,10 @@ def read_g2o(path: str | Path) -> G2oGraph:
         raise InputError(f"{path}: pose graph not found (written by `t2m odometry`)")
     g = G2oGraph()
     pending: tuple[str, str] | None = None  # (kind, kernel) of the next EDGE line
-    for n, line in enumerate(path.read_text().splitlines(), 1):
+    text = path.read_text()
+    # t2m files before the g2o convention: header, no marker (their information is GTSAM's)
+    g2o_info = not text.startswith("# t2m pose graph") or _INFO_MARKER in text
+    for n, line in enumerate(text.splitlines(), 1):
         where = f"{path}:{n}"
         parts = line.split()
         if not parts:
@@ -103,7 +137,8 @@ def read_g2o(path: str | Path) -> G2oGraph:
                 pending = (parts[3], parts[6])
             elif parts[:2] == ["#", "t2m"] and len(parts) > 2 and parts[2] == "PRIOR":
                 kind, i, kernel = parts[3], int(parts[4]), parts[5]
-                g.priors.append((kind, i, _pose_from(parts[7:14], where), _info_from(parts[14:], where), kernel))
+                g.priors.append((kind, i, _pose_from(parts[7:14], where), _info_from(parts[14:], where, g2o_info),
+                                 kernel))
             elif parts[0].startswith("#"):
                 continue
             elif parts[0] == "VERTEX_SE3:QUAT":
@@ -112,7 +147,7 @@ def read_g2o(path: str | Path) -> G2oGraph:
                 kind, kernel = pending if pending else ("between", "none")
                 pending = None
                 g.edges.append((kind, int(parts[1]), int(parts[2]), _pose_from(parts[3:10], where),
-                                _info_from(parts[10:], where), kernel))
+                                _info_from(parts[10:], where, g2o_info), kernel))
             else:
                 raise InputError(f"{where}: unknown g2o record {parts[0]!r}")
         except (IndexError, ValueError):

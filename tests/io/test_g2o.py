@@ -8,7 +8,7 @@ import pytest
 
 from t2m.errors import InputError
 from t2m.frontend.posegraph import PoseGraph
-from t2m.geometry.se3 import se3_exp
+from t2m.geometry.se3 import se3_exp, se3_log
 from t2m.io.g2o import read_g2o, write_g2o
 
 
@@ -72,3 +72,78 @@ def test_foreign_g2o_edges_read_as_between(tmp_path):
     path.write_text(plain)  # what g2o itself would write: no '# t2m' lines
     back = read_g2o(path)
     assert [e[0] for e in back.edges] == ["between"] and back.edges[0][5] == "none" and back.priors == []
+
+
+def _g2o_edge_chi2(line: str, poses: dict[int, np.ndarray]) -> float:
+    """chi² of an EDGE_SE3:QUAT line as g2o computes it (EdgeSE3::computeError: the error of
+    delta = Z⁻¹ X_i⁻¹ X_j is toVectorMQT(delta) = [t, q_xyz], q normalised with w >= 0)."""
+    from t2m.geometry.se3 import matrix_to_quat_wxyz, quat_wxyz_to_matrix
+
+    v = line.split()
+    i, j = int(v[1]), int(v[2])
+    x, y, z, qx, qy, qz, qw = (float(a) for a in v[3:10])
+    Z = np.eye(4)
+    Z[:3, :3], Z[:3, 3] = quat_wxyz_to_matrix(np.array([qw, qx, qy, qz])), [x, y, z]
+    omega = np.zeros((6, 6))
+    omega[np.triu_indices(6)] = [float(a) for a in v[10:]]
+    omega = omega + np.triu(omega, 1).T
+    delta = np.linalg.inv(Z) @ np.linalg.inv(poses[i]) @ poses[j]
+    q = matrix_to_quat_wxyz(delta[:3, :3])
+    q = q / np.linalg.norm(q) * (1 if q[0] >= 0 else -1)
+    e = np.r_[delta[:3, 3], q[1:]]
+    return float(e @ omega @ e)
+
+
+def test_g2o_chi2_equals_gtsam_chi2(tmp_path):
+    """The information is written so that g2o's chi² of an edge equals GTSAM's (not 4x less)."""
+    from t2m.frontend.posegraph import to_gtsam_cov
+
+    Z = step_pose(1)
+    delta = se3_exp(np.r_[1e-5, -2e-5, 1e-5, 2e-3, -1e-3, 1.5e-3])  # mostly a rotation error
+    X1 = Z @ delta
+    g = PoseGraph()
+    g.add_frame(0, np.eye(4))
+    g.add_frame(1, X1)  # not optimised: the file's vertex 1 is X1, off the measurement by delta
+    cov = np.diag([4e-8, 9e-8, 1e-8, 1e-6, 4e-6, 2e-6])
+    cov[1, 3] = cov[3, 1] = 5e-8
+    g.add_odometry(0, 1, Z, cov)
+    path = tmp_path / "posegraph.g2o"
+    write_g2o(path, g)
+    (used,) = [r.cov for r in g.factor_records() if len(r.keys) == 2]
+    factor = gtsam.BetweenFactorPose3(0, 1, gtsam.Pose3(Z), gtsam.noiseModel.Gaussian.Covariance(to_gtsam_cov(used)))
+    values = gtsam.Values()
+    values.insert(0, gtsam.Pose3(np.eye(4)))
+    values.insert(1, gtsam.Pose3(X1))
+    chi2_gtsam = 2.0 * factor.error(values)
+    (edge,) = [ln for ln in path.read_text().splitlines() if ln.startswith("EDGE_SE3:QUAT")]
+    chi2_g2o = _g2o_edge_chi2(edge, {0: np.eye(4), 1: X1})
+    assert chi2_gtsam > 1.0
+    np.testing.assert_allclose(chi2_g2o, chi2_gtsam, rtol=1e-3)
+    # t2m's reader gives back the information of the [rho, phi] error (GTSAM's), so its chi² is GTSAM's too
+    info = read_g2o(path).edges[0][4]
+    np.testing.assert_allclose(info, np.linalg.inv(used), rtol=1e-9)
+    e = se3_log(np.linalg.inv(Z) @ X1)
+    np.testing.assert_allclose(e @ info @ e, chi2_gtsam, rtol=1e-3)
+
+
+def test_files_written_before_the_g2o_convention_read_unscaled(tmp_path):
+    g = PoseGraph()
+    g.add_frame(0, np.eye(4))
+    g.add_frame(1, step_pose(1))
+    g.add_odometry(0, 1, step_pose(1), np.eye(6) * 1e-6)
+    path = tmp_path / "new.g2o"
+    write_g2o(path, g)
+    new = read_g2o(path).edges[0][4]
+    old_text = "\n".join(ln for ln in path.read_text().splitlines() if not ln.startswith("# t2m information"))
+    lines = old_text.splitlines()
+    for k, ln in enumerate(lines):  # what the old writer wrote: GTSAM's information, unscaled
+        if ln.startswith("EDGE_SE3:QUAT"):
+            v = ln.split()
+            u = np.array([float(a) for a in v[10:]])
+            full = np.zeros((6, 6))
+            full[np.triu_indices(6)] = u
+            full = full + np.triu(full, 1).T
+            full = full / np.outer([1, 1, 1, 2, 2, 2], [1, 1, 1, 2, 2, 2])
+            lines[k] = " ".join(v[:10] + [f"{a:.17g}" for a in full[np.triu_indices(6)]])
+    (tmp_path / "old.g2o").write_text("\n".join(lines) + "\n")
+    np.testing.assert_allclose(read_g2o(tmp_path / "old.g2o").edges[0][4], new, rtol=1e-12)
