@@ -49,10 +49,17 @@ def run(args: argparse.Namespace) -> int:
     m.no_gating |= bool(args.no_gating)
     m.no_deformation |= bool(args.no_deformation)
     cfg.run.save_renders &= not args.no_renders
-    summary = map_workspace(ws_path, cfg, frames=args.frames, progress=show_progress(cfg, args))
+    from t2m.io.runlog import workspace_log
+
+    with workspace_log(ws_path, f"t2m map {ws_path}", resume=True):  # beside the log of `t2m odometry`
+        summary = map_workspace(ws_path, cfg, frames=args.frames, progress=show_progress(cfg, args))
+        _print(args, ws_path, summary)
+    return 0
+
+
+def _print(args: argparse.Namespace, ws_path: Path, summary: dict) -> None:
     mp = f"{summary['psnr_mean']:.2f} dB" if np.isfinite(summary.get("psnr_mean", np.nan)) else "n/a"
     ms = 1e3 * summary.get("seconds_median", {}).get("mapping", 0.0)
     print(f"t2m map: {summary['frames']} frames, mean PSNR {mp}, {summary.get('n_gaussians', 0)} Gaussians, "
           f"pose refined on {summary.get('pose_refined_frames', 0)}, median {ms:.0f} ms/frame")
     print(f"t2m map: wrote {ws_path}/trajectory.tum, mapping.json" + ("" if args.no_renders else ", renders/"))
-    return 0

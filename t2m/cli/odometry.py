@@ -36,16 +36,23 @@ def run(args: argparse.Namespace) -> int:
     """Parse, call :func:`t2m.stages.run_odometry`, print; T2MErrors propagate to ``t2m.cli.main``."""
     from t2m.stages import run_odometry
 
+    from t2m.io.runlog import workspace_log
+
     cfg = load_config(getattr(args, "config", None), getattr(args, "overrides", []) or [])
     if args.no_gate:
         cfg.odometry.use_gate = False
     size = parse_size(args.size) if args.size is not None else None
-    r = run_odometry(args.data, args.out, cfg, prior=args.prior, size=size, save_depth=not args.no_depth_files,
-                     progress=show_progress(cfg, args))
+    with workspace_log(args.out, f"t2m odometry {args.data} --out {args.out}"):
+        r = run_odometry(args.data, args.out, cfg, prior=args.prior, size=size, save_depth=not args.no_depth_files,
+                         progress=show_progress(cfg, args))
+        _print(args, r)
+    return 0
+
+
+def _print(args: argparse.Namespace, r: dict) -> None:
     counts = ", ".join(f"{s} {n}" for s, n in r["statuses"].items())
     timing = ", ".join(f"{k} {v:.1f}" for k, v in r["ms_median"].items())
     print(f"t2m odometry: {r['frames']} frames ({counts}); gate {'on' if r['use_gate'] else 'off'}, "
           f"prior {'from ' + args.prior if r['prior'] else 'none'}")
     print(f"t2m odometry: median ms/frame: {timing}")
-    print(f"t2m odometry: wrote {Path(args.out)}/odometry.tum, gate.csv, tracks.npz, posegraph.g2o")
-    return 0
+    print(f"t2m odometry: wrote {Path(args.out)}/odometry.tum, gate.csv, tracks.npz, posegraph.g2o, run.log")

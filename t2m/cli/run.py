@@ -45,9 +45,16 @@ def _f(x: float, spec: str = ".2f") -> str:
 
 def run(args: argparse.Namespace) -> int:
     """Run the pipeline and print its summary; T2MErrors propagate to ``t2m.cli.main``."""
-    from t2m.pipeline import Pipeline
+    from t2m.io.runlog import workspace_log
 
     cfg = load_config(getattr(args, "config", None), getattr(args, "overrides", []) or [])
+    with workspace_log(args.out, f"t2m run {args.data} --out {args.out}", resume=args.resume):
+        return _run(args, cfg)
+
+
+def _run(args: argparse.Namespace, cfg: Any) -> int:
+    from t2m.pipeline import Pipeline
+
     if args.every is not None:
         cfg.run.keyframe_every = int(args.every)
     if args.no_gate:
@@ -63,5 +70,5 @@ def run(args: argparse.Namespace) -> int:
     print(f"t2m run: {s['frames']} frames, gate open on {s.get('gate_open', 0)}, "
           f"{s.get('n_gaussians', 0)} Gaussians, mean PSNR {_f(s.get('psnr_mean'))} dB")
     print("t2m run: median s/frame: " + ", ".join(f"{k} {v:.3f}" for k, v in sec.items()))
-    print(f"t2m run: wrote {pipe.ws.root} (trajectory.tum, gaussians.ply, mesh.ply, metrics.json, ...)")
+    print(f"t2m run: wrote {pipe.ws.root} (trajectory.tum, gaussians.ply, mesh.ply, metrics.json, run.log, ...)")
     return 0
