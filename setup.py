@@ -12,6 +12,19 @@ setup(
     description="Online deformable stereo SLAM (Track2Map) for robot-assisted surgery",
     long_description=open("README.md", encoding="utf-8").read(),
     long_description_content_type="text/markdown",
+    license="BSD-3-Clause",
+    license_files=["LICENSE"],
+    classifiers=[
+        "License :: OSI Approved :: BSD License",
+        "Programming Language :: Python :: 3",
+        "Programming Language :: Python :: 3.10",
+        "Programming Language :: Python :: 3.11",
+        "Programming Language :: Python :: 3.12",
+        "Operating System :: OS Independent",
+        "Intended Audience :: Science/Research",
+        "Topic :: Scientific/Engineering :: Image Processing",
+        "Topic :: Scientific/Engineering :: Medical Science Apps.",
+    ],
     python_requires=">=3.10",
     packages=find_packages(include=["t2m", "t2m.*"]),
     include_package_data=True,
@@ -33,9 +46,9 @@ setup(
     extras_require={
         "dev": [
             "pytest>=8,<10",
-            "evo>=1.38,<1.39",  # independent ATE/RPE and trajectory-file cross-checks
+            "evo>=1.38,<1.39",  # independent ATE/RPE and trajectory-file cross-checks (GPL-3.0: tests only)
             "scikit-image>=0.26,<0.27",  # ships the Middlebury 2014 Motorcycle stereo pair
-            "plyfile>=1.1,<2",  # independent reader of the 3DGS PLY in the tests
+            "plyfile>=1.1,<2",  # independent reader of the 3DGS PLY in the tests (GPL-3.0+: tests only)
         ],
     },
     entry_points={"console_scripts": ["t2m=t2m.cli.main:main"]},
