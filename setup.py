@@ -46,7 +46,7 @@ setup(
     extras_require={
         "dev": [
             "pytest>=8,<10",
-            "evo>=1.38,<1.39",  # independent ATE/RPE and trajectory-file cross-checks (GPL-3.0: tests only)
+            "evo>=1.38,<1.39",  # independent ATE/RPE and trajectory cross-checks (GPL-3.0: tests only)
             "scikit-image>=0.26,<0.27",  # ships the Middlebury 2014 Motorcycle stereo pair
             "plyfile>=1.1,<2",  # independent reader of the 3DGS PLY in the tests (GPL-3.0+: tests only)
         ],
