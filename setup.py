@@ -28,7 +28,8 @@ setup(
     python_requires=">=3.10",
     packages=find_packages(include=["t2m", "t2m.*"]),
     include_package_data=True,
-    package_data={"t2m": ["py.typed", "configs/*.yaml", "mapping/rasterizer/csrc/*.cpp", "mapping/rasterizer/csrc/*.h"]},
+    package_data={"t2m": ["py.typed", "configs/*.yaml", "mapping/rasterizer/csrc/*.cpp",
+                          "mapping/rasterizer/csrc/*.h"]},
     install_requires=[
         # torch is installed first, pinned (see Makefile): a range that 2.13.0 satisfies adds nothing
         "torch>=2.13,<2.15",
