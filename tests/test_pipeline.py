@@ -54,6 +54,9 @@ def test_outputs(full_run):
     assert len(m["frames"]) == 12 and m["summary"]["frames"] == 12
     assert m["summary"]["psnr_mean"] > 20  # a working map, even with 4 iterations a frame
     assert m["exports"]["gaussians"] > 100
+    qa = json.loads((ws / "qa.json").read_text())
+    assert qa["mesh"]["min_component_triangles"] == 100 and qa["mesh"]["components"] >= 1
+    assert qa["mesh"]["components"] - qa["mesh"]["components_removed"] >= 1
 
 
 def test_gaussians_ply_re_renders_the_final_map(full_run, sequence):
@@ -134,6 +137,29 @@ def test_export_from_the_checkpoint_reproduces_the_run(full_run, tmp_path, capsy
     rec = pycolmap.Reconstruction(str(out / "colmap" / "sparse" / "0"))
     assert rec.num_reg_images() == 12 and rec.num_points3D() > 100
     assert len(list((out / "colmap" / "images").glob("*.png"))) == 12
+    # COLMAP's principal point = the rectified K's + 0.5 (pixel centres), read back as t2m's
+    from t2m.io.colmap import read_colmap_model
+    from t2m.io.rectification import open_rectified
+
+    with open_rectified(full_run) as src:
+        K = src.K
+    np.testing.assert_allclose(rec.cameras[1].params[2:], K[:2, 2] + 0.5, atol=1e-9)
+    np.testing.assert_allclose(read_colmap_model(out / "colmap" / "sparse" / "0")["K"], K, atol=1e-9)
+    # the tool masks, one per image, same name and size, 0 on the tool
+    import cv2
+
+    images = sorted(p.name for p in (out / "colmap" / "images").glob("*.png"))
+    assert sorted(p.name for p in (out / "colmap" / "masks").glob("*.png")) == images
+    img = cv2.imread(str(out / "colmap" / "images" / images[5]))
+    mask = cv2.imread(str(out / "colmap" / "masks" / images[5]), cv2.IMREAD_UNCHANGED)
+    assert mask.shape == img.shape[:2] and set(np.unique(mask)) <= {0, 255} and 0 < (mask == 0).mean() < 0.5
+    # the text model beside the binary one, and a PLY at SH degree 3
+    assert main(["export", str(full_run), "--ply", "--colmap", "--colmap-text", "--sh-degree", "3", "--out",
+                 str(out), "-q"]) == 0
+    assert {"cameras.txt", "images.txt", "points3D.txt", "cameras.bin"} <= {p.name for p in
+                                                                         (out / "colmap" / "sparse" / "0").iterdir()}
+    header = (out / "gaussians.ply").read_bytes().split(b"end_header")[0].decode()
+    assert "property float f_rest_44\n" in header and "f_rest_45" not in header
     ws = tmp_path / "empty"
     ws.mkdir()
     assert main(["export", str(ws)]) == 2
