@@ -338,6 +338,9 @@ class Pipeline:
             bar = tqdm(self.frames[first:], desc="t2m run", unit="frame", disable=not progress)
             for k, t in enumerate(bar, start=first):
                 rec = self._step(t)
+                log.debug("frame %d: %s gate=%d sigma_theta=%.3f PSNR=%.2f N=%d pose_refined=%s seconds %s", t,
+                          rec.status, rec.gate, rec.sigma_theta, rec.psnr, rec.n_gaussians, rec.pose_optimised,
+                          " ".join(f"{k}={v:.3f}" for k, v in rec.seconds.items()))
                 bar.set_postfix_str(f"σθ={rec.sigma_theta:.2f} g={rec.gate} PSNR={rec.psnr:.1f} "
                                     f"N={rec.n_gaussians} {rec.seconds['total']:.2f}s")
                 if on_frame is not None:
@@ -350,6 +353,7 @@ class Pipeline:
             if self.frames and self.records:
                 self.save_checkpoint(self.records[-1].frame)  # the final state, for `t2m export`
             exports = self.export()
+            log.debug("exports: %s", exports)
             summary = self.summary()
             self._merge_metrics({"summary": summary, "exports": exports})
             return summary

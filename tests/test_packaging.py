@@ -77,4 +77,5 @@ def test_t2m_demo_runs_from_the_installed_console_script(venv, tmp_path):
     assert r.returncode == 0, r.stderr[-3000:]
     ws = tmp_path / "demo" / "ws"
     assert "ATE mm" in r.stdout and (ws / "trajectory.tum").is_file()
-    assert "t2m demo" in (ws / "run.log").read_text().splitlines()[0]
+    log = (ws / "run.log").read_text()
+    assert "t2m demo" in log.splitlines()[0] and " D t2m.pipeline: frame 2: " in log  # the run's debug detail
