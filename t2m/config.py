@@ -269,6 +269,8 @@ class RunConfig:
     save_renders: bool = True  # write WS/renders/NNNNNN.png
     mesh_voxel: float = 0.001  # TSDF voxel of the exported mesh, m
     mesh_trunc: float = 0.004  # TSDF truncation distance, m
+    mesh_min_component: int = 100  # mesh.ply: connected components of fewer triangles are dropped (0 = keep all)
+    sh_degree: int = 0  # gaussians.ply SH degree: 0 = f_dc only; 1..3 add zero f_rest_* (3: the 45 Inria loaders want)
 
 
 @dataclass
@@ -448,6 +450,8 @@ LIMITS: dict[str, Limit] = {
     "run.keyframe_max_gap": AT_LEAST_1,
     "run.checkpoint_every": NONNEG,
     "run.keyframe_min_flow_px": NONNEG,
+    "run.mesh_min_component": NONNEG,
+    "run.sh_degree": Limit(0, 3),
     "run.*": POS,  # refine sigmas, mesh_voxel, mesh_trunc
 }
 

@@ -44,7 +44,11 @@ def _f(x: float, spec: str = ".2f") -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Run the pipeline and print its summary; T2MErrors propagate to ``t2m.cli.main``."""
+    """Check the arguments, run the pipeline (logging into WS/run.log), print its summary.
+
+    T2MErrors propagate to ``t2m.cli.main``; nothing is written before the arguments are checked.
+    """
+    from t2m.io.runlog import workspace_log
     from t2m.pipeline import Pipeline
 
     cfg = load_config(getattr(args, "config", None), getattr(args, "overrides", []) or [])
@@ -56,14 +60,19 @@ def run(args: argparse.Namespace) -> int:
         cfg.odometry.use_gate = False
     cfg.validate({"run.keyframe_every": f"--every {args.every}"} if args.every is not None else None)
     size = parse_size(args.size) if args.size is not None else None
-    pipe = Pipeline(args.data, args.out, cfg, prior=args.prior, size=size, start=args.start, end=args.end,
-                    resume=args.resume)
-    s = pipe.run(progress=show_progress(cfg, args))
+    with workspace_log(args.out, f"t2m run {args.data} --out {args.out}", resume=args.resume):
+        pipe = Pipeline(args.data, args.out, cfg, prior=args.prior, size=size, start=args.start, end=args.end,
+                        resume=args.resume)
+        s = pipe.run(progress=show_progress(cfg, args))
+        _report(s, pipe.ws.root)
+    return 0
+
+
+def _report(s: dict, root: Any) -> None:
     sec = s.get("seconds_median", {})
     print(f"t2m run: {s['frames']} frames, gate open on {s.get('gate_open', 0)}, "
           f"{s.get('n_gaussians', 0)} Gaussians, mean PSNR {_f(s.get('psnr_mean'))} dB")
     print("t2m run: median s/frame: " + ", ".join(f"{k} {v:.3f}" for k, v in sec.items()))
-    written = [n for n in ("trajectory.tum", "gaussians.ply", "mesh.ply", "pointcloud.ply", "metrics.json")
-               if (pipe.ws.root / n).is_file()]
-    print(f"t2m run: wrote {pipe.ws.root} ({', '.join(written) or 'no outputs'}, ...)")
-    return 0
+    written = [n for n in ("trajectory.tum", "gaussians.ply", "mesh.ply", "pointcloud.ply", "metrics.json",
+                           "run.log") if (root / n).is_file()]
+    print(f"t2m run: wrote {root} ({', '.join(written) or 'no outputs'}, ...)")
