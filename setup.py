@@ -36,6 +36,7 @@ setup(
             "evo>=1.38,<1.39",  # independent ATE/RPE and trajectory-file cross-checks
             "scikit-image>=0.26,<0.27",  # ships the Middlebury 2014 Motorcycle stereo pair
             "plyfile>=1.1,<2",  # independent reader of the 3DGS PLY in the tests
+            "hypothesis>=6.100,<7",  # property-based fuzzing of the parsers (tests/test_fuzz_parsers.py)
         ],
     },
     entry_points={"console_scripts": ["t2m=t2m.cli.main:main"]},

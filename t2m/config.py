@@ -11,8 +11,10 @@ Later stages add their own section dataclass here and a field on ``Config``.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import fnmatch
+import functools
 import math
 import typing
 from dataclasses import dataclass, field
@@ -490,10 +492,20 @@ def _get(cfg: Config, key: str) -> Any:
     return getattr(getattr(cfg, section), name)
 
 
+@functools.lru_cache(maxsize=None)
+def _hints(cls: type) -> dict[str, Any]:
+    return typing.get_type_hints(cls)
+
+
+@functools.lru_cache(maxsize=None)
+def _cached_limit(key: str) -> Limit | None:
+    return limit_of(key)
+
+
 def validate_section(section: Any, origins: dict[str, str] | None = None) -> Any:
     """Check one section dataclass (e.g. ``cfg.depth``) against :data:`LIMITS`; return it or raise ConfigError."""
     prefix = _SECTION_OF[type(section)]
-    hints = typing.get_type_hints(type(section))
+    hints = _hints(type(section))
     for f in dataclasses.fields(section):
         key, value, typ = f"{prefix}.{f.name}", getattr(section, f.name), hints[f.name]
         problem = None
@@ -504,8 +516,7 @@ def validate_section(section: Any, origins: dict[str, str] | None = None) -> Any
             if str(value).upper() not in STRING_CHOICES[key]:
                 problem = f"expected one of {STRING_CHOICES[key]}, got {value!r}"
         elif typ in (int, float) and not isinstance(value, bool):
-            lim = limit_of(key)
-            problem = (lim or FINITE).problem(value)
+            problem = (_cached_limit(key) or FINITE).problem(value)
         if problem:
             raise ConfigError(f"{_label(key, origins)}: {problem}")
     return section
@@ -562,7 +573,7 @@ def _apply(cfg: "Config", updates: dict[str, Any], origin: str, origins: dict[st
         if not isinstance(values, dict):
             raise ConfigError(f"{_label(section, {section: origin})}: expected a mapping of keys, got {values!r}")
         obj = getattr(cfg, section)
-        hints = typing.get_type_hints(type(obj))
+        hints = _hints(type(obj))
         for key, value in values.items():
             dotted = f"{section}.{key}"
             label = _label(dotted, {dotted: origin})
@@ -603,6 +614,19 @@ def _read_yaml(p: Path) -> Any:
         raise ConfigError(f"{p}: cannot read ({getattr(exc, 'strerror', None) or exc.__class__.__name__})") from None
 
 
+_DEFAULT_CACHE: dict[tuple[int, int], Any] = {}
+
+
+def _default_yaml() -> Any:
+    """``configs/default.yaml`` parsed once per version of the file (pure-Python YAML takes ~0.1 s)."""
+    st = DEFAULT_CONFIG.stat()
+    key = (st.st_mtime_ns, st.st_size)
+    if key not in _DEFAULT_CACHE:
+        _DEFAULT_CACHE.clear()
+        _DEFAULT_CACHE[key] = _read_yaml(DEFAULT_CONFIG)
+    return copy.deepcopy(_DEFAULT_CACHE[key])
+
+
 def parse_override(item: str) -> dict[str, Any]:
     """``"section.key=value"`` -> ``{section: {key: value}}`` (value parsed as a YAML scalar)."""
     dotted, sep, raw = item.partition("=")
@@ -629,7 +653,7 @@ def load_config(path: str | Path | None = None, overrides: typing.Sequence[str] 
     """
     cfg, origins = Config(), {}
     if DEFAULT_CONFIG.exists():
-        update_from_dict(cfg, _read_yaml(DEFAULT_CONFIG), where=str(DEFAULT_CONFIG))
+        update_from_dict(cfg, _default_yaml(), where=str(DEFAULT_CONFIG))
     if path is not None:
         update_from_dict(cfg, _read_yaml(Path(path)), where=str(path), origins=origins)
     for item in overrides:

@@ -216,11 +216,16 @@ _SIZE_PAIRS = (
 
 def _fs_array(fs: Any, key: str) -> np.ndarray | None:
     """A FileStorage node as a float64 array: a matrix, a sequence or a scalar; None when absent."""
+    import cv2
+
     node = fs.getNode(key)
     if node is None or node.empty() or node.isNone():
         return None
     if node.isMap():
-        m = node.mat()
+        try:
+            m = node.mat()
+        except (cv2.error, SystemError):  # a map that is no opencv-matrix (rows/cols/dt/data missing)
+            return np.array([np.nan])
         return None if m is None else np.asarray(m, dtype=np.float64)
     if node.isSeq():
         vals = []
