@@ -6,7 +6,8 @@
     validated output (what ``estimate`` keeps as depth) and for the dense WLS disparity.
 (b) the synthetic ``tool`` scene (320x256 and 640x512, noise 2/255): median relative depth
     error and tissue coverage against the exact GT depth.
-(c) time per frame at 320x256 and 640x512 (medians; never asserted).
+(c) time per frame at 320x256 and 640x512 (medians; never asserted), and the share of it taken
+    by the degenerate-pair check (``depth.pair_check``, :func:`t2m.frontend.depth.stereo_pair_check`).
 
     .venv/bin/python tools/bench_depth.py [--out DIR] [--reps 5] [--set depth.KEY=VALUE ...]
 
@@ -27,7 +28,8 @@ import cv2
 import numpy as np
 
 from t2m.config import SynthConfig, load_config
-from t2m.frontend.depth import SGBMDepth
+from t2m.frontend.depth import SGBMDepth, stereo_pair_check
+from t2m.imageops import rgb_to_grey, to_uint8
 from t2m.frontend.rectify import StereoRectifier
 from t2m.synthetic import SyntheticScene
 
@@ -69,7 +71,7 @@ def synthetic(depth_cfg, size: tuple[int, int], reps: int, frames=(0, 14, 29)) -
     rect = StereoRectifier(_rig(scene))
     est = SGBMDepth.from_rectifier(rect, depth_cfg)
     rng = np.random.default_rng(0)
-    errs, covs, times = [], [], []
+    errs, covs, times, check_times = [], [], [], []
     for t in frames:
         f = scene.render(t)
         left, right = (np.clip(v + rng.normal(0, NOISE_SIGMA, v.shape), 0, 1).astype(np.float32) for v in (f.left, f.right))
@@ -77,6 +79,11 @@ def synthetic(depth_cfg, size: tuple[int, int], reps: int, frames=(0, 14, 29)) -
             t0 = time.perf_counter()
             res = est.estimate(left, right, f.mask_left)
             times.append(time.perf_counter() - t0)
+        gl, gr = (to_uint8(rgb_to_grey(v), "opencv") for v in (left, right))
+        for _ in range(reps):
+            t0 = time.perf_counter()
+            stereo_pair_check(gl, gr, sum(est.disparity_range))
+            check_times.append(time.perf_counter() - t0)
         v = res.valid
         errs.append(float(np.median(np.abs(res.depth[v] - f.depth_left[v]) / f.depth_left[v])))
         covs.append(float(v.sum() / f.mask_left.sum()))
@@ -87,6 +94,7 @@ def synthetic(depth_cfg, size: tuple[int, int], reps: int, frames=(0, 14, 29)) -
         "median_rel_error_percent": float(np.mean(errs) * 100),
         "tissue_coverage_percent": float(np.mean(covs) * 100),
         "ms_per_frame_median": float(np.median(times) * 1e3),
+        "pair_check_ms_median": float(np.median(check_times) * 1e3),
         "frames": list(frames),
     }
 
@@ -118,6 +126,7 @@ def main() -> None:
             f"| synthetic tool {s['size'][0]}x{s['size'][1]} (d {s['disparity_range'][0]}+{s['disparity_range'][1]}) "
             f"| median rel. depth error / tissue coverage | {s['median_rel_error_percent']:.3f} % / {s['tissue_coverage_percent']:.1f} % |",
             f"| | time per frame (median) | {s['ms_per_frame_median']:.1f} ms |",
+            f"| | of which the degenerate-pair check (median) | {s['pair_check_ms_median']:.1f} ms |",
         ]
     table = "\n".join(lines)
     print(table)
