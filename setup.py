@@ -50,6 +50,8 @@ setup(
             "evo>=1.38,<1.39",  # independent ATE/RPE and trajectory cross-checks (GPL-3.0: tests only)
             "scikit-image>=0.26,<0.27",  # ships the Middlebury 2014 Motorcycle stereo pair
             "plyfile>=1.1,<2",  # independent reader of the 3DGS PLY in the tests (GPL-3.0+: tests only)
+            "hypothesis>=6.100,<7",  # property-based fuzzing of the parsers (tests/test_fuzz_parsers.py)
+            "ruff>=0.17,<0.18",  # lint and complexity limits (ruff.toml), run by `make test`
         ],
     },
     entry_points={"console_scripts": ["t2m=t2m.cli.main:main"]},
