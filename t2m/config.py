@@ -24,6 +24,7 @@ from t2m.options import (
     AlignRefine,
     DeformInit,
     DepthMode,
+    GateMode,
     GateWeighting,
     LRCheck,
     RansacSampler,
@@ -38,6 +39,7 @@ DEFAULT_CONFIG = Path(__file__).resolve().parent / "configs" / "default.yaml"
 # The allowed values of the option fields, from their Literal types (t2m/options.py).
 DEFORM_MODES = choices(SynthDeform)
 MOTION_MODES = choices(SynthMotion)
+GATE_MODES = choices(GateMode)
 
 
 @dataclass
@@ -100,12 +102,30 @@ class TrackingConfig:
 
 @dataclass
 class GateConfig:
-    """Motion gate, paper eq. 1 (``t2m/frontend/gate.py``)."""
+    """Motion gate (``t2m/frontend/gate.py``): rigid-fit test (default) or paper eq. 1."""
 
-    tau: float = 0.38  # g_t = [sigma_theta <= tau], rad (paper default)
+    mode: GateMode = "rigid"  # rigid: camera-induced flow of a robust rigid fit to the lifted tracks | sigma_theta: eq. 1
+    open_angle: float = 0.002  # rigid: open when the fitted motion moves the tracks by more than this angle, rad (flow / f)
+    hysteresis: float = 0.15  # rigid: the frame after one opened on open_angle needs only hysteresis * open_angle (1 = off)
+    significance: float = 22.46  # rigid: chi-square (6 dof) of the fitted motion against identity needed to open (p = 1e-3)
+    tau: float = 0.38  # sigma_theta: g_t = [sigma_theta <= tau], rad (paper default)
     weighting: GateWeighting = "uniform"  # weights of the flow directions (uniform: eq. 1 as printed)
     min_flow_px: float = 0.1  # median flow below this: directions undefined, camera static (gate closed), px
     min_tracks: int = 10  # fewer correspondences than this: gate closed (pose held, warning)
+
+    def validate(self) -> "GateConfig":
+        if self.mode not in GATE_MODES:
+            raise ConfigError(f"gate.mode: expected one of {GATE_MODES}, got {self.mode!r}")
+        if not self.open_angle > 0:
+            raise ConfigError(f"gate.open_angle: must be positive, got {self.open_angle}")
+        if not 0.0 < self.hysteresis <= 1.0:
+            raise ConfigError(f"gate.hysteresis: expected 0 < hysteresis <= 1, got {self.hysteresis}")
+        if self.significance < 0:
+            raise ConfigError(f"gate.significance: must be >= 0, got {self.significance}")
+        if self.min_flow_px < 0 or self.min_tracks < 1:
+            raise ConfigError(f"gate: need min_flow_px >= 0 and min_tracks >= 1, got {self.min_flow_px}, "
+                              f"{self.min_tracks}")
+        return self
 
 
 @dataclass
@@ -361,6 +381,7 @@ class Config:
             raise ConfigError(f"synth.texture_wavelength_px: must be >= 3 px (aliasing below), got {s.texture_wavelength_px}")
         self.rectify.validate()
         self.depth.validate()
+        self.gate.validate()
         self.mapping.validate()
         if self.logging.level.upper() not in ("DEBUG", "INFO", "WARNING", "ERROR"):
             raise ConfigError(f"logging.level: unknown level {self.logging.level!r}")

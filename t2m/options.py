@@ -22,6 +22,7 @@ __all__ = [
     "RansacSampler",
     "AlignRefine",
     "GateWeighting",
+    "GateMode",
     "DepthMode",
     "LRCheck",
     "DeformInit",
@@ -43,6 +44,9 @@ RansacSampler = Literal["ransac", "pycolmap"]
 AlignRefine = Literal["reprojection", "none"]
 #: Weighting of the flow directions in the motion gate (paper eq. 1 is ``uniform``).
 GateWeighting = Literal["uniform", "magnitude", "confidence", "magnitude_confidence"]
+#: Decision rule of the motion gate: the camera-induced flow of a robust rigid fit to the
+#: lifted tracks (``rigid``, t2m's default) or the paper's eq. 1 on flow directions.
+GateMode = Literal["rigid", "sigma_theta"]
 #: cv2.StereoSGBM mode.
 DepthMode = Literal["sgbm", "sgbm_3way", "hh", "hh4"]
 #: Left-right consistency check of the depth: right-view matcher, SGBM's internal one, or off.

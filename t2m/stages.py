@@ -120,16 +120,23 @@ def track_workspace(ws: str | Path, config: Config, progress: bool = False) -> d
 
 
 def gate_workspace(ws: str | Path, config: Config) -> list[Any]:
-    """``t2m gate``: the motion gate of every frame from WS/tracks.npz into WS/gate.csv; returns the GateResults."""
-    from t2m.frontend.gate import motion_gate
+    """``t2m gate``: the motion gate of every frame from WS/tracks.npz into WS/gate.csv; returns the GateResults.
+
+    The ``rigid`` mode fits the tracks' lifted points (``obs_P_c``: tracks.npz from
+    ``t2m odometry``, or ``t2m track`` after ``t2m depth``); frames without them are
+    gated on the 2D flow (``reason`` ``*_2d``).
+    """
+    from t2m.frontend.gate import MotionGate
     from t2m.io.gate import write_gate_csv
-    from t2m.io.tracks import consecutive_pairs, read_tracks
+    from t2m.io.tracks import consecutive_lifted_pairs, read_tracks
 
     ws = Path(ws)
-    g = config.gate
-    results = [motion_gate(q0, q1, w, tau=g.tau, weighting=g.weighting, min_flow_px=g.min_flow_px,
-                           min_tracks=g.min_tracks, frame=f)
-               for _, f, q0, q1, w in consecutive_pairs(read_tracks(ws / "tracks.npz"))]
+    data = read_tracks(ws / "tracks.npz")
+    if "K" not in data:
+        raise InputError(f"{ws / 'tracks.npz'}: no intrinsics K (written by an older t2m?): run `t2m track WS` again")
+    gate = MotionGate(config.gate, config.align, data["K"], seed=config.odometry.seed)
+    results = [gate.decide(q0, q1, w, P0, P1, frame=f)
+               for _, f, q0, q1, w, P0, P1 in consecutive_lifted_pairs(data)]
     write_gate_csv(ws / "gate.csv", results)
     return results
 

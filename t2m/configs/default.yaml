@@ -49,7 +49,11 @@ tracking:
   border_px: 4              # image border without tracks, px
 
 gate:
-  tau: 0.38                 # g_t = [sigma_theta <= tau] (paper eq. 1)
+  mode: rigid               # rigid: robust rigid fit to the lifted tracks | sigma_theta: paper eq. 1
+  open_angle: 0.002         # rigid: open when the fitted motion's flow exceeds open_angle * f, rad
+  hysteresis: 0.15          # rigid: the frame after a move opens from hysteresis * open_angle (1 = off)
+  significance: 22.46       # rigid: chi-square (6 dof) of the fit against identity to open (p = 1e-3)
+  tau: 0.38                 # sigma_theta: g_t = [sigma_theta <= tau] (paper eq. 1)
   weighting: uniform        # uniform | magnitude | confidence | magnitude_confidence
   min_flow_px: 0.1          # median flow below this: camera static, px
   min_tracks: 10            # fewer correspondences: gate closed, pose held

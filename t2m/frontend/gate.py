@@ -1,4 +1,30 @@
-"""Motion gate: the circular spread of flow directions (paper §2.1, eq. 1).
+"""Motion gate: did the camera move between two frames? (paper §2.1, eq. 1, and t2m's rigid test)
+
+Two modes (``gate.mode``); :class:`MotionGate` runs the configured one per frame.
+
+**rigid** (the default, docs/frontend-motion.md): the tracks lifted with the two
+depth maps are aligned by the same robust RANSAC + IRLS fit as the odometry
+(eq. 2); the fitted motion ΔT is then judged by what it does to the image:
+
+- ``rigid_flow_px``: median ‖π(K X_j) − π(K ΔT X_j)‖ over the inliers — the
+  camera-induced flow that the fitted rigid motion explains, px;
+- ``residual_flow_px``: median ‖observed flow − rigid flow‖ — what is left
+  for deformation, tools and tracking noise, px (reported);
+- ``motion_chi2``: ξᵀ Σ⁻¹ ξ with ξ = log ΔT and Σ the fit's covariance — is
+  the fit significantly better than the identity (χ², 6 dof)?
+
+The gate opens when the motion is significant *and* its flow exceeds
+``open_angle · f`` (an angle: the same physical rule at every resolution and
+focal length); once open it stays open down to ``hysteresis · open_angle``, so
+the slow ends of a move are not cut off. Tissue that breathes moves in bulk
+and can look like a small rigid motion (significant, but slow: ~10× below the
+camera's in t2m's scenes and in vivo at 25 fps); a rest frame is therefore
+told by the *size* of the rigid motion, not by the shape of the flow, which
+radial (forward/backward) camera motion spreads as much as breathing does.
+Without lifted points (no depth) the median observed flow stands in for the
+rigid flow (``reason`` ends in ``_2d``).
+
+**sigma_theta**: the paper's circular spread of flow directions, eq. 1, unchanged:
 
 With the flow ``f_k = q_k^t − q_k^{t−1}`` of the tracked points and its
 direction ``θ_k = atan2(f_y, f_x)``::
@@ -35,11 +61,13 @@ from typing import Any
 
 import numpy as np
 
-from t2m.errors import InputError
-from t2m.options import GateWeighting, choices
+from t2m.errors import DegenerateError, InputError
+from t2m.options import GateMode, GateWeighting, choices
 
 __all__ = [
     "GateResult",
+    "MotionGate",
+    "rigid_motion_gate",
     "GATE_WEIGHTINGS",
     "circular_std",
     "motion_gate",
@@ -66,9 +94,16 @@ class GateResult:
         median_flow_px: median flow magnitude (px); NaN with no tracks.
         n_tracks: correspondences used.
         reason: ``"moving"`` (σθ ≤ τ), ``"dispersed"`` (σθ > τ),
-            ``"no_flow"`` or ``"too_few_tracks"``.
+            ``"no_flow"`` or ``"too_few_tracks"``; rigid mode: ``"moving"``,
+            ``"slow"`` (below the flow threshold), ``"insignificant"`` (χ² below
+            ``significance``), with ``_2d`` appended when no lifted points were usable.
         sigma_theta_uniform: eq. 1 exactly as printed (unweighted), NaN when undefined.
         frame: frame index, when given.
+        mode: the gate mode that decided (``rigid`` or ``sigma_theta``).
+        rigid_flow_px: rigid mode: camera-induced flow of the fitted motion, px (median).
+        residual_flow_px: rigid mode: observed minus rigid flow, px (median); NaN in 2D.
+        motion_chi2: rigid mode: χ² of the fitted motion against identity; NaN in 2D.
+        threshold_px: rigid mode: the flow the gate needed this frame, px (with hysteresis).
     """
 
     sigma_theta: float
@@ -79,11 +114,18 @@ class GateResult:
     reason: str
     sigma_theta_uniform: float = float("nan")
     frame: int | None = None
+    mode: str = "sigma_theta"
+    rigid_flow_px: float = float("nan")
+    residual_flow_px: float = float("nan")
+    motion_chi2: float = float("nan")
+    threshold_px: float = float("nan")
 
     def row(self) -> dict[str, Any]:
-        """A ``WS/gate.csv`` row (:func:`t2m.io.gate.write_gate_csv`): frame, sigma_theta, gate (0/1), median_flow_px."""
+        """A ``WS/gate.csv`` row (:func:`t2m.io.gate.write_gate_csv`)."""
         return {"frame": self.frame, "sigma_theta": self.sigma_theta, "gate": int(self.gate),
-                "median_flow_px": self.median_flow_px}
+                "median_flow_px": self.median_flow_px, "n_tracks": self.n_tracks, "rigid_flow_px": self.rigid_flow_px,
+                "residual_flow_px": self.residual_flow_px, "motion_chi2": self.motion_chi2,
+                "threshold_px": self.threshold_px}
 
 
 def circular_std(theta: Any, weights: Any = None) -> tuple[float, float]:
@@ -177,3 +219,159 @@ def motion_gate(prev: Any, cur: Any, weights: Any = None, tau: float = 0.38, *,
     sigma, R = circular_std(theta, w)
     gate = bool(sigma <= tau)
     return GateResult(sigma, R, gate, median_flow, m, "moving" if gate else "dispersed", sigma_u, frame)
+
+
+def _as_pairs(fn: str, prev: Any, cur: Any, weights: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    a = np.asarray(prev, dtype=np.float64)
+    b = np.asarray(cur, dtype=np.float64)
+    if a.ndim != 2 or a.shape[1] != 2 or a.shape != b.shape:
+        raise InputError(f"{fn}: prev and cur must both have shape (M, 2), got {a.shape} and {b.shape}")
+    if not (np.isfinite(a).all() and np.isfinite(b).all()):
+        raise InputError(f"{fn}: prev and cur must be finite")
+    conf = np.ones(len(a)) if weights is None else np.asarray(weights, dtype=np.float64).reshape(-1)
+    if conf.shape != (len(a),) or not np.isfinite(conf).all() or (conf < 0).any():
+        raise InputError(f"{fn}: weights must be ({len(a)},) finite and >= 0")
+    return a, b, conf
+
+
+def _rigid_flow(P_prev: np.ndarray, P_cur: np.ndarray, conf: np.ndarray, flow: np.ndarray, K: np.ndarray,
+                align: Any, rng: np.random.Generator) -> tuple[float, float, float] | None:
+    """(rigid flow px, residual flow px, χ²) of the robust rigid fit, or None when it is degenerate."""
+    from t2m.geometry.align import estimate_rigid_robust
+    from t2m.geometry.camera import project, transform_points
+    from t2m.geometry.se3 import se3_log
+
+    valid = np.isfinite(P_prev).all(1) & np.isfinite(P_cur).all(1) & (conf > 0)
+    if valid.sum() < max(int(align.min_inliers), 6):
+        return None
+    try:
+        # P_prev ≈ ΔT P_cur (the odometry's eq. 2 fit)
+        fit = estimate_rigid_robust(
+            P_cur[valid], P_prev[valid], conf[valid], threshold=align.threshold,
+            max_iterations=align.max_iterations, confidence_level=align.confidence_level, kernel=align.kernel,
+            irls_iterations=align.irls_iterations, min_inliers=align.min_inliers, sampler=align.sampler, seed=rng)
+    except DegenerateError:
+        return None
+    inl = fit.inliers
+    X_j = P_cur[valid][inl]
+    uv_j, _ = project(X_j, K)
+    uv_i, _ = project(transform_points(fit.T_dst_src, X_j), K)
+    rigid = uv_j - uv_i  # the flow q^t − q^{t−1} that the fitted camera motion alone would cause
+    rigid_px = float(np.nanmedian(np.hypot(rigid[:, 0], rigid[:, 1])))
+    res = flow[valid][inl] - rigid
+    residual_px = float(np.nanmedian(np.hypot(res[:, 0], res[:, 1])))
+    xi = se3_log(fit.T_dst_src)
+    try:
+        chi2 = float(xi @ np.linalg.solve(fit.covariance, xi))
+    except np.linalg.LinAlgError:
+        chi2 = float("inf")
+    return rigid_px, residual_px, chi2
+
+
+def rigid_motion_gate(prev: Any, cur: Any, weights: Any, P_prev: Any, P_cur: Any, K: Any, gate_cfg: Any,
+                      align_cfg: Any, *, was_open: bool = False, rng: np.random.Generator | None = None,
+                      frame: int | None = None) -> GateResult:
+    """The ``rigid`` gate of one frame (module docstring): is the robust rigid fit a significant camera move?
+
+    Args:
+        prev, cur: (M, 2) pixels q^{t−1}, q^t.
+        weights: (M,) tracker confidences ω ≥ 0 (None = 1).
+        P_prev, P_cur: (M, 3) the same tracks lifted in frames t−1 and t (camera frames, metres;
+            NaN rows where depth is invalid), or None: the 2D fallback (median flow as the rigid flow).
+        K: (3, 3) intrinsics of the images.
+        gate_cfg: :class:`~t2m.config.GateConfig` (open_angle, hysteresis, significance, min_flow_px, min_tracks).
+        align_cfg: :class:`~t2m.config.AlignConfig` of the fit (the odometry's).
+        was_open: the previous frame opened on the full threshold (hysteresis: this frame needs
+            only ``hysteresis · open_angle``).
+        rng: RANSAC sampling generator (None: seeded 0).
+        frame: frame index recorded in the result.
+
+    Returns:
+        GateResult with ``mode="rigid"`` and the statistics filled.
+    """
+    fn = "rigid_motion_gate"
+    a, b, conf = _as_pairs(fn, prev, cur, weights)
+    K = np.asarray(K, dtype=np.float64)
+    if K.shape != (3, 3):
+        raise InputError(f"{fn}: K must be (3, 3), got {K.shape}")
+    g = gate_cfg
+    nan = float("nan")
+    m = len(a)
+    flow = b - a
+    mag = np.hypot(flow[:, 0], flow[:, 1])
+    median_flow = float(np.median(mag)) if m else nan
+    threshold = float(g.open_angle * K[0, 0] * (g.hysteresis if was_open else 1.0))
+    eq1 = motion_gate(a, b, conf, tau=g.tau, weighting=g.weighting, min_flow_px=g.min_flow_px,
+                      min_tracks=g.min_tracks)  # reported beside the decision (gate.csv keeps sigma_theta)
+    base = {"frame": frame, "mode": "rigid", "threshold_px": threshold, "sigma_theta": eq1.sigma_theta, "R": eq1.R,
+            "sigma_theta_uniform": eq1.sigma_theta_uniform, "median_flow_px": median_flow, "n_tracks": m}
+    if m < g.min_tracks or conf.sum() <= 0:
+        return GateResult(gate=False, reason="too_few_tracks", **base)
+    if median_flow < g.min_flow_px:
+        return GateResult(gate=False, reason="no_flow", **base)
+    stats = None
+    if P_prev is not None and P_cur is not None:
+        Pp, Pc = np.asarray(P_prev, dtype=np.float64), np.asarray(P_cur, dtype=np.float64)
+        if Pp.shape != (m, 3) or Pc.shape != (m, 3):
+            raise InputError(f"{fn}: P_prev and P_cur must be ({m}, 3), got {Pp.shape} and {Pc.shape}")
+        stats = _rigid_flow(Pp, Pc, conf, flow, K, align_cfg, rng if rng is not None else np.random.default_rng(0))
+    if stats is None:  # no usable depth: the observed flow stands for the camera's
+        rigid_px, residual_px, chi2, suffix = median_flow, nan, nan, "_2d"
+        significant = True
+    else:
+        (rigid_px, residual_px, chi2), suffix = stats, ""
+        significant = chi2 >= g.significance
+    gate = bool(significant and rigid_px >= threshold)
+    reason = "moving" if gate else ("insignificant" if not significant else "slow")
+    return GateResult(gate=gate, reason=reason + suffix, rigid_flow_px=rigid_px, residual_flow_px=residual_px,
+                      motion_chi2=chi2, **base)
+
+
+class MotionGate:
+    """The configured gate over a sequence (it keeps the state the hysteresis needs).
+
+    Args:
+        gate_cfg: :class:`~t2m.config.GateConfig`.
+        align_cfg: :class:`~t2m.config.AlignConfig` of the rigid fit (rigid mode).
+        K: (3, 3) intrinsics of the tracked images.
+        seed: RANSAC seed of the gate's own fits (separate from the odometry's stream,
+            so the gate does not change the odometry's alignment).
+
+    Example::
+
+        gate = MotionGate(cfg.gate, cfg.align, K)
+        result = gate.decide(corr.prev, corr.cur, corr.confidence, P_prev, P_cur, frame=t)
+    """
+
+    def __init__(self, gate_cfg: Any, align_cfg: Any, K: Any, seed: int = 0):
+        mode: GateMode = gate_cfg.mode
+        if mode not in choices(GateMode):
+            raise InputError(f"MotionGate: mode must be one of {choices(GateMode)}, got {mode!r}")
+        self.cfg, self.align_cfg, self.K = gate_cfg, align_cfg, np.asarray(K, dtype=np.float64)
+        self._rng = np.random.default_rng(seed)
+        self._open = False
+
+    @property
+    def needs_points(self) -> bool:
+        """True when :meth:`decide` uses lifted points (rigid mode)."""
+        return self.cfg.mode == "rigid"
+
+    def reset(self) -> None:
+        """Forget the previous decision (a new sequence)."""
+        self._open = False
+
+    def decide(self, prev: Any, cur: Any, weights: Any = None, P_prev: Any = None, P_cur: Any = None,
+               frame: int | None = None) -> GateResult:
+        """The gate of the next frame (shapes as :func:`rigid_motion_gate`; P_* ignored by sigma_theta)."""
+        g = self.cfg
+        if g.mode == "sigma_theta":
+            result = motion_gate(prev, cur, weights, tau=g.tau, weighting=g.weighting, min_flow_px=g.min_flow_px,
+                                 min_tracks=g.min_tracks, frame=frame)
+        else:
+            result = rigid_motion_gate(prev, cur, weights, P_prev, P_cur, self.K, g, self.align_cfg,
+                                       was_open=self._open, rng=self._rng, frame=frame)
+        # hysteresis for one frame only: after a frame that opened on the full threshold. A gate
+        # kept open by the lower one does not lower it again, so slow tissue motion after a move
+        # cannot hold the gate open frame after frame.
+        self._open = bool(result.gate and result.rigid_flow_px >= g.open_angle * self.K[0, 0])
+        return result

@@ -40,7 +40,7 @@ import numpy as np
 from t2m.checks import as_intrinsics, as_pose
 from t2m.config import Config
 from t2m.errors import DegenerateError, InputError
-from t2m.frontend.gate import GateResult, motion_gate
+from t2m.frontend.gate import GateResult, MotionGate
 from t2m.frontend.posegraph import PoseGraph
 from t2m.frontend.tracking import Correspondences, LKTracker, PointTracker, TrackLog
 from t2m.geometry.align import AlignResult, estimate_rigid_robust, lift_correspondences, refine_reprojection
@@ -138,6 +138,7 @@ class StereoOdometry:
         self.tracks = TrackLog()
         self.results: list[FrameResult] = []
         self._rng = np.random.default_rng(self.cfg.odometry.seed)
+        self.gate = MotionGate(self.cfg.gate, self.cfg.align, self.K, seed=self.cfg.odometry.seed)
         self._prev_index: int | None = None
         self._prev_depth: np.ndarray | None = None
 
@@ -181,9 +182,16 @@ class StereoOdometry:
         i, j = self._prev_index, index
         T_w_ci = self.graph.estimate(i)
         t1 = time.perf_counter()
-        g = self.cfg.gate
-        gate = motion_gate(corr.prev, corr.cur, corr.confidence, tau=g.tau, weighting=g.weighting,
-                           min_flow_px=g.min_flow_px, min_tracks=g.min_tracks, frame=j)
+        a = self.cfg.align
+        lifted = None
+        if self.gate.needs_points:  # the rigid gate fits the lifted tracks; the alignment reuses them
+            lifted = lift_correspondences(
+                corr.prev, corr.cur, self._prev_depth, depth, self.K, corr.confidence,
+                min_depth=a.min_depth, max_depth=a.max_depth, max_depth_jump=a.max_depth_jump)
+        if self.gate.needs_points:
+            gate = self.gate.decide(corr.prev, corr.cur, corr.confidence, lifted[0], lifted[1], frame=j)
+        else:
+            gate = self.gate.decide(corr.prev, corr.cur, corr.confidence, frame=j)
         seconds["gate"] = time.perf_counter() - t1
         moving = gate.gate or (not self.use_gate and gate.reason != "too_few_tracks")
 
@@ -197,8 +205,7 @@ class StereoOdometry:
             log.warning("frame %d: only %d tracks survived; pose held", j, gate.n_tracks)
         elif moving:
             t2 = time.perf_counter()
-            a = self.cfg.align
-            P_i, P_j, w, valid = lift_correspondences(
+            P_i, P_j, w, valid = lifted if lifted is not None else lift_correspondences(
                 corr.prev, corr.cur, self._prev_depth, depth, self.K, corr.confidence,
                 min_depth=a.min_depth, max_depth=a.max_depth, max_depth_jump=a.max_depth_jump)
             n_lifted = int(valid.sum())

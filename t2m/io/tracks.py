@@ -66,10 +66,20 @@ def consecutive_pairs(data: dict[str, np.ndarray]) -> list[tuple[int, int, np.nd
     A pair is a track observed in both consecutive processed frames; ω is the
     confidence at the later frame.
     """
+    return [p[:5] for p in consecutive_lifted_pairs(data)]
+
+
+def consecutive_lifted_pairs(data: dict[str, np.ndarray]) -> list[tuple]:
+    """:func:`consecutive_pairs` plus the lifted points: ``(..., ω, P_prev (M,3), P (M,3))``.
+
+    ``P_prev`` / ``P``: ``obs_P_c`` of each pair in the earlier / later frame (float64,
+    metres, NaN where that frame had no valid depth).
+    """
     frames = np.asarray(data["frames"], np.int64)
     order = np.lexsort((data["obs_track"], data["obs_frame"]))
     f, tid = data["obs_frame"][order], data["obs_track"][order]
     uv, conf = data["obs_points"][order], data["obs_confidence"][order]
+    P = np.asarray(data["obs_P_c"], np.float64)[order]
     starts = np.searchsorted(f, frames, side="left")
     ends = np.searchsorted(f, frames, side="right")
     out = []
@@ -77,5 +87,5 @@ def consecutive_pairs(data: dict[str, np.ndarray]) -> list[tuple[int, int, np.nd
         a = slice(starts[k - 1], ends[k - 1])
         b = slice(starts[k], ends[k])
         _, ia, ib = np.intersect1d(tid[a], tid[b], assume_unique=True, return_indices=True)
-        out.append((int(frames[k - 1]), int(frames[k]), uv[a][ia], uv[b][ib], conf[b][ib]))
+        out.append((int(frames[k - 1]), int(frames[k]), uv[a][ia], uv[b][ib], conf[b][ib], P[a][ia], P[b][ib]))
     return out

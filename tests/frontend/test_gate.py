@@ -92,7 +92,7 @@ def test_circular_std_and_row():
         circular_std([])
     prev = np.random.default_rng(3).uniform(0, 100, (20, 2))
     row = motion_gate(prev, prev + [1.0, 0.0], frame=1).row()  # a gate.csv row (written by t2m.io.gate)
-    assert list(row) == ["frame", "sigma_theta", "gate", "median_flow_px"]
+    assert list(row)[:4] == ["frame", "sigma_theta", "gate", "median_flow_px"]  # the columns gate.csv keeps first
     assert (row["frame"], row["sigma_theta"], row["gate"]) == (1, 0.0, 1)
     assert row["median_flow_px"] == pytest.approx(1.0)
 
