@@ -43,7 +43,7 @@ def run(args: argparse.Namespace) -> int:
     from t2m.eval.trajectory_metrics import trajectory_errors
     from t2m.frontend.graph_report import report_figure
     from t2m.io.figures import save_figure
-    from t2m.io.gate import read_gate_csv
+    from t2m.io.gate import read_gate_csv, read_gate_table
     from t2m.io.sources import open_sequence
     from t2m.io.trajectory import load_trajectory
     from t2m.pipeline import Pipeline
@@ -84,6 +84,7 @@ def run(args: argparse.Namespace) -> int:
     frames = json.loads((ws / "metrics.json").read_text())["frames"]
     psnr = (np.array([f["frame"] for f in frames]), np.array([f["psnr"] for f in frames], float))
     save_figure(ws / "summary.png",
-                report_figure(traj.frames, traj.T_w_c, read_gate_csv(ws / "gate.csv"), cfg.gate.tau, gt, psnr))
+                report_figure(traj.frames, traj.T_w_c, read_gate_csv(ws / "gate.csv"), cfg.gate.tau, gt, psnr,
+                              gate_table=read_gate_table(ws / "gate.csv")))
     print(f"\nt2m demo: plots in {ws / 'summary.png'}; the workspace is {ws}")
     return 0

@@ -25,7 +25,8 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
             "Read WS/posegraph.g2o (and WS/gate.csv, WS/odometry.tum when present) and print one row per frame: "
             "the factors ending at it (odometry, static, prior), their largest residuals and chi2, sigma_theta and "
             "the gate; then totals per factor kind. Writes WS/posegraph.png: camera position over time (with the "
-            "sequence's ground truth when it has one) and sigma_theta with tau and the gate."
+            "sequence's ground truth when it has one) and the gate's statistics (rigid mode: the fitted motion's "
+            "flow, the residual flow and the threshold, px; sigma_theta with tau) with the gate shaded."
         ),
     )
     p.add_argument("ws", metavar="WS", help="workspace written by `t2m odometry`")
@@ -59,13 +60,14 @@ def run(args: argparse.Namespace) -> int:
     from t2m.frontend.graph_report import factor_residuals, per_frame_table, report_figure, totals
     from t2m.io.figures import save_figure
     from t2m.io.g2o import read_g2o
-    from t2m.io.gate import read_gate_csv
+    from t2m.io.gate import read_gate_csv, read_gate_table
     from t2m.io.trajectory import read_tum
 
     ws = require_workspace(Path(args.ws), f"t2m odometry DATA --out {args.ws}")
     cfg = workspace_config(args, ws)
     graph = read_g2o(ws / "posegraph.g2o")
     gate_rows = read_gate_csv(ws / "gate.csv") if (ws / "gate.csv").is_file() else []
+    gate_table = read_gate_table(ws / "gate.csv") if gate_rows else None
     gate = {f: (s, g) for f, s, g in gate_rows}
     res = factor_residuals(graph)
     rows = per_frame_table(res, gate)
@@ -82,7 +84,7 @@ def run(args: argparse.Namespace) -> int:
         for kind, t in tot.items():
             print(f"{kind:<10} {t['count']:>6} {t['chi2']:>10.3g} {t['max_trans_mm']:>13.4f} {t['max_rot_deg']:>12.4f}")
         n_open = sum(g for _, _, g in gate_rows)
-        print(f"\n{len(graph.poses)} poses; gate open on {n_open} of {len(gate_rows)} frames (tau = {cfg.gate.tau:g})")
+        print(f"\n{len(graph.poses)} poses; gate open on {n_open} of {len(gate_rows)} frames (mode {cfg.gate.mode})")
     if not args.no_plot:
         traj = ws / "trajectory.tum" if (ws / "trajectory.tum").is_file() else ws / "odometry.tum"
         if traj.is_file():
@@ -91,7 +93,8 @@ def run(args: argparse.Namespace) -> int:
         else:  # fall back on the graph's own (rectified-camera) poses: same positions
             frames = np.array(sorted(graph.poses))
             T = np.stack([graph.poses[f] for f in frames])
-        save_figure(ws / "posegraph.png", report_figure(frames, T, gate_rows, cfg.gate.tau, _ground_truth(ws)))
+        save_figure(ws / "posegraph.png", report_figure(frames, T, gate_rows, cfg.gate.tau, _ground_truth(ws),
+                                                            gate_table=gate_table))
         if not args.json:
             print(f"wrote {ws / 'posegraph.png'}")
     return 0

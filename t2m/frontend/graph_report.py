@@ -96,10 +96,44 @@ def totals(residuals: list[FactorResidual]) -> dict[str, dict[str, float]]:
     return out
 
 
+def _gate_panel(ax: Any, gate_rows: list[tuple[int, float, int]], tau: float, table: list[dict] | None) -> None:
+    """σθ with τ (eq. 1) or, when gate.csv has them, the rigid gate's flows and threshold; the gate shaded."""
+    rigid = bool(table) and any(np.isfinite(r.get("rigid_flow_px", np.nan)) for r in table)
+    if gate_rows:
+        f = np.array([r[0] for r in gate_rows])
+        s = np.array([r[1] for r in gate_rows], float)
+        g = np.array([r[2] for r in gate_rows])
+        ax_s = ax.twinx() if rigid else ax
+        ax_s.plot(f, s, ".-", color="0.6" if rigid else "k", lw=0.8 if rigid else 1.5, label="σθ")
+        ax_s.axhline(tau, color="tab:orange", ls="--", lw=0.8 if rigid else 1.5, label=f"τ = {tau:g}")
+        ymax = float(np.nanmax(np.r_[s[np.isfinite(s)], tau])) * 1.1 if np.isfinite(s).any() else 2 * tau
+        ax_s.set_ylim(0, ymax)
+        ax_s.set_ylabel("σθ (rad)")
+        ax_s.legend(fontsize=8, loc="upper left" if rigid else "upper right")
+        ax.fill_between(f, 0, 1, where=g == 1, step="mid", color="tab:green", alpha=0.15,
+                        transform=ax.get_xaxis_transform(), label="gate open (moving)")
+    if rigid:
+        ft = np.array([r["frame"] for r in table])
+        for key, style, label in (("rigid_flow_px", dict(color="k", marker=".", lw=1.5), "rigid-fit flow"),
+                                  ("residual_flow_px", dict(color="tab:purple", marker=".", lw=0.8, alpha=0.7),
+                                   "residual flow"),
+                                  ("threshold_px", dict(color="tab:red", ls="--", lw=1.0, drawstyle="steps-mid"),
+                                   "threshold")):
+            v = np.array([r.get(key, np.nan) for r in table], float)
+            ax.plot(ft, np.where(v > 0, v, np.nan), label=label, **style)
+        ax.set_yscale("log")
+        ax.set_ylabel("flow (px)")
+        ax.legend(fontsize=8, loc="upper right")
+    elif not gate_rows:
+        ax.set_ylabel("σθ (rad)")
+    ax.grid(alpha=0.3)
+
+
 def report_figure(frames: np.ndarray, T_w_c: np.ndarray, gate_rows: list[tuple[int, float, int]],
                   tau: float, gt: np.ndarray | None = None,
-                  psnr: tuple[np.ndarray, np.ndarray] | None = None) -> Any:
-    """The report figure: camera position per axis (with ground truth), σθ with τ and the gate, and PSNR.
+                  psnr: tuple[np.ndarray, np.ndarray] | None = None,
+                  gate_table: list[dict] | None = None) -> Any:
+    """The report figure: camera position per axis (with ground truth), the gate's statistics, and PSNR.
 
     Save it with :func:`t2m.io.figures.save_figure` (which also closes it).
 
@@ -110,6 +144,10 @@ def report_figure(frames: np.ndarray, T_w_c: np.ndarray, gate_rows: list[tuple[i
         tau: the gate threshold τ, rad.
         gt: (M, 4, 4) ground-truth poses indexed by frame, or None.
         psnr: ``(frames, dB)`` of the renders, drawn in a third panel when given.
+        gate_table: the rows of :func:`t2m.io.gate.read_gate_table`; where they hold the
+            rigid gate's statistics, the gate panel draws the fitted motion's flow
+            (``rigid_flow_px``), the residual flow and the threshold in force (px, log
+            scale), with σθ on a second axis.
 
     Returns:
         A ``matplotlib.figure.Figure`` (Agg backend).
@@ -132,19 +170,7 @@ def report_figure(frames: np.ndarray, T_w_c: np.ndarray, gate_rows: list[tuple[i
     ax.set_ylabel("camera position (mm)")
     ax.legend(ncol=3, fontsize=8)
     ax.grid(alpha=0.3)
-    ax = axes[1]
-    if gate_rows:
-        f = np.array([r[0] for r in gate_rows])
-        s = np.array([r[1] for r in gate_rows], float)
-        g = np.array([r[2] for r in gate_rows])
-        ax.plot(f, s, ".-", color="k", label="σθ")
-        ax.axhline(tau, color="tab:orange", ls="--", label=f"τ = {tau:g}")
-        ymax = float(np.nanmax(np.r_[s[np.isfinite(s)], tau])) * 1.1 if np.isfinite(s).any() else 2 * tau
-        ax.fill_between(f, 0, ymax, where=g == 1, step="mid", color="tab:green", alpha=0.15, label="gate open (moving)")
-        ax.set_ylim(0, ymax)
-    ax.set_ylabel("σθ (rad)")
-    ax.legend(fontsize=8, loc="upper right")
-    ax.grid(alpha=0.3)
+    _gate_panel(axes[1], gate_rows, tau, gate_table)
     if psnr is not None:
         ax = axes[2]
         ax.plot(psnr[0], psnr[1], ".-", color="tab:purple")

@@ -130,3 +130,152 @@ def test_gate_classifies_synthetic_frames(sequences, seed):
     assert (np.nan_to_num(sig[static], nan=np.inf) > PAPER_TAU).all()
     # ... and static frames are far from the moving bulk
     assert np.nanmin(sig[static]) > 1.1
+
+
+# ---------------------------------------------------------------- the rigid gate (default mode)
+
+def _rigid_scene(f: float = 200.0, n: int = 80, seed: int = 0):
+    """Points 5-7 cm ahead of a pinhole camera (K with focal f, 320x256 at f = 200)."""
+    rng = np.random.default_rng(seed)
+    K = np.array([[f, 0, 1.6 * f / 2], [0, f, 1.28 * f / 2], [0, 0, 1]])
+    P = np.c_[rng.uniform(-0.025, 0.025, (n, 2)), rng.uniform(0.05, 0.07, n)]
+    return K, P
+
+
+def _pixels(P, K):
+    return P[:, :2] / P[:, 2:] @ K[:2, :2].T + K[:2, 2]
+
+
+def _observe(K, P_cur, move=(0.0, 0.0, 0.0), tissue=None, noise_px=0.03, seed=1):
+    """Tracks of the points P_cur of frame t seen from frame t-1 shifted by ``move`` (m), plus tissue motion."""
+    rng = np.random.default_rng(seed)
+    P_prev = P_cur + np.asarray(move)  # camera translation: the points move the other way in its frame
+    if tissue is not None:
+        P_prev = P_prev - tissue
+    prev = _pixels(P_prev, K) + rng.normal(0, noise_px, (len(P_cur), 2))
+    cur = _pixels(P_cur, K) + rng.normal(0, noise_px, (len(P_cur), 2))
+    return prev, cur, P_prev, P_cur
+
+
+def _rigid(prev, cur, P_prev, P_cur, K, **gate):
+    from t2m.config import Config
+    from t2m.frontend.gate import MotionGate
+
+    cfg = Config()
+    for k, v in gate.items():
+        setattr(cfg.gate, k, v)
+    return MotionGate(cfg.gate, cfg.align, K).decide(prev, cur, None, P_prev, P_cur, frame=1)
+
+
+def test_rigid_gate_opens_on_camera_motion_and_rests_on_noise():
+    K, P = _rigid_scene()
+    r = _rigid(*_observe(K, P, move=(0.0006, 0, 0)), K)  # 0.6 mm sideways: ~2 px
+    assert r.gate and r.reason == "moving" and r.mode == "rigid"
+    assert r.rigid_flow_px == pytest.approx(0.0006 / 0.06 * 200, rel=0.2)
+    assert r.residual_flow_px < 0.1 and r.motion_chi2 > 100
+    forward = _rigid(*_observe(K, P, move=(0, 0, 0.0008)), K)  # along the view axis: radial flow
+    assert forward.gate
+    still = _rigid(*_observe(K, P, noise_px=0.15), K)  # tracking noise alone, median flow above min_flow_px
+    assert still.median_flow_px > 0.1 and not still.gate
+    assert still.reason in ("insignificant", "slow")
+
+
+def test_rigid_gate_rests_while_tissue_moves_in_bulk():
+    """Breathing-like: the surface moves ~0.12 mm towards the camera, tilted (a significant, slow 'motion')."""
+    K, P = _rigid_scene()
+    bulk = np.tile([0.00003, 0.0, -0.00012], (len(P), 1)) * np.linspace(0.8, 1.0, len(P))[:, None]
+    r = _rigid(*_observe(K, P, tissue=bulk, noise_px=0.01), K)
+    assert r.motion_chi2 > 22.46  # significant against identity ...
+    assert r.median_flow_px > 0.1  # not "no flow" ...
+    assert not r.gate and r.reason == "slow"  # ... but far below a camera's motion
+
+
+def test_rigid_gate_threshold_is_an_angle():
+    """The same motion gives the same decision at twice the resolution (focal length)."""
+    for move, want in ((0.0006, True), (0.00004, False)):
+        got = []
+        for f in (200.0, 400.0):
+            K, P = _rigid_scene(f=f)
+            got.append(_rigid(*_observe(K, P, move=(move, 0, 0), noise_px=0.01), K))
+        assert [r.gate for r in got] == [want, want]
+        assert got[1].threshold_px == pytest.approx(2 * got[0].threshold_px)
+
+
+def test_rigid_gate_hysteresis_lasts_one_frame():
+    from t2m.config import Config
+    from t2m.frontend.gate import MotionGate
+
+    K, P = _rigid_scene()
+    cfg = Config()
+    gate = MotionGate(cfg.gate, cfg.align, K)
+    slow = 0.06 * 0.0009  # 0.9 mrad: between hysteresis * open_angle and open_angle
+    seq = [0.0006, slow, slow, slow]
+
+    def step(move, k):
+        prev, cur, P_prev, P_cur = _observe(K, P, move=(move, 0, 0), noise_px=0.01, seed=k)
+        return gate.decide(prev, cur, None, P_prev, P_cur, frame=k)
+
+    out = [step(m, k) for k, m in enumerate(seq)]
+    assert [r.gate for r in out] == [True, True, False, False]
+    assert out[1].threshold_px == pytest.approx(cfg.gate.hysteresis * out[0].threshold_px)
+    gate.reset()
+    assert not step(slow, 9).gate
+
+
+def test_rigid_gate_without_depth_uses_the_2d_flow():
+    K, P = _rigid_scene()
+    prev, cur, P_prev, P_cur = _observe(K, P, move=(0.0006, 0, 0))
+    r = _rigid(prev, cur, None, None, K)
+    assert r.gate and r.reason == "moving_2d" and np.isnan(r.motion_chi2)
+    nan = np.full_like(P_prev, np.nan)  # depth invalid everywhere
+    assert _rigid(prev, cur, nan, nan, K).reason == "moving_2d"
+    assert not _rigid(prev, prev + 0.01, None, None, K).gate  # below min_flow_px
+
+
+def test_sigma_theta_mode_is_eq1_unchanged():
+    from t2m.config import Config
+    from t2m.frontend.gate import MotionGate
+
+    cfg = Config()
+    cfg.gate.mode = "sigma_theta"
+    rng = np.random.default_rng(4)
+    prev = rng.uniform(0, 300, (50, 2))
+    cur = prev + [1.5, 0.3] + rng.normal(0, 0.4, (50, 2))
+    got = MotionGate(cfg.gate, cfg.align, np.eye(3)).decide(prev, cur, None, frame=2)
+    want = motion_gate(prev, cur, tau=cfg.gate.tau, weighting=cfg.gate.weighting, frame=2)
+    assert got == want
+
+
+@pytest.mark.parametrize("key,value", [("mode", "magic"), ("open_angle", 0.0), ("hysteresis", 1.5),
+                                       ("significance", -1.0), ("min_tracks", 0)])
+def test_gate_config_is_validated(key, value):
+    from t2m.config import Config
+    from t2m.errors import ConfigError
+
+    cfg = Config()
+    setattr(cfg.gate, key, value)
+    with pytest.raises(ConfigError, match=f"gate"):
+        cfg.validate()
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_default_gate_classifies_synthetic_frames(sequences, seed):
+    """The default (rigid) gate on the intermittent tool scene, lifted with its depth: no static frame opened."""
+    from t2m.config import Config
+    from t2m.frontend.gate import MotionGate
+    from t2m.geometry.align import lift_correspondences
+
+    seq = sequences(seed)
+    cfg = Config()
+    gate = MotionGate(cfg.gate, cfg.align, seq.K)
+    tracker = LKTracker()
+    res = []
+    for t in range(len(seq.images)):
+        c = tracker.step(t, seq.images[t], seq.masks[t])
+        if t:
+            P0, P1, _, _ = lift_correspondences(c.prev, c.cur, seq.depths[t - 1], seq.depths[t], seq.K)
+            res.append(gate.decide(c.prev, c.cur, c.confidence, P0, P1, frame=t))
+    gt = seq.moving[1:]
+    got = np.array([r.gate for r in res])
+    assert not (got & ~gt).any()  # the safe side: a static frame is never opened
+    assert (got == gt).mean() >= 0.93
