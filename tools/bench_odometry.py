@@ -19,8 +19,9 @@ from pathlib import Path
 
 import numpy as np
 
-GATES = {"synthetic (tau 1.1, magnitude)": ["gate.tau=1.1", "gate.weighting=magnitude"],
-         "paper (tau 0.38, uniform)": [],
+GATES = {"rigid (default)": [],
+         "synthetic (tau 1.1, magnitude)": ["gate.mode=sigma_theta", "gate.tau=1.1", "gate.weighting=magnitude"],
+         "paper (tau 0.38, uniform)": ["gate.mode=sigma_theta"],
          "off": ["odometry.use_gate=false"]}
 
 
@@ -29,6 +30,7 @@ def main(argv=None) -> int:
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
     p.add_argument("--frames", type=int, default=60)
     p.add_argument("--breathing-period", type=float, default=None, help="override synth.breathing_period")
+    p.add_argument("--no-priors", action="store_true", help="only the runs without pose priors")
     p.add_argument("--out", default="bench_out")
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.ERROR)
@@ -53,8 +55,8 @@ def main(argv=None) -> int:
         gt = shared.raw.poses
         moving = np.r_[False, np.any(gt[1:] != gt[:-1], axis=(1, 2))]
         runs = [(g, "none", ov) for g, ov in GATES.items()]
-        runs += [("synthetic (tau 1.1, magnitude)", level, GATES["synthetic (tau 1.1, magnitude)"])
-                 for level in ("clean", "light", "heavy")]
+        runs += [] if args.no_priors else [("rigid (default)", level, GATES["rigid (default)"])
+                                           for level in ("clean", "light", "heavy")]
         for gate_name, prior_name, overrides in runs:
             cfg = load_config(None, overrides)
             prior = (None if prior_name == "none" else gt if prior_name == "clean"

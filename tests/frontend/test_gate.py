@@ -279,3 +279,33 @@ def test_default_gate_classifies_synthetic_frames(sequences, seed):
     got = np.array([r.gate for r in res])
     assert not (got & ~gt).any()  # the safe side: a static frame is never opened
     assert (got == gt).mean() >= 0.93
+
+
+def test_default_gate_on_real_in_vivo_frames():
+    """Hamlyn in-vivo frames (tests/data/hamlyn6_small, PROVENANCE.md): a moving pair opens, a resting one stays closed.
+
+    Eq. 1 at the paper's τ would close the moving pair (its forward motion spreads the directions).
+    """
+    from pathlib import Path
+
+    from t2m.chain import FrontEnd
+    from t2m.config import Config
+    from t2m.frontend.gate import MotionGate
+    from t2m.geometry.align import lift_correspondences
+
+    cfg = Config()
+    res, prev_depth = [], None
+    with FrontEnd.open(Path(__file__).parents[1] / "data" / "hamlyn6_small", cfg) as fe:
+        gate = MotionGate(cfg.gate, cfg.align, fe.K)
+        for t in range(len(fe)):
+            frame = fe.frame(t)
+            depth = fe.depth(frame)
+            c = fe.odometry.tracker.step(t, frame.left, frame.mask)
+            if prev_depth is not None:
+                P0, P1, _, _ = lift_correspondences(c.prev, c.cur, prev_depth, depth, fe.K, c.confidence)
+                res.append(gate.decide(c.prev, c.cur, c.confidence, P0, P1, frame=t))
+            prev_depth = depth
+    assert [r.gate for r in res] == [True, False, False]
+    assert res[0].reason == "moving" and res[0].sigma_theta > PAPER_TAU
+    assert res[1].reason == "too_few_tracks"
+    assert res[2].reason == "slow" and res[2].motion_chi2 > cfg.gate.significance  # tissue motion: significant, slow
