@@ -104,10 +104,10 @@ class TrackingConfig:
 class GateConfig:
     """Motion gate (``t2m/frontend/gate.py``): rigid-fit test (default) or paper eq. 1."""
 
-    mode: GateMode = "rigid"  # rigid: camera-induced flow of a robust rigid fit to the lifted tracks | sigma_theta: eq. 1
-    open_angle: float = 0.002  # rigid: open when the fitted motion moves the tracks by more than this angle, rad (flow / f)
-    hysteresis: float = 0.15  # rigid: the frame after one opened on open_angle needs only hysteresis * open_angle (1 = off)
-    significance: float = 22.46  # rigid: chi-square (6 dof) of the fitted motion against identity needed to open (p = 1e-3)
+    mode: GateMode = "rigid"  # rigid: flow of a robust rigid fit to the lifted tracks | sigma_theta: eq. 1
+    open_angle: float = 0.002  # rigid: open when the fitted motion's flow exceeds this angle, rad (flow px / f)
+    hysteresis: float = 0.15  # rigid: the frame after one opened on open_angle needs hysteresis * open_angle (1 = off)
+    significance: float = 22.46  # rigid: chi-square (6 dof) of the fitted motion against identity to open (p = 1e-3)
     tau: float = 0.38  # sigma_theta: g_t = [sigma_theta <= tau], rad (paper default)
     weighting: GateWeighting = "uniform"  # weights of the flow directions (uniform: eq. 1 as printed)
     min_flow_px: float = 0.1  # median flow below this: directions undefined, camera static (gate closed), px

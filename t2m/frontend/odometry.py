@@ -182,16 +182,7 @@ class StereoOdometry:
         i, j = self._prev_index, index
         T_w_ci = self.graph.estimate(i)
         t1 = time.perf_counter()
-        a = self.cfg.align
-        lifted = None
-        if self.gate.needs_points:  # the rigid gate fits the lifted tracks; the alignment reuses them
-            lifted = lift_correspondences(
-                corr.prev, corr.cur, self._prev_depth, depth, self.K, corr.confidence,
-                min_depth=a.min_depth, max_depth=a.max_depth, max_depth_jump=a.max_depth_jump)
-        if self.gate.needs_points:
-            gate = self.gate.decide(corr.prev, corr.cur, corr.confidence, lifted[0], lifted[1], frame=j)
-        else:
-            gate = self.gate.decide(corr.prev, corr.cur, corr.confidence, frame=j)
+        gate, lifted = self._gate(j, corr, depth)
         seconds["gate"] = time.perf_counter() - t1
         moving = gate.gate or (not self.use_gate and gate.reason != "too_few_tracks")
 
@@ -205,9 +196,8 @@ class StereoOdometry:
             log.warning("frame %d: only %d tracks survived; pose held", j, gate.n_tracks)
         elif moving:
             t2 = time.perf_counter()
-            P_i, P_j, w, valid = lifted if lifted is not None else lift_correspondences(
-                corr.prev, corr.cur, self._prev_depth, depth, self.K, corr.confidence,
-                min_depth=a.min_depth, max_depth=a.max_depth, max_depth_jump=a.max_depth_jump)
+            a = self.cfg.align
+            P_i, P_j, w, valid = lifted if lifted is not None else self._lift(corr, depth)
             n_lifted = int(valid.sum())
             try:
                 # P_ci ≈ T_ci_cj P_cj: the alignment of frame-j points onto frame-i points is T_ci_cj.
@@ -255,6 +245,19 @@ class StereoOdometry:
         result = self._finish(j, T_init, status, gate, corr, align, n_lifted, seconds, depth)
         self._prev_index, self._prev_depth = j, depth
         return result
+
+    def _lift(self, corr: Correspondences, depth: np.ndarray) -> tuple:
+        """``lift_correspondences`` of the frame's pairs with the previous and the current depth."""
+        a = self.cfg.align
+        return lift_correspondences(corr.prev, corr.cur, self._prev_depth, depth, self.K, corr.confidence,
+                                    min_depth=a.min_depth, max_depth=a.max_depth, max_depth_jump=a.max_depth_jump)
+
+    def _gate(self, index: int, corr: Correspondences, depth: np.ndarray) -> tuple[GateResult, tuple | None]:
+        """The frame's motion gate, and the lifted pairs when the rigid gate needed them (the alignment reuses them)."""
+        if not self.gate.needs_points:
+            return self.gate.decide(corr.prev, corr.cur, corr.confidence, frame=index), None
+        lifted = self._lift(corr, depth)
+        return self.gate.decide(corr.prev, corr.cur, corr.confidence, lifted[0], lifted[1], frame=index), lifted
 
     def _finish(self, index: int, T_init_rect: np.ndarray, status: FrameStatus, gate: GateResult | None,
                 corr: Correspondences, align: AlignResult | None, n_lifted: int,

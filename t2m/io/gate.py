@@ -1,12 +1,14 @@
-"""``WS/gate.csv``: the motion gate of every frame (paper eq. 1), written and read back.
+"""``WS/gate.csv``: the motion gate of every frame, written and read back.
 
-Header ``frame,sigma_theta,gate,median_flow_px`` followed by the statistics behind
-each decision (``GATE_CSV_EXTRA``: ``n_tracks``, ``rigid_flow_px``, ``residual_flow_px``, ``motion_chi2``,
-``threshold_px``; see :class:`t2m.frontend.gate.GateResult`), one row per frame;
-all numeric (``np.loadtxt`` reads the file), floats with 6 significant digits, an undefined value (no flow, too few tracks,
-a statistic the mode does not compute) as ``nan``, the gate as 0/1. Written by
-``t2m gate``, ``t2m odometry`` and ``t2m run``; read by ``t2m graph``, ``t2m map``
-and ``t2m demo``. Files with only the first four columns (older runs) still read.
+Header ``frame,sigma_theta,gate,median_flow_px`` followed by the statistics
+behind each decision (``GATE_CSV_EXTRA``: ``n_tracks``, ``rigid_flow_px``,
+``residual_flow_px``, ``motion_chi2``, ``threshold_px``; see
+:class:`t2m.frontend.gate.GateResult`), one row per frame; all numeric
+(``np.loadtxt`` reads the file), floats with 6 significant digits, an undefined
+value (no flow, too few tracks, a statistic the mode does not compute) as
+``nan``, the gate as 0/1. Written by ``t2m gate``, ``t2m odometry`` and
+``t2m run``; read by ``t2m graph``, ``t2m map`` and ``t2m demo``. Files with
+only the first four columns (older runs) still read.
 """
 
 from __future__ import annotations

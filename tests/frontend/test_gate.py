@@ -254,7 +254,7 @@ def test_gate_config_is_validated(key, value):
 
     cfg = Config()
     setattr(cfg.gate, key, value)
-    with pytest.raises(ConfigError, match=f"gate"):
+    with pytest.raises(ConfigError, match="gate"):
         cfg.validate()
 
 
