@@ -28,6 +28,7 @@ from t2m.options import (
     AlignRefine,
     DeformInit,
     DepthMode,
+    GateMode,
     GateWeighting,
     LRCheck,
     RansacSampler,
@@ -42,6 +43,7 @@ DEFAULT_CONFIG = Path(__file__).resolve().parent / "configs" / "default.yaml"
 # The allowed values of the option fields, from their Literal types (t2m/options.py).
 DEFORM_MODES = choices(SynthDeform)
 MOTION_MODES = choices(SynthMotion)
+GATE_MODES = choices(GateMode)
 
 
 @dataclass
@@ -104,9 +106,13 @@ class TrackingConfig:
 
 @dataclass
 class GateConfig:
-    """Motion gate, paper eq. 1 (``t2m/frontend/gate.py``)."""
+    """Motion gate (``t2m/frontend/gate.py``): rigid-fit test (default) or paper eq. 1."""
 
-    tau: float = 0.38  # g_t = [sigma_theta <= tau], rad (paper default)
+    mode: GateMode = "rigid"  # rigid: flow of a robust rigid fit to the lifted tracks | sigma_theta: eq. 1
+    open_angle: float = 0.002  # rigid: open when the fitted motion's flow exceeds this angle, rad (flow px / f)
+    hysteresis: float = 0.15  # rigid: the frame after one opened on open_angle needs hysteresis * open_angle (1 = off)
+    significance: float = 22.46  # rigid: chi-square (6 dof) of the fitted motion against identity to open (p = 1e-3)
+    tau: float = 0.38  # sigma_theta: g_t = [sigma_theta <= tau], rad (paper default)
     weighting: GateWeighting = "uniform"  # weights of the flow directions (uniform: eq. 1 as printed)
     min_flow_px: float = 0.1  # median flow below this: directions undefined, camera static (gate closed), px
     min_tracks: int = 10  # fewer correspondences than this: gate closed (pose held, warning)
@@ -408,6 +414,9 @@ LIMITS: dict[str, Limit] = {
     "gate.tau": POS,  # rad; finite (inf would open the gate on every frame)
     "gate.min_flow_px": NONNEG,
     "gate.min_tracks": AT_LEAST_1,
+    "gate.open_angle": POS,  # rad
+    "gate.hysteresis": Limit(0.0, 1.0, lo_open=True),  # 1 = off
+    "gate.significance": NONNEG,  # chi-square, 6 dof
     "align.max_iterations": Limit(1, 10_000_000),
     "align.confidence_level": Limit(0.0, 1.0, lo_open=True, hi_open=True),
     "align.irls_iterations": Limit(0, 10_000),

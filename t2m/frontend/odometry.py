@@ -40,7 +40,7 @@ import numpy as np
 from t2m.checks import as_intrinsics, as_pose
 from t2m.config import Config
 from t2m.errors import DegenerateError, InputError
-from t2m.frontend.gate import GateResult, motion_gate
+from t2m.frontend.gate import GateResult, MotionGate
 from t2m.frontend.posegraph import PoseGraph
 from t2m.frontend.tracking import Correspondences, LKTracker, PointTracker, TrackLog
 from t2m.geometry.align import AlignResult, estimate_rigid_robust, lift_correspondences, refine_reprojection
@@ -138,6 +138,7 @@ class StereoOdometry:
         self.tracks = TrackLog()
         self.results: list[FrameResult] = []
         self._rng = np.random.default_rng(self.cfg.odometry.seed)
+        self.gate = MotionGate(self.cfg.gate, self.cfg.align, self.K, seed=self.cfg.odometry.seed)
         self._prev_index: int | None = None
         self._prev_depth: np.ndarray | None = None
 
@@ -181,9 +182,7 @@ class StereoOdometry:
         i, j = self._prev_index, index
         T_w_ci = self.graph.estimate(i)
         t1 = time.perf_counter()
-        g = self.cfg.gate
-        gate = motion_gate(corr.prev, corr.cur, corr.confidence, tau=g.tau, weighting=g.weighting,
-                           min_flow_px=g.min_flow_px, min_tracks=g.min_tracks, frame=j)
+        gate, lifted = self._gate(j, corr, depth)
         seconds["gate"] = time.perf_counter() - t1
         moving = gate.gate or (not self.use_gate and gate.reason != "too_few_tracks")
 
@@ -198,9 +197,7 @@ class StereoOdometry:
         elif moving:
             t2 = time.perf_counter()
             a = self.cfg.align
-            P_i, P_j, w, valid = lift_correspondences(
-                corr.prev, corr.cur, self._prev_depth, depth, self.K, corr.confidence,
-                min_depth=a.min_depth, max_depth=a.max_depth, max_depth_jump=a.max_depth_jump)
+            P_i, P_j, w, valid = lifted if lifted is not None else self._lift(corr, depth)
             n_lifted = int(valid.sum())
             try:
                 # P_ci ≈ T_ci_cj P_cj: the alignment of frame-j points onto frame-i points is T_ci_cj.
@@ -248,6 +245,19 @@ class StereoOdometry:
         result = self._finish(j, T_init, status, gate, corr, align, n_lifted, seconds, depth)
         self._prev_index, self._prev_depth = j, depth
         return result
+
+    def _lift(self, corr: Correspondences, depth: np.ndarray) -> tuple:
+        """``lift_correspondences`` of the frame's pairs with the previous and the current depth."""
+        a = self.cfg.align
+        return lift_correspondences(corr.prev, corr.cur, self._prev_depth, depth, self.K, corr.confidence,
+                                    min_depth=a.min_depth, max_depth=a.max_depth, max_depth_jump=a.max_depth_jump)
+
+    def _gate(self, index: int, corr: Correspondences, depth: np.ndarray) -> tuple[GateResult, tuple | None]:
+        """The frame's motion gate, and the lifted pairs when the rigid gate needed them (the alignment reuses them)."""
+        if not self.gate.needs_points:
+            return self.gate.decide(corr.prev, corr.cur, corr.confidence, frame=index), None
+        lifted = self._lift(corr, depth)
+        return self.gate.decide(corr.prev, corr.cur, corr.confidence, lifted[0], lifted[1], frame=index), lifted
 
     def _finish(self, index: int, T_init_rect: np.ndarray, status: FrameStatus, gate: GateResult | None,
                 corr: Correspondences, align: AlignResult | None, n_lifted: int,
