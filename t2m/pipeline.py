@@ -22,7 +22,16 @@ map rendered at every processed pose), ``pointcloud.ply`` + ``qa.json``,
 Resuming (``--resume``) restores the mapper from ``WS/checkpoint/state.pt`` and
 rebuilds the front end by replaying it over the checkpointed frames from the
 saved depth maps and refined poses; both are deterministic, so a resumed run
-gives the trajectory of an uninterrupted one.
+gives the trajectory of an uninterrupted one. The checkpoint records what the
+run read (:func:`run_fingerprints`: the sequence, the resolved configuration,
+the prior and the first and last frames' pixels); a resume that differs in any
+of them is refused before anything is written.
+
+Workspace rules (docs/cli.md): a run holds ``WS/.t2m.lock`` while it runs; a
+fresh run refuses a workspace that holds a run's outputs (:data:`RUN_OUTPUTS`)
+unless ``overwrite`` (which deletes them first); the tables and the checkpoint,
+and the final exports, are each written all or nothing
+(:func:`~t2m.io.workspace.deferred_renames`).
 """
 
 from __future__ import annotations
@@ -43,7 +52,17 @@ from t2m.errors import InputError
 log = logging.getLogger(__name__)
 
 CHECKPOINT = "checkpoint/state.pt"
-CHECKPOINT_VERSION = 2  # 2: refined poses of the rectified camera (1: raw)
+# 3: fingerprints of config, prior and content; 2: refined poses of the rectified camera (1: raw)
+CHECKPOINT_VERSION = 3
+#: Checkpoint versions ``t2m export`` still reads (the mapper state is unchanged since 2).
+READABLE_VERSIONS = (2, 3)
+#: What a run (and the stages after it) writes into a workspace: a fresh run refuses a workspace
+#: holding any of these unless ``overwrite``, which deletes them first; other files are left alone.
+RUN_OUTPUTS = ("trajectory.tum", "odometry.tum", "gate.csv", "tracks.npz", "posegraph.g2o", "posegraph.png",
+               "gaussians.ply", "mesh.ply", "pointcloud.ply", "qa.json", "metrics.json", "config.yaml",
+               "rectification.json", "mapping.json", "summary.png", "renders", "depth", "checkpoint", "colmap")
+#: Configuration keys a resumed run may change: they do not change what the run computes.
+RESUMABLE_KEYS = ("run.checkpoint_every", "logging.")
 
 
 @dataclass
@@ -63,6 +82,67 @@ class FrameRecord:
         return {"frame": self.frame, "status": self.status, "gate": self.gate, "sigma_theta": self.sigma_theta,
                 "psnr": self.psnr, "n_gaussians": self.n_gaussians, "pose_optimised": self.pose_optimised,
                 "seconds": self.seconds}
+
+
+def flat_config(config: Config) -> dict[str, Any]:
+    """``{"section.key": value}`` of the settings a run depends on (not ``synth``, nor :data:`RESUMABLE_KEYS`)."""
+    out = {}
+    for section, values in config.to_dict().items():
+        if section == "synth":
+            continue
+        for key, value in values.items():
+            name = f"{section}.{key}"
+            if not any(name == k or (k.endswith(".") and name.startswith(k)) for k in RESUMABLE_KEYS):
+                out[name] = value
+    return out
+
+
+def _digest(*arrays: Any) -> str:
+    h = hashlib.sha256()
+    for a in arrays:
+        h.update(np.ascontiguousarray(a).tobytes())
+    return h.hexdigest()[:16]
+
+
+def run_fingerprints(source: Any, frames: list[int], config: Config, priors: dict[int, np.ndarray],
+                     prior_path: str | Path | None) -> dict[str, Any]:
+    """What a resumed run must share with the checkpointed one.
+
+    ``sequence`` (:func:`sequence_fingerprint`), ``config`` (:func:`flat_config`, kept in
+    full so a refusal can name the keys), ``prior`` (a hash of the prior poses of the
+    processed frames, None without a prior) and ``content`` (a hash of the first and
+    last processed frames' pixels: the same path with other images is caught).
+    """
+    prior = None
+    if prior_path is not None:
+        ids = sorted(priors)
+        prior = _digest(np.array(ids, np.int64), *[np.asarray(priors[t], np.float64) for t in ids])
+    pixels = []
+    for t in sorted({frames[0], frames[-1]}) if frames else []:
+        f = source.frame(t)
+        pixels += [f.left, f.right]
+    return {"sequence": sequence_fingerprint(source, frames), "config": flat_config(config), "prior": prior,
+            "prior_path": None if prior_path is None else str(prior_path), "content": _digest(*pixels)}
+
+
+def fingerprint_mismatch(saved: dict[str, Any], now: dict[str, Any]) -> str | None:
+    """Why a checkpoint with fingerprints ``saved`` cannot be resumed by a run with ``now`` (None: it can)."""
+    if saved["sequence"] != now["sequence"]:
+        return "the checkpoint belongs to another sequence, size, calibration or frame range"
+    if saved["content"] != now["content"]:
+        return "the images differ from those the checkpointed run read (same path, other data)"
+    if saved["prior"] != now["prior"]:
+        def name(fp: dict) -> str:
+            return "no prior" if fp["prior"] is None else f"prior {fp['prior_path']}"
+        return f"the pose prior differs (checkpointed run: {name(saved)}; now: {name(now)})"
+    old, new = saved["config"], now["config"]
+    diff = sorted(k for k in set(old) | set(new) if old.get(k, "<unset>") != new.get(k, "<unset>"))
+    if diff:
+        shown = ", ".join(f"{k} {old.get(k, '<unset>')!r} -> {new.get(k, '<unset>')!r}" for k in diff[:3])
+        more = f" and {len(diff) - 3} more" if len(diff) > 3 else ""
+        return (f"the configuration differs from the checkpointed run's ({shown}{more}); pass the same "
+                "--config and --set options (WS/config.yaml holds them)")
+    return None
 
 
 def sequence_fingerprint(source: Any, frames: list[int]) -> str:
@@ -129,25 +209,24 @@ class Pipeline:
         prior: a pose-prior file (TUM-like, frame index first) or None.
         size: processing size (w, h) or None for the native size.
         start, end: the frame range [start, end) (end None = to the last frame).
-        resume: continue from ``WS/checkpoint/``.
+        resume: continue from ``WS/checkpoint/`` (refused when the sequence, its images, the
+            configuration or the prior differ from the checkpointed run's).
         estimator, tracker: a depth estimator / point tracker instead of the configured ones.
+        overwrite: delete the outputs of an earlier run in ``ws`` first (:data:`RUN_OUTPUTS`);
+            without it (or ``resume``) a workspace holding any is refused.
     """
 
     def __init__(self, data: str | Path, ws: str | Path, config: Config, prior: str | Path | None = None,
                  size: tuple[int, int] | None = None, start: int = 0, end: int | None = None,
-                 resume: bool = False, estimator: Any = None, tracker: Any = None):
+                 resume: bool = False, estimator: Any = None, tracker: Any = None, overwrite: bool = False):
         from t2m.io.workspace import Workspace
 
+        if resume and overwrite:
+            raise InputError("--resume and --overwrite: pass one (continue the run in the workspace, or replace it)")
         self.data, self.cfg, self.prior_path, self.size = Path(data), config, prior, size
-        self.start, self.end, self.resume = int(start), end, bool(resume)
+        self.start, self.end, self.resume, self.overwrite = int(start), end, bool(resume), bool(overwrite)
         self._plugins = {"estimator": estimator, "tracker": tracker}
-        self.ws = Workspace(ws)
-        probe = self.ws.root / ".t2m_write_test"
-        try:
-            probe.write_text("")
-            probe.unlink()
-        except OSError as exc:
-            raise InputError(f"{self.ws.root}: output folder is not writable ({exc.strerror})") from None
+        self.ws = Workspace(ws)  # InputError naming the folder when it cannot be created
         self.records: list[FrameRecord] = []
         self.refined: dict[int, np.ndarray] = {}  # the mapper's refined poses (rectified camera)
         self.odometry_poses: dict[int, np.ndarray] = {}  # the front end's poses (rectified camera)
@@ -176,7 +255,7 @@ class Pipeline:
         self.priors = read_pose_prior(self.prior_path, self.frames, n) if self.prior_path else {}
         self.stage = MappingStage(self.ws, self.rect.K, self.rect.size, self.cfg)
         self.mapper = self.stage.mapper
-        self.fingerprint = sequence_fingerprint(self.raw, self.frames)
+        self.fingerprints = run_fingerprints(self.raw, self.frames, self.cfg, self.priors, self.prior_path)
 
     def close(self) -> None:
         if getattr(self, "front", None) is not None:
@@ -283,7 +362,7 @@ class Pipeline:
 
         from t2m.io.workspace import atomic_write_bytes
 
-        state = {"version": CHECKPOINT_VERSION, "fingerprint": self.fingerprint, "last_frame": int(last_frame),
+        state = {"version": CHECKPOINT_VERSION, "fingerprints": self.fingerprints, "last_frame": int(last_frame),
                  "frames": self.frames, "mapper": self.mapper.state_dict(),
                  "refined": {k: v.copy() for k, v in self.refined.items()},
                  "records": [r.as_dict() for r in self.records],
@@ -294,12 +373,65 @@ class Pipeline:
         torch.save(state, buf)
         atomic_write_bytes(self.ws.path(CHECKPOINT), buf.getvalue())
 
-    def _restore(self) -> int:
-        """Load the checkpoint, replay the front end up to it; returns the index in ``frames`` to continue at."""
+    def _check_resume(self) -> dict[str, Any]:
+        """The checkpoint to resume, once it is known to match this run (nothing written yet)."""
         state = load_checkpoint(self.ws.root)
-        if state["fingerprint"] != self.fingerprint:
-            raise InputError(f"{self.ws.root}: the checkpoint belongs to another sequence or frame range "
-                             f"than {self.data}; use a fresh --out folder or drop --resume")
+        if "fingerprints" not in state:
+            raise InputError(f"{self.ws.root / CHECKPOINT}: written by an older t2m (checkpoint version "
+                             f"{state.get('version')}) that did not record the configuration, prior and images; "
+                             "it cannot be resumed safely: start afresh with --overwrite")
+        why = fingerprint_mismatch(state["fingerprints"], self.fingerprints)
+        if why is not None:
+            raise InputError(f"{self.ws.root}: cannot resume: {why}; use a fresh --out folder, or --overwrite "
+                             f"instead of --resume to start afresh with {self.data}")
+        return state
+
+    def _check_fresh(self) -> None:
+        """A fresh run: refuse a workspace holding a run's outputs, or delete them with ``overwrite``."""
+        import shutil
+
+        found = [name for name in RUN_OUTPUTS if (self.ws.root / name).exists() or (self.ws.root / name).is_symlink()]
+        if not found:
+            return
+        if not self.overwrite:
+            ckpt = self.ws.root / CHECKPOINT
+            if ckpt.is_file() and "exports" not in _quiet_metrics(self.ws.root):  # no final export: interrupted
+                raise InputError(f"{self.ws.root}: holds an interrupted run ({ckpt}); pass --resume to continue it, "
+                                 "or --overwrite to delete it and start afresh")
+            shown = ", ".join(found[:4]) + (", ..." if len(found) > 4 else "")
+            raise InputError(f"{self.ws.root}: already holds the outputs of a run ({shown}); pass --overwrite to "
+                             "replace them, or use a fresh --out folder")
+        for name in found:
+            p = self.ws.root / name
+            try:
+                shutil.rmtree(p) if p.is_dir() and not p.is_symlink() else p.unlink()
+            except OSError as exc:
+                raise InputError(f"{p}: cannot remove it to overwrite the workspace ({exc.strerror or exc})") from None
+        log.info("%s: --overwrite: removed the earlier run's %s", self.ws.root, ", ".join(found))
+
+    def _check_start(self) -> dict[str, Any] | None:
+        """Every check that can fail before the first frame; returns the checkpoint to resume (or None)."""
+        from t2m.errors import ConfigError
+        from t2m.io.metrics import check_metrics
+        from t2m.io.workspace import remove_orphaned_temporaries
+
+        for key in ("mesh_voxel", "mesh_trunc"):
+            v = float(getattr(self.cfg.run, key))
+            if not (np.isfinite(v) and v > 0):
+                raise ConfigError(f"run.{key}: must be a positive number of metres (the mesh export at the end "
+                                  f"needs it), got {v}")
+        if not self.cfg.run.mesh_trunc > self.cfg.run.mesh_voxel:
+            raise ConfigError(f"run.mesh_trunc ({self.cfg.run.mesh_trunc}) must exceed run.mesh_voxel "
+                              f"({self.cfg.run.mesh_voxel})")
+        remove_orphaned_temporaries(self.ws.root)
+        if not self.resume:
+            self._check_fresh()
+            return None
+        check_metrics(self.ws.root)  # a damaged metrics.json fails now, not after the last frame
+        return self._check_resume()
+
+    def _restore(self, state: dict[str, Any]) -> int:
+        """Replay the front end up to the checkpoint ``state``; returns the index in ``frames`` to continue at."""
         from t2m.io.depth import read_workspace_depth
 
         last = int(state["last_frame"])
@@ -323,38 +455,45 @@ class Pipeline:
     # ------------------------------------------------------------------ the loop
     def run(self, progress: bool = False, on_frame: Callable[[FrameRecord], None] | None = None) -> dict[str, Any]:
         """Process the frames online and export; returns the summary (also in ``metrics.json``)."""
+        with self.ws.lock():
+            try:
+                self._open()
+                return self._run(progress, on_frame)
+            finally:
+                self.close()
+
+    def _run(self, progress: bool, on_frame: Callable[[FrameRecord], None] | None) -> dict[str, Any]:
         from tqdm import tqdm
 
         from t2m.io.rectification import write_rectification
+        from t2m.io.workspace import deferred_renames
 
-        self._open()
-        try:
+        state = self._check_start()  # check first, write after
+        with deferred_renames():
             save_config(self.cfg, self.ws.path("config.yaml"))
             write_rectification(self.ws, self.rect, source=self.data.resolve())
-            first = self._restore() if self.resume else 0
-            if not self.resume and (self.ws.root / CHECKPOINT).is_file():
-                (self.ws.root / CHECKPOINT).unlink()  # a fresh run must not leave a stale checkpoint
-            every = int(self.cfg.run.checkpoint_every)
-            bar = tqdm(self.frames[first:], desc="t2m run", unit="frame", disable=not progress)
-            for k, t in enumerate(bar, start=first):
-                rec = self._step(t)
-                bar.set_postfix_str(f"σθ={rec.sigma_theta:.2f} g={rec.gate} PSNR={rec.psnr:.1f} "
-                                    f"N={rec.n_gaussians} {rec.seconds['total']:.2f}s")
-                if on_frame is not None:
-                    on_frame(rec)
-                if every > 0 and (k + 1) % every == 0:
+        first = self._restore(state) if state is not None else 0
+        every = int(self.cfg.run.checkpoint_every)
+        bar = tqdm(self.frames[first:], desc="t2m run", unit="frame", disable=not progress)
+        for k, t in enumerate(bar, start=first):
+            rec = self._step(t)
+            bar.set_postfix_str(f"σθ={rec.sigma_theta:.2f} g={rec.gate} PSNR={rec.psnr:.1f} "
+                                f"N={rec.n_gaussians} {rec.seconds['total']:.2f}s")
+            if on_frame is not None:
+                on_frame(rec)
+            if every > 0 and (k + 1) % every == 0:
+                with deferred_renames():  # tables and checkpoint of one frame, or neither
                     self.write_tables()
                     self.save_checkpoint(t)
-            bar.close()
+        bar.close()
+        with deferred_renames():  # the final outputs all replace the last checkpoint's, or none does
             self.write_tables()
             if self.frames and self.records:
                 self.save_checkpoint(self.records[-1].frame)  # the final state, for `t2m export`
             exports = self.export()
             summary = self.summary()
             self._merge_metrics({"summary": summary, "exports": exports})
-            return summary
-        finally:
-            self.close()
+        return summary
 
 
 def export_gaussians(g: dict[str, np.ndarray], path: str | Path) -> int:
@@ -424,6 +563,16 @@ def load_checkpoint(ws: str | Path) -> dict[str, Any]:
         state = torch.load(io.BytesIO(path.read_bytes()), weights_only=False)
     except Exception as exc:  # a foreign or damaged file
         raise InputError(f"{path}: unreadable checkpoint ({exc.__class__.__name__})") from None
-    if not isinstance(state, dict) or state.get("version") != CHECKPOINT_VERSION:
-        raise InputError(f"{path}: not a t2m checkpoint of version {CHECKPOINT_VERSION}")
+    if not isinstance(state, dict) or state.get("version") not in READABLE_VERSIONS:
+        raise InputError(f"{path}: not a t2m checkpoint of version {'/'.join(map(str, READABLE_VERSIONS))}")
     return state
+
+
+def _quiet_metrics(ws: Path) -> dict[str, Any]:
+    """``WS/metrics.json``, or {} when it is missing or unreadable (only to word a message)."""
+    from t2m.io.metrics import read_metrics
+
+    try:
+        return read_metrics(ws)
+    except InputError:
+        return {}

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import math
 from pathlib import Path
 from typing import Any
@@ -44,6 +43,7 @@ def run(args: argparse.Namespace) -> int:
     from t2m.frontend.graph_report import report_figure
     from t2m.io.figures import save_figure
     from t2m.io.gate import read_gate_csv
+    from t2m.io.metrics import read_frame_records
     from t2m.io.sources import open_sequence
     from t2m.io.trajectory import load_trajectory
     from t2m.pipeline import Pipeline
@@ -81,7 +81,7 @@ def run(args: argparse.Namespace) -> int:
     print("median seconds per frame: " + ", ".join(f"{k} {v:.3f}" for k, v in sec.items() if k != "total")
           + f"; total {sec.get('total', float('nan')):.3f}")
     traj = load_trajectory(ws / "trajectory.tum")
-    frames = json.loads((ws / "metrics.json").read_text())["frames"]
+    frames = read_frame_records(ws)
     psnr = (np.array([f["frame"] for f in frames]), np.array([f["psnr"] for f in frames], float))
     save_figure(ws / "summary.png",
                 report_figure(traj.frames, traj.T_w_c, read_gate_csv(ws / "gate.csv"), cfg.gate.tau, gt, psnr))

@@ -39,6 +39,16 @@ log = logging.getLogger(__name__)
 VIDEO_EXTENSIONS = (".mp4", ".avi", ".mkv", ".mov", ".m4v")
 IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".ppm", ".pgm")
 _FRAME_RE = re.compile(r"^(\d+)([lr])$")
+_DIGITS = re.compile(r"(\d+)")
+
+
+def natural_key(path: Path) -> tuple:
+    """Sort key of a file name with its digit runs compared as numbers: frame2 < frame10 (unpadded names).
+
+    Zero-padded names sort as they do by plain name; ties (``a1`` / ``a01``) fall back to the name.
+    """
+    parts = _DIGITS.split(path.name)
+    return tuple((0, int(p), "") if i % 2 else (1, 0, p) for i, p in enumerate(parts)), path.name
 #: Largest |calibration width x (frame height / calibration height) - frame width|, px,
 #: for which a calibration at another size is rescaled rather than refused.
 ASPECT_TOL_PX = 1.0
@@ -460,7 +470,7 @@ class StereoMISFramesSource(_PairedFilesSource):
 
 
 class FolderSource(_PairedFilesSource):
-    """Two folders of images, ``left/`` and ``right/``, paired by sorted file name.
+    """Two folders of images, ``left/`` and ``right/``, paired by file name in natural order (frame2 < frame10).
 
     Args:
         folder: the folder holding ``left/`` and ``right/``.
@@ -480,13 +490,18 @@ class FolderSource(_PairedFilesSource):
 
     @staticmethod
     def find_pairs(folder: Path) -> list[tuple[Path, Path]]:
-        """(left, right) paths of ``folder/left/*`` and ``folder/right/*``, by sorted name."""
+        """(left, right) paths of ``folder/left/*`` and ``folder/right/*``, by name in natural order.
+
+        Digit runs compare as numbers (:func:`natural_key`), so unpadded ``frame0 … frame11``
+        are in frame order, not ``frame0, frame1, frame10, frame11, frame2``.
+        """
         lists = {}
         for side in ("left", "right"):
             d = folder / side
             if not d.is_dir():
                 raise SequenceError(f"{d}: folder not found")
-            lists[side] = sorted(p for p in d.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_EXTENSIONS)
+            lists[side] = sorted((p for p in d.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_EXTENSIONS),
+                                 key=natural_key)
             if not lists[side]:
                 raise SequenceError(f"{d}: no images found")
         left, right = lists["left"], lists["right"]

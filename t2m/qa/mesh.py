@@ -227,8 +227,38 @@ def mesh_summary(mesh: Any) -> dict[str, Any]:
             "area_cm2": float(mesh.get_surface_area() * 1e4) if len(mesh.triangles) else 0.0}
 
 
+def canonical_mesh(mesh: Any) -> Any:
+    """A copy of an Open3D triangle mesh in a canonical order, so equal meshes give equal files.
+
+    Open3D's parallel TSDF extraction emits the same vertices and triangles in a
+    thread-dependent order (each triangle's own vertex order, its orientation, is
+    fixed). Vertices are sorted by (x, y, z, colour), the triangles renumbered
+    and sorted; normals and colours follow their vertex (the order
+    ``tools/demo_digest.py`` hashes in).
+    """
+    import open3d as o3d
+
+    v = np.asarray(mesh.vertices)
+    colours = np.asarray(mesh.vertex_colors) if mesh.has_vertex_colors() else np.zeros((len(v), 0))
+    normals = np.asarray(mesh.vertex_normals) if mesh.has_vertex_normals() else None
+    order = np.lexsort(np.hstack([v, colours]).T[::-1])
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    tri = rank[np.asarray(mesh.triangles, dtype=np.int64)].reshape(-1, 3)
+    tri = tri[np.lexsort(tri.T[::-1])]
+    out = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(v[order]),
+                                    o3d.utility.Vector3iVector(tri.astype(np.int32)))
+    if colours.shape[1]:
+        out.vertex_colors = o3d.utility.Vector3dVector(colours[order])
+    if normals is not None:
+        out.vertex_normals = o3d.utility.Vector3dVector(normals[order])
+    return out
+
+
 def write_mesh(path: str | Path, mesh: Any) -> Path:
     """Write an Open3D triangle mesh (binary PLY, or another format by the extension) atomically.
+
+    The mesh is written in :func:`canonical_mesh` order: two exports of one map give the same bytes.
 
     Raises:
         InputError: an empty mesh, or Open3D / the folder cannot write it.
@@ -239,4 +269,5 @@ def write_mesh(path: str | Path, mesh: Any) -> Path:
 
     if len(mesh.vertices) == 0:
         raise InputError(f"{path}: refusing to write an empty mesh (no vertices)")
-    return atomic_o3d_write(path, lambda p: o3d.io.write_triangle_mesh(p, mesh, write_ascii=False))
+    canonical = canonical_mesh(mesh)
+    return atomic_o3d_write(path, lambda p: o3d.io.write_triangle_mesh(p, canonical, write_ascii=False))

@@ -30,6 +30,7 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -170,8 +171,41 @@ def write_sequence(
         a :class:`SynthResult`.
 
     Raises:
-        InputError: ``out_dir`` is a file, or a non-empty folder without ``overwrite``.
+        InputError: ``out_dir`` is a file, or a non-empty folder without ``overwrite``; a folder
+            or file that cannot be written (read-only, permission, no space left), naming it.
     """
+    try:
+        return _write_sequence(cfg, out_dir, overwrite, progress)
+    except OSError as exc:
+        raise InputError(f"{exc.filename or out_dir}: cannot write ({exc.strerror or exc})") from None
+
+
+def _open_video(out: Path, video_path: Path | None, cfg: SynthConfig) -> tuple[Any, Path | None]:
+    """(OpenCV writer, temporary path) of the stacked stereo video, or (None, None) for PNG frames."""
+    if video_path is None:
+        return None, None
+    tmp_video = out / _TMP_DIR / video_path.name
+    tmp_video.parent.mkdir(parents=True, exist_ok=True)
+    writer = cv2.VideoWriter(str(tmp_video), cv2.VideoWriter_fourcc(*VIDEO_FOURCC), float(cfg.fps),
+                             (cfg.width, 2 * cfg.height))
+    if not writer.isOpened():
+        raise InputError(f"{tmp_video}: this OpenCV build cannot write '{VIDEO_FOURCC}' video (use --pngs)")
+    return writer, tmp_video
+
+
+def _check_video(path: Path, frames: int) -> None:
+    """The video OpenCV wrote can be read back with all its frames (OpenCV's writer fails silently)."""
+    cap = cv2.VideoCapture(str(path))
+    try:
+        n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) if cap.isOpened() else 0
+    finally:
+        cap.release()
+    if n != frames:
+        raise InputError(f"{path}: the video was not written completely ({n} of {frames} frames readable; "
+                         "is the disk full?)")
+
+
+def _write_sequence(cfg: SynthConfig | Config, out_dir: str | Path, overwrite: bool, progress: bool) -> SynthResult:
     t_start = time.perf_counter()
     if isinstance(cfg, Config):
         cfg = cfg.synth
@@ -193,14 +227,7 @@ def write_sequence(
     )
 
     video_path = None if cfg.pngs else out / f"{out.name}.mp4"
-    writer = None
-    tmp_video = None
-    if video_path is not None:
-        tmp_video = out / _TMP_DIR / video_path.name
-        tmp_video.parent.mkdir(parents=True, exist_ok=True)
-        writer = cv2.VideoWriter(str(tmp_video), cv2.VideoWriter_fourcc(*VIDEO_FOURCC), float(cfg.fps), (W, 2 * H))
-        if not writer.isOpened():
-            raise InputError(f"{tmp_video}: this OpenCV build cannot write '{VIDEO_FOURCC}' video (use --pngs)")
+    writer, tmp_video = _open_video(out, video_path, cfg)
 
     N = len(scene.track_uv)
     points = np.zeros((T, N, 2), np.float32)
@@ -234,6 +261,7 @@ def write_sequence(
         if writer is not None:
             writer.release()
             writer = None
+            _check_video(tmp_video, T)
             os.replace(tmp_video, video_path)
     finally:
         if writer is not None:
