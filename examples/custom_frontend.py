@@ -96,7 +96,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"front end: the camera moved {1e3 * np.linalg.norm(moved[-1] - moved[0]):.2f} mm")
 
     # 2. the whole online run with the same plug-ins
-    summary = Pipeline(data, out / "ws", cfg, estimator=depth, tracker=ConfidentTracker(cfg.tracking)).run()
+    summary = Pipeline(data, out / "ws", cfg, estimator=depth, tracker=ConfidentTracker(cfg.tracking),
+                       overwrite=True).run()
     # StereoBM leaves holes where SGBM + WLS fills them in: the map (and so the PSNR on tissue) covers
     # only the pixels with depth; compare with `python examples/run_sequence.py` on the same scene
     print(f"t2m run with StereoBM depth and the confident tracker: mean PSNR {summary['psnr_mean']:.2f} dB")

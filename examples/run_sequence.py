@@ -34,7 +34,7 @@ def main(argv: list[str] | None = None) -> int:
         cfg.synth.frames, cfg.synth.width, cfg.synth.height, cfg.synth.pngs = args.frames, 160, 128, True
         write_sequence(cfg.synth, data, overwrite=True, progress=False)
 
-    summary = Pipeline(data, out / "ws", cfg).run()
+    summary = Pipeline(data, out / "ws", cfg, overwrite=True).run()
     trajectory = load_trajectory(out / "ws" / "trajectory.tum")  # raw left camera, camera-to-world
     frames = json.loads((out / "ws" / "metrics.json").read_text())["frames"]
     print(f"{summary['frames']} frames, mean PSNR {summary['psnr_mean']:.2f} dB, "

@@ -279,7 +279,7 @@ def export_workspace(ws: str | Path, config: Config, out: str | Path | None = No
     from t2m.io.rectification import open_rectified
     from t2m.io.colmap import write_colmap_model
     from t2m.io.trajectory import load_trajectory
-    from t2m.io.workspace import Workspace, atomic_write_image
+    from t2m.io.workspace import Workspace, atomic_write_image, deferred_renames
     from t2m.imageops import sh_to_rgb
     from t2m.mapping.mapper import Mapper
 
@@ -293,7 +293,7 @@ def export_workspace(ws: str | Path, config: Config, out: str | Path | None = No
         raise InputError(f"{ws / 'trajectory.tum'}: not found (written by `t2m run`)")
     traj = load_trajectory(ws / "trajectory.tum")
     traj = traj.head(int(np.searchsorted(traj.frames, int(state["last_frame"]), side="right")))
-    with open_rectified(ws) as source:
+    with open_rectified(ws) as source, deferred_renames():  # all the exports replace the earlier ones, or none
         T_rect = list(traj.to("rect", source.rectifier.T_rect_raw).T_w_c)
         done = export_map(mapper, out.root, T_rect, config, ply=ply, mesh=mesh, pointcloud=pointcloud)
         if colmap:

@@ -67,7 +67,7 @@ def main(argv=None) -> int:
         cfg = load_config(synth_yaml, overrides + args.overrides)
         ws = out / name.replace(" ", "_").replace(",", "")
         t0 = time.perf_counter()
-        summary = Pipeline(seq, ws, cfg, prior=priors.get(prior_key) if prior_key else None).run()
+        summary = Pipeline(seq, ws, cfg, prior=priors.get(prior_key) if prior_key else None, overwrite=True).run()
         wall = time.perf_counter() - t0
         ev = evaluate_workspace(ws, seq)
         prior_ev = None

@@ -96,7 +96,7 @@ def _run(seq: Path, ws: Path, overrides: list[str], prior: Path | None) -> dict:
     from t2m.pipeline import Pipeline
 
     cfg = load_config(DEFAULT_CONFIG.parent / "synthetic.yaml", overrides)
-    summary = Pipeline(seq, ws, cfg, prior=prior).run()
+    summary = Pipeline(seq, ws, cfg, prior=prior, overwrite=True).run()
     ev = evaluate_workspace(ws, seq)
     return {"summary": summary, "trajectory": ev["trajectory"], "images": ev.get("images", {})}
 
@@ -145,7 +145,7 @@ def _cost(out: Path, frames: int, size: tuple[int, int], overrides: list[str]) -
         "from t2m.config import DEFAULT_CONFIG, load_config\n"
         "from t2m.pipeline import Pipeline\n"
         f"cfg = load_config(DEFAULT_CONFIG.parent / 'synthetic.yaml', {overrides!r})\n"
-        f"s = Pipeline({str(seq)!r}, {str(ws)!r}, cfg).run()\n"
+        f"s = Pipeline({str(seq)!r}, {str(ws)!r}, cfg, overwrite=True).run()\n"
         "s['peak_rss_mb'] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024\n"
         "print('RESULT' + json.dumps(s))\n"
     )

@@ -61,7 +61,7 @@ def run(args: argparse.Namespace) -> int:
           f"deform={cfg.synth.deform}, motion={cfg.synth.motion}, seed {cfg.synth.seed}) to {scene}")
     write_sequence(cfg.synth, scene, overwrite=True, progress=show_progress(cfg, args))
     print(f"t2m demo: running t2m on it (no pose prior) into {ws}")
-    summary = Pipeline(scene, ws, cfg).run(progress=show_progress(cfg, args))
+    summary = Pipeline(scene, ws, cfg, overwrite=True).run(progress=show_progress(cfg, args))
 
     with open_sequence(scene) as src:
         gt = src.poses

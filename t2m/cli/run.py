@@ -22,11 +22,13 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
             "is open, the pose; the refined pose goes back into the pose graph. Writes the workspace listed in "
             "docs/formats.md (trajectory.tum, odometry.tum, gate.csv, tracks.npz, renders/, gaussians.ply, "
             "mesh.ply, pointcloud.ply + qa.json, posegraph.g2o, metrics.json, config.yaml) and a checkpoint every "
-            "run.checkpoint_every frames; --resume continues an interrupted run."
+            "run.checkpoint_every frames; --resume continues an interrupted run, --overwrite replaces an earlier "
+            "one. The workspace is locked while the run lasts (WS/.t2m.lock)."
         ),
     )
     p.add_argument("data", metavar="DATA", help="sequence folder (or a stacked stereo video)")
-    p.add_argument("--out", required=True, metavar="WS", help="workspace folder (created)")
+    p.add_argument("--out", required=True, metavar="WS",
+                   help="workspace folder (created; one that holds a run's outputs needs --resume or --overwrite)")
     p.add_argument("--prior", default=None, metavar="FILE",
                    help="pose prior, TUM-like lines `frame tx ty tz qx qy qz qw` (e.g. groundtruth.txt)")
     p.add_argument("--size", default=None, metavar="WxH", help="processing size, e.g. 640x512")
@@ -35,7 +37,11 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--every", type=int, default=None, help="process every k-th frame (run.keyframe_every)")
     p.add_argument("--no-gate", action="store_true",
                    help="ablation: no motion gate (no static constraints, pose refined on every frame)")
-    p.add_argument("--resume", action="store_true", help="continue from WS/checkpoint/")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the interrupted run in WS from WS/checkpoint/ (refused when the data, the "
+                        "configuration or the prior differ from that run's)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace the outputs of an earlier run in WS (without it a workspace holding any is refused)")
     return p
 
 
@@ -57,7 +63,7 @@ def run(args: argparse.Namespace) -> int:
     cfg.validate()
     size = parse_size(args.size) if args.size is not None else None
     pipe = Pipeline(args.data, args.out, cfg, prior=args.prior, size=size, start=args.start, end=args.end,
-                    resume=args.resume)
+                    resume=args.resume, overwrite=args.overwrite)
     s = pipe.run(progress=show_progress(cfg, args))
     sec = s.get("seconds_median", {})
     print(f"t2m run: {s['frames']} frames, gate open on {s.get('gate_open', 0)}, "

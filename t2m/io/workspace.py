@@ -291,7 +291,8 @@ class WorkspaceLock:
             try:
                 fd = os.open(self.path, os.O_RDWR | os.O_CREAT, _file_mode())
             except OSError as exc:
-                raise write_error(self.path, exc) from None
+                raise InputError(f"{self.path.parent}: output folder is not writable "
+                                 f"({exc.strerror or exc})") from None
             try:
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except OSError:
