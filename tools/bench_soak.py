@@ -10,6 +10,7 @@ Asserts nothing.
 
     python tools/bench_soak.py --frames 1000 --out bench_out
     python tools/bench_soak.py --frames 1000 --set mapping.iterations=4 --out bench_out   # faster
+    OMP_WAIT_POLICY=PASSIVE python tools/bench_soak.py --threads 1 ...   # on a shared machine
 """
 
 from __future__ import annotations
@@ -42,10 +43,15 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--size", default="160x128")
     p.add_argument("--every", type=int, default=50, help="sample RSS every this many frames")
+    p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's own)")
     p.add_argument("--set", dest="overrides", action="append", default=[], help="extra config overrides")
     p.add_argument("--out", default="bench_out")
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.ERROR)
+    if args.threads:
+        import torch
+
+        torch.set_num_threads(args.threads)
     from t2m.config import DEFAULT_CONFIG, load_config
     from t2m.pipeline import Pipeline
     from t2m.synthetic import write_sequence
