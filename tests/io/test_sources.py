@@ -233,3 +233,16 @@ def test_no_layout(tmp_path: Path, kit):
         open_sequence(tmp_path)
     with pytest.raises(SequenceError, match="no such file or folder"):
         open_sequence(tmp_path / "nope")
+
+
+def test_unpadded_folder_names_are_in_natural_order(tmp_path: Path, kit):
+    """frame0 … frame11: frame 2 is the third frame, not frame10 (lexicographic order)."""
+    seq = tmp_path / "unpadded"
+    for i in range(12):
+        grey = np.full((10, 12, 3), 10 * i, np.uint8)
+        kit.write_png_rgb(seq / "left" / f"frame{i}.png", grey)
+        kit.write_png_rgb(seq / "right" / f"frame{i}.png", grey)
+    kit.write_ideal_ini(seq, 12, 10)
+    with open_sequence(seq) as src:
+        assert [p[0].name for p in src.frame_paths] == [f"frame{i}.png" for i in range(12)]
+        np.testing.assert_allclose([src.frame(i).left.mean() * 255 for i in range(12)], 10 * np.arange(12), atol=0.5)

@@ -123,3 +123,28 @@ def test_bad_input(tmp_path):
         TSDFFusion(K, W, H, voxel=1e-3, sdf_trunc=5e-4)
     with pytest.raises(InputError, match="empty mesh"):
         write_mesh(tmp_path / "m.ply", o3d.geometry.TriangleMesh())
+
+
+def test_write_mesh_bytes_do_not_depend_on_vertex_and_triangle_order(tmp_path):
+    """Open3D's parallel TSDF extraction orders vertices by thread: the file must not."""
+    import open3d as o3d
+
+    from t2m.qa.mesh import write_mesh
+
+    rng = np.random.default_rng(0)
+    v = rng.random((40, 3))
+    tri = np.array([rng.choice(40, 3, replace=False) for _ in range(60)])
+    col = rng.random((40, 3))
+
+    def mesh(perm_v, perm_t):
+        inv = np.argsort(perm_v)
+        m = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(v[perm_v]),
+                                      o3d.utility.Vector3iVector(inv[tri[perm_t]].astype(np.int32)))
+        m.vertex_colors = o3d.utility.Vector3dVector(col[perm_v])
+        return m
+
+    write_mesh(tmp_path / "a.ply", mesh(np.arange(40), np.arange(60)))
+    write_mesh(tmp_path / "b.ply", mesh(rng.permutation(40), rng.permutation(60)))
+    assert (tmp_path / "a.ply").read_bytes() == (tmp_path / "b.ply").read_bytes()
+    back = o3d.io.read_triangle_mesh(str(tmp_path / "a.ply"))
+    assert len(back.vertices) == 40 and len(back.triangles) == 60
