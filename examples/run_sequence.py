@@ -10,10 +10,10 @@ into the pose graph), then the trajectory, the per-frame figures and the exports
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 from t2m.config import DEFAULT_CONFIG, load_config
+from t2m.io.metrics import read_frame_records
 from t2m.io.trajectory import load_trajectory
 from t2m.pipeline import Pipeline
 from t2m.synthetic import write_sequence
@@ -36,7 +36,7 @@ def main(argv: list[str] | None = None) -> int:
 
     summary = Pipeline(data, out / "ws", cfg, overwrite=True).run()
     trajectory = load_trajectory(out / "ws" / "trajectory.tum")  # raw left camera, camera-to-world
-    frames = json.loads((out / "ws" / "metrics.json").read_text())["frames"]
+    frames = read_frame_records(out / "ws")  # metrics.json's per-frame records, null figures as nan
     print(f"{summary['frames']} frames, mean PSNR {summary['psnr_mean']:.2f} dB, "
           f"{summary['n_gaussians']} Gaussians, gate open on {summary['gate_open']}")
     print(f"camera travelled {1e3 * abs(trajectory.T_w_c[-1, :3, 3] - trajectory.T_w_c[0, :3, 3]).sum():.1f} mm "
