@@ -51,7 +51,7 @@ def run(args: argparse.Namespace) -> int:
     cfg.run.save_renders &= not args.no_renders
     from t2m.io.runlog import workspace_log
 
-    with workspace_log(ws_path, f"t2m map {ws_path}", resume=True):  # beside the log of `t2m odometry`
+    with workspace_log(ws_path, f"t2m map {ws_path}"):  # appended to the log of `t2m odometry`
         summary = map_workspace(ws_path, cfg, frames=args.frames, progress=show_progress(cfg, args))
         _print(args, ws_path, summary)
     return 0

@@ -10,7 +10,9 @@ the handler is removed and stdout restored; an exception is logged before it
 propagates (a :class:`~t2m.errors.T2MError` as its one ``t2m: error:`` line,
 anything else with its traceback).
 
-A fresh run replaces the log; ``resume=True`` appends to it.
+Every invocation appends to the log, headed by its command line: a run that
+is refused (a workspace holding another run, a failed resume check) must not
+erase the log of the run that is there.
 """
 
 from __future__ import annotations
@@ -63,13 +65,12 @@ class _File(logging.Filter):
 
 
 @contextlib.contextmanager
-def workspace_log(ws: str | Path, command: str, resume: bool = False) -> Iterator[Path]:
+def workspace_log(ws: str | Path, command: str) -> Iterator[Path]:
     """Log into ``ws/run.log`` for the duration of the ``with`` block (module docstring).
 
     Args:
         ws: the workspace folder (created when missing).
         command: what is being run, for the first line (e.g. ``"t2m run DATA --out WS"``).
-        resume: append to an existing log instead of replacing it.
 
     Yields:
         The log's path.
@@ -82,7 +83,7 @@ def workspace_log(ws: str | Path, command: str, resume: bool = False) -> Iterato
     path = Path(ws) / LOG_NAME
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        handler = logging.FileHandler(path, mode="a" if resume else "w", encoding="utf-8")
+        handler = logging.FileHandler(path, mode="a", encoding="utf-8")
     except OSError as exc:
         raise InputError(f"{path}: cannot write the run log ({exc.strerror or exc})") from None
     fmt = logging.Formatter(LOG_FORMAT, datefmt="%Y-%m-%dT%H:%M:%S")

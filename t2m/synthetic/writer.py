@@ -222,8 +222,28 @@ def write_sequence(
         a :class:`SynthResult`.
 
     Raises:
-        InputError: ``out_dir`` is a file, or a non-empty folder without ``overwrite``.
+        InputError: ``out_dir`` is a file, or a non-empty folder without ``overwrite``; a folder
+            or file that cannot be written (read-only, permission, no space left), naming it.
     """
+    try:
+        return _write_sequence(cfg, out_dir, overwrite, progress)
+    except OSError as exc:
+        raise InputError(f"{exc.filename or out_dir}: cannot write ({exc.strerror or exc})") from None
+
+
+def _check_video(path: Path, frames: int) -> None:
+    """The video OpenCV wrote can be read back with all its frames (OpenCV's writer fails silently)."""
+    cap = cv2.VideoCapture(str(path))
+    try:
+        n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) if cap.isOpened() else 0
+    finally:
+        cap.release()
+    if n != frames:
+        raise InputError(f"{path}: the video was not written completely ({n} of {frames} frames readable; "
+                         "is the disk full?)")
+
+
+def _write_sequence(cfg: SynthConfig | Config, out_dir: str | Path, overwrite: bool, progress: bool) -> SynthResult:
     t_start = time.perf_counter()
     if isinstance(cfg, Config):
         cfg = cfg.synth
@@ -255,6 +275,7 @@ def write_sequence(
         if writer is not None:
             writer.release()
             writer = None
+            _check_video(tmp_video, T)
             os.replace(tmp_video, video_path)
     finally:
         if writer is not None:

@@ -33,18 +33,19 @@ def test_the_log_holds_prints_and_debug_detail(tmp_path, capsys):
     assert "after" not in path.read_text()
 
 
-def test_errors_are_logged_and_a_fresh_run_replaces_the_log(tmp_path):
+def test_errors_are_logged_and_every_run_appends(tmp_path):
     ws = tmp_path / "ws"
     with pytest.raises(InputError):
         with workspace_log(ws, "first"):
             raise InputError("data/x.png: not found")
     assert "t2m: error: data/x.png: not found" in (ws / "run.log").read_text()
-    with workspace_log(ws, "second", resume=True):
+    with workspace_log(ws, "second"):
         pass
     assert "first" in (ws / "run.log").read_text() and "second" in (ws / "run.log").read_text()
-    with workspace_log(ws, "third"):
+    with workspace_log(ws, "third"):  # a refused fresh run must not erase the log of the run that is there
         pass
-    assert "first" not in (ws / "run.log").read_text()
+    text = (ws / "run.log").read_text()
+    assert text.index("first") < text.index("second") < text.index("third")
     (tmp_path / "file").write_text("")
     with pytest.raises(InputError, match="run log"):
         with workspace_log(tmp_path / "file" / "ws", "x"):
