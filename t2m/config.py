@@ -24,6 +24,7 @@ from t2m.options import (
     AlignRefine,
     DeformInit,
     DepthMode,
+    Device,
     GateWeighting,
     LRCheck,
     RansacSampler,
@@ -267,6 +268,8 @@ class MappingConfig:
     no_gating: bool = False  # ablation: refine the pose on every frame, whatever g_t
     no_deformation: bool = False  # ablation: rigid scene (no anchors, no deformation)
     seed: int = 0  # seed of the anchor sampling
+    device: Device = "cpu"  # torch device of the mapper: cpu | cuda | auto (cuda when torch sees a GPU, else cpu)
+    record_deformation: bool = True  # keep each mapped frame's anchor state (WS/deformation.npz; t2m render --frame)
 
     def validate(self) -> "MappingConfig":
         for name in ("iterations", "iterations_first", "pose_iterations", "min_valid_pixels"):
@@ -280,6 +283,8 @@ class MappingConfig:
             raise ConfigError(f"mapping.init_opacity: expected 0..1 (exclusive), got {self.init_opacity}")
         if not 0.0 <= self.prune_opacity < 1.0 or not 0.0 < self.add_alpha <= 1.0:
             raise ConfigError("mapping: need 0 <= prune_opacity < 1 and 0 < add_alpha <= 1")
+        if self.device not in choices(Device):
+            raise ConfigError(f"mapping.device: expected one of {choices(Device)}, got {self.device!r}")
         if self.deform_init not in DEFORM_INITS:
             raise ConfigError(f"mapping.deform_init: expected one of {DEFORM_INITS}, got {self.deform_init!r}")
         if not 0.0 <= self.pose_alpha < 1.0:
@@ -306,6 +311,7 @@ class RunConfig:
     refine_sigma_trans: float = 0.0002  # the mapper's refined pose enters the pose graph with this sigma, m
     refine_sigma_rot: float = 0.002  # the same, rad
     save_renders: bool = True  # write WS/renders/NNNNNN.png
+    save_render_depth: bool = False  # also write the rendered depth, WS/renders/depth/NNNNNN.npy (float32 m)
     mesh_voxel: float = 0.001  # TSDF voxel of the exported mesh, m
     mesh_trunc: float = 0.004  # TSDF truncation distance, m
 

@@ -29,6 +29,7 @@ __all__ = [
     "SynthMotion",
     "NoiseModel",
     "NoiseLevel",
+    "Device",
     "choices",
     "StrEnum",
 ]
@@ -57,6 +58,8 @@ SynthMotion = Literal["static", "moving", "intermittent"]
 NoiseModel = Literal["uniform", "gaussian"]
 #: The paper's pose-prior noise levels.
 NoiseLevel = Literal["light", "heavy"]
+#: Torch device of the mapper: CUDA when torch sees a GPU (else the CPU), the CPU, or CUDA (an error without one).
+Device = Literal["auto", "cpu", "cuda"]
 
 
 def choices(option_type: typing.Any) -> tuple[str, ...]:

@@ -152,6 +152,8 @@ mapping:
   no_gating: false          # ablation: refine the pose whatever the gate
   no_deformation: false     # ablation: rigid scene
   seed: 0                   # anchor sampling seed
+  device: cpu               # torch device of the mapper: cpu | cuda | auto (cuda if torch sees a GPU); --device
+  record_deformation: true  # keep each mapped frame's anchor state: WS/deformation.npz (t2m render/export --frame)
 
 run:
   keyframe_every: 1         # process every k-th frame of the range
@@ -161,5 +163,6 @@ run:
   refine_sigma_trans: 0.0002  # sigma of the mapper's refined pose in the pose graph, m
   refine_sigma_rot: 0.002   # the same, rad
   save_renders: true        # WS/renders/NNNNNN.png
+  save_render_depth: false  # WS/renders/depth/NNNNNN.npy, rendered depth (float32 m) for `t2m eval`'s depth metrics
   mesh_voxel: 0.001         # TSDF voxel of mesh.ply, m
   mesh_trunc: 0.004         # TSDF truncation, m

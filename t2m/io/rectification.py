@@ -6,11 +6,20 @@ rectifier with :func:`write_rectification`; later stages call
 :func:`load_rectifier` for the rectifier alone. The record is
 :meth:`StereoRectifier.to_dict <t2m.frontend.rectify.StereoRectifier.to_dict>`
 as indented JSON (see ``docs/frontend-stereo.md``).
+
+Paths: the sequence (``source``) and the calibration file (``calibration.file``)
+are stored absolute, plus relative to the workspace (``source_rel``,
+``calibration.file_rel``), so a workspace reads the same from any working
+directory, and a workspace moved together with its data (keeping their relative
+place) still finds it. Data moved elsewhere is found with ``data=`` (the CLI's
+``--data DIR``) or the ``T2M_DATA`` environment variable; without them the
+error names both recorded paths.
 """
 
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 from typing import Any
 
@@ -22,7 +31,10 @@ from t2m.io.sources import open_sequence
 from t2m.io.workspace import Workspace, atomic_write_text
 
 __all__ = ["RECTIFICATION_FILE", "rectification_path", "write_rectification", "read_rectification",
-           "load_rectifier", "open_rectified"]
+           "load_rectifier", "open_rectified", "DATA_ENV", "resolve_source"]
+
+#: Environment variable naming the sequence's new place when it moved since the run.
+DATA_ENV = "T2M_DATA"
 
 #: File name of the rectification record in a workspace.
 RECTIFICATION_FILE = "rectification.json"
@@ -45,8 +57,84 @@ def write_rectification(ws: Workspace | str | Path, rectifier: StereoRectifier,
     """
     ws = ws if isinstance(ws, Workspace) else Workspace(ws)
     path = ws.path(RECTIFICATION_FILE)
-    atomic_write_text(path, json.dumps(rectifier.to_dict(source), indent=2) + "\n")
+    root = ws.root.resolve()
+    record = rectifier.to_dict(None if source is None else Path(source).resolve())
+    record["source_rel"] = None if source is None else _relative(Path(source).resolve(), root)
+    calib = record["calibration"]
+    if calib.get("file"):
+        calib["file"] = str(Path(calib["file"]).resolve())
+        calib["file_rel"] = _relative(Path(calib["file"]), root)
+    atomic_write_text(path, json.dumps(record, indent=2) + "\n")
     return path
+
+
+def _relative(path: Path, root: Path) -> str | None:
+    """``path`` relative to ``root`` (with ``..`` parts), or None where none exists (another drive)."""
+    try:
+        return os.path.relpath(path, root)
+    except ValueError:
+        return None
+
+
+def resolve_source(ws: Workspace | str | Path, data: str | Path | None = None) -> tuple[Path, Path | None]:
+    """(sequence path, calibration file or None) of a workspace's record, wherever the data now is.
+
+    The sequence: ``data`` if given, else ``$T2M_DATA``, else the recorded absolute
+    ``source``, else ``source_rel`` joined to the workspace. The calibration file
+    (None = the sequence folder's default): the recorded absolute file, else
+    ``file_rel`` joined to the workspace; with ``data`` / ``$T2M_DATA`` a file that
+    sat inside the old sequence folder is taken at the same place inside the new one.
+
+    Raises:
+        InputError: no recorded path exists (names them and how to point at the data),
+            or ``data`` does not exist.
+    """
+    path = rectification_path(ws)
+    rec = read_rectification(ws)
+    root = path.parent.resolve()
+    src, rel = rec.get("source"), rec.get("source_rel")
+    if not src and not rel:
+        raise InputError(f"{path}: has no source sequence; rerun `t2m rectify DATA --out {path.parent}`")
+    override = data if data is not None else os.environ.get(DATA_ENV) or None
+    if override is not None:
+        seq = Path(override).expanduser().resolve()
+        if not seq.exists():
+            origin = "--data" if data is not None else f"${DATA_ENV}"
+            raise InputError(f"{origin} {override}: no such file or folder")
+    else:
+        candidates = [p for p in (Path(src) if src else None, _join(root, rel)) if p is not None]
+        found = [p for p in candidates if p.exists()]
+        if not found:
+            tried = " nor ".join(dict.fromkeys(str(p) for p in candidates))
+            raise InputError(f"{path}: the sequence is not at {tried} (the recorded paths; did it move?): "
+                             f"pass --data DIR or set {DATA_ENV}=DIR to its new place")
+        seq = found[0].resolve()
+    return seq, _calibration_file(rec.get("calibration") or {}, root, src, seq if override is not None else None)
+
+
+def _calibration_file(calib: dict[str, Any], root: Path, old_src: str | None, new_src: Path | None) -> Path | None:
+    """The recorded calibration file, where it now is (see :func:`resolve_source`); None = the folder's default."""
+    file, rel = calib.get("file"), calib.get("file_rel")
+    if not file and not rel:
+        return None
+    if new_src is not None and file and old_src:
+        old_dir = Path(old_src) if not Path(old_src).suffix else Path(old_src).parent
+        new_dir = new_src if new_src.is_dir() else new_src.parent
+        try:
+            inside = Path(file).relative_to(old_dir)
+        except ValueError:
+            inside = None
+        if inside is not None:
+            return new_dir / inside  # the data moved with its calibration (it was the folder's own)
+    for p in (Path(file) if file else None, _join(root, rel)):
+        if p is not None and p.is_file():
+            return p
+    return Path(file) if file else _join(root, rel)  # open_sequence names it as missing
+
+
+def _join(root: Path, rel: str | None) -> Path | None:
+    """``root / rel`` with ``..`` folded (None when there is no relative path)."""
+    return Path(os.path.normpath(root / rel)) if rel else None
 
 
 def read_rectification(ws: Workspace | str | Path) -> dict[str, Any]:
@@ -78,10 +166,11 @@ def load_rectifier(ws: Workspace | str | Path) -> StereoRectifier:
     return StereoRectifier.from_dict(read_rectification(ws), where=rectification_path(ws))
 
 
-def open_rectified(ws: Workspace | str | Path) -> RectifiedSource:
+def open_rectified(ws: Workspace | str | Path, data: str | Path | None = None) -> RectifiedSource:
     """Re-open the sequence of a workspace, rectified as ``t2m rectify`` recorded it.
 
-    Reads ``WS/rectification.json``, opens its ``source`` at the recorded size
+    Reads ``WS/rectification.json``, opens its ``source`` (found by
+    :func:`resolve_source`; ``data``: the sequence's new place) at the recorded size
     (with the recorded calibration file, if it was not the folder's default),
     and checks that the sequence's calibration is still the recorded one.
 
@@ -91,12 +180,8 @@ def open_rectified(ws: Workspace | str | Path) -> RectifiedSource:
         SequenceError, CalibrationError: the sequence cannot be opened.
     """
     path = rectification_path(ws)
-    data = read_rectification(ws)
-    rect = StereoRectifier.from_dict(data, where=path)
-    src_path = data.get("source")
-    if not src_path:
-        raise InputError(f"{path}: has no source sequence; rerun `t2m rectify DATA --out {path.parent}`")
-    calib_file = (data.get("calibration") or {}).get("file")
+    rect = StereoRectifier.from_dict(read_rectification(ws), where=path)
+    src_path, calib_file = resolve_source(ws, data)
     source = open_sequence(src_path, calibration=calib_file, size=rect.size)
     c, r = source.calibration, rect.calibration
     same = all(

@@ -33,7 +33,7 @@ import torch
 
 from t2m.errors import InputError
 
-__all__ = ["AnchorDeformation", "anchor_weights", "quat_multiply", "DEFAULT_ALPHA"]
+__all__ = ["AnchorDeformation", "DeformationHistory", "anchor_weights", "quat_multiply", "DEFAULT_ALPHA"]
 
 # Predecessor: w = exp(−4.5 d) with d in units of 0.1 m, i.e. α = 45 per metre.
 DEFAULT_ALPHA = 45.0
@@ -108,6 +108,9 @@ class AnchorDeformation:
         self.anc_d0 = torch.zeros(0, self.k_anchor, dtype=dtype, device=self.device)
         self.n_rebuilds = 0
         self._nns: Any = None
+        # A stable id per anchor (never reused), so a frame's recorded state can be matched to a later set.
+        self.anchor_ids = np.zeros(0, np.int64)
+        self.next_id = 0
 
     @property
     def n_anchors(self) -> int:
@@ -178,6 +181,8 @@ class AnchorDeformation:
         tr = torch.zeros(p, 3) if translation is None else torch.as_tensor(translation)
         dq = torch.zeros(p, 4) if dquat is None else torch.as_tensor(dquat)
         self.anchors = np.concatenate([self.anchors, positions], 0)
+        self.anchor_ids = np.concatenate([self.anchor_ids, np.arange(self.next_id, self.next_id + p, dtype=np.int64)])
+        self.next_id += p
         self.translation = torch.cat([self.translation.detach(), tr.to(self.translation)], 0)
         self.dquat = torch.cat([self.dquat.detach(), dq.to(self.dquat)], 0)
         self._rebuild()
@@ -188,6 +193,7 @@ class AnchorDeformation:
         if mask.all():
             return
         self.anchors = self.anchors[mask]
+        self.anchor_ids = self.anchor_ids[mask]
         tm = torch.as_tensor(mask, device=self.device)
         self.translation = self.translation.detach()[tm].clone()
         self.dquat = self.dquat.detach()[tm].clone()
@@ -291,7 +297,7 @@ class AnchorDeformation:
         return {"anchors": self.anchors.copy(), "translation": self.translation.detach().clone(),
                 "dquat": self.dquat.detach().clone(), "nbr_idx": self.nbr_idx, "nbr_w": self.nbr_w,
                 "anc_idx": self.anc_idx, "anc_w": self.anc_w, "anc_d0": self.anc_d0, "_nns": self._nns,
-                "n_rebuilds": self.n_rebuilds}
+                "n_rebuilds": self.n_rebuilds, "anchor_ids": self.anchor_ids.copy(), "next_id": self.next_id}
 
     def restore(self, snap: dict[str, Any]) -> None:
         """Put back the state of :meth:`snapshot` (restore a snapshot once: its tensors become this object's)."""
@@ -313,12 +319,15 @@ class AnchorDeformation:
             "nbr_idx": self.nbr_idx.detach().cpu().clone(),
             "nbr_w": self.nbr_w.detach().cpu().clone(),
             "k": self.k, "alpha": self.alpha, "k_anchor": self.k_anchor,
+            "anchor_ids": self.anchor_ids.copy(), "next_id": self.next_id,
         }
 
     def load_state_dict(self, state: dict[str, Any], means: np.ndarray | None = None) -> None:
         """Restore from :meth:`state_dict`; a state without a binding is re-bound to ``means`` (canonical)."""
         self.k, self.alpha, self.k_anchor = int(state["k"]), float(state["alpha"]), int(state["k_anchor"])
         self.anchors = np.asarray(state["anchors"], np.float64).reshape(-1, 3).copy()
+        self.anchor_ids = np.asarray(state.get("anchor_ids", np.arange(self.n_anchors)), np.int64).copy()
+        self.next_id = int(state.get("next_id", self.n_anchors))
         self.translation = torch.as_tensor(state["translation"]).to(self.translation).clone()
         self.dquat = torch.as_tensor(state["dquat"]).to(self.dquat).clone()
         if self.n_anchors:
@@ -332,3 +341,86 @@ class AnchorDeformation:
             self._nns = None
             self.nbr_idx = torch.zeros(0, self.k, dtype=torch.int64, device=self.device)
             self.nbr_w = torch.zeros(0, self.k, dtype=self.dtype, device=self.device)
+
+
+class DeformationHistory:
+    """The anchors' state after each mapped frame, keyed by stable anchor id (``t2m render --frame``).
+
+    Per frame: the ids of the anchors that existed then and their ``t_k`` / ``Δq_k``
+    (float32); once per id: the anchor's canonical position (anchors never move in
+    canonical space). :meth:`state_for` gives a later anchor set its state as at
+    frame T: an anchor that existed then takes its recorded values; one added after
+    T takes the eq.-5 interpolation of T's anchors at its canonical position (what
+    :meth:`AnchorDeformation.state_at` would have given it at T).
+    """
+
+    def __init__(self) -> None:
+        self.positions: dict[int, np.ndarray] = {}
+        self.frames: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def record(self, frame: int, deformation: AnchorDeformation) -> None:
+        """Store ``deformation``'s current anchor state as the state of ``frame``."""
+        d = deformation
+        for i, p in zip(d.anchor_ids.tolist(), d.anchors):
+            self.positions.setdefault(int(i), np.asarray(p, np.float64).copy())
+        self.frames[int(frame)] = (d.anchor_ids.astype(np.int64).copy(),
+                                   d.translation.detach().cpu().numpy().astype(np.float32).copy(),
+                                   d.dquat.detach().cpu().numpy().astype(np.float32).copy())
+
+    def state_for(self, frame: int, deformation: AnchorDeformation) -> tuple[torch.Tensor, torch.Tensor]:
+        """(translation (M, 3), dquat (M, 4)) of ``deformation``'s anchors as at ``frame``.
+
+        Raises:
+            InputError: ``frame`` was not recorded (names the recorded range).
+        """
+        if int(frame) not in self.frames:
+            have = sorted(self.frames)
+            rng = f"{have[0]}..{have[-1]} ({len(have)} frames)" if have else "none"
+            raise InputError(f"frame {frame}: no deformation state recorded for it (recorded: {rng})")
+        ids, tr, dq = self.frames[int(frame)]
+        m = deformation.n_anchors
+        t_out, q_out = np.zeros((m, 3), np.float32), np.zeros((m, 4), np.float32)
+        pos = {int(i): k for k, i in enumerate(ids.tolist())}
+        known = np.array([int(i) in pos for i in deformation.anchor_ids.tolist()], bool)
+        rows = [pos[int(i)] for i in deformation.anchor_ids[known].tolist()]
+        t_out[known], q_out[known] = tr[rows], dq[rows]
+        if (~known).any() and len(ids):
+            then = AnchorDeformation(deformation.k, deformation.alpha, deformation.k_anchor)
+            then.anchors = np.stack([self.positions[int(i)] for i in ids.tolist()])
+            then._rebuild()
+            then.translation, then.dquat = torch.as_tensor(tr), torch.as_tensor(dq)
+            t_new, q_new = then.state_at(deformation.anchors[~known])
+            t_out[~known], q_out[~known] = t_new.numpy(), q_new.numpy()
+        return (torch.as_tensor(t_out).to(deformation.translation),
+                torch.as_tensor(q_out).to(deformation.dquat))
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """Flat numpy arrays (``np.savez``-ready; see ``docs/formats.md``, deformation history)."""
+        frames = sorted(self.frames)
+        ids = [self.frames[f][0] for f in frames]
+        pid = np.array(sorted(self.positions), np.int64)
+        return {
+            "frames": np.array(frames, np.int64),
+            "offsets": np.cumsum([0] + [len(i) for i in ids]).astype(np.int64),
+            "anchor_ids": np.concatenate(ids) if ids else np.zeros(0, np.int64),
+            "translation": np.concatenate([self.frames[f][1] for f in frames]) if ids else np.zeros((0, 3), np.float32),
+            "dquat": np.concatenate([self.frames[f][2] for f in frames]) if ids else np.zeros((0, 4), np.float32),
+            "position_ids": pid,
+            "positions": np.stack([self.positions[int(i)] for i in pid]) if len(pid) else np.zeros((0, 3)),
+        }
+
+    @classmethod
+    def from_arrays(cls, a: dict[str, Any]) -> "DeformationHistory":
+        """Rebuild from :meth:`arrays`."""
+        h = cls()
+        off = np.asarray(a["offsets"], np.int64)
+        for k, f in enumerate(np.asarray(a["frames"]).tolist()):
+            s = slice(int(off[k]), int(off[k + 1]))
+            h.frames[int(f)] = (np.asarray(a["anchor_ids"][s], np.int64), np.asarray(a["translation"][s], np.float32),
+                                np.asarray(a["dquat"][s], np.float32))
+        h.positions = {int(i): np.asarray(p, np.float64) for i, p in zip(np.asarray(a["position_ids"]).tolist(),
+                                                                        np.asarray(a["positions"]))}
+        return h

@@ -32,7 +32,7 @@ __all__ = ["SH_C0", "GaussianModel", "rgb_to_sh", "sh_to_rgb", "knn_mean_distanc
 # The per-Gaussian tensors, in the order state_dict() and the optimiser use them.
 PARAM_NAMES = ("means", "quats", "log_scales", "opacity_logits", "f_dc")
 # Bookkeeping per Gaussian (int64, not optimised).
-AUX_NAMES = ("visits", "last_seen")
+AUX_NAMES = ("visits", "last_seen", "born")
 
 # Opacity logits are clamped to this range when seeded (sigmoid(±9.2) ≈ 1e-4 from 0/1).
 _LOGIT_LIMIT = 9.2
@@ -108,6 +108,7 @@ class GaussianModel:
         self.f_dc = z(0, 3)
         self.visits = torch.zeros(0, dtype=torch.int64, device=self.device)
         self.last_seen = torch.zeros(0, dtype=torch.int64, device=self.device)
+        self.born = torch.zeros(0, dtype=torch.int64, device=self.device)  # the frame that added each Gaussian
 
     def __len__(self) -> int:
         return int(self.means.shape[0])
@@ -159,7 +160,7 @@ class GaussianModel:
     def append(self, params: dict[str, Any], frame: int = 0) -> int:
         """Append Gaussians given as arrays (numpy or torch) named as :data:`PARAM_NAMES`; return the count.
 
-        ``frame`` initialises their ``last_seen``.
+        ``frame`` initialises their ``last_seen`` and ``born``.
         """
         n = len(params["means"])
         for name in PARAM_NAMES:
@@ -171,6 +172,7 @@ class GaussianModel:
         self.visits = torch.cat([self.visits, torch.zeros(n, dtype=torch.int64, device=self.device)])
         self.last_seen = torch.cat([self.last_seen, torch.full((n,), int(frame), dtype=torch.int64,
                                                                device=self.device)])
+        self.born = torch.cat([self.born, torch.full((n,), int(frame), dtype=torch.int64, device=self.device)])
         return n
 
     def keep(self, mask: torch.Tensor) -> None:

@@ -62,7 +62,7 @@ from t2m.errors import InputError
 from t2m.geometry.align import MAPPER_LIFT_LIMITS, lift_correspondences
 from t2m.geometry.se3 import se3_exp, se3_exp_torch, se3_inverse
 from t2m.mapping import losses
-from t2m.mapping.deformation import AnchorDeformation, anchor_weights
+from t2m.mapping.deformation import AnchorDeformation, DeformationHistory, anchor_weights
 from t2m.mapping.gaussians import PARAM_NAMES, GaussianModel
 from t2m.mapping.rasterizer import render as rasterize
 from t2m.options import StrEnum
@@ -196,6 +196,29 @@ def _as_mapping_config(config: Any) -> MappingConfig:
     raise InputError(f"Mapper: config must be a Config or MappingConfig, got {type(config).__name__}")
 
 
+def resolve_device(name: str | torch.device | None) -> torch.device:
+    """The torch device of ``mapping.device`` / ``--device``: ``cpu``, ``cuda`` (or ``cuda:N``), ``auto``.
+
+    ``auto`` is CUDA when torch sees a GPU, else the CPU.
+
+    Raises:
+        InputError: ``cuda`` without a GPU torch can use, or an unknown name.
+    """
+    if isinstance(name, torch.device):
+        return name
+    name = "cpu" if name is None else str(name)
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cuda" or name.startswith("cuda:"):
+        if not torch.cuda.is_available():
+            raise InputError(f"device {name!r}: torch sees no CUDA GPU (torch {torch.__version__}, "
+                             f"CUDA build {torch.version.cuda or 'none'}); use --device cpu or auto")
+        return torch.device(name)
+    if name != "cpu":
+        raise InputError(f"device {name!r}: expected cpu, cuda or auto")
+    return torch.device("cpu")
+
+
 class Mapper:
     """Online deformable 3DGS mapper; see the module docstring for one frame's steps.
 
@@ -204,7 +227,7 @@ class Mapper:
         width, height: image size, px.
         config: a :class:`~t2m.config.Config` (its ``mapping`` section) or a
             :class:`~t2m.config.MappingConfig`; None = defaults.
-        device: torch device (None: CPU); the tensors' dtype is float32.
+        device: torch device (None: the config's ``device``, :func:`resolve_device`); the tensors' dtype is float32.
         record_curve: record the PSNR after every iteration (costs a render each).
 
     Example::
@@ -224,8 +247,10 @@ class Mapper:
                 raise InputError(f"Mapper: {name} must be a positive int, got {v!r}")
         self.K = K
         self.width, self.height = int(width), int(height)
-        self.device = torch.device(device) if device is not None else torch.device("cpu")
+        self.device = resolve_device(self.cfg.device if device is None else device)
         self.dtype = torch.float32
+        # the anchors' state after every frame (t2m render --frame); None when mapping.record_deformation is off
+        self.history: DeformationHistory | None = DeformationHistory() if self.cfg.record_deformation else None
         self.record_curve = bool(record_curve)
         self._K_t = torch.as_tensor(K, dtype=self.dtype, device=self.device)
         # δξ is optimised as δξ / scale (Adam lr 1): per-component step sizes [ρ ×3, φ ×3]
@@ -269,15 +294,46 @@ class Mapper:
         return rasterize(means, quats, g.log_scales, g.opacity_logits, g.colors(), self._K_t, T_c_w,
                          self.width, self.height, check_inputs=False)
 
-    def render(self, T_w_c: Any) -> dict[str, np.ndarray]:
-        """Render the current (deformed) map at camera-to-world ``T_w_c``: rgb, depth, alpha (numpy)."""
+    def _deformed_at(self, frame: int | None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        """(means, quats, selection) deformed as at ``frame`` (None: now; selection None = every Gaussian).
+
+        At a past frame: the Gaussians added up to it (``born <= frame``), deformed
+        with the anchor state recorded then (:class:`DeformationHistory`).
+        """
+        if frame is None:
+            means, quats = self._deformed()
+            return means, quats, None
+        if self.history is None:
+            raise InputError("Mapper: no deformation history (mapping.record_deformation was off for this run)")
+        g = self.gaussians
+        sel = g.born <= int(frame)
+        if self.cfg.no_deformation or self.deformation.n_anchors == 0:
+            return g.means[sel], g.quats[sel], sel
+        tr, dq = self.history.state_for(int(frame), self.deformation)
+        means, quats = self.deformation.deform(g.means, g.quats, tr, dq)
+        return means[sel], quats[sel], sel
+
+    def render(self, T_w_c: Any, frame: int | None = None) -> dict[str, np.ndarray]:
+        """Render the map at camera-to-world ``T_w_c``: rgb, depth, alpha (numpy).
+
+        ``frame``: deformed as after that mapped frame (see :meth:`_deformed_at`); None = the current state.
+        """
         T = as_pose(T_w_c, "T_w_c", "Mapper.render")
+        H, W = self.height, self.width
+        empty = {"rgb": np.zeros((H, W, 3), np.float32), "depth": np.zeros((H, W), np.float32),
+                 "alpha": np.zeros((H, W), np.float32)}
         if len(self.gaussians) == 0:
-            H, W = self.height, self.width
-            return {"rgb": np.zeros((H, W, 3), np.float32), "depth": np.zeros((H, W), np.float32),
-                    "alpha": np.zeros((H, W), np.float32)}
+            return empty
         with torch.no_grad():
-            out = self._render(self._tensor(se3_inverse(T)))
+            if frame is None:
+                out = self._render(self._tensor(se3_inverse(T)))
+            else:
+                means, quats, sel = self._deformed_at(frame)
+                if len(means) == 0:
+                    return empty
+                g = self.gaussians
+                out = rasterize(means, quats, g.log_scales[sel], g.opacity_logits[sel], g.colors()[sel], self._K_t,
+                                self._tensor(se3_inverse(T)), W, H, check_inputs=False)
         return {"rgb": out.rgb.cpu().numpy(), "depth": out.depth.cpu().numpy(), "alpha": out.alpha.cpu().numpy()}
 
     # ------------------------------------------------------------------ state
@@ -305,6 +361,7 @@ class Mapper:
             "n_frames": self.n_frames,
             "rng": copy.deepcopy(self.rng.bit_generator.state),
             "prev": None if self._prev is None else self._prev.to_dict(),
+            "history": None if self.history is None else self.history.arrays(),
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -318,9 +375,11 @@ class Mapper:
         self.rng.bit_generator.state = copy.deepcopy(state["rng"])
         prev = state.get("prev")
         self._prev = None if prev is None else PrevFrame.from_dict(prev)
+        hist = state.get("history")
+        self.history = None if hist is None else DeformationHistory.from_arrays(hist)
 
-    def gaussian_arrays(self) -> dict[str, np.ndarray]:
-        """The Gaussians in their current deformed state, as the 3DGS PLY stores them.
+    def gaussian_arrays(self, frame: int | None = None) -> dict[str, np.ndarray]:
+        """The Gaussians in their current deformed state (``frame``: as at that frame), as the 3DGS PLY stores them.
 
         Returns:
             float32 numpy arrays: ``means`` (N, 3) world metres, ``normals`` (N, 3)
@@ -328,11 +387,12 @@ class Mapper:
             ``log_scales`` (N, 3), ``quats_wxyz`` (N, 4) normalised.
         """
         with torch.no_grad():
-            means, quats = self._deformed()
+            means, quats, sel = self._deformed_at(frame)
             quats = quats / torch.linalg.vector_norm(quats, dim=-1, keepdim=True).clamp_min(1e-12)
             g = self.gaussians
-            out = {"means": means, "normals": torch.zeros_like(means), "f_dc": g.f_dc,
-                   "opacity_logits": g.opacity_logits, "log_scales": g.log_scales, "quats_wxyz": quats}
+            pick = (lambda x: x) if sel is None else (lambda x: x[sel])  # noqa: E731
+            out = {"means": means, "normals": torch.zeros_like(means), "f_dc": pick(g.f_dc),
+                   "opacity_logits": pick(g.opacity_logits), "log_scales": pick(g.log_scales), "quats_wxyz": quats}
             return {k: v.detach().cpu().numpy().astype(np.float32) for k, v in out.items()}
 
     # ------------------------------------------------------------------ growth and pruning
@@ -769,6 +829,8 @@ class Mapper:
         """
         if record_prev:
             self._prev = PrevFrame(depth=fr.depth, mask=fr.mask, T_w_c=T_w_c.copy())
+        if self.history is not None:
+            self.history.record(fr.index, self.deformation)
         self.n_frames += 1
         kw.setdefault("psnr", float("nan"))
         for key, val in (("n_added", 0), ("n_pruned", 0), ("iterations", 0), ("pose_optimised", False),

@@ -31,9 +31,12 @@ def test_save_load_and_open_rectified(tmp_path: Path):
     rect = StereoRectifier(src.calibration)
     path = write_rectification(tmp_path / "ws", rect, source=tmp_path / "seq")
     assert path == tmp_path / "ws" / RECTIFICATION_FILE
-    # the file is the rectifier's record as indented JSON, byte for byte
-    assert path.read_text() == json.dumps(rect.to_dict(tmp_path / "seq"), indent=2) + "\n"
+    # the file is the rectifier's record, plus the paths relative to the workspace
     rec = json.loads((tmp_path / "ws" / RECTIFICATION_FILE).read_text())
+    expected = rect.to_dict(tmp_path / "seq")
+    expected["source_rel"] = "../seq"
+    expected["calibration"]["file_rel"] = "../seq/StereoCalibration.ini"
+    assert rec == expected
     assert rec["size"] == [160, 128] and rec["fB_px_m"] == pytest.approx(rect.fB)
     assert read_rectification(Workspace(tmp_path / "ws")) == rec
     back = load_rectifier(tmp_path / "ws")
@@ -64,3 +67,48 @@ def test_missing_record_names_file_and_stage(tmp_path: Path):
     (tmp_path / "ws" / RECTIFICATION_FILE).write_text("[1, 2]")
     with pytest.raises(InputError, match="rectification.json: expected a JSON object"):
         read_rectification(tmp_path / "ws")
+
+
+def _run_in(cwd: Path, argv: list[str], monkeypatch) -> int:
+    from t2m.cli.main import main
+
+    monkeypatch.chdir(cwd)
+    return main(argv)
+
+
+def test_workspace_reads_from_any_directory_and_after_moving(tmp_path: Path, monkeypatch, capsys):
+    """Made with relative paths in one folder; read from another, moved, and with the data moved."""
+    import shutil
+
+    cfg = SynthConfig(width=160, height=128, frames=2, pngs=True, seed=1)
+    write_sequence(cfg, tmp_path / "proj" / "seq", progress=False)
+    (tmp_path / "elsewhere").mkdir()
+    monkeypatch.delenv("T2M_DATA", raising=False)
+    assert _run_in(tmp_path / "proj", ["rectify", "seq", "--out", "ws", "-q"], monkeypatch) == 0
+    rec = read_rectification(tmp_path / "proj" / "ws")
+    assert Path(rec["source"]).is_absolute() and Path(rec["calibration"]["file"]).is_absolute()
+    assert rec["source_rel"] == "../seq"
+    # another working directory (before: the calibration path was relative to the old one)
+    monkeypatch.chdir(tmp_path / "elsewhere")
+    with open_rectified(tmp_path / "proj" / "ws") as rs:
+        assert len(rs) == 2
+    # the whole project moved: the absolute paths are stale, the relative ones hold
+    shutil.move(tmp_path / "proj", tmp_path / "moved")
+    with open_rectified(tmp_path / "moved" / "ws") as rs:
+        assert len(rs) == 2
+    # the data moved away from the workspace: a one-line error naming the recorded paths ...
+    shutil.move(tmp_path / "moved" / "seq", tmp_path / "data_here")
+    with pytest.raises(InputError) as err:
+        open_rectified(tmp_path / "moved" / "ws")
+    msg = str(err.value)
+    assert "\n" not in msg and str(tmp_path / "proj" / "seq") in msg and str(tmp_path / "moved" / "seq") in msg
+    assert "--data" in msg and "T2M_DATA" in msg
+    # ... and --data / $T2M_DATA point at the new place (the calibration inside it moved along)
+    with open_rectified(tmp_path / "moved" / "ws", data=tmp_path / "data_here") as rs:
+        assert len(rs) == 2
+    monkeypatch.setenv("T2M_DATA", str(tmp_path / "data_here"))
+    with open_rectified(tmp_path / "moved" / "ws") as rs:
+        assert len(rs) == 2
+    monkeypatch.setenv("T2M_DATA", str(tmp_path / "nowhere"))
+    with pytest.raises(InputError, match=r"\$T2M_DATA .*nowhere: no such file or folder"):
+        open_rectified(tmp_path / "moved" / "ws")
