@@ -90,6 +90,7 @@ class MappingStage:
 
         self.ws, self.cfg = ws, config
         self.mapper = Mapper(K, size[0], size[1], config)
+        self.last: tuple[int, Any, Any] | None = None  # (t, rectified frame, MapResult) of the last mapped frame
 
     def process(self, t: int, frame: Any, depth: np.ndarray, T_w_c_init: np.ndarray, gate_open: bool,
                 correspondences: Any) -> Any:
@@ -98,8 +99,13 @@ class MappingStage:
         from t2m.io.workspace import atomic_write_image
 
         m = self.mapper.process(t, frame.left, depth, frame.mask, T_w_c_init, gate_open, correspondences)
+        self.last = (t, frame, m)
         if self.cfg.run.save_renders and m.render is not None:
             atomic_write_image(self.ws.frame_path("renders", t, "png"), to_uint8(m.render))
+        if self.cfg.run.save_render_depth and m.render_depth is not None:
+            from t2m.io.depth import write_render_depth
+
+            write_render_depth(self.ws.root, t, m.render_depth)
         return m
 
 

@@ -267,33 +267,60 @@ def map_workspace(ws: str | Path, config: Config, frames: int | None = None, pro
     return summary
 
 
+def restore_mapper(ws: str | Path, config: Config) -> tuple[Any, dict[str, Any]]:
+    """(mapper, checkpoint state) of a run, restored from ``WS/checkpoint/state.pt``."""
+    from t2m.mapping.mapper import Mapper
+
+    state = load_checkpoint(ws)
+    m = state["mapper"]
+    mapper = Mapper(np.asarray(m["K"]), int(m["width"]), int(m["height"]), config)
+    mapper.load_state_dict(m)
+    return mapper, state
+
+
+def _check_frame_recorded(mapper: Any, frame: int, ws: Path) -> None:
+    """InputError naming the checkpoint when ``frame``'s deformation was not recorded."""
+    if mapper.history is None:
+        raise InputError(f"{ws / 'checkpoint/state.pt'}: no per-frame deformation recorded "
+                         "(the run had mapping.record_deformation off)")
+    if int(frame) not in mapper.history.frames:
+        have = sorted(mapper.history.frames)
+        raise InputError(f"--frame {frame}: not a mapped frame of {ws} (mapped: {len(have)} frames, "
+                         f"{have[0] if have else '-'}..{have[-1] if have else '-'})")
+
+
 def export_workspace(ws: str | Path, config: Config, out: str | Path | None = None, ply: bool = True,
-                     mesh: bool = True, pointcloud: bool = True, colmap: bool = False) -> dict[str, Any]:
+                     mesh: bool = True, pointcloud: bool = True, colmap: bool = False, frame: int | None = None,
+                     data: str | Path | None = None) -> dict[str, Any]:
     """``t2m export``: restore a run's map from its checkpoint and export it into ``out`` (default WS).
 
     Only the poses of WS/trajectory.tum up to the checkpoint's last frame are used (the ones
     the checkpointed map has seen). ``colmap``: a COLMAP model of the rectified left frames
-    and their refined poses under ``out/colmap``. Returns what :func:`export_map` returns,
-    plus ``colmap`` and ``last_frame``.
+    and their refined poses under ``out/colmap``. ``frame``: only ``gaussians_NNNNNN.ply``, the
+    map as at that mapped frame (the Gaussians added up to it, deformed as then). ``data``: the
+    sequence's new place when it moved. Returns what :func:`export_map` returns, plus ``colmap``
+    and ``last_frame`` (with ``frame``: ``gaussians``, ``path``, ``frame``, ``last_frame``).
     """
     from t2m.io.rectification import open_rectified
     from t2m.io.colmap import write_colmap_model
     from t2m.io.trajectory import load_trajectory
     from t2m.io.workspace import Workspace, atomic_write_image
     from t2m.imageops import sh_to_rgb
-    from t2m.mapping.mapper import Mapper
+    from t2m.pipeline import export_gaussians
 
     ws = Path(ws)
     out = Workspace(ws if out is None else out)
-    state = load_checkpoint(ws)
-    m = state["mapper"]
-    mapper = Mapper(np.asarray(m["K"]), int(m["width"]), int(m["height"]), config)
-    mapper.load_state_dict(m)
+    mapper, state = restore_mapper(ws, config)
+    if frame is not None:
+        _check_frame_recorded(mapper, frame, ws)
+        path = out.path(f"gaussians_{int(frame):06d}.ply")
+        n = export_gaussians(mapper.gaussian_arrays(int(frame)), path)
+        return {"gaussians": n, "path": str(path), "frame": int(frame), "last_frame": int(state["last_frame"])}
     if not (ws / "trajectory.tum").is_file():
         raise InputError(f"{ws / 'trajectory.tum'}: not found (written by `t2m run`)")
     traj = load_trajectory(ws / "trajectory.tum")
     traj = traj.head(int(np.searchsorted(traj.frames, int(state["last_frame"]), side="right")))
-    with open_rectified(ws) as source:
+    with open_rectified(ws, data) as source:
         T_rect = list(traj.to("rect", source.rectifier.T_rect_raw).T_w_c)
         done = export_map(mapper, out.root, T_rect, config, ply=ply, mesh=mesh, pointcloud=pointcloud)
         if colmap:
@@ -309,3 +336,80 @@ def export_workspace(ws: str | Path, config: Config, out: str | Path | None = No
             done["colmap"] = {"images": len(names), "points": int(len(g["means"]))}
     done["last_frame"] = int(state["last_frame"])
     return done
+
+
+def _render_pose(ws: Path, frame: int, pose: str | Path | None, T_rect_raw: np.ndarray) -> np.ndarray:
+    """The rectified camera-to-world pose to render ``frame`` at: ``pose``'s, else the run's refined one.
+
+    ``pose``: a TUM / KITTI file of raw-left-camera poses (as trajectory.tum); its pose with
+    timestamp ``frame`` if it has one, else its only pose.
+    """
+    from t2m.io.trajectory import load_trajectory, read_trajectory
+
+    if pose is not None:
+        stamps, T = read_trajectory(pose)
+        hit = np.flatnonzero(np.abs(stamps - frame) < 1e-6)
+        if len(hit) == 0 and len(T) != 1:
+            raise InputError(f"--pose {pose}: no pose with timestamp {frame} (and more than one pose)")
+        T_raw = T[hit[0]] if len(hit) else T[0]
+        return T_raw @ np.linalg.inv(T_rect_raw)
+    path = ws / "trajectory.tum"
+    if not path.is_file():
+        raise InputError(f"{path}: not found (written by `t2m run`); give --pose FILE")
+    traj = load_trajectory(path)
+    if frame not in set(traj.frames.tolist()):
+        raise InputError(f"{path}: has no pose of frame {frame}; give --pose FILE")
+    return traj.to("rect", T_rect_raw).pose(frame)
+
+
+def render_workspace(ws: str | Path, config: Config, frames: list[int] | None = None, pose: str | Path | None = None,
+                     out: str | Path | None = None, video: str | Path | None = None,
+                     data: str | Path | None = None, progress: bool = False) -> dict[str, Any]:
+    """``t2m render``: the checkpointed map rendered as it was at mapped frames (colour, depth, a video).
+
+    Each frame T of ``frames`` (None: every mapped frame) is rendered with the Gaussians added
+    up to T, deformed with the anchor state recorded after T, at T's refined pose (or
+    ``pose``'s) into ``out`` (default WS/render): ``NNNNNN.png`` (colour) and
+    ``depth/NNNNNN.npy`` (float32 m, 0 = nothing rendered). ``video``: an mp4 with the
+    rectified input on the left and the render on the right, one frame per rendered T.
+
+    Returns ``frames`` (rendered), ``out``, ``video`` (path or None), ``last_frame``.
+    """
+    from tqdm import tqdm
+
+    from t2m.imageops import to_uint8
+    from t2m.io.rectification import load_rectifier, open_rectified
+    from t2m.io.video import VideoWriter
+    from t2m.io.workspace import Workspace, atomic_save_npy, atomic_write_image
+
+    ws = Path(ws)
+    mapper, state = restore_mapper(ws, config)
+    if frames is None:
+        if mapper.history is None:
+            _check_frame_recorded(mapper, 0, ws)
+        frames = sorted(mapper.history.frames)
+    for t in frames:
+        _check_frame_recorded(mapper, t, ws)
+    dest = Workspace(ws / "render" if out is None else out)
+    T_rect_raw = load_rectifier(ws).T_rect_raw
+    writer = source = None
+    done = False
+    try:
+        if video is not None:
+            source = open_rectified(ws, data)
+            writer = VideoWriter(video, fps=float(getattr(source.source, "fps", 0.0) or 10.0))
+        for t in tqdm(frames, desc="render", unit="frame", disable=not progress):
+            r = mapper.render(_render_pose(ws, t, pose, T_rect_raw), frame=t)
+            rgb = to_uint8(np.clip(r["rgb"], 0, 1))
+            atomic_write_image(dest.frame_path("", t, "png"), rgb)
+            atomic_save_npy(dest.frame_path("depth", t, "npy"), r["depth"].astype(np.float32))
+            if writer is not None:
+                writer.write(np.concatenate([to_uint8(source.frame(t).left, "half_even"), rgb], axis=1))
+        done = True
+    finally:
+        if writer is not None:
+            writer.close(keep=done)
+        if source is not None:
+            source.close()
+    return {"frames": list(frames), "out": str(dest.root), "video": None if video is None else str(video),
+            "last_frame": int(state["last_frame"])}

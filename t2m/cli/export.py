@@ -29,6 +29,11 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--pointcloud", action="store_true", help="pointcloud.ply + qa.json")
     p.add_argument("--colmap", action="store_true", help="COLMAP model under colmap/")
     p.add_argument("--out", default=None, metavar="DIR", help="output folder (default: WS)")
+    p.add_argument("--frame", type=int, default=None, metavar="T",
+                   help="only gaussians_TTTTTT.ply: the map as at mapped frame T (Gaussians added up to T, "
+                        "deformed as then)")
+    p.add_argument("--data", default=None, metavar="DIR",
+                   help="the sequence's new place, when it moved since the run (also $T2M_DATA)")
     return p
 
 
@@ -39,9 +44,17 @@ def run(args: argparse.Namespace) -> int:
     ws = require_workspace(Path(args.ws), f"t2m run DATA --out {args.ws}")
     cfg = workspace_config(args, ws)
     out = Path(args.out) if args.out else ws
+    if args.frame is not None:
+        if args.mesh or args.pointcloud or args.colmap:
+            from t2m.errors import InputError
+
+            raise InputError("--frame: writes only the PLY of that frame; drop --mesh / --pointcloud / --colmap")
+        done = export_workspace(ws, cfg, out, frame=args.frame)
+        print(f"t2m export: map as at frame {done['frame']} -> {done['path']} ({done['gaussians']} Gaussians)")
+        return 0
     want_any = args.ply or args.mesh or args.pointcloud or args.colmap
     ply, mesh, pc = (args.ply, args.mesh, args.pointcloud) if want_any else (True, True, True)
-    done = export_workspace(ws, cfg, out, ply=ply, mesh=mesh, pointcloud=pc, colmap=args.colmap)
+    done = export_workspace(ws, cfg, out, ply=ply, mesh=mesh, pointcloud=pc, colmap=args.colmap, data=args.data)
     parts = []
     if "gaussians" in done:
         parts.append(f"gaussians.ply ({done['gaussians']} Gaussians)")

@@ -16,7 +16,7 @@ from t2m import __version__
 from t2m.errors import T2MError
 
 # Stage modules, in the order `t2m --help` lists them.
-STAGES = ("synth", "info", "rectify", "depth", "track", "gate", "odometry", "graph", "map", "run", "export", "perturb", "eval", "demo")
+STAGES = ("synth", "info", "rectify", "depth", "track", "gate", "odometry", "graph", "map", "run", "export", "render", "perturb", "eval", "demo")
 
 EXIT_USAGE = 2
 

@@ -36,6 +36,10 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--no-gate", action="store_true",
                    help="ablation: no motion gate (no static constraints, pose refined on every frame)")
     p.add_argument("--resume", action="store_true", help="continue from WS/checkpoint/")
+    p.add_argument("--device", choices=("cpu", "cuda", "auto"), default=None,
+                   help="torch device of the mapper (mapping.device; default cpu; auto = cuda when torch sees a GPU)")
+    p.add_argument("--rerun", nargs="?", const="spawn", default=None, metavar="FILE.rrd|spawn",
+                   help="log every frame to Rerun: into FILE.rrd, or a spawned viewer (default); needs t2m[viz]")
     return p
 
 
@@ -54,11 +58,25 @@ def run(args: argparse.Namespace) -> int:
         cfg.mapping.no_gating = True
     if cfg.mapping.no_gating:
         cfg.odometry.use_gate = False
+    if args.device is not None:
+        cfg.mapping.device = args.device
     cfg.validate()
+    from t2m.mapping.mapper import resolve_device
+
+    resolve_device(cfg.mapping.device)  # `cuda` without a GPU: one line, before anything is written
     size = parse_size(args.size) if args.size is not None else None
     pipe = Pipeline(args.data, args.out, cfg, prior=args.prior, size=size, start=args.start, end=args.end,
                     resume=args.resume)
-    s = pipe.run(progress=show_progress(cfg, args))
+    viz = None
+    if args.rerun is not None:
+        from t2m.viz.rerun import RerunLogger
+
+        viz = RerunLogger(pipe, args.rerun)
+    try:
+        s = pipe.run(progress=show_progress(cfg, args), on_frame=None if viz is None else viz.on_frame)
+    finally:
+        if viz is not None:
+            viz.close()
     sec = s.get("seconds_median", {})
     print(f"t2m run: {s['frames']} frames, gate open on {s.get('gate_open', 0)}, "
           f"{s.get('n_gaussians', 0)} Gaussians, mean PSNR {_f(s.get('psnr_mean'))} dB")

@@ -26,6 +26,14 @@ without one): PSNR and SSIM (:mod:`t2m.eval.image_metrics`) per frame, and
 their means over frames. Without renders (or without ``WS/rectification.json``)
 the image metrics are skipped with a note.
 
+Depth: ``WS/renders/depth/*.npy`` against the ground-truth depth of the
+sequence (``gt/depth/``) or else the stereo depth (``WS/depth/``): RMSE, abs-rel
+and δ < 1.25 over tissue (:mod:`t2m.eval.depth_metrics`); skipped with a note
+without rendered depth.
+
+A workspace whose data moved since the run reads it from ``data`` (``--data``,
+or ``$T2M_DATA``; :func:`t2m.io.rectification.resolve_source`).
+
 Results are merged into ``WS/metrics.json`` under the key ``"eval"``
 (:func:`t2m.io.metrics.merge_metrics`); keys that other stages wrote are kept.
 """
@@ -114,7 +122,7 @@ def trajectory_report(T_w_c_est: np.ndarray, T_w_c_gt: np.ndarray, delta: int = 
     return out
 
 
-def image_report(ws: str | Path) -> dict[str, Any]:
+def image_report(ws: str | Path, data: str | Path | None = None) -> dict[str, Any]:
     """PSNR / SSIM of ``WS/renders/*.png`` against the rectified left frames (see the module docstring).
 
     Returns:
@@ -134,7 +142,7 @@ def image_report(ws: str | Path) -> dict[str, Any]:
     from t2m.io.rectification import open_rectified
 
     rows = []
-    with open_rectified(ws) as src:
+    with open_rectified(ws, data) as src:
         n_frames = len(src)
         for index, path in renders:
             if index >= n_frames:
@@ -161,7 +169,7 @@ def image_report(ws: str | Path) -> dict[str, Any]:
 
 
 def evaluate_workspace(ws: str | Path, gt: str | Path, delta: int = 1, max_diff: float = MAX_DIFF,
-                       images: bool = True) -> dict[str, Any]:
+                       images: bool = True, depth: bool = True, data: str | Path | None = None) -> dict[str, Any]:
     """Trajectory and image metrics of a workspace (see the module docstring).
 
     Args:
@@ -170,11 +178,13 @@ def evaluate_workspace(ws: str | Path, gt: str | Path, delta: int = 1, max_diff:
         delta: RPE frame offset.
         max_diff: association tolerance on timestamps (frame indices here).
         images: False skips PSNR / SSIM.
+        depth: False skips the depth metrics.
+        data: the sequence's new place when it moved since the run.
 
     Returns:
         JSON-ready dict: ``estimate``, ``ground_truth`` (paths), ``matched``,
         ``unmatched``, ``trajectory`` (:func:`trajectory_report`), ``images``
-        (:func:`image_report`).
+        (:func:`image_report`), ``depth`` (:func:`t2m.eval.depth_metrics.depth_report`).
 
     Raises:
         InputError: a missing workspace / estimate / ground truth, fewer than
@@ -197,7 +207,10 @@ def evaluate_workspace(ws: str | Path, gt: str | Path, delta: int = 1, max_diff:
         "unmatched": int(len(T_est) - len(i_est)),
         "trajectory": trajectory_report(T_est[i_est], T_gt[i_gt], delta=delta),
     }
-    out["images"] = image_report(ws) if images else {"skipped": "not requested"}
+    from t2m.eval.depth_metrics import depth_report
+
+    out["images"] = image_report(ws, data) if images else {"skipped": "not requested"}
+    out["depth"] = depth_report(ws, gt, data) if depth else {"skipped": "not requested"}
     return out
 
 
@@ -221,4 +234,13 @@ def format_table(report: dict[str, Any]) -> str:
         lines += [f"{'PSNR mean over tissue [dB]':<34}{im['psnr_mean_db']:>12.3f}",
                   f"{'SSIM mean over tissue':<34}{im['ssim_mean']:>12.4f}",
                   f"{'frames with renders':<34}{im['n']:>12d}"]
+    dp = report.get("depth", {})
+    if "skipped" in dp:
+        lines.append(f"{'depth error':<34}{'skipped':>12}  ({dp['skipped']})")
+    elif dp:
+        lines += [f"depth against {dp['reference']}",
+                  f"{'depth RMSE over tissue [mm]':<34}{dp['rmse_mm_mean']:>12.4f}",
+                  f"{'depth abs-rel':<34}{dp['abs_rel_mean']:>12.4f}",
+                  f"{'depth delta < 1.25':<34}{dp['delta_1_25_mean']:>12.4f}",
+                  f"{'frames with rendered depth':<34}{dp['n']:>12d}"]
     return "\n".join(lines)

@@ -28,7 +28,8 @@ from t2m.errors import InputError
 from t2m.frontend.depth import PrecomputedDepth
 
 __all__ = ["PNG_DEPTH_UNIT_M", "NPY_IMPLAUSIBLE_M", "DepthFolder", "read_depth_map", "open_precomputed",
-           "workspace_depth_path", "write_workspace_depth", "read_workspace_depth"]
+           "workspace_depth_path", "write_workspace_depth", "read_workspace_depth", "render_depth_path",
+           "write_render_depth"]
 
 #: Depth per unit of a 16-bit PNG depth map, metres (the files hold millimetres).
 PNG_DEPTH_UNIT_M = 1e-3
@@ -143,6 +144,20 @@ def write_workspace_depth(ws: str | Path, index: int, depth: np.ndarray) -> Path
 
     path = workspace_depth_path(ws, index)
     atomic_save_npy(path, depth)
+    return path
+
+
+def render_depth_path(ws: str | Path, index: int) -> Path:
+    """``WS/renders/depth/NNNNNN.npy``: the map's rendered depth at frame ``index`` (``run.save_render_depth``)."""
+    return Path(ws) / "renders" / "depth" / f"{int(index):06d}.npy"
+
+
+def write_render_depth(ws: str | Path, index: int, depth: np.ndarray) -> Path:
+    """Write frame ``index``'s rendered depth (float32 metres, 0 = nothing rendered) atomically; returns the path."""
+    from t2m.io.workspace import atomic_save_npy
+
+    path = render_depth_path(ws, index)
+    atomic_save_npy(path, np.asarray(depth, np.float32))
     return path
 
 

@@ -101,6 +101,7 @@ class MapResult:
         losses: the terms of the last iteration (weighted sum under ``total``).
         status: one of :data:`STATUSES`.
         render: (H, W, 3) float32 render at ``T_w_c`` (None when skipped).
+        render_depth: (H, W) float32 rendered depth there, metres (alpha-weighted; None when skipped).
         n_track_anchors: anchors moved by the track-anchored initialisation.
         psnr_curve: with ``record_curve``: the PSNR before the joint optimisation
             and after each of its iterations (pose-only iterations first, when run).
@@ -119,6 +120,7 @@ class MapResult:
     losses: dict[str, float]
     status: str
     render: np.ndarray | None = None
+    render_depth: np.ndarray | None = None
     n_track_anchors: int = 0
     psnr_curve: list[float] = field(default_factory=list)
 
@@ -814,7 +816,8 @@ class Mapper:
             out = self._render(T_c_w)
             p = losses.psnr(out.rgb, tg.image, tg.color_mask)
             rgb = out.rgb.detach().cpu().numpy().astype(np.float32)
-        return {"psnr": p, "render": rgb}
+            depth = out.depth.detach().cpu().numpy().astype(np.float32)
+        return {"psnr": p, "render": rgb, "render_depth": depth}
 
     def _end_frame(self, fr: _Frame, status: str, T_w_c: np.ndarray, *, record_prev: bool = True,
                    **kw: Any) -> MapResult:

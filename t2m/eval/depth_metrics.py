@@ -1,0 +1,159 @@
+"""Rendered-depth error of a workspace: RMSE, abs-rel and δ < 1.25 over tissue pixels (``t2m eval``).
+
+What is compared:
+
+- **Prediction**: ``WS/renders/depth/NNNNNN.npy``, the map's depth rendered at
+  each mapped frame's refined pose (float32 metres, rectified left camera;
+  written when ``run.save_render_depth`` is on, or by ``t2m render WS --all``).
+- **Reference**, the first that exists: the sequence's ground-truth depth
+  ``gt/depth/NNNNNN.npy`` (the synthetic scenes ship it: z in the **raw** left
+  camera, at the sequence's native size), else the run's stereo depth
+  ``WS/depth/NNNNNN.npy`` (rectified left camera). Ground truth of the raw camera
+  is brought into the rectified one by :func:`raw_depth_to_rectified`, so scenes
+  made with ``--distort`` (or any rectifier that turns the camera) compare the
+  same surface point per pixel.
+- **Pixels**: the rectified tissue mask of the frame (tool pixels and the
+  invalid border out), where both depths are positive and finite.
+
+Figures (the usual monocular/stereo depth metrics): ``rmse_mm`` =
+sqrt(mean (d − d*)²) in mm, ``abs_rel`` = mean |d − d*| / d*, ``delta_1_25`` =
+the fraction of pixels with max(d/d*, d*/d) < 1.25; per frame, and their means
+over frames.
+"""
+
+from __future__ import annotations
+
+import logging
+import re
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from t2m.errors import InputError
+
+log = logging.getLogger(__name__)
+
+__all__ = ["depth_errors", "raw_depth_to_rectified", "depth_report", "DELTA"]
+
+#: Threshold of the δ accuracy: max(d/d*, d*/d) < DELTA.
+DELTA = 1.25
+_NPY_RE = re.compile(r"^(\d+)\.npy$")
+
+
+def depth_errors(pred: Any, ref: Any, mask: Any = None) -> dict[str, float]:
+    """RMSE (mm), abs-rel and δ < 1.25 of ``pred`` against ``ref`` (both (H, W) metres) over ``mask``.
+
+    Pixels count where the mask (None = all) holds and both depths are finite and
+    positive; ``n_pixels`` says how many. With none, the figures are NaN.
+
+    Raises:
+        InputError: the shapes differ.
+    """
+    d, g = np.asarray(pred, np.float64), np.asarray(ref, np.float64)
+    if d.shape != g.shape or d.ndim != 2:
+        raise InputError(f"depth_errors: prediction {d.shape} and reference {g.shape} must be the same (H, W)")
+    ok = np.isfinite(d) & np.isfinite(g) & (d > 0) & (g > 0)
+    if mask is not None:
+        ok &= np.asarray(mask, bool)
+    n = int(ok.sum())
+    if n == 0:
+        return {"rmse_mm": float("nan"), "abs_rel": float("nan"), "delta_1_25": float("nan"), "n_pixels": 0}
+    d, g = d[ok], g[ok]
+    ratio = np.maximum(d / g, g / d)
+    return {"rmse_mm": 1e3 * float(np.sqrt(np.mean((d - g) ** 2))), "abs_rel": float(np.mean(np.abs(d - g) / g)),
+            "delta_1_25": float(np.mean(ratio < DELTA)), "n_pixels": n}
+
+
+def raw_depth_to_rectified(depth_raw: np.ndarray, rectifier: Any) -> np.ndarray:
+    """Depth (z, metres) of the raw left camera → depth of the rectified left camera, per rectified pixel.
+
+    Each rectified pixel (u, v) looks along d = K_rect⁻¹ (u, v, 1); in the raw camera
+    that ray is R1ᵀ d, and it meets the raw image at the rectifier's map (distortion
+    included). The raw depth there (nearest pixel: no blending across edges) is
+    z_raw = s (R1ᵀ d)_z of the point s d, and the rectified depth is its z = s.
+    A map at another size than the rectifier's (a run with ``--size``) is resized
+    (nearest) first. 0 = no depth.
+    """
+    z = np.asarray(depth_raw, np.float32)
+    w, h = rectifier.size
+    if (z.shape[1], z.shape[0]) != (w, h):
+        z = cv2.resize(z, (w, h), interpolation=cv2.INTER_NEAREST)
+    z = np.where(np.isfinite(z) & (z > 0), z, 0.0).astype(np.float32)
+    if rectifier.is_identity:
+        return z
+    mx, my = rectifier._map_left
+    z_src = cv2.remap(z, mx, my, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+    rays = np.stack([u, v, np.ones_like(u)], -1) @ np.linalg.inv(rectifier.K).T
+    z_dir = rays @ np.asarray(rectifier.R1)[:, 2]  # (R1^T d)_z = column 3 of R1 . d
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out = np.where((z_src > 0) & (z_dir > 1e-9), z_src / z_dir, 0.0)
+    return out.astype(np.float32)
+
+
+def _gt_depth_dir(candidates: list[Path | None]) -> Path | None:
+    for c in candidates:
+        if c is None:
+            continue
+        folder = c if c.is_dir() else c.parent
+        if (folder / "gt" / "depth").is_dir():
+            return folder / "gt" / "depth"
+    return None
+
+
+def depth_report(ws: str | Path, gt: str | Path | None = None, data: str | Path | None = None) -> dict[str, Any]:
+    """Depth metrics of ``WS/renders/depth/*.npy`` (see the module docstring).
+
+    Args:
+        ws: the workspace.
+        gt: the ``--gt`` of ``t2m eval``: a sequence folder with ``gt/depth/`` is used first.
+        data: the sequence's new place, if it moved (:func:`t2m.io.rectification.open_rectified`).
+
+    Returns:
+        ``{"reference", "frames": [{"frame", "rmse_mm", "abs_rel", "delta_1_25", "n_pixels"}], "n",
+        "rmse_mm_mean", "abs_rel_mean", "delta_1_25_mean"}`` or ``{"skipped": reason}``.
+    """
+    from t2m.io.depth import read_depth_map, read_workspace_depth, workspace_depth_path
+    from t2m.io.rectification import open_rectified, resolve_source
+
+    ws = Path(ws)
+    folder = ws / "renders" / "depth"
+    renders = sorted((int(m.group(1)), p) for p in folder.glob("*.npy") if (m := _NPY_RE.match(p.name))) \
+        if folder.is_dir() else []
+    if not renders:
+        return {"skipped": f"no rendered depth in {folder} (run with --set run.save_render_depth=true, "
+                           f"or `t2m render {ws} --all`)"}
+    if not (ws / "rectification.json").is_file():
+        return {"skipped": f"{ws / 'rectification.json'} not found: the rendered frames' sequence is unknown"}
+    gt_dir = _gt_depth_dir([Path(gt) if gt is not None else None, resolve_source(ws, data)[0]])
+    reference = f"ground truth {gt_dir}" if gt_dir is not None else f"stereo depth {ws / 'depth'}"
+    rows = []
+    with open_rectified(ws, data) as src:
+        for index, path in renders:
+            if index >= len(src):
+                raise InputError(f"{path}: frame {index} is beyond the sequence's {len(src)} frames")
+            if gt_dir is not None:
+                gt_path = gt_dir / f"{index:06d}.npy"
+                if not gt_path.is_file():
+                    raise InputError(f"{gt_path}: ground-truth depth of rendered frame {index} not found")
+                ref = raw_depth_to_rectified(np.load(gt_path), src.rectifier)
+            elif workspace_depth_path(ws, index).is_file():
+                ref = read_workspace_depth(ws, index)
+            else:
+                log.warning("frame %d: no stereo depth in %s, left out of the depth metrics", index, ws / "depth")
+                continue
+            pred = read_depth_map(path)
+            if pred.shape != ref.shape:
+                raise InputError(f"{path}: rendered depth is {pred.shape[1]}x{pred.shape[0]}, the reference "
+                                 f"{ref.shape[1]}x{ref.shape[0]}")
+            row = depth_errors(pred, ref, src.frame(index).mask)
+            if row["n_pixels"]:
+                rows.append({"frame": index, **row})
+    if not rows:
+        return {"skipped": "no rendered frame has tissue pixels with both depths"}
+    out: dict[str, Any] = {"reference": reference, "frames": rows, "n": len(rows)}
+    for key in ("rmse_mm", "abs_rel", "delta_1_25"):
+        out[f"{key}_mean"] = float(np.mean([r[key] for r in rows]))
+    return out
