@@ -37,6 +37,8 @@ setup(
             "scikit-image>=0.26,<0.27",  # ships the Middlebury 2014 Motorcycle stereo pair
             "plyfile>=1.1,<2",  # independent reader of the 3DGS PLY in the tests
         ],
+        # `t2m run --rerun`: the live view (t2m/viz/rerun.py; written against 0.41's API)
+        "viz": ["rerun-sdk>=0.41,<0.42"],
     },
     entry_points={"console_scripts": ["t2m=t2m.cli.main:main"]},
 )

@@ -215,6 +215,12 @@ class DepthConfig:
 DEFORM_INITS = choices(DeformInit)
 
 
+def _check_choice(where: str, value: Any, allowed: tuple[str, ...]) -> None:
+    """ConfigError naming ``where`` unless ``value`` is one of ``allowed``."""
+    if value not in allowed:
+        raise ConfigError(f"{where}: expected one of {allowed}, got {value!r}")
+
+
 @dataclass
 class MappingConfig:
     """Online deformable Gaussian mapper, paper §2.2–2.3 (``t2m map``, ``t2m/mapping/mapper.py``).
@@ -283,10 +289,8 @@ class MappingConfig:
             raise ConfigError(f"mapping.init_opacity: expected 0..1 (exclusive), got {self.init_opacity}")
         if not 0.0 <= self.prune_opacity < 1.0 or not 0.0 < self.add_alpha <= 1.0:
             raise ConfigError("mapping: need 0 <= prune_opacity < 1 and 0 < add_alpha <= 1")
-        if self.device not in choices(Device):
-            raise ConfigError(f"mapping.device: expected one of {choices(Device)}, got {self.device!r}")
-        if self.deform_init not in DEFORM_INITS:
-            raise ConfigError(f"mapping.deform_init: expected one of {DEFORM_INITS}, got {self.deform_init!r}")
+        _check_choice("mapping.deform_init", self.deform_init, DEFORM_INITS)
+        _check_choice("mapping.device", self.device, choices(Device))
         if not 0.0 <= self.pose_alpha < 1.0:
             raise ConfigError(f"mapping.pose_alpha: must be in [0, 1), got {self.pose_alpha}")
         for name in ("scale_factor", "track_radius", "track_max_disp"):
