@@ -64,6 +64,10 @@ def run(args: argparse.Namespace) -> int:
     from t2m.mapping.mapper import resolve_device
 
     resolve_device(cfg.mapping.device)  # `cuda` without a GPU: one line, before anything is written
+    if args.rerun is not None:
+        from t2m.viz.rerun import check_target
+
+        check_target(args.rerun)  # a bad --rerun (or no rerun-sdk): before the workspace is made
     size = parse_size(args.size) if args.size is not None else None
     pipe = Pipeline(args.data, args.out, cfg, prior=args.prior, size=size, start=args.start, end=args.end,
                     resume=args.resume)

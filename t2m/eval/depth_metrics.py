@@ -138,7 +138,7 @@ def depth_report(ws: str | Path, gt: str | Path | None = None, data: str | Path 
                 gt_path = gt_dir / f"{index:06d}.npy"
                 if not gt_path.is_file():
                     raise InputError(f"{gt_path}: ground-truth depth of rendered frame {index} not found")
-                ref = raw_depth_to_rectified(np.load(gt_path), src.rectifier)
+                ref = raw_depth_to_rectified(read_depth_map(gt_path), src.rectifier)
             elif workspace_depth_path(ws, index).is_file():
                 ref = read_workspace_depth(ws, index)
             else:

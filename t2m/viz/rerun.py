@@ -30,7 +30,7 @@ import numpy as np
 
 from t2m.errors import InputError
 
-__all__ = ["RerunLogger", "rerun_available", "read_recording", "APP_ID"]
+__all__ = ["RerunLogger", "rerun_available", "read_recording", "check_target", "APP_ID"]
 
 #: Rerun application id of t2m's recordings.
 APP_ID = "t2m"
@@ -54,6 +54,14 @@ def _import_rerun() -> Any:
     return rr
 
 
+def check_target(target: str | Path) -> Any:
+    """The rerun module, after checking ``--rerun``'s value (``spawn`` or a ``.rrd`` path); InputError otherwise."""
+    rr = _import_rerun()
+    if str(target) != "spawn" and Path(target).suffix != ".rrd":
+        raise InputError(f"--rerun {target}: expected a .rrd file or 'spawn'")
+    return rr
+
+
 class RerunLogger:
     """Log a :class:`~t2m.pipeline.Pipeline` to Rerun after every frame (see the module docstring).
 
@@ -64,7 +72,7 @@ class RerunLogger:
     """
 
     def __init__(self, pipeline: Any, target: str | Path, every_gaussians: int = 1):
-        rr = _import_rerun()
+        rr = check_target(target)
         self.rr, self.pipe = rr, pipeline
         self.every_gaussians = max(1, int(every_gaussians))
         self.rec = rr.RecordingStream(APP_ID)
@@ -73,8 +81,6 @@ class RerunLogger:
             self.rec.spawn()
         else:
             path = Path(target)
-            if path.suffix != ".rrd":
-                raise InputError(f"--rerun {target}: expected a .rrd file or 'spawn'")
             path.parent.mkdir(parents=True, exist_ok=True)
             self.rec.save(str(path))
         self.rec.log("world", rr.ViewCoordinates.RDF, static=True)  # the camera's x right, y down, z forward

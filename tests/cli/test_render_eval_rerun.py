@@ -154,6 +154,13 @@ def test_rerun_recording_reads_back(project):
     assert min(n_pts) > 100
 
 
+@pytest.mark.skipif(not _rerun_ok(), reason="rerun-sdk (t2m[viz]) not installed")
+def test_bad_rerun_target_is_one_line_before_the_workspace(tmp_path, capsys, project):
+    assert main(["run", str(project / "proj" / "seq"), "--out", str(tmp_path / "ws"), "--rerun", "x.txt", "-q"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == "t2m: error: --rerun x.txt: expected a .rrd file or 'spawn'" and not (tmp_path / "ws").exists()
+
+
 @pytest.mark.skipif(torch.cuda.is_available(), reason="a CUDA GPU exists: the refusal cannot be shown")
 def test_cuda_without_a_gpu_is_one_line(tmp_path, capsys, project):
     assert main(["run", str(project / "proj" / "seq"), "--out", str(tmp_path / "ws"), "--device", "cuda", "-q"]) == 2
