@@ -53,6 +53,8 @@ setup(
             "hypothesis>=6.100,<7",  # property-based fuzzing of the parsers (tests/test_fuzz_parsers.py)
             "ruff>=0.17,<0.18",  # lint and complexity limits (ruff.toml), run by `make test`
         ],
+        # `t2m run --rerun`: the live view (t2m/viz/rerun.py; written against 0.41's API)
+        "viz": ["rerun-sdk>=0.41,<0.42"],
     },
     entry_points={"console_scripts": ["t2m=t2m.cli.main:main"]},
 )

@@ -28,6 +28,7 @@ from t2m.options import (
     AlignRefine,
     DeformInit,
     DepthMode,
+    Device,
     GateMode,
     GateWeighting,
     LRCheck,
@@ -206,6 +207,12 @@ class DepthConfig:
 DEFORM_INITS = choices(DeformInit)
 
 
+def _check_choice(where: str, value: Any, allowed: tuple[str, ...]) -> None:
+    """ConfigError naming ``where`` unless ``value`` is one of ``allowed``."""
+    if value not in allowed:
+        raise ConfigError(f"{where}: expected one of {allowed}, got {value!r}")
+
+
 @dataclass
 class MappingConfig:
     """Online deformable Gaussian mapper, paper §2.2–2.3 (``t2m map``, ``t2m/mapping/mapper.py``).
@@ -259,6 +266,8 @@ class MappingConfig:
     no_gating: bool = False  # ablation: refine the pose on every frame, whatever g_t
     no_deformation: bool = False  # ablation: rigid scene (no anchors, no deformation)
     seed: int = 0  # seed of the anchor sampling
+    device: Device = "cpu"  # torch device of the mapper: cpu | cuda | auto (cuda when torch sees a GPU, else cpu)
+    record_deformation: bool = True  # keep each mapped frame's anchor state (WS/deformation.npz; t2m render --frame)
 
     def validate(self) -> "MappingConfig":
         return validate_section(self)
@@ -275,6 +284,7 @@ class RunConfig:
     refine_sigma_trans: float = 0.0002  # the mapper's refined pose enters the pose graph with this sigma, m
     refine_sigma_rot: float = 0.002  # the same, rad
     save_renders: bool = True  # write WS/renders/NNNNNN.png
+    save_render_depth: bool = False  # also write the rendered depth, WS/renders/depth/NNNNNN.npy (float32 m)
     mesh_voxel: float = 0.001  # TSDF voxel of the exported mesh, m
     mesh_trunc: float = 0.004  # TSDF truncation distance, m
     mesh_min_component: int = 100  # mesh.ply: connected components of fewer triangles are dropped (0 = keep all)

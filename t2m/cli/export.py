@@ -35,6 +35,11 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
                    help="gaussians.ply SH degree 0..3 (3: zero f_rest_0..44, as Inria-derived loaders expect; "
                         "default: run.sh_degree)")
     p.add_argument("--out", default=None, metavar="DIR", help="output folder (default: WS)")
+    p.add_argument("--frame", type=int, default=None, metavar="T",
+                   help="only gaussians_TTTTTT.ply: the map as at mapped frame T (Gaussians added up to T, "
+                        "deformed as then)")
+    p.add_argument("--data", default=None, metavar="DIR",
+                   help="the sequence's new place, when it moved since the run (also $T2M_DATA)")
     return p
 
 
@@ -47,10 +52,18 @@ def run(args: argparse.Namespace) -> int:
     if args.sh_degree is not None:
         cfg.run.sh_degree = args.sh_degree
     out = Path(args.out) if args.out else ws
+    if args.frame is not None:
+        if args.mesh or args.pointcloud or args.colmap:
+            from t2m.errors import InputError
+
+            raise InputError("--frame: writes only the PLY of that frame; drop --mesh / --pointcloud / --colmap")
+        done = export_workspace(ws, cfg, out, frame=args.frame)
+        print(f"t2m export: map as at frame {done['frame']} -> {done['path']} ({done['gaussians']} Gaussians)")
+        return 0
     want_any = args.ply or args.mesh or args.pointcloud or args.colmap
     ply, mesh, pc = (args.ply, args.mesh, args.pointcloud) if want_any else (True, True, True)
     done = export_workspace(ws, cfg, out, ply=ply, mesh=mesh, pointcloud=pc, colmap=args.colmap,
-                            colmap_text=args.colmap_text)
+                            colmap_text=args.colmap_text, data=args.data)
     parts = []
     if "gaussians" in done:
         parts.append(f"gaussians.ply ({done['gaussians']} Gaussians)")

@@ -23,8 +23,8 @@ from t2m.cli.common import check_paths
 from t2m.errors import T2MError
 
 # Stage modules, in the order `t2m --help` lists them.
-STAGES = ("synth", "info", "rectify", "depth", "track", "gate", "odometry", "graph", "map", "run", "export", "perturb",
-          "eval", "demo")
+STAGES = ("synth", "info", "rectify", "depth", "track", "gate", "odometry", "graph", "map", "run", "export", "render",
+          "perturb", "eval", "demo")
 
 EXIT_USAGE = 2
 EXIT_SIGINT = 128 + signal.SIGINT  # 130

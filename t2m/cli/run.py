@@ -42,6 +42,10 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
                         "configuration or the prior differ from that run's)")
     p.add_argument("--overwrite", action="store_true",
                    help="replace the outputs of an earlier run in WS (without it a workspace holding any is refused)")
+    p.add_argument("--device", choices=("cpu", "cuda", "auto"), default=None,
+                   help="torch device of the mapper (mapping.device; default cpu; auto = cuda when torch sees a GPU)")
+    p.add_argument("--rerun", nargs="?", const="spawn", default=None, metavar="FILE.rrd|spawn",
+                   help="log every frame to Rerun: into FILE.rrd, or a spawned viewer (default); needs t2m[viz]")
     return p
 
 
@@ -64,14 +68,37 @@ def run(args: argparse.Namespace) -> int:
         cfg.mapping.no_gating = True
     if cfg.mapping.no_gating:
         cfg.odometry.use_gate = False
+    if args.device is not None:
+        cfg.mapping.device = args.device
     cfg.validate({"run.keyframe_every": f"--every {args.every}"} if args.every is not None else None)
+    from t2m.mapping.mapper import resolve_device
+
+    resolve_device(cfg.mapping.device)  # `cuda` without a GPU: one line, before anything is written
+    if args.rerun is not None:
+        from t2m.viz.rerun import check_target
+
+        check_target(args.rerun)  # a bad --rerun (or no rerun-sdk): before the workspace is made
     size = parse_size(args.size) if args.size is not None else None
     with workspace_log(args.out, f"t2m run {args.data} --out {args.out}"):
         pipe = Pipeline(args.data, args.out, cfg, prior=args.prior, size=size, start=args.start, end=args.end,
                         resume=args.resume, overwrite=args.overwrite)
-        s = pipe.run(progress=show_progress(cfg, args))
+        s = _run_observed(pipe, args)
         _report(s, pipe.ws.root)
     return 0
+
+
+def _run_observed(pipe: Any, args: argparse.Namespace) -> dict:
+    """``pipe.run`` with the Rerun observer when ``--rerun`` asks for it."""
+    viz = None
+    if args.rerun is not None:
+        from t2m.viz.rerun import RerunLogger
+
+        viz = RerunLogger(pipe, args.rerun)
+    try:
+        return pipe.run(progress=show_progress(pipe.cfg, args), on_frame=None if viz is None else viz.on_frame)
+    finally:
+        if viz is not None:
+            viz.close()
 
 
 def _report(s: dict, root: Any) -> None:
