@@ -17,7 +17,9 @@ $(STAMP): setup.py tools/setup_env.sh
 demo: setup
 	OMP_WAIT_POLICY=PASSIVE $(BIN)/t2m demo --out $(DEMO)
 
+# Lint and complexity limits (ruff.toml) first, then the suite.
 test: setup
+	$(BIN)/ruff check .
 	$(BIN)/python -m pytest $(PYTEST_ARGS) tests
 
 # The paper-table analogues on the synthetic suite -> docs/benchmarks.md (tools/reproduce.py).
