@@ -56,6 +56,44 @@ _N_KC = 8
 # --------------------------------------------------------------------------- StereoMIS .ini
 
 
+class _IniNumbers:
+    """Typed values of a parsed StereoMIS ini; every problem a CalibrationError naming the file and key."""
+
+    def __init__(self, parser: configparser.ConfigParser, path: Path):
+        self.parser, self.path = parser, path
+
+    def __call__(self, sec: str, key: str) -> float:
+        path, parser = self.path, self.parser
+        if not parser.has_option(sec, key):
+            raise CalibrationError(f"{path}: [{sec}] is missing key {key}")
+        raw = parser.get(sec, key).strip()
+        try:
+            v = float(raw)
+        except ValueError:
+            raise CalibrationError(f"{path}: [{sec}] {key} is not a number: {raw!r}") from None
+        if not np.isfinite(v):
+            raise CalibrationError(f"{path}: [{sec}] {key} is not finite: {raw!r}")
+        return v
+
+    def size(self, sec: str) -> tuple[int, int]:
+        out = []
+        for key in ("res_x", "res_y"):
+            v = self(sec, key)
+            if v != int(v) or v <= 0:
+                raise CalibrationError(f"{self.path}: [{sec}] {key} must be a positive whole number of pixels, got {v}")
+            out.append(int(v))
+        return out[0], out[1]
+
+    def intrinsics(self, sec: str) -> tuple[np.ndarray, np.ndarray]:
+        fx, fy, cx, cy = (self(sec, k) for k in ("fc_x", "fc_y", "cc_x", "cc_y"))
+        for key, v in (("fc_x", fx), ("fc_y", fy)):
+            if v <= 0:
+                raise CalibrationError(f"{self.path}: [{sec}] {key} must be a positive focal length in px, got {v}")
+        K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+        dist = np.array([self(sec, f"kc_{i}") for i in range(_N_KC)])
+        return K, dist
+
+
 def read_stereomis_ini(path: str | Path) -> StereoCalibration:
     """Read a StereoMIS ``StereoCalibration.ini``.
 
@@ -88,36 +126,8 @@ def read_stereomis_ini(path: str | Path) -> StereoCalibration:
         if not parser.has_section(sec):
             raise CalibrationError(f"{path}: missing section [{sec}] (found: {', '.join(parser.sections()) or 'none'})")
 
-    def num(sec: str, key: str) -> float:
-        if not parser.has_option(sec, key):
-            raise CalibrationError(f"{path}: [{sec}] is missing key {key}")
-        raw = parser.get(sec, key).strip()
-        try:
-            v = float(raw)
-        except ValueError:
-            raise CalibrationError(f"{path}: [{sec}] {key} is not a number: {raw!r}") from None
-        if not np.isfinite(v):
-            raise CalibrationError(f"{path}: [{sec}] {key} is not finite: {raw!r}")
-        return v
-
-    def size(sec: str) -> tuple[int, int]:
-        out = []
-        for key in ("res_x", "res_y"):
-            v = num(sec, key)
-            if v != int(v) or v <= 0:
-                raise CalibrationError(f"{path}: [{sec}] {key} must be a positive whole number of pixels, got {v}")
-            out.append(int(v))
-        return out[0], out[1]
-
-    def intrinsics(sec: str) -> tuple[np.ndarray, np.ndarray]:
-        fx, fy, cx, cy = (num(sec, k) for k in ("fc_x", "fc_y", "cc_x", "cc_y"))
-        for key, v in (("fc_x", fx), ("fc_y", fy)):
-            if v <= 0:
-                raise CalibrationError(f"{path}: [{sec}] {key} must be a positive focal length in px, got {v}")
-        K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
-        dist = np.array([num(sec, f"kc_{i}") for i in range(_N_KC)])
-        return K, dist
-
+    num = _IniNumbers(parser, path)
+    size, intrinsics = num.size, num.intrinsics
     size_left, size_right = size("StereoLeft"), size("StereoRight")
     if size_left != size_right:
         raise CalibrationError(
@@ -245,6 +255,73 @@ def _fs_array(fs: Any, key: str) -> np.ndarray | None:
     return None
 
 
+def _fs_open(path: Path) -> Any:
+    """An open ``cv2.FileStorage`` of ``path``, or a CalibrationError with OpenCV's reason."""
+    import cv2
+
+    try:
+        fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
+    except (cv2.error, SystemError) as exc:  # a parse error surfaces as either, by OpenCV build
+        cause = exc.__cause__ or exc.__context__ or exc
+        lines = [ln.strip() for ln in str(cause).splitlines() if ln.strip()]
+        msg = lines[-1] if lines else "parse error"
+        raise CalibrationError(f"{path}: not a valid OpenCV FileStorage YAML/XML file ({msg})") from None
+    if not fs.isOpened():
+        raise CalibrationError(f"{path}: OpenCV could not open it as FileStorage YAML/XML")
+    return fs
+
+
+def _fs_matrices(fs: Any, path: Path) -> dict[str, np.ndarray]:
+    """M1 M2 D1 D2 R T of an open FileStorage, present, finite and of the right size."""
+    arrays = {}
+    for key, sizes in (("M1", (9,)), ("M2", (9,)), ("D1", None), ("D2", None), ("R", (9,)), ("T", (3,))):
+        a = _fs_array(fs, key)
+        if a is None:
+            raise CalibrationError(f"{path}: missing node {key} (expected M1 D1 M2 D2 R T)")
+        if not np.all(np.isfinite(a)):
+            raise CalibrationError(f"{path}: node {key} has non-numeric or non-finite values")
+        if sizes is not None and a.size not in sizes:
+            want = "3x3" if sizes == (9,) else "3 values"
+            raise CalibrationError(f"{path}: node {key} must be {want}, got shape {a.shape}")
+        arrays[key] = a
+    return arrays
+
+
+def _fs_size(fs: Any, path: Path) -> tuple[float, float] | None:
+    """The image size node (or width/height pair) of an open FileStorage, unchecked; None without one."""
+    for key in _SIZE_NODES:
+        a = _fs_array(fs, key)
+        if a is not None:
+            if a.size != 2 or not np.all(np.isfinite(a)):
+                raise CalibrationError(f"{path}: node {key} must hold (width, height), got {a.reshape(-1).tolist()}")
+            return a.reshape(-1)[0], a.reshape(-1)[1]
+    for kw, kh in _SIZE_PAIRS:
+        aw, ah = _fs_array(fs, kw), _fs_array(fs, kh)
+        if aw is not None and ah is not None:
+            return aw.reshape(-1)[0], ah.reshape(-1)[0]
+    return None
+
+
+def _checked_size(size: tuple[float, float] | None, image_size: Any, path: Path) -> tuple[int, int]:
+    """The file's size (whole positive pixels, equal to ``image_size`` when given), else ``image_size``."""
+    if size is not None:
+        if not all(np.isfinite(v) and v > 0 and v == int(v) for v in size):
+            raise CalibrationError(f"{path}: image size must be positive whole pixels, got {size}")
+        size = (int(size[0]), int(size[1]))
+        if image_size is not None and tuple(int(v) for v in image_size) != size:
+            raise CalibrationError(
+                f"{path}: image size {size[0]}x{size[1]} in the file differs from the frames' "
+                f"{int(image_size[0])}x{int(image_size[1])}"
+            )
+        return size
+    if image_size is not None:
+        return int(image_size[0]), int(image_size[1])
+    raise CalibrationError(
+        f"{path}: no image size (expected one of {', '.join(_SIZE_NODES)} "
+        f"or a width/height pair such as {', '.join('/'.join(p) for p in _SIZE_PAIRS)})"
+    )
+
+
 def read_opencv_calibration(
     path: str | Path, units: str = "mm", image_size: tuple[int, int] | None = None
 ) -> StereoCalibration:
@@ -274,70 +351,23 @@ def read_opencv_calibration(
         CalibrationError: unreadable file, a missing or malformed node, or
             values that fail :func:`validate_calibration`.
     """
-    import cv2
-
     path = Path(path)
     if units not in _LENGTH_UNITS:
         raise InputError(f"read_opencv_calibration: units must be one of {sorted(_LENGTH_UNITS)}, got {units!r}")
     if not path.is_file():
         raise CalibrationError(f"{path}: calibration file not found")
+    fs = _fs_open(path)
     try:
-        fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
-    except (cv2.error, SystemError) as exc:  # a parse error surfaces as either, by OpenCV build
-        cause = exc.__cause__ or exc.__context__ or exc
-        lines = [ln.strip() for ln in str(cause).splitlines() if ln.strip()]
-        msg = lines[-1] if lines else "parse error"
-        raise CalibrationError(f"{path}: not a valid OpenCV FileStorage YAML/XML file ({msg})") from None
-    if not fs.isOpened():
-        raise CalibrationError(f"{path}: OpenCV could not open it as FileStorage YAML/XML")
-    try:
-        arrays = {}
-        for key, sizes in (("M1", (9,)), ("M2", (9,)), ("D1", None), ("D2", None), ("R", (9,)), ("T", (3,))):
-            a = _fs_array(fs, key)
-            if a is None:
-                raise CalibrationError(f"{path}: missing node {key} (expected M1 D1 M2 D2 R T)")
-            if not np.all(np.isfinite(a)):
-                raise CalibrationError(f"{path}: node {key} has non-numeric or non-finite values")
-            if sizes is not None and a.size not in sizes:
-                want = "3x3" if sizes == (9,) else "3 values"
-                raise CalibrationError(f"{path}: node {key} must be {want}, got shape {a.shape}")
-            arrays[key] = a
-        size = None
-        for key in _SIZE_NODES:
-            a = _fs_array(fs, key)
-            if a is not None:
-                if a.size != 2 or not np.all(np.isfinite(a)):
-                    raise CalibrationError(f"{path}: node {key} must hold (width, height), got {a.reshape(-1).tolist()}")
-                size = (a.reshape(-1)[0], a.reshape(-1)[1])
-                break
-        if size is None:
-            for kw, kh in _SIZE_PAIRS:
-                aw, ah = _fs_array(fs, kw), _fs_array(fs, kh)
-                if aw is not None and ah is not None:
-                    size = (aw.reshape(-1)[0], ah.reshape(-1)[0])
-                    break
+        arrays = _fs_matrices(fs, path)
+        size = _fs_size(fs, path)
     finally:
         fs.release()
-    if size is not None:
-        if not all(np.isfinite(v) and v > 0 and v == int(v) for v in size):
-            raise CalibrationError(f"{path}: image size must be positive whole pixels, got {size}")
-        size = (int(size[0]), int(size[1]))
-        if image_size is not None and tuple(int(v) for v in image_size) != size:
-            raise CalibrationError(
-                f"{path}: image size {size[0]}x{size[1]} in the file differs from the frames' "
-                f"{int(image_size[0])}x{int(image_size[1])}"
-            )
-    elif image_size is not None:
-        size = (int(image_size[0]), int(image_size[1]))
-    else:
-        raise CalibrationError(
-            f"{path}: no image size (expected one of {', '.join(_SIZE_NODES)} "
-            f"or a width/height pair such as {', '.join('/'.join(p) for p in _SIZE_PAIRS)})"
-        )
+    size = _checked_size(size, image_size, path)
     T = arrays["T"].reshape(3) * _LENGTH_UNITS[units]
     small = units == "mm" and np.linalg.norm(T) < 0.5e-3
     if small:
-        log.warning("%s: baseline %.3g mm is implausibly small; is T in metres? (pass units='m')", path, 1e3 * np.linalg.norm(T))
+        log.warning("%s: baseline %.3g mm is implausibly small; is T in metres? (pass units='m')", path,
+                    1e3 * np.linalg.norm(T))
     calib = StereoCalibration(
         image_size=size,
         K_left=arrays["M1"].reshape(3, 3),
