@@ -82,12 +82,12 @@ def run(args: argparse.Namespace) -> int:
     with workspace_log(args.out, f"t2m run {args.data} --out {args.out}"):
         pipe = Pipeline(args.data, args.out, cfg, prior=args.prior, size=size, start=args.start, end=args.end,
                         resume=args.resume, overwrite=args.overwrite)
-        s = _run_observed(pipe, args)
+        s = _run_observed(pipe, args, show_progress(cfg, args))
         _report(s, pipe.ws.root)
     return 0
 
 
-def _run_observed(pipe: Any, args: argparse.Namespace) -> dict:
+def _run_observed(pipe: Any, args: argparse.Namespace, progress: bool) -> dict:
     """``pipe.run`` with the Rerun observer when ``--rerun`` asks for it."""
     viz = None
     if args.rerun is not None:
@@ -95,7 +95,9 @@ def _run_observed(pipe: Any, args: argparse.Namespace) -> dict:
 
         viz = RerunLogger(pipe, args.rerun)
     try:
-        return pipe.run(progress=show_progress(pipe.cfg, args), on_frame=None if viz is None else viz.on_frame)
+        if viz is None:
+            return pipe.run(progress=progress)
+        return pipe.run(progress=progress, on_frame=viz.on_frame)
     finally:
         if viz is not None:
             viz.close()
