@@ -131,14 +131,15 @@ def summarise(decisions: dict[str, list[tuple[bool, bool]]]) -> dict:
     return out
 
 
-def hamlyn_pairs(root: Path, labels: Path | None) -> tuple[np.ndarray, np.ndarray, list[dict]] | None:
+def hamlyn_pairs(root: Path, labels: Path | None, size: tuple[int, int] | None = None
+                 ) -> tuple[np.ndarray, np.ndarray, list[dict]] | None:
     """The real sequence's correspondences (front end once) and the by-eye labels (frame,moving csv)."""
     from t2m.chain import FrontEnd
     from t2m.config import load_config
 
     cfg = load_config()
     pairs, prev_depth = [], None
-    with FrontEnd.open(root, cfg) as fe:
+    with FrontEnd.open(root, cfg, size=size) as fe:
         odo = fe.odometry
         for t in range(len(fe)):
             frame = fe.frame(t)
@@ -192,6 +193,8 @@ def main(argv=None) -> int:
                    help="csv frame,moving (1 / 0 by eye, -1 unsure: not scored)")
     p.add_argument("--variant", action="append", default=None, help="extra variant NAME=k=v,k=v")
     p.add_argument("--cache-only", action="store_true", help="write the scene caches and stop")
+    p.add_argument("--cached-only", action="store_true", help="evaluate only the scenes already cached")
+    p.add_argument("--hamlyn-size", default=None, help="WxH to read the real sequence at (default: its own)")
     p.add_argument("--out", default="bench_out")
     p.add_argument("--json", default=None, help="default: OUT/bench_gate.json")
     args = p.parse_args(argv)
@@ -208,6 +211,9 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     cached = []
     for i, (deform, motion, seed, size, distort) in enumerate(scenes):
+        name = scene_name(deform, motion, seed, size, distort, args.frames)
+        if args.cached_only and not (out / "gate_cache" / f"{name}.npz").is_file():
+            continue
         cached.append(((deform, motion, seed, size, distort),
                        cache_scene(out, deform, motion, seed, size, distort, args.frames)))
         print(f"[{i + 1}/{len(scenes)}] {cached[-1][1].name} ({time.perf_counter() - t0:.0f} s)", file=sys.stderr)
@@ -215,7 +221,8 @@ def main(argv=None) -> int:
         return 0
     real = None
     if args.hamlyn:
-        real = hamlyn_pairs(Path(args.hamlyn), Path(args.hamlyn_labels) if args.hamlyn_labels else None)
+        hsize = tuple(int(x) for x in args.hamlyn_size.split("x")) if args.hamlyn_size else None
+        real = hamlyn_pairs(Path(args.hamlyn), Path(args.hamlyn_labels) if args.hamlyn_labels else None, hsize)
     results, per_frame = {}, {}
     loaded = [(key, load_pairs(path)) for key, path in cached]
     for name, overrides in variants.items():
@@ -235,8 +242,8 @@ def main(argv=None) -> int:
             per_frame[name] = [r.row() for r in res]
         results[name] = summarise(dec)
         print(f"{name}: {time.perf_counter() - t1:.1f} s", file=sys.stderr)
-    print(f"\nmotion gate, frames right per scene kind ({len(args.seeds)} seeds x {len(sizes)} sizes x "
-          f"{len(args.distort)} distortion settings, {args.frames} frames each)")
+    print(f"\nmotion gate, frames right per scene kind ({len(cached)} scenes of {len(scenes)}: seeds {args.seeds}, "
+          f"sizes {args.sizes}, distort {args.distort}; {args.frames} frames each)")
     print_table(results)
     path = Path(args.json) if args.json else out / "bench_gate.json"
     path.parent.mkdir(parents=True, exist_ok=True)

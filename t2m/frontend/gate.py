@@ -56,7 +56,7 @@ is always reported as ``sigma_theta_uniform``.
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -104,6 +104,7 @@ class GateResult:
         residual_flow_px: rigid mode: observed minus rigid flow, px (median); NaN in 2D.
         motion_chi2: rigid mode: χ² of the fitted motion against identity; NaN in 2D.
         threshold_px: rigid mode: the flow the gate needed this frame, px (with hysteresis).
+        flow_direction: rigid mode: (2,) mean camera-induced flow, px (the hysteresis' direction test).
     """
 
     sigma_theta: float
@@ -119,6 +120,7 @@ class GateResult:
     residual_flow_px: float = float("nan")
     motion_chi2: float = float("nan")
     threshold_px: float = float("nan")
+    flow_direction: Any = field(default=None, compare=False, repr=False)
 
     def row(self) -> dict[str, Any]:
         """A ``WS/gate.csv`` row (:func:`t2m.io.gate.write_gate_csv`)."""
@@ -235,8 +237,8 @@ def _as_pairs(fn: str, prev: Any, cur: Any, weights: Any) -> tuple[np.ndarray, n
 
 
 def _rigid_flow(P_prev: np.ndarray, P_cur: np.ndarray, conf: np.ndarray, flow: np.ndarray, K: np.ndarray,
-                align: Any, rng: np.random.Generator) -> tuple[float, float, float] | None:
-    """(rigid flow px, residual flow px, χ²) of the robust rigid fit, or None when it is degenerate."""
+                align: Any, rng: np.random.Generator) -> tuple[float, float, float, np.ndarray] | None:
+    """(rigid flow px, residual flow px, χ², mean flow direction (2,)) of the robust rigid fit, or None."""
     from t2m.geometry.align import estimate_rigid_robust
     from t2m.geometry.camera import project, transform_points
     from t2m.geometry.se3 import se3_log
@@ -265,12 +267,12 @@ def _rigid_flow(P_prev: np.ndarray, P_cur: np.ndarray, conf: np.ndarray, flow: n
         chi2 = float(xi @ np.linalg.solve(fit.covariance, xi))
     except np.linalg.LinAlgError:
         chi2 = float("inf")
-    return rigid_px, residual_px, chi2
+    return rigid_px, residual_px, chi2, np.nanmean(rigid, axis=0)
 
 
 def rigid_motion_gate(prev: Any, cur: Any, weights: Any, P_prev: Any, P_cur: Any, K: Any, gate_cfg: Any,
                       align_cfg: Any, *, was_open: bool = False, rng: np.random.Generator | None = None,
-                      frame: int | None = None) -> GateResult:
+                      frame: int | None = None, previous_direction: Any = None) -> GateResult:
     """The ``rigid`` gate of one frame (module docstring): is the robust rigid fit a significant camera move?
 
     Args:
@@ -282,7 +284,8 @@ def rigid_motion_gate(prev: Any, cur: Any, weights: Any, P_prev: Any, P_cur: Any
         gate_cfg: :class:`~t2m.config.GateConfig` (open_angle, hysteresis, significance, min_flow_px, min_tracks).
         align_cfg: :class:`~t2m.config.AlignConfig` of the fit (the odometry's).
         was_open: the previous frame opened on the full threshold (hysteresis: this frame needs
-            only ``hysteresis · open_angle``).
+            only ``hysteresis · open_angle`` if its flow continues that frame's direction).
+        previous_direction: (2,) mean rigid flow of that frame, px (None: any direction).
         rng: RANSAC sampling generator (None: seeded 0).
         frame: frame index recorded in the result.
 
@@ -300,10 +303,10 @@ def rigid_motion_gate(prev: Any, cur: Any, weights: Any, P_prev: Any, P_cur: Any
     flow = b - a
     mag = np.hypot(flow[:, 0], flow[:, 1])
     median_flow = float(np.median(mag)) if m else nan
-    threshold = float(g.open_angle * K[0, 0] * (g.hysteresis if was_open else 1.0))
+    full = float(g.open_angle * K[0, 0])
     eq1 = motion_gate(a, b, conf, tau=g.tau, weighting=g.weighting, min_flow_px=g.min_flow_px,
                       min_tracks=g.min_tracks)  # reported beside the decision (gate.csv keeps sigma_theta)
-    base = {"frame": frame, "mode": "rigid", "threshold_px": threshold, "sigma_theta": eq1.sigma_theta, "R": eq1.R,
+    base = {"frame": frame, "mode": "rigid", "threshold_px": full, "sigma_theta": eq1.sigma_theta, "R": eq1.R,
             "sigma_theta_uniform": eq1.sigma_theta_uniform, "median_flow_px": median_flow, "n_tracks": m}
     if m < g.min_tracks or conf.sum() <= 0:
         return GateResult(gate=False, reason="too_few_tracks", **base)
@@ -316,15 +319,30 @@ def rigid_motion_gate(prev: Any, cur: Any, weights: Any, P_prev: Any, P_cur: Any
             raise InputError(f"{fn}: P_prev and P_cur must be ({m}, 3), got {Pp.shape} and {Pc.shape}")
         stats = _rigid_flow(Pp, Pc, conf, flow, K, align_cfg, rng if rng is not None else np.random.default_rng(0))
     if stats is None:  # no usable depth: the observed flow stands for the camera's
-        rigid_px, residual_px, chi2, suffix = median_flow, nan, nan, "_2d"
+        rigid_px, residual_px, chi2, direction, suffix = median_flow, nan, nan, np.mean(flow, axis=0), "_2d"
         significant = True
     else:
-        (rigid_px, residual_px, chi2), suffix = stats, ""
+        (rigid_px, residual_px, chi2, direction), suffix = stats, ""
         significant = chi2 >= g.significance
-    gate = bool(significant and rigid_px >= threshold)
+    if was_open and _continues(direction, previous_direction):
+        base["threshold_px"] = full * g.hysteresis
+    gate = bool(significant and rigid_px >= base["threshold_px"])
     reason = "moving" if gate else ("insignificant" if not significant else "slow")
     return GateResult(gate=gate, reason=reason + suffix, rigid_flow_px=rigid_px, residual_flow_px=residual_px,
-                      motion_chi2=chi2, **base)
+                      motion_chi2=chi2, flow_direction=direction, **base)
+
+
+# The hysteresis holds for a frame whose mean rigid flow points within ~45° of the previous
+# frame's: a decelerating camera keeps its direction; tissue moving after an abrupt stop need not.
+_CONTINUES_COS = 0.7
+
+
+def _continues(direction: Any, previous: Any) -> bool:
+    if previous is None:
+        return True
+    a, b = np.asarray(direction, float), np.asarray(previous, float)
+    na, nb = np.linalg.norm(a), np.linalg.norm(b)
+    return bool(na > 0 and nb > 0 and float(a @ b) / (na * nb) >= _CONTINUES_COS)
 
 
 class MotionGate:
@@ -350,6 +368,7 @@ class MotionGate:
         self.cfg, self.align_cfg, self.K = gate_cfg, align_cfg, np.asarray(K, dtype=np.float64)
         self._rng = np.random.default_rng(seed)
         self._open = False
+        self._direction = None
 
     @property
     def needs_points(self) -> bool:
@@ -359,6 +378,7 @@ class MotionGate:
     def reset(self) -> None:
         """Forget the previous decision (a new sequence)."""
         self._open = False
+        self._direction = None
 
     def decide(self, prev: Any, cur: Any, weights: Any = None, P_prev: Any = None, P_cur: Any = None,
                frame: int | None = None) -> GateResult:
@@ -369,9 +389,11 @@ class MotionGate:
                                  min_tracks=g.min_tracks, frame=frame)
         else:
             result = rigid_motion_gate(prev, cur, weights, P_prev, P_cur, self.K, g, self.align_cfg,
-                                       was_open=self._open, rng=self._rng, frame=frame)
+                                       was_open=self._open, rng=self._rng, frame=frame,
+                                       previous_direction=self._direction)
         # hysteresis for one frame only: after a frame that opened on the full threshold. A gate
         # kept open by the lower one does not lower it again, so slow tissue motion after a move
         # cannot hold the gate open frame after frame.
         self._open = bool(result.gate and result.rigid_flow_px >= g.open_angle * self.K[0, 0])
+        self._direction = result.flow_direction
         return result
