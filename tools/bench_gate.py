@@ -157,8 +157,8 @@ def hamlyn_pairs(root: Path, labels: Path | None, size: tuple[int, int] | None =
     for line in labels.read_text().splitlines()[1:]:
         f, m = line.split(",")[:2]
         moving[int(f)] = int(m)
-    # -1: a pair a person could not call by eye; left out of the score
-    return moving, K, [p for p in pairs if moving[p["frame"]] >= 0]
+    # -1: a pair a person could not call by eye; gated (the gate's state runs on) but not scored
+    return moving, K, pairs
 
 
 def print_table(results: dict) -> None:
@@ -238,7 +238,7 @@ def main(argv=None) -> int:
         if real is not None:
             moving, K, pairs = real
             res = evaluate(pairs, K, overrides)
-            dec["hamlyn6"] = [(r.gate, bool(moving[r.frame])) for r in res]
+            dec["hamlyn6"] = [(r.gate, bool(moving[r.frame])) for r in res if moving[r.frame] >= 0]
             per_frame[name] = [r.row() for r in res]
         results[name] = summarise(dec)
         print(f"{name}: {time.perf_counter() - t1:.1f} s", file=sys.stderr)
