@@ -36,6 +36,7 @@ and the final exports, are each written all or nothing
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import io
 import logging
@@ -220,11 +221,15 @@ class Pipeline:
         estimator, tracker: a depth estimator / point tracker instead of the configured ones.
         overwrite: delete the outputs of an earlier run in ``ws`` first (:data:`RUN_OUTPUTS`);
             without it (or ``resume``) a workspace holding any is refused.
+        log_command: when given, the run logs into ``WS/run.log`` (:func:`t2m.io.runlog.workspace_log`)
+            under this command line, from the moment its start-up checks pass (the lock held, the
+            workspace and a resume checked): a refused run leaves the log of the run that is there alone.
     """
 
     def __init__(self, data: str | Path, ws: str | Path, config: Config, prior: str | Path | None = None,
                  size: tuple[int, int] | None = None, start: int = 0, end: int | None = None,
-                 resume: bool = False, estimator: Any = None, tracker: Any = None, overwrite: bool = False):
+                 resume: bool = False, estimator: Any = None, tracker: Any = None, overwrite: bool = False,
+                 log_command: str | None = None):
         from t2m.io.workspace import Workspace
 
         if resume and overwrite:
@@ -232,6 +237,7 @@ class Pipeline:
         self.data, self.cfg, self.prior_path, self.size = Path(data), config, prior, size
         self.start, self.end, self.resume, self.overwrite = int(start), end, bool(resume), bool(overwrite)
         self._plugins = {"estimator": estimator, "tracker": tracker}
+        self.log_command = log_command
         self.ws = Workspace(ws)  # InputError naming the folder when it cannot be created
         self.records: list[FrameRecord] = []
         self.refined: dict[int, np.ndarray] = {}  # the mapper's refined poses (rectified camera)
@@ -461,20 +467,25 @@ class Pipeline:
     # ------------------------------------------------------------------ the loop
     def run(self, progress: bool = False, on_frame: Callable[[FrameRecord], None] | None = None) -> dict[str, Any]:
         """Process the frames online and export; returns the summary (also in ``metrics.json``)."""
-        with self.ws.lock():
+        with self.ws.lock(), contextlib.ExitStack() as logs:
             try:
                 self._open()
-                return self._run(progress, on_frame)
+                return self._run(progress, on_frame, logs)
             finally:
                 self.close()
 
-    def _run(self, progress: bool, on_frame: Callable[[FrameRecord], None] | None) -> dict[str, Any]:
+    def _run(self, progress: bool, on_frame: Callable[[FrameRecord], None] | None,
+             logs: contextlib.ExitStack) -> dict[str, Any]:
         from tqdm import tqdm
 
         from t2m.io.rectification import write_rectification
         from t2m.io.workspace import deferred_renames
 
         state = self._check_start()  # check first, write after
+        if self.log_command:
+            from t2m.io.runlog import workspace_log
+
+            logs.enter_context(workspace_log(self.ws.root, self.log_command))
         with deferred_renames():
             save_config(self.cfg, self.ws.path("config.yaml"))
             write_rectification(self.ws, self.rect, source=self.data.resolve())
@@ -503,6 +514,7 @@ class Pipeline:
             log.debug("exports: %s", exports)
             summary = self.summary()
             self._merge_metrics({"summary": summary, "exports": exports})
+        log.info("summary: %s", summary)
         return summary
 
 

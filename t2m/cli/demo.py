@@ -45,7 +45,6 @@ def run(args: argparse.Namespace) -> int:
     from t2m.io.gate import read_gate_csv, read_gate_table
     from t2m.io.metrics import read_frame_records
     from t2m.io.sources import open_sequence
-    from t2m.io.runlog import workspace_log
     from t2m.io.trajectory import load_trajectory
     from t2m.pipeline import Pipeline
     from t2m.synthetic import write_sequence
@@ -62,8 +61,8 @@ def run(args: argparse.Namespace) -> int:
           f"deform={cfg.synth.deform}, motion={cfg.synth.motion}, seed {cfg.synth.seed}) to {scene}")
     write_sequence(cfg.synth, scene, overwrite=True, progress=show_progress(cfg, args))
     print(f"t2m demo: running t2m on it (no pose prior) into {ws}")
-    with workspace_log(ws, f"t2m demo: t2m run {scene} --out {ws}"):
-        summary = Pipeline(scene, ws, cfg, overwrite=True).run(progress=show_progress(cfg, args))
+    summary = Pipeline(scene, ws, cfg, overwrite=True,
+                       log_command=f"t2m demo: t2m run {scene} --out {ws}").run(progress=show_progress(cfg, args))
 
     with open_sequence(scene) as src:
         gt = src.poses

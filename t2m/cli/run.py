@@ -54,11 +54,10 @@ def _f(x: float, spec: str = ".2f") -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Check the arguments, run the pipeline (logging into WS/run.log), print its summary.
+    """Check the arguments, run the pipeline (it logs into WS/run.log), print its summary.
 
     T2MErrors propagate to ``t2m.cli.main``; nothing is written before the arguments are checked.
     """
-    from t2m.io.runlog import workspace_log
     from t2m.pipeline import Pipeline
 
     cfg = load_config(getattr(args, "config", None), getattr(args, "overrides", []) or [])
@@ -79,11 +78,10 @@ def run(args: argparse.Namespace) -> int:
 
         check_target(args.rerun)  # a bad --rerun (or no rerun-sdk): before the workspace is made
     size = parse_size(args.size) if args.size is not None else None
-    with workspace_log(args.out, f"t2m run {args.data} --out {args.out}"):
-        pipe = Pipeline(args.data, args.out, cfg, prior=args.prior, size=size, start=args.start, end=args.end,
-                        resume=args.resume, overwrite=args.overwrite)
-        s = _run_observed(pipe, args, show_progress(cfg, args))
-        _report(s, pipe.ws.root)
+    pipe = Pipeline(args.data, args.out, cfg, prior=args.prior, size=size, start=args.start, end=args.end,
+                    resume=args.resume, overwrite=args.overwrite,
+                    log_command=f"t2m run {args.data} --out {args.out}")  # WS/run.log once the checks pass
+    _report(_run_observed(pipe, args, show_progress(cfg, args)), pipe.ws.root)
     return 0
 
 

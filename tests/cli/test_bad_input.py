@@ -271,7 +271,7 @@ def test_run_lists_only_the_outputs_it_wrote(tmp_path: Path, capsys, monkeypatch
             self.ws = type("WS", (), {"root": Path(out)})()
 
         def run(self, progress=False):
-            self.ws.root.mkdir(exist_ok=True)  # WS/run.log may have created it
+            self.ws.root.mkdir(exist_ok=True)
             for name in ("trajectory.tum", "gaussians.ply", "metrics.json"):
                 (self.ws.root / name).write_text("x")
             return {"frames": 3, "seconds_median": {}}
@@ -279,4 +279,4 @@ def test_run_lists_only_the_outputs_it_wrote(tmp_path: Path, capsys, monkeypatch
     monkeypatch.setattr(t2m.pipeline, "Pipeline", FakePipeline)
     assert cli_main.main(["run", str(png_seq(tmp_path / "seq")), "--out", str(tmp_path / "ws")]) == 0
     last = capsys.readouterr().out.strip().splitlines()[-1]
-    assert last == f"t2m run: wrote {tmp_path / 'ws'} (trajectory.tum, gaussians.ply, metrics.json, run.log, ...)"
+    assert last == f"t2m run: wrote {tmp_path / 'ws'} (trajectory.tum, gaussians.ply, metrics.json, ...)"
