@@ -42,7 +42,7 @@ def run(args: argparse.Namespace) -> int:
         cfg.gate.tau = float(args.tau)
     if args.mode is not None:
         cfg.gate.mode = args.mode
-    cfg.gate.validate()
+    cfg.validate({"gate.tau": f"--tau {args.tau}"} if args.tau is not None else None)
     results = gate_workspace(ws, cfg)
     n_open = sum(r.gate for r in results)
     reasons: dict[str, int] = {}
