@@ -129,7 +129,8 @@ class AlignConfig:
     kernel: RobustKernel = "huber"  # IRLS kernel on the inliers
     irls_iterations: int = 10  # IRLS rounds
     min_inliers: int = 12  # fewer inliers: degenerate (pose held)
-    sampler: RansacSampler = "pycolmap"  # pycolmap (COLMAP LO-RANSAC, faster, same accuracy after IRLS) | ransac (t2m reference)
+    # pycolmap (COLMAP LO-RANSAC, faster, same accuracy after IRLS) | ransac (t2m reference)
+    sampler: RansacSampler = "pycolmap"
     min_depth: float = 0.005  # lifted points nearer than this are invalid, m
     max_depth: float = 0.5  # lifted points farther than this are invalid, m
     max_depth_jump: float = 0.05  # relative depth spread of the 2x2 neighbourhood above this: edge, invalid
@@ -193,7 +194,8 @@ class DepthConfig:
     speckle_range: int = 2  # disparity spread inside one speckle region, px
     pre_filter_cap: int = 63  # SGBM x-derivative clip (1..63)
     mode: DepthMode = "sgbm_3way"  # SGBM mode (sgbm_3way: fastest, parallel)
-    lr_check: LRCheck = "right"  # left-right check: right (right-view matcher, ~2x the time) | internal (SGBM disp12MaxDiff) | off
+    # left-right check: right (right-view matcher, ~2x the time) | internal (SGBM disp12MaxDiff) | off
+    lr_check: LRCheck = "right"
     lr_max_diff: float = 1.0  # largest |d_left(x) - d_right(x - d)| kept, px (rounded up for internal)
     wls: bool = True  # ximgproc DisparityWLSFilter (edge-aware smoothing of the disparity)
     wls_lambda: float = 1000.0  # WLS smoothness weight (larger = smoother)
@@ -229,7 +231,8 @@ class MappingConfig:
     add_stride: int = 3  # later frames: the same for Gaussians added where the render is transparent
     add_alpha: float = 0.9  # add Gaussians on tissue pixels whose rendered alpha is below this
     init_opacity: float = 0.8  # opacity of new Gaussians
-    scale_factor: float = 0.8  # new Gaussian scale = this x sqrt(mean squared 3-NN distance, existing Gaussians included)
+    # new Gaussian scale = this x sqrt(mean squared 3-NN distance, existing Gaussians included)
+    scale_factor: float = 0.8
     prune_opacity: float = 0.005  # Gaussians below this opacity are removed after each frame
     max_gaussians: int = 20000  # upper bound on their number (the longest unseen are dropped first)
     anchor_subsample: int = 64  # one anchor per this many Gaussians (random, seeded)
@@ -238,7 +241,8 @@ class MappingConfig:
     max_anchors: int = 4000  # no new anchors beyond this many
     deform_init: DeformInit = "tracks"  # tracks (paper eqs. 4-5: from lifted tracked correspondences) | zero
     track_k: int = 4  # tracked points attached to an anchor (nearest within track_radius)
-    track_radius: float = 0.004  # largest anchor-to-track distance for an attachment, m (8 mm over-smooths the tool dent)
+    # largest anchor-to-track distance for an attachment, m (8 mm over-smooths the tool dent)
+    track_radius: float = 0.004
     track_max_disp: float = 0.01  # lifted track displacements above this are outliers, m
     w_color: float = 5.0  # L1 photometric weight (paper / predecessor)
     w_depth: float = 10.0  # L1 depth weight, per metre (paper / predecessor)
@@ -278,7 +282,8 @@ class RunConfig:
     """The online loop of ``t2m run`` (front end, mapper, outputs, checkpoints)."""
 
     keyframe_every: int = 1  # process every k-th frame of the range (1 = all)
-    keyframe_min_flow_px: float = 0.0  # > 0: map a frame only when tracks moved this far (median) since the last mapped one
+    # > 0: map a frame only when tracks moved this far (median) since the last mapped one
+    keyframe_min_flow_px: float = 0.0
     keyframe_max_gap: int = 10  # with keyframe_min_flow_px: map at least every this many processed frames
     checkpoint_every: int = 10  # write WS/checkpoint/ every this many processed frames (0 = never)
     refine_sigma_trans: float = 0.0002  # the mapper's refined pose enters the pose graph with this sigma, m

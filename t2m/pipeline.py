@@ -328,9 +328,11 @@ class Pipeline:
         seconds["outputs"] = max(0.0, (t5 - t3) - seconds["mapping"])
         seconds["total"] = t5 - t0
         rec = FrameRecord(frame=t, status=f"{r.status}/{m.status if m is not None else 'not mapped'}",
-                          gate=int(gate_open), sigma_theta=float("nan") if r.gate is None else float(r.gate.sigma_theta),
+                          gate=int(gate_open),
+                          sigma_theta=float("nan") if r.gate is None else float(r.gate.sigma_theta),
                           psnr=float(m.psnr) if m is not None else float("nan"),
-                          n_gaussians=len(self.mapper.gaussians), pose_optimised=bool(m is not None and m.pose_optimised),
+                          n_gaussians=len(self.mapper.gaussians),
+                          pose_optimised=bool(m is not None and m.pose_optimised),
                           seconds=seconds)
         self.records.append(rec)
         return rec

@@ -40,7 +40,9 @@ def test_every_option_field_defaults_to_a_choice_and_refuses_others():
     for section, name, typ in _option_fields():
         assert getattr(getattr(cfg, section), name) in choices(typ)
         with pytest.raises(ConfigError,
-                           match=re.escape(f"--set {section}.{name}=bogus: expected one of {choices(typ)}, got 'bogus'")):
+                           match=re.escape(
+                               f"--set {section}.{name}=bogus: expected one of {choices(typ)}, got 'bogus'"
+                           )):
             load_config(overrides=[f"{section}.{name}=bogus"])
         for value in choices(typ):  # and every choice passes (YAML would read a bare `off` as false)
             cfg = update_from_dict(Config(), {section: {name: value}}).validate()

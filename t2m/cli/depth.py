@@ -39,9 +39,14 @@ def run(args: argparse.Namespace) -> int:
     r = depth_workspace(root, cfg, precomputed=args.precomputed, progress=show_progress(cfg, args))
     coverage, empty, seconds = r["coverage"], r["empty"], r["seconds"]
     cov = np.asarray(coverage)
-    kind = f"precomputed maps from {args.precomputed}" if args.precomputed else f"SGBM ({cfg.depth.mode}, lr_check={cfg.depth.lr_check}, wls={cfg.depth.wls})"
+    kind = (
+        f"precomputed maps from {args.precomputed}"
+        if args.precomputed
+        else f"SGBM ({cfg.depth.mode}, lr_check={cfg.depth.lr_check}, wls={cfg.depth.wls})"
+    )
     print(
-        f"t2m depth: {len(cov)} frames, {kind}, range {cfg.depth.min_depth * 100:.0f}-{cfg.depth.max_depth * 100:.0f} cm\n"
+        f"t2m depth: {len(cov)} frames, {kind}, "
+        f"range {cfg.depth.min_depth * 100:.0f}-{cfg.depth.max_depth * 100:.0f} cm\n"
         f"t2m depth: coverage of usable (tissue) pixels: median {100 * np.median(cov):.1f} %, "
         f"min {100 * cov.min():.1f} %; {len(empty)} frame(s) with no valid depth"
         f"{' (' + ', '.join(map(str, empty[:10])) + (', ...' if len(empty) > 10 else '') + ')' if empty else ''}; "

@@ -78,7 +78,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"{'frame':>6} {'factors':<16} {'trans mm':>9} {'rot deg':>8} {'chi2':>10} {'sigma_th':>8} {'gate':>4}")
         for r in rows:
             print(f"{r['frame']:>6} {r['factors']:<16} {_fmt(r['trans_mm'], '9.4f')} {_fmt(r['rot_deg'], '8.4f')} "
-                  f"{_fmt(r['chi2'], '10.3g')} {_fmt(r['sigma_theta'], '8.3f')} {r['gate'] if r['gate'] >= 0 else '-':>4}")
+                  f"{_fmt(r['chi2'], '10.3g')} {_fmt(r['sigma_theta'], '8.3f')} "
+                  f"{r['gate'] if r['gate'] >= 0 else '-':>4}")
         print()
         print(f"{'factor':<10} {'count':>6} {'sum chi2':>10} {'max trans mm':>13} {'max rot deg':>12}")
         for kind, t in tot.items():

@@ -89,7 +89,9 @@ def load_ground_truth(gt: str | Path) -> tuple[np.ndarray, np.ndarray, str]:
     return np.arange(len(poses), dtype=np.float64), poses, f"{gt} (groundtruth.txt)"
 
 
-def associate(stamps_est: np.ndarray, stamps_gt: np.ndarray, max_diff: float = MAX_DIFF) -> tuple[np.ndarray, np.ndarray]:
+def associate(
+    stamps_est: np.ndarray, stamps_gt: np.ndarray, max_diff: float = MAX_DIFF
+) -> tuple[np.ndarray, np.ndarray]:
     """Indices (i_est, i_gt) of nearest-timestamp matches within ``max_diff``, each ground-truth pose used once."""
     order = np.argsort(stamps_gt, kind="stable")
     sg = stamps_gt[order]
@@ -218,7 +220,8 @@ def format_table(report: dict[str, Any]) -> str:
     """The printed table of :func:`evaluate_workspace`'s result."""
     t = report["trajectory"]
     d = t["rpe_delta_frames"]
-    lines = [f"estimate      {report['estimate']}  ({report['matched']} poses matched, {report['unmatched']} unmatched)",
+    lines = [f"estimate      {report['estimate']}  "
+             f"({report['matched']} poses matched, {report['unmatched']} unmatched)",
              f"ground truth  {report['ground_truth']}",
              "",
              f"{'metric':<34}{'value':>12}",

@@ -122,7 +122,9 @@ def disparity_range(fB: float, min_depth: float, max_depth: float, width: int | 
     (5, 48)
     """
     if not (math.isfinite(fB) and fB > 0 and 0 < min_depth < max_depth):
-        raise InputError(f"disparity_range: need fB > 0 and 0 < min_depth < max_depth, got {fB}, {min_depth}, {max_depth}")
+        raise InputError(
+            f"disparity_range: need fB > 0 and 0 < min_depth < max_depth, got {fB}, {min_depth}, {max_depth}"
+        )
     cap = int(width) if width is not None else MAX_IMAGE_SIDE
     d_min_f, d_max_f = fB / max_depth, fB / min_depth
     if d_min_f >= cap:
@@ -277,7 +279,8 @@ class SGBMDepth(DepthEstimator):
             disparity_range(self.fB, self.config.min_depth, self.config.max_depth, W)  # raises, naming W
         P = self._pad
         dl = self._left.compute(
-            cv2.copyMakeBorder(gl, 0, 0, P, 0, cv2.BORDER_REPLICATE), cv2.copyMakeBorder(gr, 0, 0, P, 0, cv2.BORDER_REPLICATE)
+            cv2.copyMakeBorder(gl, 0, 0, P, 0, cv2.BORDER_REPLICATE),
+            cv2.copyMakeBorder(gr, 0, 0, P, 0, cv2.BORDER_REPLICATE),
         )
         dl = np.ascontiguousarray(dl[:, P:])
         found = dl > self._invalid
@@ -286,7 +289,8 @@ class SGBMDepth(DepthEstimator):
         consistent = found
         if self._right is not None:
             dr = self._right.compute(
-                cv2.copyMakeBorder(gr, 0, 0, 0, P, cv2.BORDER_REPLICATE), cv2.copyMakeBorder(gl, 0, 0, 0, P, cv2.BORDER_REPLICATE)
+                cv2.copyMakeBorder(gr, 0, 0, 0, P, cv2.BORDER_REPLICATE),
+                cv2.copyMakeBorder(gl, 0, 0, 0, P, cv2.BORDER_REPLICATE),
             )
             dr = np.ascontiguousarray(dr[:, :W])
             # Left-right check: the right view's disparity at x - d(x) must be d(x) again
@@ -377,7 +381,8 @@ class PrecomputedDepth(DepthEstimator):
         z = self.maps.read(index)
         if shape is not None and z.shape != tuple(shape):
             raise InputError(
-                f"{self.maps.path(index)}: depth map is {z.shape[1]}x{z.shape[0]} but the frames are {shape[1]}x{shape[0]}"
+                f"{self.maps.path(index)}: depth map is {z.shape[1]}x{z.shape[0]} "
+                f"but the frames are {shape[1]}x{shape[0]}"
             )
         m = _check_mask(mask, z.shape, "PrecomputedDepth.load")
         cfg = self.config

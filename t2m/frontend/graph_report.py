@@ -166,7 +166,8 @@ def report_figure(frames: np.ndarray, T_w_c: np.ndarray, gate_rows: list[tuple[i
         ax.plot(frames, 1e3 * T_w_c[:, k, 3], color=colours[k], label=f"{name} estimate")
         if gt is not None:
             ok = frames < len(gt)
-            ax.plot(frames[ok], 1e3 * gt[frames[ok], k, 3], color=colours[k], ls="--", lw=1, label=f"{name} ground truth")
+            ax.plot(frames[ok], 1e3 * gt[frames[ok], k, 3], color=colours[k], ls="--", lw=1,
+                    label=f"{name} ground truth")
     ax.set_ylabel("camera position (mm)")
     ax.legend(ncol=3, fontsize=8)
     ax.grid(alpha=0.3)

@@ -109,7 +109,10 @@ class DepthFolder:
             return npy
         if png.is_file():
             return png
-        raise InputError(f"{npy}: depth map of frame {index} not found (expected {npy.name} in metres or 16-bit {png.name} in mm)")
+        raise InputError(
+            f"{npy}: depth map of frame {index} not found "
+            f"(expected {npy.name} in metres or 16-bit {png.name} in mm)"
+        )
 
     def read(self, index: int) -> np.ndarray:
         """The map of frame ``index`` as (H, W) float32 metres, 0 = invalid (no range or mask applied)."""
@@ -119,7 +122,9 @@ class DepthFolder:
         return f"DepthFolder({str(self.folder)!r})"
 
 
-def open_precomputed(folder: str | Path, fB: float | None = None, config: DepthConfig | None = None) -> PrecomputedDepth:
+def open_precomputed(
+    folder: str | Path, fB: float | None = None, config: DepthConfig | None = None
+) -> PrecomputedDepth:
     """:class:`~t2m.frontend.depth.PrecomputedDepth` on the maps of ``folder`` (a :class:`DepthFolder`).
 
     Args:

@@ -190,7 +190,9 @@ def _parse_header(path: Path, raw: bytes) -> tuple[str, list[tuple[str, int, lis
             elements.append((tok[1], int(tok[2]), []))
         elif tok[0] == "property" and elements:
             if tok[1] == "list":
-                raise InputError(f"{path}: header line {n}: list property {tok[-1]!r} in a Gaussian PLY is not supported")
+                raise InputError(
+                    f"{path}: header line {n}: list property {tok[-1]!r} in a Gaussian PLY is not supported"
+                )
             if len(tok) != 3 or tok[1] not in _PLY_TYPES:
                 raise InputError(f"{path}: header line {n}: malformed property line {line!r}")
             elements[-1][2].append((tok[2], _PLY_TYPES[tok[1]]))
@@ -230,7 +232,9 @@ def read_gaussians_ply(path: str | Path) -> GaussiansPly:
             "rot_0", "rot_1", "rot_2", "rot_3"]
     missing = [p for p in need if p not in names]
     if missing:
-        raise InputError(f"{path}: not a 3DGS PLY: missing propert{'y' if len(missing) == 1 else 'ies'} {', '.join(missing)}")
+        raise InputError(
+            f"{path}: not a 3DGS PLY: missing propert{'y' if len(missing) == 1 else 'ies'} {', '.join(missing)}"
+        )
     if len(set(names)) != len(names):
         raise InputError(f"{path}: malformed PLY header (a property name appears twice)")
     if fmt == "ascii":
@@ -245,7 +249,9 @@ def read_gaussians_ply(path: str | Path) -> GaussiansPly:
         end = "<" if fmt == "binary_little_endian" else ">"
         dtype = np.dtype([(p, end + t) for p, t in props])
         if len(raw) - start < n * dtype.itemsize:
-            raise InputError(f"{path}: truncated PLY body: {len(raw) - start} bytes for {n} vertices of {dtype.itemsize} bytes")
+            raise InputError(
+                f"{path}: truncated PLY body: {len(raw) - start} bytes for {n} vertices of {dtype.itemsize} bytes"
+            )
         rec = np.frombuffer(raw, dtype=dtype, count=n, offset=start)
         col = {p: rec[p] for p in names}
     rest = sorted((int(p[7:]), p) for p in names if re.fullmatch(r"f_rest_\d+", p))
@@ -255,7 +261,11 @@ def read_gaussians_ply(path: str | Path) -> GaussiansPly:
     degree = _sh_degree_of(k, str(path))
 
     def stack(keys: list[str]) -> np.ndarray:
-        return np.stack([np.asarray(col[c], np.float32) for c in keys], axis=1) if keys else np.zeros((n, 0), np.float32)
+        return (
+            np.stack([np.asarray(col[c], np.float32) for c in keys], axis=1)
+            if keys
+            else np.zeros((n, 0), np.float32)
+        )
 
     f_rest = stack([p for _, p in rest]).reshape(n, 3, k).transpose(0, 2, 1).copy()  # channel-major -> (N, K, 3)
     return GaussiansPly(

@@ -298,7 +298,9 @@ class FrameSource(abc.ABC):
 
 def _check_same_size(a: np.ndarray, b: np.ndarray, pa: Path, pb: Path) -> None:
     if a.shape != b.shape:
-        raise SequenceError(f"{pb}: size {b.shape[1]}x{b.shape[0]} differs from its partner {pa} ({a.shape[1]}x{a.shape[0]})")
+        raise SequenceError(
+            f"{pb}: size {b.shape[1]}x{b.shape[0]} differs from its partner {pa} ({a.shape[1]}x{a.shape[0]})"
+        )
 
 
 class StereoMISVideoSource(FrameSource):
@@ -418,7 +420,9 @@ class _PairedFilesSource(FrameSource):
         left, right = read_image_rgb(pl), read_image_rgb(pr)
         w, h = self._native
         if left.shape[:2] != (h, w):
-            raise SequenceError(f"{pl}: image is {left.shape[1]}x{left.shape[0]}, expected {w}x{h} like the first frame")
+            raise SequenceError(
+                f"{pl}: image is {left.shape[1]}x{left.shape[0]}, expected {w}x{h} like the first frame"
+            )
         _check_same_size(left, right, pl, pr)
         return left, right
 
@@ -457,7 +461,8 @@ class StereoMISFramesSource(_PairedFilesSource):
         if not left and not right:
             raise SequenceError(f"{folder}: no NNNNNNl.png / NNNNNNr.png frames found")
         orphans = sorted(
-            [(k, left[k], "r") for k in left.keys() - right.keys()] + [(k, right[k], "l") for k in right.keys() - left.keys()],
+            [(k, left[k], "r") for k in left.keys() - right.keys()]
+            + [(k, right[k], "l") for k in right.keys() - left.keys()],
             key=lambda t: (int(t[0]), t[1].name),
         )
         if orphans:
@@ -620,7 +625,10 @@ def open_sequence(
         if not cap.isOpened():
             raise SequenceError(f"{frames_path}: OpenCV cannot open this video")
         n = int(round(cap.get(cv2.CAP_PROP_FRAME_COUNT)))
-        frame_size = (int(round(cap.get(cv2.CAP_PROP_FRAME_WIDTH))), int(round(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))) // 2)
+        frame_size = (
+            int(round(cap.get(cv2.CAP_PROP_FRAME_WIDTH))),
+            int(round(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))) // 2,
+        )
         cap.release()
         mask_names = [f"{i:06d}l.png" for i in range(max(n, 0))]
     else:

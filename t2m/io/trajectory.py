@@ -125,7 +125,9 @@ def _check_poses(T_w_c: np.ndarray, name: str) -> np.ndarray:
     bad = np.flatnonzero((err > WRITE_ORTHO_TOL) | (det <= 0))
     if bad.size:
         i = int(bad[0])
-        raise InputError(f"{name}: T_w_c[{i}] rotation is not a rotation (max |R^T R - I| = {err[i]:.3g}, det {det[i]:.6g})")
+        raise InputError(
+            f"{name}: T_w_c[{i}] rotation is not a rotation (max |R^T R - I| = {err[i]:.3g}, det {det[i]:.6g})"
+        )
     return T
 
 

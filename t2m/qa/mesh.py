@@ -101,7 +101,9 @@ class TSDFFusion:
 
         D = np.asarray(depth, np.float32)
         if D.shape != (self.height, self.width):
-            raise InputError(f"TSDFFusion.integrate: depth must have shape ({self.height}, {self.width}), got {D.shape}")
+            raise InputError(
+                f"TSDFFusion.integrate: depth must have shape ({self.height}, {self.width}), got {D.shape}"
+            )
         D = np.where(np.isfinite(D) & (D > 0), D, 0.0).astype(np.float32)
         if mask is not None:
             m = as_mask(mask, "mask", "TSDFFusion.integrate", D.shape, cast=True)
@@ -111,7 +113,9 @@ class TSDFFusion:
         else:
             C = np.asarray(rgb)
             if C.shape != (self.height, self.width, 3):
-                raise InputError(f"TSDFFusion.integrate: rgb must have shape ({self.height}, {self.width}, 3), got {C.shape}")
+                raise InputError(
+                    f"TSDFFusion.integrate: rgb must have shape ({self.height}, {self.width}, 3), got {C.shape}"
+                )
             C = (C.astype(np.float32) / 255.0) if C.dtype == np.uint8 else np.clip(C, 0.0, 1.0).astype(np.float32)
         T = np.asarray(T_w_c, np.float64)
         if T.shape != (4, 4) or not np.all(np.isfinite(T)):

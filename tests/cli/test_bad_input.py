@@ -146,7 +146,10 @@ def test_subprocess_prints_exactly_one_error_line(tmp_path: Path):
     assert "Traceback" not in out.stderr
     lines = [ln for ln in out.stderr.splitlines() if ln.strip()]
     assert len([ln for ln in lines if ln.startswith("t2m: error:")]) == 1, out.stderr
-    assert lines[-1] == f"t2m: error: {seq / 'groundtruth.txt'}: line 3: expected 8 columns (timestamp tx ty tz qx qy qz qw), got 7"
+    assert lines[-1] == (
+        f"t2m: error: {seq / 'groundtruth.txt'}: line 3: "
+        "expected 8 columns (timestamp tx ty tz qx qy qz qw), got 7"
+    )
 
 
 def avi_with_a_corrupt_frame(path: Path, w: int, h: int, n: int, bad: int) -> None:

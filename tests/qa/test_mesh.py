@@ -1,4 +1,5 @@
-"""Meshes: TSDF fusion of analytic depth maps lands on the surface within a voxel; Poisson on sphere points; atomic writes."""
+"""Meshes: TSDF fusion of analytic depth maps lands on the surface within a voxel; \
+Poisson on sphere points; atomic writes."""
 
 from __future__ import annotations
 
