@@ -196,29 +196,43 @@ class StereoOdometry:
             log.warning("frame %d: only %d tracks survived; pose held", j, gate.n_tracks)
         elif moving:
             t2 = time.perf_counter()
-            a = self.cfg.align
-            P_i, P_j, w, valid = lifted if lifted is not None else self._lift(corr, depth)
-            n_lifted = int(valid.sum())
-            try:
-                # P_ci ≈ T_ci_cj P_cj: the alignment of frame-j points onto frame-i points is T_ci_cj.
-                align = estimate_rigid_robust(
-                    P_j, P_i, w, threshold=a.threshold, max_iterations=a.max_iterations,
-                    confidence_level=a.confidence_level, kernel=a.kernel, irls_iterations=a.irls_iterations,
-                    min_inliers=a.min_inliers, sampler=a.sampler, seed=self._rng)
-                T_ci_cj = align.T_dst_src
-                if a.refine == "reprojection":
-                    # frame-j points projected into frame i: one depth's error instead of two
-                    inl = valid & align.inliers
-                    T_ci_cj = refine_reprojection(T_ci_cj, P_j[inl], corr.prev[inl], self.K)
-                status = FrameStatus.MOVING
-            except DegenerateError as exc:
-                status = FrameStatus.HELD_DEGENERATE
-                log.warning("frame %d: alignment failed (%s); pose held", j, exc)
+            status, align, T_ci_cj, n_lifted = self._align(j, corr, depth, lifted)
             seconds["align"] = time.perf_counter() - t2
         else:
             status = FrameStatus.STATIC
 
         t3 = time.perf_counter()
+        T_init = self._add_to_graph(i, j, status, T_w_ci, T_ci_cj, align, prior_rect)
+        seconds["graph"] = time.perf_counter() - t3
+        result = self._finish(j, T_init, status, gate, corr, align, n_lifted, seconds, depth)
+        self._prev_index, self._prev_depth = j, depth
+        return result
+
+    def _align(self, j: int, corr: Correspondences, depth: np.ndarray, lifted: tuple | None
+               ) -> tuple[FrameStatus, AlignResult | None, np.ndarray | None, int]:
+        """Gate open: ``(status, align, T_ci_cj, n_lifted)`` of the robust alignment (eq. 2) of the lifted pairs."""
+        a = self.cfg.align
+        P_i, P_j, w, valid = lifted if lifted is not None else self._lift(corr, depth)
+        n_lifted = int(valid.sum())
+        try:
+            # P_ci ≈ T_ci_cj P_cj: the alignment of frame-j points onto frame-i points is T_ci_cj.
+            align = estimate_rigid_robust(
+                P_j, P_i, w, threshold=a.threshold, max_iterations=a.max_iterations,
+                confidence_level=a.confidence_level, kernel=a.kernel, irls_iterations=a.irls_iterations,
+                min_inliers=a.min_inliers, sampler=a.sampler, seed=self._rng)
+        except DegenerateError as exc:
+            log.warning("frame %d: alignment failed (%s); pose held", j, exc)
+            return FrameStatus.HELD_DEGENERATE, None, None, n_lifted
+        T_ci_cj = align.T_dst_src
+        if a.refine == "reprojection":
+            # frame-j points projected into frame i: one depth's error instead of two
+            inl = valid & align.inliers
+            T_ci_cj = refine_reprojection(T_ci_cj, P_j[inl], corr.prev[inl], self.K)
+        return FrameStatus.MOVING, align, T_ci_cj, n_lifted
+
+    def _add_to_graph(self, i: int, j: int, status: FrameStatus, T_w_ci: np.ndarray, T_ci_cj: np.ndarray | None,
+                      align: AlignResult | None, prior_rect: np.ndarray | None) -> np.ndarray:
+        """Node j with its factor (odometry, static, or a loose hold) and prior; iSAM2 update; returns j's init."""
         # The node's initial value (iSAM2's linearisation point): the chained measurement when
         # there is one — a noisy prior (heavy: ~1 cm) is a poor place to linearise, and the
         # mapper starts from this frame's estimate; the prior otherwise (held frames).
@@ -241,10 +255,7 @@ class StereoOdometry:
         if prior_rect is not None:
             self.graph.add_prior(j, prior_rect)
         self.graph.update(extra_iterations=self.cfg.odometry.extra_iterations)
-        seconds["graph"] = time.perf_counter() - t3
-        result = self._finish(j, T_init, status, gate, corr, align, n_lifted, seconds, depth)
-        self._prev_index, self._prev_depth = j, depth
-        return result
+        return T_init
 
     def _lift(self, corr: Correspondences, depth: np.ndarray) -> tuple:
         """``lift_correspondences`` of the frame's pairs with the previous and the current depth."""

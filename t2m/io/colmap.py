@@ -52,13 +52,7 @@ def _check_inputs(K: Any, width: int, height: int, T_w_c: Any, image_names: Sequ
         raise InputError(f"{fn}: K must be a pinhole matrix (no skew, last row [0, 0, 1])")
     if int(width) <= 0 or int(height) <= 0:
         raise InputError(f"{fn}: image size must be positive, got {width}x{height}")
-    T = np.asarray(T_w_c, np.float64)
-    if T.ndim != 3 or T.shape[1:] != (4, 4) or not np.all(np.isfinite(T)):
-        raise InputError(f"{fn}: T_w_c must be a finite (N, 4, 4) array of poses, got {np.shape(T_w_c)}")
-    R = T[:, :3, :3]
-    err = np.abs(np.einsum("nji,njk->nik", R, R) - np.eye(3)).max(axis=(1, 2)) if len(T) else np.zeros(0)
-    if np.any(err > ORTHO_TOL) or np.any(np.linalg.det(R) <= 0):
-        raise InputError(f"{fn}: T_w_c[{int(np.argmax(err))}] rotation is not a rotation")
+    T = _check_poses(T_w_c, fn)
     names = [str(n) for n in image_names]
     if len(names) != len(T):
         raise InputError(f"{fn}: {len(T)} poses but {len(names)} image names")
@@ -71,18 +65,34 @@ def _check_inputs(K: Any, width: int, height: int, T_w_c: Any, image_names: Sequ
         raise InputError(f"{fn}: points_xyz must have shape (M, 3), got {np.shape(points_xyz)}")
     if not np.all(np.isfinite(P)):
         raise InputError(f"{fn}: points_xyz has non-finite values")
+    return K, T, P, _check_colours(points_rgb, P, fn)
+
+
+def _check_poses(T_w_c: Any, fn: str) -> np.ndarray:
+    """(N, 4, 4) float64 finite camera-to-world poses with proper rotations."""
+    T = np.asarray(T_w_c, np.float64)
+    if T.ndim != 3 or T.shape[1:] != (4, 4) or not np.all(np.isfinite(T)):
+        raise InputError(f"{fn}: T_w_c must be a finite (N, 4, 4) array of poses, got {np.shape(T_w_c)}")
+    R = T[:, :3, :3]
+    err = np.abs(np.einsum("nji,njk->nik", R, R) - np.eye(3)).max(axis=(1, 2)) if len(T) else np.zeros(0)
+    if np.any(err > ORTHO_TOL) or np.any(np.linalg.det(R) <= 0):
+        raise InputError(f"{fn}: T_w_c[{int(np.argmax(err))}] rotation is not a rotation")
+    return T
+
+
+def _check_colours(points_rgb: Any, P: np.ndarray, fn: str) -> np.ndarray:
+    """(M, 3) uint8 point colours: grey when None, uint8 as given, float [0, 1] rounded half-up."""
     if points_rgb is None:
-        C = np.full((len(P), 3), 128, np.uint8)
-    else:
-        C = np.asarray(points_rgb)
-        if C.shape != P.shape:
-            raise InputError(f"{fn}: points_rgb must have shape ({len(P)}, 3), got {C.shape}")
-        if C.dtype != np.uint8:
-            C = np.asarray(C, np.float64)
-            if not np.all(np.isfinite(C)) or C.min(initial=0) < 0 or C.max(initial=0) > 1:
-                raise InputError(f"{fn}: float points_rgb must be in [0, 1] (or pass uint8)")
-            C = to_uint8(C, "half_up")
-    return K, T, P, C
+        return np.full((len(P), 3), 128, np.uint8)
+    C = np.asarray(points_rgb)
+    if C.shape != P.shape:
+        raise InputError(f"{fn}: points_rgb must have shape ({len(P)}, 3), got {C.shape}")
+    if C.dtype == np.uint8:
+        return C
+    C = np.asarray(C, np.float64)
+    if not np.all(np.isfinite(C)) or C.min(initial=0) < 0 or C.max(initial=0) > 1:
+        raise InputError(f"{fn}: float points_rgb must be in [0, 1] (or pass uint8)")
+    return to_uint8(C, "half_up")
 
 
 def build_reconstruction(K: Any, width: int, height: int, T_w_c: Any, image_names: Sequence[str],
