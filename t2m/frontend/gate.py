@@ -185,19 +185,8 @@ def motion_gate(prev: Any, cur: Any, weights: Any = None, tau: float = 0.38, *,
         True
     """
     fn = "motion_gate"
-    a = np.asarray(prev, dtype=np.float64)
-    b = np.asarray(cur, dtype=np.float64)
-    if a.ndim != 2 or a.shape[1] != 2 or a.shape != b.shape:
-        raise InputError(f"{fn}: prev and cur must both have shape (M, 2), got {a.shape} and {b.shape}")
-    if not (np.isfinite(a).all() and np.isfinite(b).all()):
-        raise InputError(f"{fn}: prev and cur must be finite")
+    a, b, conf = _as_pairs(fn, prev, cur, weights)
     m = a.shape[0]
-    if weights is None:
-        conf = np.ones(m)
-    else:
-        conf = np.asarray(weights, dtype=np.float64).reshape(-1)
-        if conf.shape != (m,) or not np.isfinite(conf).all() or (conf < 0).any():
-            raise InputError(f"{fn}: weights must be ({m},) finite and >= 0")
     if weighting not in GATE_WEIGHTINGS:
         raise InputError(f"{fn}: weighting must be one of {GATE_WEIGHTINGS}, got {weighting!r}")
     if not tau > 0 or min_flow_px < 0 or min_tracks < 1:
