@@ -163,12 +163,18 @@ class StereoRectifier:
 
     @property
     def T_raw_rect(self) -> np.ndarray:
-        """(4, 4) inverse of :attr:`T_rect_raw` (rectified left-camera points to the raw left camera)."""
-        return se3_inverse(self.T_rect_raw)
+        """(4, 4) inverse of :attr:`T_rect_raw` (rectified left-camera points to the raw left camera); a copy."""
+        return self._inverse().copy()
+
+    def _inverse(self) -> np.ndarray:
+        # R1 is fixed at construction: the inverse is computed once, not per converted pose
+        if getattr(self, "_T_raw_rect", None) is None:
+            self._T_raw_rect = se3_inverse(self.T_rect_raw)
+        return self._T_raw_rect
 
     def to_rect(self, T_w_craw: Any) -> np.ndarray:
         """Camera-to-world pose(s) of the raw left camera → the rectified one: ``T_w_craw · T_raw_rect``."""
-        return np.asarray(T_w_craw, np.float64) @ self.T_raw_rect
+        return np.asarray(T_w_craw, np.float64) @ self._inverse()
 
     def to_raw(self, T_w_crect: Any) -> np.ndarray:
         """Camera-to-world pose(s) of the rectified left camera → the raw one: ``T_w_crect · T_rect_raw``."""
