@@ -229,7 +229,8 @@ def parse_manifest(data: dict[str, Any], source: str | Path = "manifest", base: 
     if not isinstance(raw, dict) or not raw:
         raise _err(f"{src}: settings", "expected a mapping name -> list of --set overrides (or {set:, priors:})")
     settings = tuple(_setting(k, v, default_priors, f"{src}: settings") for k, v in raw.items())
-    m = Manifest(source=src, sequences=sequences, settings=settings, seeds=_seeds(data.get("seeds", [0]), f"{src}: seeds"),
+    m = Manifest(source=src, sequences=sequences, settings=settings,
+                 seeds=_seeds(data.get("seeds", [0]), f"{src}: seeds"),
                  config=_path(data["config"], base, f"{src}: config") if data.get("config") is not None else None,
                  overrides=_str_list(data.get("set"), f"{src}: set"),
                  seed_keys=_str_list(data.get("seed_keys"), f"{src}: seed_keys"),

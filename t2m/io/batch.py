@@ -16,7 +16,8 @@ import yaml
 from t2m.errors import InputError
 from t2m.io.workspace import atomic_write_text
 
-__all__ = ["read_manifest", "open_cell_log", "read_cell_log", "cell_log_tail", "write_results", "RESULTS_STEM", "CELL_LOG"]
+__all__ = ["read_manifest", "open_cell_log", "read_cell_log", "cell_log_tail", "write_results", "RESULTS_STEM",
+           "CELL_LOG"]
 
 #: ``DIR/results.md``, ``.csv``, ``.json``.
 RESULTS_STEM = "results"
