@@ -55,6 +55,9 @@ setup(
         ],
         # `t2m run --rerun`: the live view (t2m/viz/rerun.py; written against 0.41's API)
         "viz": ["rerun-sdk>=0.41,<0.42"],
+        # `t2m batch`: cells as Ray tasks, local or on a cluster (t2m/batch; written against 2.61's API);
+        # [client] brings Ray Client for `--address ray://HOST:10001`
+        "batch": ["ray[client]>=2.61,<2.62"],
     },
     entry_points={"console_scripts": ["t2m=t2m.cli.main:main"]},
 )

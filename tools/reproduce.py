@@ -18,13 +18,20 @@ Every figure is the median over seeds with its [min, max]. ``--quick`` shrinks
 the suite (160×128, 24 frames, 12–48 frame cost runs, seed 0) to run in under
 ten minutes; the default is the full suite (320×256, 60 frames, 50–300 frame
 cost runs, seeds 0 and 1). Both map with fewer iterations than the defaults
-(``SPEED``; the tables compare settings, not absolutes). The runs of tables
-1–3 go to ``--jobs`` worker processes (default 2, one torch thread each on 2
-cores: about twice the throughput of one 2-thread process, because much of a
-mapper iteration is single-threaded Python and small torch ops); the cost
-runs then run one at a time, alone, with the default threads. The machine,
-versions, seeds and the command are written into the output. Nothing is
-asserted.
+(``SPEED``; the tables compare settings, not absolutes).
+
+Every run is a cell of ``t2m batch`` (``t2m.batch``, on Ray), the engine users
+run their own datasets with: tables 1–3 are one manifest (the four sequences x
+the settings and prior levels above x the seeds; ``t2m perturb`` makes the
+light / heavy priors, ``t2m eval`` scores each run), ``--jobs`` cells at a time
+(default 2, one thread each on 2 cores: about twice the throughput of one
+2-thread process, because much of a mapper iteration is single-threaded Python
+and small torch ops); the cost runs are a second manifest, one cell at a time
+with every core's threads (peak RSS: the cell's process alone). Both write
+their manifest, cells and ``results.{md,csv,json}`` under OUT; a rerun skips the
+finished cells (``--fresh`` starts afresh). ``--address`` runs the same on a Ray
+cluster. The machine, versions, seeds and the command are written into the
+output. Nothing is asserted.
 
     python tools/reproduce.py            # full suite -> docs/benchmarks.md, bench_out/reproduce/full/reproduce.json
     python tools/reproduce.py --quick    # the same tables, smaller -> bench_out/reproduce/quick/benchmarks.md
@@ -35,13 +42,11 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import multiprocessing
 import os
 import platform
-import subprocess
+import shutil
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
 import numpy as np
@@ -79,7 +84,7 @@ def _sequence(out: Path, name: str, seed: int, frames: int, size: tuple[int, int
     from t2m.config import SynthConfig
     from t2m.synthetic import write_sequence
 
-    seq = out / "sequences" / f"{name.replace(', ', '_').replace(' ', '-')}_s{seed}_n{frames}_{size[0]}x{size[1]}"
+    seq = out / "sequences" / f"{_slug(name)}_s{seed}_n{frames}_{size[0]}x{size[1]}"
     if not (seq / "groundtruth.txt").is_file():
         extra = dict(SUITE[name])
         if name == "tool, long static":  # one still half, then one moving half
@@ -87,18 +92,6 @@ def _sequence(out: Path, name: str, seed: int, frames: int, size: tuple[int, int
         cfg = SynthConfig(frames=frames, width=size[0], height=size[1], seed=seed, pngs=True, **extra)
         write_sequence(cfg, seq, overwrite=True, progress=False)
     return seq
-
-
-def _run(seq: Path, ws: Path, overrides: list[str], prior: Path | None) -> dict:
-    """`t2m run` in-process; returns summary + evaluation."""
-    from t2m.config import DEFAULT_CONFIG, load_config
-    from t2m.eval.evaluate import evaluate_workspace
-    from t2m.pipeline import Pipeline
-
-    cfg = load_config(DEFAULT_CONFIG.parent / "synthetic.yaml", overrides)
-    summary = Pipeline(seq, ws, cfg, prior=prior, overwrite=True).run()
-    ev = evaluate_workspace(ws, seq)
-    return {"summary": summary, "trajectory": ev["trajectory"], "images": ev.get("images", {})}
 
 
 def _frontend_and_open3d(ws: Path) -> dict:
@@ -120,40 +113,54 @@ def _frontend_and_open3d(ws: Path) -> dict:
     return {"frontend": front, "open3d": trajectory_errors(T_o3d, gt).as_dict()}
 
 
-def _worker_init(threads: int) -> None:
-    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # before torch's OpenMP starts
-    logging.basicConfig(level=logging.ERROR)
-    import torch
-
-    torch.set_num_threads(threads)
+def _slug(name: str) -> str:
+    return name.replace(", ", "_").replace(" ", "-")
 
 
-def _job(seq: Path, ws: Path, overrides: list[str], prior: Path | None, baselines: bool) -> dict:
-    """One run of tables 1-3 in a worker; the run without a prior also gives table 2's baselines."""
-    r = _run(seq, ws, overrides, prior)
-    if baselines:
-        r["baselines"] = _frontend_and_open3d(ws)
-    return r
+def _batch(manifest: dict, out: Path, args: argparse.Namespace, cpus_per_cell: int, label: str) -> tuple:
+    """Write ``manifest`` to OUT/<label>.yaml and run it with `t2m batch`'s engine into OUT/<label>/."""
+    from t2m.batch import BatchOptions, load_manifest, plan_cells, run_batch
+
+    t0 = time.time()
+    path = out / f"{label}.yaml"
+    path.write_text(json.dumps(manifest, indent=1))  # JSON is YAML
+    m = load_manifest(path)
+    if args.fresh:
+        shutil.rmtree(out / label, ignore_errors=True)
+
+    def progress(st) -> None:
+        if st.last:
+            print(f"[{label} {st.done + st.skipped + st.failed}/{st.total}] {st.last} "
+                  f"({time.time() - t0:.0f} s)", file=sys.stderr)
+            st.last = ""
+
+    res = run_batch(m, out / label, BatchOptions(address=args.address, cpus_per_cell=cpus_per_cell), progress)
+    if res.failed:
+        raise SystemExit(f"reproduce: {len(res.failed)} {label} run(s) failed: "
+                         + "; ".join(f"{k}: {v}" for k, v in res.failed.items()))
+    return m, plan_cells(m), res
 
 
-def _cost(out: Path, frames: int, size: tuple[int, int], overrides: list[str]) -> dict:
-    """One `t2m run` in a subprocess (peak RSS of that process alone)."""
-    seq = _sequence(out, "tool, intermittent", 0, frames, size)
-    ws = out / "cost" / f"n{frames}_{size[0]}x{size[1]}"
-    code = (
-        "import json, resource, sys\n"
-        "from t2m.config import DEFAULT_CONFIG, load_config\n"
-        "from t2m.pipeline import Pipeline\n"
-        f"cfg = load_config(DEFAULT_CONFIG.parent / 'synthetic.yaml', {overrides!r})\n"
-        f"s = Pipeline({str(seq)!r}, {str(ws)!r}, cfg, overwrite=True).run()\n"
-        "s['peak_rss_mb'] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024\n"
-        "print('RESULT' + json.dumps(s))\n"
-    )
-    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    line = [x for x in res.stdout.splitlines() if x.startswith("RESULT")][-1]
-    s = json.loads(line[6:])
-    return {"frames": frames, "size": f"{size[0]}x{size[1]}", "seconds_median": s["seconds_median"],
-            "peak_rss_mb": s["peak_rss_mb"], "n_gaussians": s.get("n_gaussians")}
+def _cost_batch(out: Path, lengths: tuple, sizes: tuple, frames: int, size: tuple[int, int], speed: list[str],
+                args: argparse.Namespace) -> tuple[list[dict], list[dict]]:
+    """The cost runs, one cell at a time with every core: s/frame by stage, Gaussians, peak RSS of the cell."""
+    from t2m.config import DEFAULT_CONFIG
+    from t2m.io.metrics import read_metrics
+
+    runs = [(n, size) for n in lengths] + [(frames, sz) for sz in sizes]
+    seqs = {}
+    for n, sz in runs:
+        seqs[f"n{n}_{sz[0]}x{sz[1]}"] = str(_sequence(out, "tool, intermittent", 0, n, sz))
+    manifest = {"config": str(DEFAULT_CONFIG.parent / "synthetic.yaml"), "set": speed,
+                "sequences": [{"name": k, "path": v} for k, v in seqs.items()], "settings": {"cost": []}}
+    _, cells, _ = _batch(manifest, out, args, os.cpu_count() or 1, "batch_cost")
+    by_name = {c.sequence: c for c in cells}
+    rows = []
+    for n, sz in runs:
+        m = read_metrics(by_name[f"n{n}_{sz[0]}x{sz[1]}"].workspace(out / "batch_cost"))
+        rows.append({"frames": n, "size": f"{sz[0]}x{sz[1]}", "seconds_median": m["summary"]["seconds_median"],
+                     "peak_rss_mb": m["batch"]["peak_rss_mb"], "n_gaussians": m["summary"].get("n_gaussians")})
+    return rows[:len(lengths)], rows[len(lengths):]
 
 
 def _plot(path: Path, rows: list[dict], key: str, xlabel: str) -> None:
@@ -184,50 +191,49 @@ def _parse_args(argv) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--quick", action="store_true", help="160x128, 24 frames, one seed, fewer iterations")
     p.add_argument("--seeds", type=int, nargs="+", default=None, help="scene / noise seeds (default: 0)")
-    p.add_argument("--jobs", type=int, default=2, help="worker processes for the runs of tables 1-3 (default 2)")
+    p.add_argument("--jobs", type=int, default=2, help="runs of tables 1-3 at a time (Ray cells; default 2)")
+    p.add_argument("--address", default=None, help="run the cells on this Ray cluster (auto, ray://HOST:10001)")
+    p.add_argument("--fresh", action="store_true", help="redo every run (default: keep the finished cells)")
+    p.add_argument("--frames", type=int, default=None, help="frames of the table sequences (smoke runs)")
+    p.add_argument("--size", default=None, metavar="WxH", help="size of the table sequences (smoke runs)")
     p.add_argument("--out", default="bench_out/reproduce")
     p.add_argument("--doc", default=None, help="page to write (default: docs/benchmarks.md for the full suite, "
                    "OUT/quick/benchmarks.md for --quick, so a quick run never replaces the committed page)")
     return p.parse_args(argv)
 
 
-def _table_jobs(out: Path, seeds: list[int], frames: int, size: tuple[int, int], speed: list[str]) -> list[tuple]:
-    """Write the sequences and the perturbed priors; returns every run of tables 1-3 as an independent job.
+def _tables_manifest(out: Path, seeds: list[int], frames: int, size: tuple[int, int], speed: list[str]) -> dict:
+    """Write the sequences; returns the manifest of tables 1-3 (every sequence x setting x prior level x seed)."""
+    from t2m.config import DEFAULT_CONFIG
 
-    A job is (name, seed, setting, prior, seq, ws, overrides, prior file, with the baselines).
-    """
-    from t2m.eval.noise import perturb_poses
-    from t2m.io.sources import open_sequence
-    from t2m.io.trajectory import write_tum
-
-    jobs = []
+    seqs = []
     for name in SUITE:
         for seed in seeds:
             seq = _sequence(out, name, seed, frames, size)
-            with open_sequence(seq) as src:
-                gt = src.poses
-            prior_files = {"none": None, "clean": seq / "groundtruth.txt"}
-            for level in ("light", "heavy"):
-                prior_files[level] = out / f"prior_{seq.name}_{level}.txt"
-                write_tum(prior_files[level], perturb_poses(gt, level, seed=seed)[0])
-            settings = [("full", pr) for pr in PRIORS]
-            settings += [(a, pr) for a in ABLATIONS if a != "full" for pr in ("light", "heavy")]
-            for abl, prior in settings:
-                jobs.append((name, seed, abl, prior, seq, out / "ws" / seq.name / f"{abl}_{prior}",
-                             speed + ABLATIONS[abl], prior_files[prior], (abl, prior) == ("full", "none")))
-    return jobs
+        template = str(seq.parent / f"{_slug(name)}_s{{seed}}_n{frames}_{size[0]}x{size[1]}")  # as _sequence
+        seqs.append({"name": _slug(name), "path": template, "gt": template,
+                     "prior": template + "/groundtruth.txt"})  # clean; light / heavy: `t2m perturb` of it
+    settings = {"full": {"set": [], "priors": list(PRIORS)}}
+    settings.update({a: {"set": ABLATIONS[a], "priors": ["light", "heavy"]} for a in ABLATIONS if a != "full"})
+    return {"config": str(DEFAULT_CONFIG.parent / "synthetic.yaml"), "set": speed, "seeds": seeds,
+            "sequences": seqs, "settings": settings}
 
 
-def _run_jobs(jobs: list[tuple], n_workers: int, threads: int, t_start: float) -> dict:
-    """Run ``jobs`` on ``n_workers`` spawned processes; returns {(name, seed, setting, prior): result}."""
-    done: dict = {}
-    with ProcessPoolExecutor(n_workers, mp_context=multiprocessing.get_context("spawn"),
-                             initializer=_worker_init, initargs=(threads,)) as pool:
-        futures = {pool.submit(_job, *j[4:]): j[:4] for j in jobs}
-        for n, fut in enumerate(as_completed(futures), 1):
-            done[futures[fut]] = fut.result()
-            print(f"[{n}/{len(jobs)}] {' / '.join(map(str, futures[fut]))} ({time.time() - t_start:.0f} s)",
-                  file=sys.stderr)
+def _table_results(cells: list, out: Path) -> dict:
+    """{(name, seed, setting, prior): {summary, trajectory, images}} of the finished cells (their metrics.json),
+    and table 2's baselines (front end alone, Open3D) on the workspaces without a prior."""
+    from t2m.io.metrics import read_metrics
+
+    names = {_slug(n): n for n in SUITE}
+    done = {}
+    for c in cells:
+        ws = c.workspace(out)
+        m = read_metrics(ws)
+        abl = c.setting.rsplit("-", 1)[0] if c.prior_level != "none" else c.setting
+        r = {"summary": m["summary"], "trajectory": m["eval"]["trajectory"], "images": m["eval"].get("images", {})}
+        if (abl, c.prior_level) == ("full", "none"):
+            r["baselines"] = _frontend_and_open3d(ws)
+        done[(names[c.sequence], c.seed, abl, c.prior_level)] = r
     return done
 
 
@@ -258,8 +264,9 @@ def _run_meta(args: argparse.Namespace, quick: bool, seeds: list[int], frames: i
     return {"command": "python tools/reproduce.py" + (" --quick" if quick else ""), "seeds": seeds,
             "frames": frames, "size": f"{size[0]}x{size[1]}", "mapping overrides": speed,
             "machine": f"{platform.platform()}, {platform.processor() or platform.machine()}, "
-                       f"{os.cpu_count()} cores; tables 1-3: {args.jobs} worker(s) x {threads} torch thread(s), "
-                       f"cost: one run at a time, {torch.get_num_threads()} torch threads",
+                       f"{os.cpu_count()} cores; `t2m batch` on Ray ({args.address or 'local'}): tables 1-3 "
+                       f"{args.jobs} cell(s) at a time x {threads} torch thread(s), cost: one cell at a time, "
+                       f"{os.cpu_count()} torch threads",
             "versions": {"python": platform.python_version(), "torch": torch.__version__, "open3d": o3d.__version__,
                          "opencv": cv2.__version__, "numpy": np.__version__},
             "minutes": round((time.time() - t_start) / 60, 1)}
@@ -320,27 +327,39 @@ def _doc_cost(cost_len: list[dict], cost_res: list[dict], tag: str) -> list[str]
 
 
 def main(argv=None) -> int:
+    from t2m.batch.engine import import_ray
+
     args = _parse_args(argv)
     logging.basicConfig(level=logging.ERROR)
     t_start = time.time()
     quick = args.quick
     seeds = args.seeds or ([0] if quick else [0, 1])
     size, frames = ((160, 128), 24) if quick else ((320, 256), 60)
+    if args.frames is not None:
+        frames = args.frames
+    if args.size is not None:
+        size = tuple(int(v) for v in args.size.lower().split("x"))
     speed = SPEED["quick" if quick else "full"]
     threads = max(1, (os.cpu_count() or 1) // args.jobs)
     lengths = (12, 24, 48) if quick else (50, 100, 300)
     sizes = ((160, 128), (320, 256)) if quick else ((160, 128), (320, 256), (640, 512))
-    out = Path(args.out) / ("quick" if quick else "full")
+    out = Path(args.out).absolute() / ("quick" if quick else "full")
     out.mkdir(parents=True, exist_ok=True)
     args.doc = args.doc or str(out / "benchmarks.md" if quick else ROOT / "docs" / "benchmarks.md")
 
-    # Sequences and priors first (cheap), then every run of tables 1-3 as an independent job.
-    jobs = _table_jobs(out, seeds, frames, size, speed)
-    print(f"{len(jobs)} runs on {args.jobs} worker(s), {threads} torch thread(s) each", file=sys.stderr)
-    done = _run_jobs(jobs, args.jobs, threads, t_start)
-    results = _collect_tables(done, seeds)
-    cost_len = [_cost(out, n, size, speed) for n in lengths]
-    cost_res = [_cost(out, frames, s, speed) for s in sizes]
+    # Sequences first (cheap), then every run of tables 1-3 as a cell of one batch, then the cost batch.
+    manifest = _tables_manifest(out, seeds, frames, size, speed)
+    print(f"tables 1-3: `t2m batch` of {out / 'batch_tables.yaml'}, {args.jobs} cell(s) at a time, "
+          f"{threads} torch thread(s) each", file=sys.stderr)
+    ray = import_ray()
+    ray.init(address=args.address, **({} if args.address else {"num_cpus": threads * args.jobs}),
+             include_dashboard=False, log_to_driver=False, logging_level=logging.WARNING)
+    try:
+        _, cells, _ = _batch(manifest, out, args, threads, "batch_tables")
+        cost_len, cost_res = _cost_batch(out, lengths, sizes, frames, size, speed, args)
+    finally:
+        ray.shutdown()
+    results = _collect_tables(_table_results(cells, out / "batch_tables"), seeds)
     plots = Path(args.doc).parent / "benchmarks"  # beside the generated page
     plots.mkdir(parents=True, exist_ok=True)
     tag = "quick" if quick else "full"

@@ -29,4 +29,4 @@ if ! "$VENV/bin/python" -c 'import torch, sys; sys.exit(torch.__version__.split(
     "$VENV/bin/pip" install -q torch==2.13.0
 fi
 echo "setup: installing t2m and its dependencies"
-"$VENV/bin/pip" install -q -e '.[dev,viz]'  # viz: rerun-sdk, for t2m run --rerun and its tests
+"$VENV/bin/pip" install -q -e '.[dev,viz,batch]'  # viz: rerun-sdk (t2m run --rerun); batch: Ray (t2m batch)
