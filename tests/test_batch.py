@@ -113,7 +113,7 @@ def _spec(tmp_path: Path, data: Path) -> dict:
 
 
 def _fake_python(code: str) -> list[str]:
-    """A launcher whose 'cell' is ``code`` (its sys.argv[1:] are ``-m t2m.batch.child SPEC``)."""
+    """A launcher whose 'cell' is ``code`` (its sys.argv[1:] are ``-m t2m.cli.batch_cell SPEC``)."""
     return [sys.executable, "-c", textwrap.dedent(code)]
 
 

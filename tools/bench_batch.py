@@ -1,7 +1,7 @@
 """Throughput of `t2m batch` on a local Ray against the same runs one after another, and Ray's cost per cell.
 
 Eight small runs (four synthetic scenes x two settings, each `t2m run` +
-`t2m eval` through the cell's subprocess, ``t2m.batch.child``), measured side by
+`t2m eval` through the cell's subprocess, ``t2m.cli.batch_cell``), measured side by
 side in one invocation:
 
 * **sequential**: each cell's subprocess started one after another, with every
@@ -72,7 +72,7 @@ def _sequential(manifest, out: Path) -> tuple[float, list[float]]:
     for c in plan_cells(manifest):
         spec = cell_spec(c, out, threads, "cpu")
         t = time.perf_counter()
-        subprocess.run([sys.executable, "-m", "t2m.batch.child", json.dumps(spec)], check=True,
+        subprocess.run([sys.executable, "-m", "t2m.cli.batch_cell", json.dumps(spec)], check=True,
                        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=thread_env(threads))
         per.append(time.perf_counter() - t)
     return time.perf_counter() - t0, per

@@ -1,6 +1,6 @@
 """One cell of ``t2m batch``, on the machine that runs it: a subprocess, its log, its verdict.
 
-:func:`run_cell` is the body of the Ray task. It runs ``python -m t2m.batch.child
+:func:`run_cell` is the body of the Ray task. It runs ``python -m t2m.cli.batch_cell
 SPEC`` (the cell's ``t2m perturb`` / ``t2m run`` / ``t2m eval``, one interpreter)
 with the thread count of the task's CPUs, appends the subprocess's output to
 ``WS/batch.log`` and turns its exit status into one of:
@@ -118,7 +118,7 @@ def run_cell(spec: dict[str, Any], batch_id: str, python: list[str] | None = Non
     for what, p in (("sequence", spec["data"]), ("prior", spec.get("prior_source")), ("gt", spec.get("gt"))):
         if p is not None and (what != "prior" or spec["prior_level"] != "none") and not Path(p).exists():
             raise CellFailed(f"{what} {p}: not found on {host}")
-    cmd = list(python or [sys.executable]) + ["-m", "t2m.batch.child", json.dumps(spec)]
+    cmd = list(python or [sys.executable]) + ["-m", "t2m.cli.batch_cell", json.dumps(spec)]
     t0 = time.perf_counter()
     with open_cell_log(log_path) as log:
         start = log.tell()

@@ -1,4 +1,4 @@
-"""``python -m t2m.batch.child SPEC``: one cell's commands in one interpreter (started by :mod:`t2m.batch.cell`).
+"""``python -m t2m.cli.batch_cell SPEC``: one cell's commands in one interpreter (started by :mod:`t2m.batch.cell`).
 
 In order, through t2m's own CLI (``t2m.cli.main.main``, so the cell is exactly
 what a user would type): ``t2m perturb`` (prior level light / heavy, seeded),
