@@ -62,6 +62,14 @@ def test_without_ray_batch_says_how_to_install(tmp_path, monkeypatch, capsys):
     assert not (tmp_path / "out").exists()
 
 
+def test_plan_lists_the_cells_without_ray(tmp_path, monkeypatch, capsys):
+    monkeypatch.setitem(sys.modules, "ray", None)
+    assert main(["batch", str(_manifest(tmp_path)), "--out", str(tmp_path / "out"), "--plan"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines == ["to run  a/full/s0", "to run  a/rigid/s0", "to run  b/full/s0", "to run  b/rigid/s0",
+                     "to run  bad/full/s0", "to run  bad/rigid/s0", "t2m batch: 6 cells"]
+
+
 @pytest.mark.parametrize("patch, needle", [
     ({"colour": 1}, "unknown key(s) colour"),
     ({"sequences": []}, "`sequences:` must be a non-empty list"),

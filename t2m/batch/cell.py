@@ -86,6 +86,24 @@ def _error_line(lines: list[str]) -> str:
     return (errors or lines or ["(no output)"])[-1].strip()
 
 
+def _wait_for_lock(ws: Path, timeout: float = GRACE_S + 15.0) -> None:
+    """Wait until no process holds ``WS/.t2m.lock``: the run of an attempt whose worker died gets SIGTERM
+    (``PR_SET_PDEATHSIG``) and may still be leaving when Ray starts the next attempt."""
+    from t2m.io.workspace import WorkspaceBusy, WorkspaceLock
+
+    if not ws.is_dir():
+        return
+    t_end = time.monotonic() + timeout
+    while True:
+        try:
+            WorkspaceLock(ws).acquire().release()
+            return
+        except WorkspaceBusy:
+            if time.monotonic() > t_end:
+                return  # `t2m run` itself then says who holds it (exit 2)
+            time.sleep(0.5)
+
+
 def _wait(proc: subprocess.Popen) -> int:
     """Wait for the subprocess; on a cancel (KeyboardInterrupt) SIGTERM it, give it GRACE_S, then SIGKILL."""
     try:
@@ -119,6 +137,7 @@ def run_cell(spec: dict[str, Any], batch_id: str, python: list[str] | None = Non
         if p is not None and (what != "prior" or spec["prior_level"] != "none") and not Path(p).exists():
             raise CellFailed(f"{what} {p}: not found on {host}")
     cmd = list(python or [sys.executable]) + ["-m", "t2m.cli.batch_cell", json.dumps(spec)]
+    _wait_for_lock(ws)
     t0 = time.perf_counter()
     with open_cell_log(log_path) as log:
         start = log.tell()

@@ -193,18 +193,24 @@ def run_batch(manifest: Manifest, out: str | Path, opts: BatchOptions | None = N
         else:
             todo.append(c)
     state = Progress(total=len(cells), skipped=len(cells) - len(todo))
-    owned = _start_ray(ray, opts) if todo else False
+    owned = _start_ray(ray, opts) if todo else False  # before anything is written: Ray unreachable -> exit 2
     try:
+        if owned and _slots(ray, opts) == 0:  # a local instance never grows (a cluster's autoscaler may)
+            res = ray.cluster_resources()
+            raise InputError(f"--cpus-per-cell {opts.cpus_per_cell} --device {opts.device}: the local Ray has "
+                             f"{res.get('CPU', 0):g} CPU(s) and {res.get('GPU', 0):g} GPU(s); no cell would start")
         if todo:
             _execute(ray, todo, out, opts, retries, result, state, progress, t0)
     except KeyboardInterrupt:
         result.interrupted = True
+        result.seconds = time.perf_counter() - t0
+        result.files = write_table(manifest, cells, out, result)  # the finished cells' table
         raise
     finally:
         if owned:
             ray.shutdown()
-        result.seconds = time.perf_counter() - t0
-        result.files = write_table(manifest, cells, out, result)
+    result.seconds = time.perf_counter() - t0
+    result.files = write_table(manifest, cells, out, result)
     return result
 
 
