@@ -10,13 +10,14 @@ first batch's (the seconds per frame aside, which are timings).
 
 from __future__ import annotations
 
+import _thread
 import json
 import os
 import shutil
-import signal
 import stat
 import sys
 import textwrap
+import threading
 import time
 from pathlib import Path
 
@@ -143,7 +144,7 @@ def test_cell_verdicts_from_exit_status(tmp_path):
 
 
 def test_cancelled_cell_terminates_its_subprocess(tmp_path):
-    """Ctrl-C of the batch cancels the task (a KeyboardInterrupt in it): the subprocess gets SIGTERM."""
+    """Ray cancels a task (Ctrl-C of the batch) with ``_thread.interrupt_main()``: the subprocess gets SIGTERM."""
     flag = tmp_path / "terminated"
     code = f"""
         import signal, sys, time
@@ -154,20 +155,16 @@ def test_cancelled_cell_terminates_its_subprocess(tmp_path):
         print("started", flush=True)
         time.sleep(60)
     """
-
-    def interrupt(*a):
-        raise KeyboardInterrupt
-
-    previous = signal.signal(signal.SIGALRM, interrupt)
-    signal.setitimer(signal.ITIMER_REAL, 2.0)
+    timer = threading.Timer(2.0, _thread.interrupt_main)  # what ray.cancel(force=False) does in the worker
+    timer.start()
     t0 = time.perf_counter()
     try:
         with pytest.raises(KeyboardInterrupt):
             run_cell(_spec(tmp_path, tmp_path), "b1", _fake_python(code))
     finally:
-        signal.setitimer(signal.ITIMER_REAL, 0)
-        signal.signal(signal.SIGALRM, previous)
+        timer.cancel()
     assert flag.read_text() == "SIGTERM" and time.perf_counter() - t0 < 30
+    assert "attempt 1: cancelled after" in (tmp_path / "ws" / "batch.log").read_text()
 
 
 # ---------------------------------------------------------------------------- batches on a local Ray

@@ -35,6 +35,7 @@ from t2m.errors import InputError
 __all__ = ["CellFailed", "CellCrashed", "run_cell", "cell_done", "thread_env"]
 
 EXIT_INPUT = 2  # t2m's exit status for a user error
+POLL_S = 0.25  # s between two looks at the subprocess (a cancel is seen within this)
 GRACE_S = 30.0  # after SIGTERM, the subprocess has this long to leave its files whole before SIGKILL
 ATTEMPT_TAG = "=== t2m batch"
 
@@ -105,9 +106,17 @@ def _wait_for_lock(ws: Path, timeout: float = GRACE_S + 15.0) -> None:
 
 
 def _wait(proc: subprocess.Popen) -> int:
-    """Wait for the subprocess; on a cancel (KeyboardInterrupt) SIGTERM it, give it GRACE_S, then SIGKILL."""
+    """Wait for the subprocess; on a cancel (KeyboardInterrupt) SIGTERM it, give it GRACE_S, then SIGKILL.
+
+    Polled: Ray cancels a task with ``_thread.interrupt_main()``, which runs the SIGINT handler only between
+    bytecodes, never inside a blocking ``waitpid``.
+    """
     try:
-        return proc.wait()
+        while True:
+            try:
+                return proc.wait(POLL_S)
+            except subprocess.TimeoutExpired:
+                continue
     except BaseException:
         proc.send_signal(signal.SIGTERM)
         try:
@@ -149,7 +158,12 @@ def run_cell(spec: dict[str, Any], batch_id: str, python: list[str] | None = Non
                                     env=thread_env(int(spec["threads"])))
         except OSError as exc:
             raise CellFailed(f"cannot start {cmd[0]} on {host} ({exc.strerror or exc})") from None
-        rc = _wait(proc)
+        try:
+            rc = _wait(proc)
+        except BaseException:
+            log.write(f"{ATTEMPT_TAG} {key} attempt {attempt}: cancelled after {time.perf_counter() - t0:.1f} s "
+                      f"(the subprocess got SIGTERM, exit {proc.returncode})\n")
+            raise
         tail = cell_log_tail(log_path, start, 40)
         log.write(f"{ATTEMPT_TAG} {key} attempt {attempt}: exit {rc} after {time.perf_counter() - t0:.1f} s\n")
     where = f"attempt {attempt} (log {log_path})"
