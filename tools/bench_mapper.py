@@ -15,6 +15,12 @@ Cases (320×256 unless --size):
 - ``long``: tool + intermittent over ``--long-frames`` frames with the gate
   from the camera motion: ms/frame per block of 20 frames, Gaussian count,
   peak RSS.
+- ``profile`` (not in the default set): the cost of one mapping iteration by
+  stage (deformation, projection, binning, compositing forward and backward,
+  losses, Adam, bookkeeping) at ``--profile-sizes`` × ``--profile-gaussians``,
+  with the torch and/or the fused C++ projection (``--profile-variants``), the
+  uncut ``Mapper._iterate`` beside it, and the per-frame growth, pruning and
+  final render. ``python tools/bench_mapper.py --out DIR --only profile``.
 
 Tracks are the scene's exact GT tracks (the mapper's input contract, without
 the LK tracker's noise). Timings are wall clock on whatever machine runs it:
@@ -85,6 +91,11 @@ def _parse_args() -> argparse.Namespace:
     ap.add_argument("--size", default="320x256")
     ap.add_argument("--only", default="rigid,tool,init,pose,long")
     ap.add_argument("--iterations", type=int, default=None, help="override mapping.iterations")
+    ap.add_argument("--profile-sizes", default="320x256,640x512", help="profile: comma-separated WxH")
+    ap.add_argument("--profile-gaussians", default="10000,20000", help="profile: comma-separated N")
+    ap.add_argument("--profile-reps", type=int, default=15, help="profile: timed iterations per case")
+    ap.add_argument("--profile-variants", default="torch,fused",
+                    help="profile: projection of the cpu backend, torch (before issue 11) and/or fused")
     ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                     help="override a mapping.* value (repeatable), e.g. --set anchor_subsample=32")
     return ap.parse_args()
@@ -211,6 +222,190 @@ def _bench_long(args, W: int, H: int, base: MappingConfig, res: dict, md: list[s
                   f"{b['mean_psnr']:.2f} |")
 
 
+# ---------------------------------------------------------------------------- profile (issue 11)
+# One mapping iteration of Mapper._iterate (joint: Gaussians + deformation + δξ, the gate open),
+# cut into stages: each stage's outputs are detached into fresh leaves, so the backward runs stage
+# by stage too and every stage's forward and backward are timed apart (same ops as uncut).
+
+def _cut(x: torch.Tensor) -> torch.Tensor:
+    return x.detach().requires_grad_(x.requires_grad)
+
+
+def _backward(pairs) -> None:
+    """Backward from the source side of each (source, cut leaf) pair with the leaf's gradient."""
+    pairs = [(a, b.grad) for a, b in pairs if b.grad is not None and a.requires_grad]
+    if pairs:
+        torch.autograd.backward([a for a, _ in pairs], [b for _, b in pairs])
+
+
+class _Clock:
+    """Per-stage wall and CPU (process) time, milliseconds, over the timed iterations."""
+
+    def __init__(self) -> None:
+        self.wall: dict[str, list[float]] = {}
+        self.cpu: dict[str, list[float]] = {}
+        self._t = (0.0, 0.0)
+
+    def start(self) -> None:
+        self._t = (time.perf_counter(), time.process_time())
+
+    def lap(self, name: str) -> None:
+        w, c = time.perf_counter(), time.process_time()
+        self.wall.setdefault(name, []).append(1e3 * (w - self._t[0]))
+        self.cpu.setdefault(name, []).append(1e3 * (c - self._t[1]))
+        self._t = (w, c)
+
+
+def _profile_mapper(W: int, H: int, n: int, seed: int = 0):
+    """A mapper seeded from frame 0 of the tool scene (few iterations), cut to ``n`` Gaussians; frame-1 targets."""
+    from t2m.mapping.mapper import _Frame
+    sc = SyntheticScene(SynthConfig(frames=2, width=W, height=H, deform="tool", motion="intermittent", seed=seed))
+    f0, f1 = sc.render(0), sc.render(1)
+    stride = max(1, int(np.sqrt(W * H * 0.8 / (1.3 * n))))  # enough candidates on the tissue
+    m = Mapper(sc.K, W, H, MappingConfig(iterations_first=2, seed_stride=stride))
+    m.process(0, f0.left, f0.depth_left, f0.mask_left, f0.T_w_c, False)
+    g = m.gaussians
+    if len(g) > n:
+        keep = torch.zeros(len(g), dtype=torch.bool)
+        keep[torch.randperm(len(g), generator=torch.Generator().manual_seed(seed))[:n]] = True
+        g.keep(keep)
+        m.deformation.prune(keep, g.means)
+    fr = _Frame(1, f1.left.astype(np.float32), f1.depth_left.astype(np.float32), f1.mask_left,
+                f1.mask_left & (f1.depth_left > 0), f1.T_w_c, time.perf_counter())
+    return m, fr
+
+
+def _profile_iteration(m, tg, opt, delta_xi, ref, freeze, clock: _Clock | None) -> None:
+    from t2m.mapping import rasterizer as rz
+    g, lap = m.gaussians, (clock.lap if clock else (lambda name: None))
+    if clock:
+        clock.start()
+    opt.zero_grad(set_to_none=True)
+    T_leaf_src = m._pose(delta_xi, tg.T_c_w_init)
+    means_src, quats_src = m._deformed()
+    colors_src = g.colors()
+    T_c_w, means, quats, colors = (_cut(x) for x in (T_leaf_src, means_src, quats_src, colors_src))
+    lap("deform + pose (fwd)")
+    proj_src = rz._project(means, quats, g.log_scales, g.opacity_logits, m._K_t, T_c_w, m.width, m.height,
+                           rz.DEFAULT_NEAR, True)
+    proj = rz.Projection(*(_cut(x) if x.dtype.is_floating_point else x for x in
+                           (proj_src.means2d, proj_src.conics, proj_src.opacity, proj_src.depth,
+                            proj_src.radii, proj_src.rect)))
+    lap("projection (fwd)")
+    bins = rz._bin(proj, m.width, m.height, True)
+    lap("binning")
+    out_src = rz._composite(proj, bins, colors, torch.zeros(3), m.width, m.height, True)
+    out = rz.RenderResult(rgb=_cut(out_src.rgb), depth=_cut(out_src.depth), alpha=_cut(out_src.alpha),
+                          depth_sum=out_src.depth_sum, radii=out_src.radii, means2d=proj.means2d,
+                          backend=out_src.backend, n_pairs=out_src.n_pairs)
+    lap("compositing (fwd)")
+    parts = m._loss(tg, out, T_c_w, delta_xi=delta_xi, track=None, ref=ref, silhouette=False)
+    loss = sum(parts.values())
+    lap("losses (fwd)")
+    loss.backward()
+    lap("losses (bwd)")
+    _backward([(out_src.rgb, out.rgb), (out_src.depth, out.depth), (out_src.alpha, out.alpha)])
+    lap("compositing (bwd)")
+    _backward([(proj_src.means2d, proj.means2d), (proj_src.conics, proj.conics), (proj_src.opacity, proj.opacity),
+               (proj_src.depth, proj.depth)])
+    lap("projection (bwd)")
+    _backward([(T_leaf_src, T_c_w), (means_src, means), (quats_src, quats), (colors_src, colors)])
+    lap("deform + pose (bwd)")
+    m._freeze_gradients(freeze)
+    opt.step()
+    lap("Adam step")
+    with torch.no_grad():
+        vis = out.radii > 0
+        g.visits += vis.to(torch.int64)
+        g.last_seen[vis] = tg.frame
+    terms = {k: float(v.detach()) for k, v in parts.items()}  # what _iterate reports (a host sync on a GPU)
+    terms["total"] = float(loss.detach())
+    lap("bookkeeping + host sync")
+
+
+def _profile_case(W: int, H: int, n: int, reps: int, warmup: int) -> dict:
+    """Per-stage medians of one cut iteration, the uncut ``_iterate`` per iteration, and the per-frame steps."""
+    m, fr = _profile_mapper(W, H, n)
+    tg = m._targets(fr)
+    res: dict = {"width": W, "height": H, "n_gaussians": len(m.gaussians), "anchors": m.deformation.n_anchors}
+
+    def setup():
+        delta_xi = torch.zeros(6, dtype=m.dtype, requires_grad=True)
+        ref = m._anchor_reference()
+        groups = m._scene_groups() + m._deformation_groups()
+        groups.append({"params": [delta_xi], "lr": m.cfg.lr_pose_joint, "name": "delta_xi"})
+        opt = torch.optim.Adam(groups, eps=1e-15)
+        freeze = 1.0 - torch.sigmoid(m.cfg.freeze_slope * (m.gaussians.visits.to(m.dtype) - m.cfg.freeze_visits))
+        return opt, delta_xi, ref, freeze
+
+    snap = m._snapshot()
+    opt, delta_xi, ref, freeze = setup()
+    clock = _Clock()
+    for i in range(warmup + reps):
+        _profile_iteration(m, tg, opt, delta_xi, ref, freeze, clock if i >= warmup else None)
+    res["stages_ms"] = {k: float(np.median(v)) for k, v in clock.wall.items()}
+    res["stages_cpu_ms"] = {k: float(np.median(v)) for k, v in clock.cpu.items()}
+    res["stages_sum_ms"] = float(sum(res["stages_ms"].values()))
+    # the real loop, uncut: Mapper._iterate over `reps` iterations
+    m._restore(snap)
+    snap = m._snapshot()
+    opt, delta_xi, ref, _ = setup()
+    m._iterate(tg, opt, warmup, delta_xi=delta_xi, track=None, ref=ref, mapping=True)
+    t0, c0 = time.perf_counter(), time.process_time()
+    m._iterate(tg, opt, reps, delta_xi=delta_xi, track=None, ref=ref, mapping=True)
+    res["iterate_ms"] = 1e3 * (time.perf_counter() - t0) / reps
+    res["iterate_cpu_ms"] = 1e3 * (time.process_time() - c0) / reps
+    m._restore(snap)
+    # per frame, not per iteration: growth (a render, candidates, kNN, binding), pruning, the final render
+    t0 = time.perf_counter()
+    res["n_added"] = m._grow(fr, tg, None)
+    res["grow_ms"] = 1e3 * (time.perf_counter() - t0)
+    t0 = time.perf_counter()
+    res["n_pruned"] = m._prune()
+    res["prune_ms"] = 1e3 * (time.perf_counter() - t0)
+    t0 = time.perf_counter()
+    m._final_render(tg, tg.T_c_w_init)
+    res["final_render_ms"] = 1e3 * (time.perf_counter() - t0)
+    return res
+
+
+def _bench_profile(args, base: MappingConfig, res: dict, md: list[str]) -> None:
+    """Case ``profile``: the cost of one mapper iteration by stage (docs/mapper.md, "Cost of one iteration")."""
+    from t2m.mapping import rasterizer as rz
+    sizes = [tuple(int(v) for v in s.split("x")) for s in args.profile_sizes.split(",")]
+    counts = [int(v) for v in args.profile_gaussians.split(",")]
+    variants = args.profile_variants.split(",")
+    rows = []
+    for W, H in sizes:
+        for n in counts:
+            for variant in variants:
+                rz._FUSED_PROJECTION["on"] = variant == "fused"
+                try:
+                    r = _profile_case(W, H, n, args.profile_reps, 2)
+                finally:
+                    rz._FUSED_PROJECTION["on"] = True
+                r["variant"] = variant
+                rows.append(r)
+                print(f"profile {W}x{H} N={r['n_gaussians']} {variant}: iterate {r['iterate_ms']:.1f} ms "
+                      f"(cpu {r['iterate_cpu_ms']:.1f}), stages {r['stages_sum_ms']:.1f} ms", flush=True)
+    res["profile"] = rows
+    stages = list(rows[0]["stages_ms"])
+    head = [f"{r['width']}x{r['height']} N={r['n_gaussians']} {r['variant']}" for r in rows]
+    md.append(f"- cost of one mapper iteration, ms (median of {args.profile_reps}, {torch.get_num_threads()} "
+              f"threads, load {os.getloadavg()[0]:.1f}; wall, in brackets process CPU time):")
+    md.append("  | stage | " + " | ".join(head) + " |")
+    md.append("  |---|" + "---|" * len(rows))
+    for s in stages:
+        md.append(f"  | {s} | " + " | ".join(f"{r['stages_ms'][s]:.2f} ({r['stages_cpu_ms'][s]:.2f})"
+                                             for r in rows) + " |")
+    md.append("  | sum of stages | " + " | ".join(f"{r['stages_sum_ms']:.1f}" for r in rows) + " |")
+    md.append("  | `_iterate`, uncut, per iteration | " + " | ".join(
+        f"{r['iterate_ms']:.1f} ({r['iterate_cpu_ms']:.1f})" for r in rows) + " |")
+    for key, label in (("grow_ms", "per frame: grow"), ("prune_ms", "per frame: prune"),
+                       ("final_render_ms", "per frame: final render")):
+        md.append(f"  | {label} | " + " | ".join(f"{r[key]:.1f}" for r in rows) + " |")
+
+
 def main() -> int:
     args = _parse_args()
     logging.basicConfig(level=logging.WARNING)
@@ -236,6 +431,8 @@ def main() -> int:
         _bench_pose(args, W, H, base, res, md)
     if "long" in only:
         _bench_long(args, W, H, base, res, md)
+    if "profile" in only:
+        _bench_profile(args, base, res, md)
     res["load_after"] = os.getloadavg()
     (out_dir / "bench_mapper.json").write_text(json.dumps(res, indent=1, default=float))
     (out_dir / "bench_mapper.md").write_text("\n".join(md) + "\n")

@@ -415,3 +415,89 @@ def test_cpu_binning_equals_torch_binning(cpu_ok):
         b = cpu_backend.bin_gaussians_cpu(p.depth, p.radii, p.rect, 150, 101)
     assert (a.tiles_x, a.tiles_y) == (b.tiles_x, b.tiles_y)
     assert torch.equal(a.offsets, b.offsets) and torch.equal(a.gauss_ids, b.gauss_ids)
+
+
+# ----------------------------------------------------------------------------
+# the fused C++ projection against the torch projection (its reference)
+# ----------------------------------------------------------------------------
+
+
+def _projection_scene(dtype) -> dict:
+    """A random scene plus rows on every culling and clamping branch."""
+    rng = np.random.default_rng(SEED + 9)
+    s = random_scene(400, 90, 70, dtype, rng)
+    T_w_c = torch.linalg.inv(s["T_c_w"].double())
+    P_c = torch.tensor([[0.0, 0.0, -1.0],  # behind the camera
+                        [0.0, 0.0, 0.005],  # inside the near plane
+                        [40.0, 0.0, 2.0],  # far off the image (culled), Jacobian clamped
+                        [1.5, -1.0, 2.0],  # off-axis beyond the frustum margin, footprint still on the image
+                        [0.1, 0.1, 2.0]], dtype=torch.float64)
+    extra = (P_c @ T_w_c[:3, :3].T + T_w_c[:3, 3]).to(dtype)
+    s["means"] = torch.cat([s["means"], extra])
+    s["quats_wxyz"] = torch.cat([s["quats_wxyz"], torch.randn(5, 4, dtype=dtype,
+                                                             generator=torch.Generator().manual_seed(1))])
+    s["log_scales"] = torch.cat([s["log_scales"], torch.full((5, 3), float(np.log(0.05)), dtype=dtype)])
+    s["log_scales"][-2] = float(np.log(0.5))  # huge: reaches the image from beyond the margin
+    s["opacity_logits"] = torch.cat([s["opacity_logits"], torch.tensor([0.0, 0.0, 0.0, 0.0, -9.0],
+                                                                       dtype=dtype)])  # last: too transparent
+    return s
+
+
+def _project_both(s: dict, fn):
+    dtype = s["means"].dtype
+    leaves = [s[k].clone().requires_grad_() for k in ("means", "quats_wxyz", "log_scales", "opacity_logits")]
+    T = s["T_c_w"].clone().requires_grad_()
+    p = fn(*leaves, s["K"], T, s["width"], s["height"], 0.01)
+    g = torch.Generator().manual_seed(4)
+    loss = sum((torch.randn(x.shape, generator=g, dtype=dtype) * x).sum()
+               for x in (p.means2d, p.conics, p.opacity, p.depth))
+    loss.backward()
+    return p, [x.grad for x in leaves] + [T.grad]
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_fused_projection_matches_torch_projection(cpu_ok, dtype):
+    s = _projection_scene(dtype)
+    ref, g_ref = _project_both(s, project_gaussians)
+    got, g_got = _project_both(s, cpu_backend.project_cpu)
+    radii = ref.radii.tolist()
+    assert radii[-5] == 0 and radii[-4] == 0 and radii[-3] == 0 and radii[-1] == 0 and radii[-2] > 0
+    assert torch.equal(got.radii, ref.radii) and torch.equal(got.rect[ref.radii > 0], ref.rect[ref.radii > 0])
+    for name in ("means2d", "conics", "opacity", "depth"):
+        a, b = getattr(got, name).detach(), getattr(ref, name).detach()
+        assert float((a - b).abs().max() / b.abs().max()) <= VALUE_RTOL[dtype], name
+    for name, a, b in zip(("means", "quats", "log_scales", "opacity_logits", "T_c_w"), g_got, g_ref):
+        assert torch.isfinite(a).all(), name
+        assert _rel(a, b) <= GRAD_RTOL[dtype], f"d/d{name}: {_rel(a, b):.2e}"
+    assert float(g_ref[4][:3].norm()) > 0 and float(g_ref[4][3].abs().max()) == 0.0
+
+
+def test_fused_projection_gradcheck_float64(cpu_ok):
+    s = _projection_scene(torch.float64)
+    keep = slice(0, 6)
+    args = [s[k][keep].clone().requires_grad_() for k in ("means", "quats_wxyz", "log_scales",
+                                                          "opacity_logits")]
+    T = s["T_c_w"].clone().requires_grad_()
+
+    def fn(means, quats, log_scales, logits, T_c_w):
+        p = cpu_backend.project_cpu(means, quats, log_scales, logits, s["K"], T_c_w, s["width"], s["height"], 0.01)
+        return p.means2d, p.conics, p.opacity, p.depth
+
+    assert torch.autograd.gradcheck(fn, (*args, T), eps=1e-6, atol=1e-6, rtol=1e-5)
+
+
+def test_fused_projection_backward_is_reproducible(cpu_ok):
+    s = _projection_scene(torch.float32)
+    a = _project_both(s, cpu_backend.project_cpu)[1]
+    b = _project_both(s, cpu_backend.project_cpu)[1]
+    assert all(torch.equal(x, y) for x, y in zip(a, b))
+
+
+def test_intrinsics_with_grad_use_the_torch_projection(cpu_ok):
+    """The fused kernel treats K as a constant; a K that requires grad gets the torch path and its gradient."""
+    rng = np.random.default_rng(SEED + 10)
+    s = random_scene(50, 40, 30, torch.float64, rng)
+    s["K"] = s["K"].clone().requires_grad_()
+    out = render(**s, backend="cpu")
+    out.rgb.sum().backward()
+    assert out.backend == "cpu" and s["K"].grad is not None and float(s["K"].grad.abs().sum()) > 0

@@ -263,13 +263,30 @@ def render(means: torch.Tensor, quats_wxyz: torch.Tensor, log_scales: torch.Tens
         raise InputError(f"{_FN}: backend='cpu' needs CPU tensors, got means on {means.device}; "
                          "use backend='auto' or 'reference'")
     use_cpu = backend in ("auto", "cpu") and on_cpu and _cpu.load_extension() is not None
+    proj = _project(means, quats_wxyz, log_scales, opacity_logits, K, T_c_w, width, height, float(near), use_cpu)
+    bins = _bin(proj, width, height, use_cpu)
+    return _composite(proj, bins, colors, bg, width, height, use_cpu)
 
-    proj = project_gaussians(means, quats_wxyz, log_scales, opacity_logits, K, T_c_w,
-                             width, height, float(near))
+
+# The three stages of render, separately callable (tools/bench_mapper.py --only profile times each).
+
+def _project(means: torch.Tensor, quats_wxyz: torch.Tensor, log_scales: torch.Tensor,
+             opacity_logits: torch.Tensor, K: torch.Tensor, T_c_w: torch.Tensor, width: int, height: int,
+             near: float, use_cpu: bool) -> Projection:
+    """The fused C++ projection with the cpu backend (K constant), else the torch one (autograd)."""
+    if use_cpu and not K.requires_grad and _FUSED_PROJECTION["on"]:
+        return _cpu.project_cpu(means, quats_wxyz, log_scales, opacity_logits, K, T_c_w, width, height, near)
+    return project_gaussians(means, quats_wxyz, log_scales, opacity_logits, K, T_c_w, width, height, near)
+
+
+def _bin(proj: Projection, width: int, height: int, use_cpu: bool) -> TileBins:
     if use_cpu:
-        bins = _cpu.bin_gaussians_cpu(proj.depth, proj.radii, proj.rect, width, height)
-    else:
-        bins = bin_gaussians(proj.depth, proj.radii, proj.rect, width, height)
+        return _cpu.bin_gaussians_cpu(proj.depth, proj.radii, proj.rect, width, height)
+    return bin_gaussians(proj.depth, proj.radii, proj.rect, width, height)
+
+
+def _composite(proj: Projection, bins: TileBins, colors: torch.Tensor, bg: torch.Tensor, width: int, height: int,
+               use_cpu: bool) -> RenderResult:
     features = torch.cat([colors, proj.depth[:, None]], 1)  # depth rides as a 4th channel
     if use_cpu:
         image, t_final = _cpu.composite_cpu(proj.means2d, proj.conics, proj.opacity, features,
@@ -286,3 +303,8 @@ def render(means: torch.Tensor, quats_wxyz: torch.Tensor, log_scales: torch.Tens
     return RenderResult(rgb=rgb, depth=depth, alpha=alpha, depth_sum=depth_sum,
                         radii=proj.radii, means2d=proj.means2d,
                         backend="cpu" if use_cpu else "reference", n_pairs=bins.n_pairs)
+
+
+# The cpu backend projects with the fused C++ kernel; off, it uses the torch projection (the
+# reference of the tests; tools/bench_mapper.py --only profile times both). Not a user setting.
+_FUSED_PROJECTION = {"on": True}

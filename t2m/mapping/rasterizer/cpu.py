@@ -1,4 +1,4 @@
-"""CPU compositing backend: the C++ kernels of ``csrc/rasterize.cpp`` and their autograd glue.
+"""CPU backend: the C++ kernels of ``csrc/`` (projection, binning, compositing) and their autograd glue.
 
 The extension is compiled on first use with ``torch.utils.cpp_extension.load``
 (g++ and ninja; about 2–5 s: it includes only ``<ATen/Parallel.h>``) and
@@ -17,6 +17,10 @@ or illegal binary. If the build or the load fails, one warning is logged and
 
 The kernels are called through ctypes with raw pointers (a plain C ABI), which
 keeps the build fast; the arguments are checked and made contiguous here.
+
+Two sources: ``csrc/rasterize.cpp`` (tile binning, compositing forward and
+backward) and ``csrc/project.cpp`` (the fused EWA projection of
+:mod:`.projection` and its hand-written backward, :func:`project_cpu`).
 """
 
 from __future__ import annotations
@@ -35,14 +39,23 @@ import torch
 from torch.autograd.function import once_differentiable
 
 from t2m.mapping.rasterizer.binning import TILE_SIZE, TileBins
-from t2m.mapping.rasterizer.projection import ALPHA_MAX, ALPHA_MIN, T_MIN
+from t2m.mapping.rasterizer.projection import (
+    ALPHA_MAX,
+    ALPHA_MIN,
+    FRUSTUM_MARGIN,
+    LOWPASS_PX2,
+    SIGMA_RADIUS,
+    T_MIN,
+    Projection,
+)
 
-__all__ = ["NUM_FEATURES", "load_extension", "extension_error", "composite_cpu", "bin_gaussians_cpu"]
+__all__ = ["NUM_FEATURES", "load_extension", "extension_error", "composite_cpu", "bin_gaussians_cpu",
+           "project_cpu"]
 
 logger = logging.getLogger(__name__)
 
-_SOURCE = Path(__file__).with_name("csrc") / "rasterize.cpp"
-_ABI_VERSION = 1
+_SOURCES = (Path(__file__).with_name("csrc") / "rasterize.cpp", Path(__file__).with_name("csrc") / "project.cpp")
+_ABI_VERSION = 2
 # Features composited per Gaussian: R, G, B and camera depth (fixed in the C++ code).
 NUM_FEATURES = 4
 _CFLAGS = ["-O3", "-march=native", "-mprefer-vector-width=512", "-ffast-math", "-fopenmp", "-DNDEBUG"]
@@ -70,7 +83,7 @@ def _cpu_signature() -> str:
 
 def _extension_name() -> str:
     h = hashlib.sha1()
-    for part in (_SOURCE.read_bytes(), " ".join(_CFLAGS + _LDFLAGS).encode(),
+    for part in (*(src.read_bytes() for src in _SOURCES), " ".join(_CFLAGS + _LDFLAGS).encode(),
                  torch.__version__.encode(), _cpu_signature().encode()):
         h.update(part)
         h.update(b"\0")
@@ -117,6 +130,10 @@ def _bind(lib: ctypes.CDLL) -> ctypes.CDLL:
         fwd.argtypes, fwd.restype = scene + [ptr] * 3, ctypes.c_int
         bwd = getattr(lib, f"t2m_raster_backward_{suffix}")
         bwd.argtypes, bwd.restype = scene + [ptr] * 5, ctypes.c_int
+        pfwd = getattr(lib, f"t2m_project_forward_{suffix}")
+        pfwd.argtypes, pfwd.restype = [ptr] * 6 + [i64, i32, i32] + [f64] * 5 + [ptr] * 6, ctypes.c_int
+        pbwd = getattr(lib, f"t2m_project_backward_{suffix}")
+        pbwd.argtypes, pbwd.restype = [ptr] * 6 + [i64, i32, i32] + [f64] * 5 + [i32] + [ptr] * 9, ctypes.c_int
     lib.t2m_raster_bin.argtypes = [ptr] * 3 + [i64, i32, i32, ptr, ptr]
     lib.t2m_raster_bin.restype = ctypes.c_int
     for fn in ("abi_version", "tile_size", "num_features", "grad_slots"):
@@ -143,7 +160,7 @@ def load_extension() -> ctypes.CDLL | None:
             from torch.utils.cpp_extension import load
             build_dir = build_directory()
             # copies: cpp_extension appends to the flag lists it is given
-            path = load(name=build_dir.name, sources=[str(_SOURCE)], extra_cflags=list(_CFLAGS),
+            path = load(name=build_dir.name, sources=[str(src) for src in _SOURCES], extra_cflags=list(_CFLAGS),
                         extra_ldflags=list(_LDFLAGS), build_directory=str(build_dir),
                         is_python_module=False, verbose=False)
             _state["lib"] = _bind(ctypes.CDLL(str(path)))
@@ -254,3 +271,87 @@ def composite_cpu(means2d: torch.Tensor, conics: torch.Tensor, opacity: torch.Te
         raise RuntimeError("t2m rasterizer: the C++ extension is not loaded")
     return _CompositeCPU.apply(means2d, conics, opacity, features, bins.offsets,
                                bins.gauss_ids, width, height)
+
+
+class _ProjectCPU(torch.autograd.Function):
+    """The fused projection (``csrc/project.cpp``): forward and hand-written backward, CPU tensors only.
+
+    Differentiable outputs means2d, conics, opacity, depth; radii and rect carry
+    no gradient. Gradients go to means, quats, log-scales, opacity logits and
+    the pose ``T_c_w`` (its rotation and translation blocks); ``K`` is a constant.
+    """
+
+    @staticmethod
+    def forward(ctx: Any, means: torch.Tensor, quats: torch.Tensor, log_scales: torch.Tensor,
+                opacity_logits: torch.Tensor, T_c_w: torch.Tensor, K: torch.Tensor, width: int, height: int,
+                near: float) -> tuple[torch.Tensor, ...]:
+        lib = _state["lib"]
+        dt, n = means.dtype, means.shape[0]
+        means, quats, log_scales, opacity_logits, T_c_w, K = (
+            x.detach().contiguous() for x in (means, quats, log_scales, opacity_logits, T_c_w, K))
+        means2d = torch.empty(n, 2, dtype=dt)
+        conics = torch.empty(n, 3, dtype=dt)
+        opacity = torch.empty(n, dtype=dt)
+        depth = torch.empty(n, dtype=dt)
+        radii = torch.empty(n, dtype=torch.int32)
+        rect = torch.empty(n, 4, dtype=torch.int64)
+        fn = lib.t2m_project_forward_f32 if dt == torch.float32 else lib.t2m_project_forward_f64
+        rc = fn(_p(means), _p(quats), _p(log_scales), _p(opacity_logits), _p(T_c_w), _p(K), n, width, height,
+                near, LOWPASS_PX2, SIGMA_RADIUS, FRUSTUM_MARGIN, ALPHA_MIN,
+                _p(means2d), _p(conics), _p(opacity), _p(depth), _p(radii), _p(rect))
+        if rc != 0:
+            raise RuntimeError("t2m rasterizer: C++ projection failed")
+        ctx.save_for_backward(means, quats, log_scales, opacity_logits, T_c_w, K)
+        ctx.size = (width, height, near)
+        ctx.mark_non_differentiable(radii, rect)
+        return means2d, conics, opacity, depth, radii, rect
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx: Any, g_m2: torch.Tensor | None, g_con: torch.Tensor | None, g_op: torch.Tensor | None,
+                 g_dep: torch.Tensor | None, _g_radii: Any, _g_rect: Any) -> tuple:
+        means, quats, log_scales, logits, T_c_w, K = ctx.saved_tensors
+        lib = _state["lib"]
+        width, height, near = ctx.size
+        dt, n = means.dtype, means.shape[0]
+
+        def grad(g: torch.Tensor | None, *shape: int) -> torch.Tensor:
+            return torch.zeros(*shape, dtype=dt) if g is None else g.to(dt).contiguous()
+
+        g_m2, g_con, g_op, g_dep = grad(g_m2, n, 2), grad(g_con, n, 3), grad(g_op, n), grad(g_dep, n)
+        n_chunks = max(1, min(torch.get_num_threads(), n))
+        g_means, g_ls = torch.empty(n, 3, dtype=dt), torch.empty(n, 3, dtype=dt)
+        g_quats, g_logits = torch.empty(n, 4, dtype=dt), torch.empty(n, dtype=dt)
+        pose = torch.empty(n_chunks, 12, dtype=torch.float64)
+        fn = lib.t2m_project_backward_f32 if dt == torch.float32 else lib.t2m_project_backward_f64
+        rc = fn(_p(means), _p(quats), _p(log_scales), _p(logits), _p(T_c_w), _p(K), n, width, height,
+                near, LOWPASS_PX2, SIGMA_RADIUS, FRUSTUM_MARGIN, ALPHA_MIN, n_chunks,
+                _p(g_m2), _p(g_con), _p(g_op), _p(g_dep), _p(g_means), _p(g_quats), _p(g_ls), _p(g_logits),
+                _p(pose))
+        if rc != 0:
+            raise RuntimeError("t2m rasterizer: C++ projection backward failed")
+        g_T = None
+        if ctx.needs_input_grad[4]:
+            total = pose[0].clone()
+            for c in range(1, n_chunks):  # fixed order: reproducible for a given thread count
+                total += pose[c]
+            g_T = torch.zeros(4, 4, dtype=dt)
+            g_T[:3, :3] = total[:9].view(3, 3).to(dt)
+            g_T[:3, 3] = total[9:].to(dt)
+        return g_means, g_quats, g_ls, g_logits, g_T, None, None, None, None
+
+
+def project_cpu(means: torch.Tensor, quats_wxyz: torch.Tensor, log_scales: torch.Tensor,
+                opacity_logits: torch.Tensor, K: torch.Tensor, T_c_w: torch.Tensor, width: int, height: int,
+                near: float) -> Projection:
+    """:func:`~t2m.mapping.rasterizer.projection.project_gaussians` by the fused C++ kernel.
+
+    Same contract and arithmetic (inputs checked by ``render``), one pass over
+    the Gaussians forward and one backward instead of ~60 autograd ops. Needs
+    :func:`load_extension`, CPU tensors and a ``K`` that does not require grad.
+    """
+    if _state["lib"] is None:
+        raise RuntimeError("t2m rasterizer: the C++ extension is not loaded")
+    means2d, conics, opacity, depth, radii, rect = _ProjectCPU.apply(
+        means, quats_wxyz, log_scales, opacity_logits, T_c_w, K, int(width), int(height), float(near))
+    return Projection(means2d=means2d, conics=conics, opacity=opacity, depth=depth, radii=radii, rect=rect)

@@ -37,7 +37,7 @@ constexpr int TILE = 16;             // tile side, pixels (binning.TILE_SIZE)
 constexpr int TILE_PX = TILE * TILE;
 constexpr int NF = 4;                // features per Gaussian: R, G, B, camera depth
 constexpr int ND = 2 + 3 + 1 + NF;   // gradient slots: mean2d, conic, opacity, features
-constexpr int ABI_VERSION = 1;
+constexpr int ABI_VERSION = 2;  // 2: csrc/project.cpp linked in
 
 // exp(-s) for s >= 0 (clamped to [0, 87]); Cephes expf range reduction and
 // polynomial, about 1 ulp, branch-free so that it vectorises.
