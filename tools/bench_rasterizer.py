@@ -13,6 +13,11 @@ resident set after importing torch and building the scene, before rendering.
 The reference backend is skipped (and marked so) where its estimated autograd
 memory exceeds --ref-max-gb or its projected time exceeds --ref-max-s.
 
+The two CPU variants, ``cpu`` (fused C++ projection) and ``cpu_torchproj``
+(the torch projection the cpu backend used before issue 11), run in one
+process with their iterations interleaved, so that a changing load on a shared
+machine hits both alike; their peak memory is that process's.
+
 The scene: Gaussians uniform in the camera frustum at depth 2–6 m, scales
 log-uniform in [0.01, 0.06] m (about 1–8 px at 320×256), random rotations,
 opacity logits N(0.5, 1), colours uniform; fx = fy = 0.8·width. It does not
@@ -87,48 +92,61 @@ def padded_elements(n: int, width: int, height: int) -> tuple[int, int, float]:
     return total, bins.n_pairs, float(counts.float().mean())
 
 
+# "cpu_torchproj": the cpu backend with the torch projection (~60 autograd ops; before issue 11);
+# "cpu" uses the fused C++ projection. Both are timed in one process, iterations interleaved, so a
+# changing load hits them alike.
+CPU_VARIANTS = ("cpu", "cpu_torchproj")
+
+
 def worker(backend: str, n: int, width: int, height: int, reps: int, warmup: int) -> dict:
+    """Time ``backend`` ("reference", or a "+"-joined list of CPU_VARIANTS timed interleaved)."""
     import torch
     from t2m.geometry.se3 import se3_exp_torch
+    from t2m.mapping import rasterizer as rz
     from t2m.mapping.rasterizer import cpu_backend_available, render
+    variants = backend.split("+")
     t0 = time.perf_counter()
-    if backend == "cpu" and not cpu_backend_available():
-        return {"error": "cpu backend unavailable"}
+    if any(v in CPU_VARIANTS for v in variants) and not cpu_backend_available():
+        return {v: {"error": "cpu backend unavailable"} for v in variants}
     load_s = time.perf_counter() - t0
     params, K, T0 = make_scene(n, width, height)
     g = torch.Generator().manual_seed(1)
     w_rgb = torch.rand(height, width, 3, generator=g)
     w_d = torch.rand(height, width, generator=g)
     base_mb = _rss_mb()
-    times, fwd_times, cpu_times = [], [], []
-    stats = {}
+    times = {v: [] for v in variants}
+    fwd_times = {v: [] for v in variants}
+    cpu_times = {v: [] for v in variants}
+    stats: dict = {}
     for it in range(warmup + reps):
-        for p in params:
-            p.grad = None
-        xi = torch.zeros(6, requires_grad=True)
-        t_start, c_start = time.perf_counter(), time.process_time()
-        T_c_w = se3_exp_torch(xi, check_finite=False) @ T0
-        out = render(*params, K, T_c_w, width, height, 0.5, backend=backend,
-                     check_inputs=False)
-        loss = (out.rgb * w_rgb).sum() + (out.depth * w_d).sum() + out.alpha.sum()
-        t_fwd = time.perf_counter()
-        loss.backward()
-        t_end, c_end = time.perf_counter(), time.process_time()
-        if it >= warmup:
-            times.append(t_end - t_start)
-            cpu_times.append(c_end - c_start)
-            fwd_times.append(t_fwd - t_start)
-        if it == 0:
-            stats = {"n_pairs": out.n_pairs, "backend_used": out.backend,
-                     "mean_alpha": float(out.alpha.mean()),
-                     "visible": int(out.visible.sum())}
+        for v in variants:
+            rz._FUSED_PROJECTION["on"] = v != "cpu_torchproj"
+            for p in params:
+                p.grad = None
+            xi = torch.zeros(6, requires_grad=True)
+            t_start, c_start = time.perf_counter(), time.process_time()
+            T_c_w = se3_exp_torch(xi, check_finite=False) @ T0
+            out = render(*params, K, T_c_w, width, height, 0.5, backend="cpu" if v in CPU_VARIANTS else v,
+                         check_inputs=False)
+            loss = (out.rgb * w_rgb).sum() + (out.depth * w_d).sum() + out.alpha.sum()
+            t_fwd = time.perf_counter()
+            loss.backward()
+            t_end, c_end = time.perf_counter(), time.process_time()
+            if it >= warmup:
+                times[v].append(t_end - t_start)
+                cpu_times[v].append(c_end - c_start)
+                fwd_times[v].append(t_fwd - t_start)
+            if it == 0 and not stats:
+                stats = {"n_pairs": out.n_pairs, "backend_used": out.backend,
+                         "mean_alpha": float(out.alpha.mean()),
+                         "visible": int(out.visible.sum())}
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    return {"median_ms": 1e3 * statistics.median(times), "min_ms": 1e3 * min(times),
-            "fwd_median_ms": 1e3 * statistics.median(fwd_times),
-            "bwd_median_ms": 1e3 * (statistics.median(times) - statistics.median(fwd_times)),
-            "cpu_time_median_ms": 1e3 * statistics.median(cpu_times),
-            "reps": reps, "peak_rss_mb": peak_mb, "base_rss_mb": base_mb, "ext_load_s": load_s,
-            **stats}
+    return {v: {"median_ms": 1e3 * statistics.median(times[v]), "min_ms": 1e3 * min(times[v]),
+                "fwd_median_ms": 1e3 * statistics.median(fwd_times[v]),
+                "bwd_median_ms": 1e3 * (statistics.median(times[v]) - statistics.median(fwd_times[v])),
+                "cpu_time_median_ms": 1e3 * statistics.median(cpu_times[v]),
+                "reps": reps, "peak_rss_mb": peak_mb, "base_rss_mb": base_mb, "ext_load_s": load_s,
+                "threads": torch.get_num_threads(), **stats} for v in variants}
 
 
 def run_case(args, backend: str, n: int, width: int, height: int, reps: int) -> dict:
@@ -139,17 +157,24 @@ def run_case(args, backend: str, n: int, width: int, height: int, reps: int) -> 
     env["PYTHONPATH"] = root + os.pathsep + env.get("PYTHONPATH", "")
     if args.omp_wait_policy != "inherit":
         env["OMP_WAIT_POLICY"] = args.omp_wait_policy.upper()
+    if args.threads:
+        env["OMP_NUM_THREADS"] = str(args.threads)
     proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=args.case_timeout)
     if proc.returncode != 0:
-        return {"error": (proc.stderr.strip().splitlines() or ["failed"])[-1]}
-    return json.loads(proc.stdout.strip().splitlines()[-1])
+        err = {"error": (proc.stderr.strip().splitlines() or ["failed"])[-1]}
+        return {v: err for v in backend.split("+")} if "+" in backend else err
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    return out if "+" in backend else out[backend]
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--gaussians", default="10000,100000", help="comma-separated N values")
     ap.add_argument("--sizes", default="160x128,320x256,640x512", help="comma-separated WxH")
-    ap.add_argument("--backends", default="cpu,reference")
+    ap.add_argument("--backends", default="cpu,cpu_torchproj,reference",
+                    help="cpu (fused C++ projection), cpu_torchproj (torch projection, before issue 11), "
+                         "reference")
+    ap.add_argument("--threads", type=int, default=None, help="OMP_NUM_THREADS of the timed processes")
     ap.add_argument("--reps", type=int, default=9, help="timed iterations per case")
     ap.add_argument("--ref-reps", type=int, default=3, help="timed iterations, reference")
     ap.add_argument("--warmup", type=int, default=2)
@@ -182,7 +207,12 @@ def main(argv: list[str] | None = None) -> int:
             elems, pairs, per_tile = padded_elements(n, w, h)
             row = {"n": n, "width": w, "height": h, "pairs": pairs,
                    "mean_gaussians_per_tile": per_tile, "ref_padded_elements": elems}
+            cpu_group = [be for be in backends if be in CPU_VARIANTS]
+            if cpu_group:  # timed together, interleaved
+                row.update(run_case(args, "+".join(cpu_group), n, w, h, args.reps))
             for be in backends:
+                if be in CPU_VARIANTS:
+                    continue
                 if be == "reference":
                     est_gb = elems * REF_BYTES_PER_ELEMENT / 1e9
                     est_s = elems * REF_SECONDS_PER_ELEMENT
@@ -220,8 +250,8 @@ def _cell(r: dict | None) -> str:
         return "skipped"
     if "error" in r:
         return "error"
-    return f"{r['median_ms']:.0f} ms ({r['fwd_median_ms']:.0f}+{r['bwd_median_ms']:.0f}), " \
-           f"{r['peak_rss_mb']:.0f} MB"
+    return f"{r['median_ms']:.1f} ms ({r['fwd_median_ms']:.1f}+{r['bwd_median_ms']:.1f}; " \
+           f"CPU {r['cpu_time_median_ms']:.1f}), {r['peak_rss_mb']:.0f} MB"
 
 
 def _format_row(row: dict, backends: list[str]) -> str:
@@ -231,8 +261,8 @@ def _format_row(row: dict, backends: list[str]) -> str:
 
 
 def _table(rows: list[dict], backends: list[str]) -> str:
-    head = ["N", "size", "pairs", "G/tile"] + [f"{be} fwd+bwd (fwd+bwd), peak RSS"
-                                                for be in backends] + ["speed-up"]
+    head = ["N", "size", "pairs", "G/tile"] + [f"{be} fwd+bwd (fwd+bwd; CPU time), peak RSS"
+                                                for be in backends] + ["reference / cpu"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for row in rows:
         cells = [str(row["n"]), f"{row['width']}x{row['height']}", str(row["pairs"]),

@@ -32,6 +32,7 @@ import open3d as o3d
 import torch
 
 from t2m.errors import InputError
+from t2m.mapping.rasterizer import cpu as _cpu
 
 __all__ = ["AnchorDeformation", "DeformationHistory", "anchor_weights", "quat_multiply", "DEFAULT_ALPHA"]
 
@@ -257,6 +258,8 @@ class AnchorDeformation:
             return means, quats
         t = self.translation if translation is None else translation
         dq = self.dquat if dquat is None else dquat
+        if _cpu.fused_deform_ok(means, quats, t, dq, self.nbr_w):  # one C++ pass, same arithmetic (issue 11)
+            return _cpu.deform_cpu(means, quats, t, dq, self.nbr_idx, self.nbr_w)
         means_d = means + self.interpolate(t, self.nbr_idx, self.nbr_w)
         dq_i = self.interpolate(dq, self.nbr_idx, self.nbr_w)
         ident = torch.zeros_like(dq_i)

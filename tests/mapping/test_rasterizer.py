@@ -501,3 +501,56 @@ def test_intrinsics_with_grad_use_the_torch_projection(cpu_ok):
     out = render(**s, backend="cpu")
     out.rgb.sum().backward()
     assert out.backend == "cpu" and s["K"].grad is not None and float(s["K"].grad.abs().sum()) > 0
+
+
+# ----------------------------------------------------------------------------
+# the fused C++ deformation against the torch ops of AnchorDeformation.deform
+# ----------------------------------------------------------------------------
+
+
+def _deformation(dtype):
+    from t2m.mapping.deformation import AnchorDeformation
+    rng = np.random.default_rng(SEED + 11)
+    d = AnchorDeformation(4, 45.0, 4, "cpu", dtype)
+    pts = rng.uniform(-0.05, 0.05, (1200, 3))
+    d.add_anchors(pts[::30], None, None)
+    d.bind(pts)
+    t = lambda a: torch.tensor(a, dtype=dtype)  # noqa: E731
+    state = (t(pts), t(rng.normal(size=(1200, 4))), t(rng.normal(0, 1e-3, (d.n_anchors, 3))),
+             t(rng.normal(0, 0.05, (d.n_anchors, 4))))
+    return d, state
+
+
+def _deform_grads(d, state, fused: bool, monkeypatch):
+    monkeypatch.setitem(cpu_backend.FUSED_DEFORM, "on", fused)
+    leaves = [x.clone().requires_grad_() for x in state]
+    md, qd = d.deform(*leaves)
+    g = torch.Generator().manual_seed(5)
+    loss = (torch.randn(md.shape, generator=g, dtype=md.dtype) * md).sum() + \
+        (torch.randn(qd.shape, generator=g, dtype=qd.dtype) * qd).sum()
+    loss.backward()
+    return [md.detach(), qd.detach()], [x.grad for x in leaves]
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_fused_deformation_matches_torch_ops(cpu_ok, dtype, monkeypatch):
+    d, state = _deformation(dtype)
+    out_ref, g_ref = _deform_grads(d, state, False, monkeypatch)
+    out, g = _deform_grads(d, state, True, monkeypatch)
+    for a, b in zip(out, out_ref):
+        assert float((a - b).abs().max() / b.abs().max()) <= VALUE_RTOL[dtype]
+    for name, a, b in zip(("means", "quats", "translation", "dquat"), g, g_ref):
+        assert _rel(a, b) <= GRAD_RTOL[dtype], f"d/d{name}: {_rel(a, b):.2e}"
+    # a zero state is the identity, bit for bit, on the fused path too
+    monkeypatch.setitem(cpu_backend.FUSED_DEFORM, "on", True)
+    m0, q0 = d.deform(state[0], state[1], torch.zeros_like(state[2]), torch.zeros_like(state[3]))
+    assert torch.equal(m0, state[0]) and torch.equal(q0, state[1])
+
+
+def test_fused_deformation_gradcheck_float64(cpu_ok):
+    d, state = _deformation(torch.float64)
+    sub = slice(0, 30)
+    idx, w = d.nbr_idx[sub], d.nbr_w[sub]
+    inputs = (state[0][sub].clone().requires_grad_(), state[1][sub].clone().requires_grad_(),
+              state[2].clone().requires_grad_(), state[3].clone().requires_grad_())
+    assert torch.autograd.gradcheck(lambda a, b, c, e: cpu_backend.deform_cpu(a, b, c, e, idx, w), inputs)

@@ -18,9 +18,12 @@ or illegal binary. If the build or the load fails, one warning is logged and
 The kernels are called through ctypes with raw pointers (a plain C ABI), which
 keeps the build fast; the arguments are checked and made contiguous here.
 
-Two sources: ``csrc/rasterize.cpp`` (tile binning, compositing forward and
-backward) and ``csrc/project.cpp`` (the fused EWA projection of
-:mod:`.projection` and its hand-written backward, :func:`project_cpu`).
+Three sources: ``csrc/rasterize.cpp`` (tile binning, compositing forward and
+backward), ``csrc/project.cpp`` (the fused EWA projection of
+:mod:`.projection` and its hand-written backward, :func:`project_cpu`) and
+``csrc/deform.cpp`` (the anchor deformation of
+:meth:`t2m.mapping.deformation.AnchorDeformation.deform` and its backward,
+:func:`deform_cpu`).
 """
 
 from __future__ import annotations
@@ -50,11 +53,11 @@ from t2m.mapping.rasterizer.projection import (
 )
 
 __all__ = ["NUM_FEATURES", "load_extension", "extension_error", "composite_cpu", "bin_gaussians_cpu",
-           "project_cpu"]
+           "project_cpu", "deform_cpu"]
 
 logger = logging.getLogger(__name__)
 
-_SOURCES = (Path(__file__).with_name("csrc") / "rasterize.cpp", Path(__file__).with_name("csrc") / "project.cpp")
+_SOURCES = tuple(Path(__file__).with_name("csrc") / f for f in ("rasterize.cpp", "project.cpp", "deform.cpp"))
 _ABI_VERSION = 2
 # Features composited per Gaussian: R, G, B and camera depth (fixed in the C++ code).
 NUM_FEATURES = 4
@@ -134,6 +137,10 @@ def _bind(lib: ctypes.CDLL) -> ctypes.CDLL:
         pfwd.argtypes, pfwd.restype = [ptr] * 6 + [i64, i32, i32] + [f64] * 5 + [ptr] * 6, ctypes.c_int
         pbwd = getattr(lib, f"t2m_project_backward_{suffix}")
         pbwd.argtypes, pbwd.restype = [ptr] * 6 + [i64, i32, i32] + [f64] * 5 + [i32] + [ptr] * 9, ctypes.c_int
+        dfwd = getattr(lib, f"t2m_deform_forward_{suffix}")
+        dfwd.argtypes, dfwd.restype = [ptr] * 6 + [i64, i32, ptr, ptr], ctypes.c_int
+        dbwd = getattr(lib, f"t2m_deform_backward_{suffix}")
+        dbwd.argtypes, dbwd.restype = [ptr] * 4 + [i64, i32, i64, i32] + [ptr] * 4, ctypes.c_int
     lib.t2m_raster_bin.argtypes = [ptr] * 3 + [i64, i32, i32, ptr, ptr]
     lib.t2m_raster_bin.restype = ctypes.c_int
     for fn in ("abi_version", "tile_size", "num_features", "grad_slots"):
@@ -355,3 +362,74 @@ def project_cpu(means: torch.Tensor, quats_wxyz: torch.Tensor, log_scales: torch
     means2d, conics, opacity, depth, radii, rect = _ProjectCPU.apply(
         means, quats_wxyz, log_scales, opacity_logits, T_c_w, K, int(width), int(height), float(near))
     return Projection(means2d=means2d, conics=conics, opacity=opacity, depth=depth, radii=radii, rect=rect)
+
+
+class _DeformCPU(torch.autograd.Function):
+    """The fused anchor deformation (``csrc/deform.cpp``); neighbour indices and weights are constants."""
+
+    @staticmethod
+    def forward(ctx: Any, means: torch.Tensor, quats: torch.Tensor, translation: torch.Tensor,
+                dquat: torch.Tensor, idx: torch.Tensor, w: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        lib = _state["lib"]
+        dt, n = means.dtype, means.shape[0]
+        means, quats, translation, dquat, w = (x.detach().contiguous()
+                                               for x in (means, quats, translation, dquat, w))
+        idx = idx.to(torch.int64).contiguous()
+        means_out, quats_out = torch.empty(n, 3, dtype=dt), torch.empty(n, 4, dtype=dt)
+        fn = lib.t2m_deform_forward_f32 if dt == torch.float32 else lib.t2m_deform_forward_f64
+        rc = fn(_p(means), _p(quats), _p(translation), _p(dquat), _p(idx), _p(w), n, idx.shape[1],
+                _p(means_out), _p(quats_out))
+        if rc != 0:
+            raise RuntimeError("t2m rasterizer: C++ deformation failed")
+        ctx.save_for_backward(quats, dquat, idx, w)
+        ctx.m = translation.shape[0]
+        return means_out, quats_out
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx: Any, g_means: torch.Tensor | None, g_quats: torch.Tensor | None) -> tuple:
+        quats, dquat, idx, w = ctx.saved_tensors
+        lib = _state["lib"]
+        dt, n, m = quats.dtype, quats.shape[0], ctx.m
+        g_means = torch.zeros(n, 3, dtype=dt) if g_means is None else g_means.to(dt).contiguous()
+        g_quats_out = torch.zeros(n, 4, dtype=dt) if g_quats is None else g_quats.to(dt).contiguous()
+        n_chunks = max(1, min(torch.get_num_threads(), n))
+        g_q = torch.empty(n, 4, dtype=dt)
+        acc = torch.empty(n_chunks, m, 7, dtype=torch.float64)
+        fn = lib.t2m_deform_backward_f32 if dt == torch.float32 else lib.t2m_deform_backward_f64
+        rc = fn(_p(quats), _p(dquat), _p(idx), _p(w), n, idx.shape[1], m, n_chunks, _p(g_means), _p(g_quats_out),
+                _p(g_q), _p(acc))
+        if rc != 0:
+            raise RuntimeError("t2m rasterizer: C++ deformation backward failed")
+        total = acc[0].clone()
+        for c in range(1, n_chunks):  # fixed order: reproducible for a given thread count
+            total += acc[c]
+        total = total.to(dt)
+        return g_means, g_q, total[:, :3].contiguous(), total[:, 3:].contiguous(), None, None
+
+
+# The mapper's deformation uses deform_cpu where it can (fused_deform_ok); off, the torch ops
+# (tools/bench_mapper.py --only profile times both). Not a user setting.
+FUSED_DEFORM = {"on": True}
+
+
+def fused_deform_ok(means: torch.Tensor, quats: torch.Tensor, translation: torch.Tensor, dquat: torch.Tensor,
+                    w: torch.Tensor) -> bool:
+    """Whether :func:`deform_cpu` can do this deformation: CPU tensors of one float dtype, constant weights."""
+    ts = (means, quats, translation, dquat, w)
+    return (FUSED_DEFORM["on"] and all(t.device.type == "cpu" and t.dtype == means.dtype for t in ts)
+            and means.dtype in (torch.float32, torch.float64) and not w.requires_grad
+            and load_extension() is not None)
+
+
+def deform_cpu(means: torch.Tensor, quats: torch.Tensor, translation: torch.Tensor, dquat: torch.Tensor,
+               idx: torch.Tensor, w: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(means', quats')`` of :meth:`~t2m.mapping.deformation.AnchorDeformation.deform` by the C++ kernel.
+
+    ``x' = x + Σ_k w_k t[idx_k]``, ``q' = normalize(1 + Σ_k w_k Δq[idx_k]) ⊗ q`` (paper eqs. 4-5), one
+    pass forward and one backward instead of two gathers, their scatters and the ~30 ops of the
+    quaternion product. CPU tensors of one dtype; ``idx`` (N, k) int64 and ``w`` (N, k) without grad.
+    """
+    if _state["lib"] is None:
+        raise RuntimeError("t2m rasterizer: the C++ extension is not loaded")
+    return _DeformCPU.apply(means, quats, translation, dquat, idx, w)
