@@ -21,6 +21,14 @@ load (printed) with the figures. Prints a table, writes ``bench_busy.json``
 and ``bench_busy.md``; asserts nothing.
 
     python tools/bench_busy.py --out /tmp/busy [--frames 10] [--size 320x256] [--repeats 1]
+
+``--micro`` times, instead, one rasterizer iteration (``tools/bench_rasterizer.py``'s
+scene and loss, 10k Gaussians at ``--size``, forward + backward) in two
+processes, one started as the entry point starts (PASSIVE) and one with
+torch's default policy; each alternates blocks of iterations with and without
+the hog, so a drifting machine load hits both halves of the ratio alike:
+
+    python tools/bench_busy.py --out /tmp/busy --micro [--blocks 8] [--block-iters 15]
 """
 
 from __future__ import annotations
@@ -78,6 +86,74 @@ def _run(policy: str, hog: bool, scene: Path, ws: Path, extra: list[str]) -> dic
             "psnr_mean": summary["psnr_mean"]}
 
 
+def micro_worker(width: int, height: int, blocks: int, block_iters: int) -> dict:
+    """Blocks of rasterizer iterations, alternately beside the hog and not; medians per block."""
+    sys.path.insert(0, str(ROOT / "tools"))
+    import torch
+    from bench_rasterizer import make_scene
+
+    from t2m.geometry.se3 import se3_exp_torch
+    from t2m.mapping.rasterizer import render
+    params, K, T0 = make_scene(10000, width, height)
+    g = torch.Generator().manual_seed(1)
+    w_rgb, w_d = torch.rand(height, width, 3, generator=g), torch.rand(height, width, generator=g)
+
+    def iteration() -> float:
+        for p in params:
+            p.grad = None
+        t0 = time.perf_counter()
+        xi = torch.zeros(6, requires_grad=True)
+        out = render(*params, K, se3_exp_torch(xi, check_finite=False) @ T0, width, height, 0.5, check_inputs=False)
+        ((out.rgb * w_rgb).sum() + (out.depth * w_d).sum() + out.alpha.sum()).backward()
+        return time.perf_counter() - t0
+
+    for _ in range(3):
+        iteration()
+    res: dict = {"idle": [], "hog": [], "threads": torch.get_num_threads()}
+    for b in range(2 * blocks):
+        hog = b % 2 == 1
+        proc = _start_hog() if hog else None
+        try:
+            if proc is not None:
+                time.sleep(0.3)
+            res["hog" if hog else "idle"].append(1e3 * statistics.median(iteration() for _ in range(block_iters)))
+        finally:
+            if proc is not None:
+                proc.kill()
+                proc.wait()
+    return res
+
+
+def micro(args: argparse.Namespace) -> int:
+    """Both policies' processes, one after the other; the table and JSON of the ratios."""
+    w, h = (int(v) for v in args.size.split("x"))
+    out = {}
+    for policy in ("passive", "spin"):
+        code = (f"import sys; sys.path.insert(0, {str(ROOT / 'tools')!r}); "
+                + ("import t2m.cli; " if policy == "passive" else "import torch; import t2m.cli; ")
+                + f"import json, bench_busy; print(json.dumps(bench_busy.micro_worker({w}, {h}, {args.blocks}, "
+                  f"{args.block_iters})))")
+        proc = subprocess.run([sys.executable, "-c", code], env=_env(), capture_output=True, text=True, check=True)
+        out[policy] = json.loads(proc.stdout.strip().splitlines()[-1])
+        r = out[policy]
+        print(f"{policy:>8}: idle {statistics.median(r['idle']):.1f} ms, hog {statistics.median(r['hog']):.1f} ms "
+              f"per iteration ({r['threads']} threads)", flush=True)
+    lines = [f"rasterizer forward + backward, 10k Gaussians {args.size}, {os.cpu_count()} CPUs, median of "
+             f"{args.blocks} blocks x {args.block_iters} iterations each way, blocks alternated:", "",
+             "| OpenMP wait policy | idle ms | beside a one-core hog ms | hog / idle |", "|---|---|---|---|"]
+    for policy, label in (("passive", "PASSIVE (the entry point, issue 11)"), ("spin", "default: spin (before)")):
+        i, hg = statistics.median(out[policy]["idle"]), statistics.median(out[policy]["hog"])
+        out[policy]["ratio"] = hg / i
+        lines.append(f"| {label} | {i:.1f} | {hg:.1f} | {hg / i:.2f}× |")
+    lines.append(f"\nload average after: {os.getloadavg()[0]:.1f}")
+    text = "\n".join(lines)
+    print("\n" + text)
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "bench_busy_micro.json").write_text(json.dumps(out, indent=1))
+    (args.out / "bench_busy_micro.md").write_text(text + "\n")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, required=True)
@@ -86,7 +162,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeats", type=int, default=1, help="rounds over the four settings")
     ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
                     help="passed to `t2m run --set` (repeatable)")
+    ap.add_argument("--micro", action="store_true", help="time rasterizer iterations instead of `t2m run`")
+    ap.add_argument("--blocks", type=int, default=8, help="--micro: blocks each way")
+    ap.add_argument("--block-iters", type=int, default=15, help="--micro: iterations per block")
     args = ap.parse_args(argv)
+    if args.micro:
+        return micro(args)
     scene = args.out / f"scene_{args.size}_n{args.frames}"
     if not (scene / "groundtruth.txt").is_file():
         subprocess.run([sys.executable, "-m", "t2m", "synth", str(scene), "--frames", str(args.frames),

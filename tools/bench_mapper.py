@@ -18,7 +18,8 @@ Cases (320×256 unless --size):
 - ``profile`` (not in the default set): the cost of one mapping iteration by
   stage (deformation, projection, binning, compositing forward and backward,
   losses, Adam, bookkeeping) at ``--profile-sizes`` × ``--profile-gaussians``,
-  with the torch and/or the fused C++ projection (``--profile-variants``), the
+  with the projection and the deformation in torch ops (before issue 11) and/or
+  the fused C++ kernels (``--profile-variants torch,fused``), the
   uncut ``Mapper._iterate`` beside it, and the per-frame growth, pruning and
   final render. ``python tools/bench_mapper.py --out DIR --only profile``.
 
@@ -95,7 +96,8 @@ def _parse_args() -> argparse.Namespace:
     ap.add_argument("--profile-gaussians", default="10000,20000", help="profile: comma-separated N")
     ap.add_argument("--profile-reps", type=int, default=15, help="profile: timed iterations per case")
     ap.add_argument("--profile-variants", default="torch,fused",
-                    help="profile: projection of the cpu backend, torch (before issue 11) and/or fused")
+                    help="profile: torch (projection and deformation in torch ops, before issue 11) "
+                         "and/or fused (the C++ kernels)")
     ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                     help="override a mapping.* value (repeatable), e.g. --set anchor_subsample=32")
     return ap.parse_args()
@@ -372,6 +374,7 @@ def _profile_case(W: int, H: int, n: int, reps: int, warmup: int) -> dict:
 def _bench_profile(args, base: MappingConfig, res: dict, md: list[str]) -> None:
     """Case ``profile``: the cost of one mapper iteration by stage (docs/mapper.md, "Cost of one iteration")."""
     from t2m.mapping import rasterizer as rz
+    from t2m.mapping.rasterizer import cpu as rz_cpu
     sizes = [tuple(int(v) for v in s.split("x")) for s in args.profile_sizes.split(",")]
     counts = [int(v) for v in args.profile_gaussians.split(",")]
     variants = args.profile_variants.split(",")
@@ -379,11 +382,11 @@ def _bench_profile(args, base: MappingConfig, res: dict, md: list[str]) -> None:
     for W, H in sizes:
         for n in counts:
             for variant in variants:
-                rz._FUSED_PROJECTION["on"] = variant == "fused"
+                rz._FUSED_PROJECTION["on"] = rz_cpu.FUSED_DEFORM["on"] = variant == "fused"
                 try:
                     r = _profile_case(W, H, n, args.profile_reps, 2)
                 finally:
-                    rz._FUSED_PROJECTION["on"] = True
+                    rz._FUSED_PROJECTION["on"] = rz_cpu.FUSED_DEFORM["on"] = True
                 r["variant"] = variant
                 rows.append(r)
                 print(f"profile {W}x{H} N={r['n_gaussians']} {variant}: iterate {r['iterate_ms']:.1f} ms "
