@@ -1,8 +1,10 @@
 """Differentiable Gaussian-splat rasterizer: colour, depth and alpha, fast on a CPU.
 
-One function, :func:`render`. It projects 3D Gaussians (torch, autograd; see
-:mod:`.projection`), bins them into 16×16-pixel tiles (vectorised torch,
-:mod:`.binning`) and composites them front to back with one of two backends:
+One function, :func:`render`. It projects 3D Gaussians (:mod:`.projection`:
+torch, autograd; with the cpu backend the same arithmetic as one fused C++
+kernel with a hand-written backward, :func:`.cpu.project_cpu`), bins them into
+16×16-pixel tiles (:mod:`.binning`) and composites them front to back with one
+of two backends:
 
 - ``"cpu"``: C++ kernels parallel over tiles (:mod:`.cpu`), built on first use;
 - ``"reference"``: pure torch on any device (:mod:`.reference`), the test oracle;
