@@ -179,6 +179,8 @@ def main(argv: list[str] | None = None) -> int:
             r = _run(policy, hog, scene, args.out / f"ws_{policy}_{'hog' if hog else 'idle'}", extra)
             r["round"] = rep
             rows.append(r)
+            args.out.mkdir(parents=True, exist_ok=True)  # kept after every run: a long one may be cut short
+            (args.out / "bench_busy_rows.json").write_text(json.dumps(rows, indent=1))
             print(f"{policy:>8} {'hog' if hog else 'idle':>4}: {r['s_per_frame']:.3f} s/frame "
                   f"(mapping {r['mapping_s_per_frame']:.3f}), wall {r['wall_s']:.0f} s, load {r['load_at_start']:.1f}",
                   flush=True)
