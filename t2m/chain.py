@@ -31,7 +31,7 @@ from t2m.frontend.odometry import FrameResult, StereoOdometry
 from t2m.frontend.rectify import RectifiedSource, StereoRectifier
 from t2m.geometry.trajectory import Camera, Trajectory
 
-__all__ = ["FrontEnd", "FrontEndStep"]
+__all__ = ["FrontEnd", "FrontEndStep", "MonoFrontEnd"]
 
 
 @dataclass
@@ -80,7 +80,12 @@ class FrontEnd:
     @classmethod
     def open(cls, data: str | Path, config: Config, size: tuple[int, int] | None = None,
              **kw: Any) -> "FrontEnd":
-        """Open a sequence (any layout :func:`~t2m.io.sources.open_sequence` reads) and rectify it anew."""
+        """Open a sequence (any layout :func:`~t2m.io.sources.open_sequence` reads) and rectify it anew.
+
+        With ``config.monocular.enabled`` the left view alone, through :class:`MonoFrontEnd`.
+        """
+        if config.monocular.enabled and cls is FrontEnd:
+            return MonoFrontEnd.open(data, config, size=size, **kw)
         from t2m.io.sources import open_sequence
 
         raw = open_sequence(data, size=size)
@@ -96,6 +101,8 @@ class FrontEnd:
         from t2m.io.rectification import open_rectified
 
         rectified = open_rectified(ws)
+        if getattr(rectified, "layout", None) == "monocular" and cls is FrontEnd:
+            cls = MonoFrontEnd  # a monocular workspace (rectification.json "camera": "monocular")
         try:
             return cls(rectified.source, rectified.rectifier, config, **kw)
         except BaseException:
@@ -164,3 +171,99 @@ class FrontEnd:
 
     def __exit__(self, *exc: Any) -> None:
         self.close()
+
+
+class MonoFrontEnd(FrontEnd):
+    """The front end of the monocular mode: the left view, depth maps from an external model.
+
+    ``sequence -> MonoRectifier (undistortion) -> MonoRectifiedSource -> raw map -> MonocularOdometry``
+    (:mod:`t2m.frontend.monodepth`: the per-frame affine alignment, then the stereo front end on the
+    aligned depth). Poses inside are the raw camera's (``T_raw_rect = I``). See ``docs/monocular.md``.
+
+    Args:
+        raw: an opened monocular sequence (:func:`t2m.io.monocular.open_mono_sequence`).
+        rectifier: its :class:`~t2m.frontend.mono.MonoRectifier`.
+        config: the run's configuration (``monocular``: depth kind, scale, fit).
+        estimator: the raw maps, a reader with ``read(index)`` / ``path(index)`` (default: a
+            :class:`t2m.io.depth.DepthFolder` on ``config.monocular.depth_dir``).
+        tracker, use_gate: as :class:`FrontEnd`.
+    """
+
+    def __init__(self, raw: Any, rectifier: Any, config: Config, estimator: Any = None,
+                 tracker: Any = None, use_gate: bool | None = None):
+        from t2m.frontend.mono import MonoRectifiedSource
+        from t2m.frontend.monodepth import MonoDepthMaps, MonocularOdometry
+
+        mc = config.monocular
+        self.raw, self.rectifier, self.cfg = raw, rectifier, config
+        self.source = MonoRectifiedSource(raw, rectifier)
+        if estimator is None:
+            estimator = _depth_folder(config)
+        metric = mc.depth_kind == "metric"
+        # metric maps get the depth range of the stereo mode's precomputed maps; relative ones have no metres yet
+        self.estimator = MonoDepthMaps(estimator, rectifier, mc.depth_kind,
+                                       (config.depth.min_depth, config.depth.max_depth) if metric else None,
+                                       metric_scale=mc.depth_scale if mc.depth_scale > 0 else 1.0)
+        self.odometry = MonocularOdometry(rectifier.K, config, tracker=tracker, use_gate=use_gate,
+                                          T_w_c0=rectifier.T_raw_rect)
+
+    @classmethod
+    def open(cls, data: str | Path, config: Config, size: tuple[int, int] | None = None,
+             **kw: Any) -> "MonoFrontEnd":
+        """Open the left view of a sequence (:func:`~t2m.io.monocular.open_mono_sequence`) and its depth maps."""
+        from t2m.frontend.mono import MonoRectifier
+        from t2m.io.monocular import open_mono_sequence
+
+        if kw.get("estimator") is None:
+            kw["estimator"] = _depth_folder(config)  # a missing folder fails before the sequence is opened
+        raw = open_mono_sequence(data, size=size)
+        try:
+            return cls(raw, MonoRectifier(raw.calibration, alpha=config.rectify.alpha), config, **kw)
+        except BaseException:
+            raw.close()
+            raise
+
+    def check_frames(self, frames: list[int]) -> None:
+        """Every frame of ``frames`` has a map, and the first one reads and fits the frames (InputError naming it)."""
+        maps = self.estimator.maps
+        if hasattr(maps, "check_frames"):
+            maps.check_frames(frames)
+        if frames:
+            self.estimator.load(int(frames[0]))
+
+    def depth(self, frame: Any) -> np.ndarray:
+        """The raw map of a frame (undistorted, masked; the map's own units)."""
+        return self.estimator.load(frame.index, frame.mask)
+
+    def step(self, t: int, prior_T_w_craw: np.ndarray | None = None, depth: np.ndarray | None = None,
+             on_depth: Any = None) -> FrontEndStep:
+        """As :meth:`FrontEnd.step`; ``depth``: aligned depth (a resumed run's saved map), used as it is.
+
+        ``on_depth`` gets the aligned depth, after the odometry (the alignment needs the frame's tracks).
+        """
+        t0 = time.perf_counter()
+        frame = self.source.frame(t)
+        t1 = time.perf_counter()
+        given = depth is not None
+        raw = depth if given else self.depth(frame)
+        t2 = time.perf_counter()
+        prior = None if prior_T_w_craw is None else self.rectifier.to_rect(prior_T_w_craw)
+        result = self.odometry.step(t, frame.left, raw, frame.mask, prior, aligned=given)
+        t3 = time.perf_counter()
+        depth = self.odometry.last_depth
+        if on_depth is not None:
+            on_depth(t, depth)
+        align = result.seconds.get("depth_align", 0.0)
+        return FrontEndStep(frame, depth, result, {"read": t1 - t0, "depth": t2 - t1 + align,
+                                                   "frontend": t3 - t2 - align})
+
+
+def _depth_folder(config: Config) -> Any:
+    """The ``monocular.depth_dir`` maps (InputError naming the option when it is unset)."""
+    from t2m.errors import InputError
+    from t2m.io.depth import DepthFolder
+
+    mc = config.monocular
+    if not str(mc.depth_dir).strip():
+        raise InputError("--monocular needs --depth-dir DIR (monocular.depth_dir): one depth map per frame")
+    return DepthFolder(mc.depth_dir, kind=mc.depth_kind, png_scale=mc.png_scale)

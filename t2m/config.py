@@ -27,6 +27,7 @@ from t2m.errors import ConfigError
 from t2m.options import (
     AlignRefine,
     DeformInit,
+    DepthKind,
     DepthMode,
     Device,
     GateMode,
@@ -75,6 +76,7 @@ class SynthConfig:
     seed: int = 0  # seed of the texture, the trajectory and the noise
     distort: bool = False  # lens distortion + small inter-camera rotation (unrectified rig)
     pngs: bool = False  # write video_frames/*.png instead of an .mp4
+    mono: bool = False  # also write a monocular copy with "learned" depth maps under OUT/mono/ (docs/monocular.md)
 
 
 @dataclass
@@ -297,6 +299,28 @@ class RunConfig:
 
 
 @dataclass
+class MonocularConfig:
+    """Monocular mode: the left view alone, depth maps from an external model (``--monocular``, docs/monocular.md)."""
+
+    enabled: bool = False  # left view only; depth from depth_dir instead of stereo (t2m run / odometry --monocular)
+    depth_dir: str = ""  # folder of one map per frame, NNNNNN.npy (float) or 16-bit NNNNNN.png (--depth-dir)
+    # metric: metres | relative: an affine map of depth | inverse-relative: an affine map of 1/depth (--depth-kind)
+    depth_kind: DepthKind = "metric"
+    # first frame: metric depth = depth_scale x map (relative) or depth_scale / map (inverse-relative); metric maps:
+    # a unit factor. 0 = choose it so that the first frame's median depth is first_median_depth (--depth-scale)
+    depth_scale: float = 0.0
+    png_scale: float = 0.001  # map value of one count of a 16-bit PNG map (0.001: millimetres -> metres)
+    first_median_depth: float = 0.06  # depth_scale 0 (relative kinds): the first frame's median depth, m
+    min_points: int = 20  # fewer tracks with an earlier 3D anchor: the frame keeps the previous frame's fit
+    pnp_reproj_px: float = 2.0  # PnP RANSAC inlier bound on the anchors' reprojection error, px
+    fit_threshold: float = 0.03  # RANSAC inlier bound on the relative depth residual |z_fit / z_anchor - 1|
+    fit_iterations: int = 200  # RANSAC 2-point samples of the per-frame affine fit
+    min_spread: float = 0.02  # relative spread (std / mean) of the map at the anchors below this: scale-only fit
+    anchor_max_age: int = 8  # a track's 3D anchor is renewed after this many frames (follows slow deformation)
+    seed: int = 0  # seed of the RANSAC sampling
+
+
+@dataclass
 class Config:
     """Everything a t2m run reads; one section per stage."""
 
@@ -311,6 +335,7 @@ class Config:
     odometry: OdometryConfig = field(default_factory=OdometryConfig)
     run: RunConfig = field(default_factory=RunConfig)
     mapping: MappingConfig = field(default_factory=MappingConfig)
+    monocular: MonocularConfig = field(default_factory=MonocularConfig)
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -479,6 +504,13 @@ LIMITS: dict[str, Limit] = {
     "run.mesh_min_component": NONNEG,
     "run.sh_degree": Limit(0, 3),
     "run.*": POS,  # refine sigmas, mesh_voxel, mesh_trunc
+    "monocular.depth_scale": NONNEG,  # 0 = automatic
+    "monocular.min_points": Limit(6),  # PnP needs 6 points
+    "monocular.fit_iterations": Limit(1, 1_000_000),
+    "monocular.min_spread": NONNEG,
+    "monocular.anchor_max_age": AT_LEAST_1,
+    "monocular.seed": SEED,
+    "monocular.*": POS,  # png_scale, first_median_depth, pnp_reproj_px, fit_threshold
 }
 
 # Pairs "a < b" checked after the single fields.

@@ -64,6 +64,9 @@ NoiseModel = Literal["uniform", "gaussian"]
 NoiseLevel = Literal["light", "heavy"]
 #: Torch device of the mapper: CUDA when torch sees a GPU (else the CPU), the CPU, or CUDA (an error without one).
 Device = Literal["auto", "cpu", "cuda"]
+#: What a monocular depth map holds (``t2m run --monocular --depth-kind``): metres, an affine map of the depth,
+#: or an affine map of the inverse depth (disparity-like, as Depth Anything V2's relative output).
+DepthKind = Literal["metric", "relative", "inverse-relative"]
 
 
 def choices(option_type: typing.Any) -> tuple[str, ...]:

@@ -61,7 +61,8 @@ READABLE_VERSIONS = (2, 3)
 #: holding any of these unless ``overwrite``, which deletes them first; other files are left alone.
 RUN_OUTPUTS = ("trajectory.tum", "odometry.tum", "gate.csv", "tracks.npz", "posegraph.g2o", "posegraph.png",
                "gaussians.ply", "mesh.ply", "pointcloud.ply", "qa.json", "metrics.json", "config.yaml",
-               "rectification.json", "mapping.json", "summary.png", "renders", "depth", "checkpoint", "colmap")
+               "rectification.json", "mapping.json", "summary.png", "renders", "depth", "checkpoint", "colmap",
+               "depth_fits.csv")
 #: Configuration keys a resumed run may change: they do not change what the run computes.
 RESUMABLE_KEYS = ("run.checkpoint_every", "logging.")
 
@@ -121,7 +122,7 @@ def run_fingerprints(source: Any, frames: list[int], config: Config, priors: dic
     pixels = []
     for t in sorted({frames[0], frames[-1]}) if frames else []:
         f = source.frame(t)
-        pixels += [f.left, f.right]
+        pixels += [f.left] if f.right is None else [f.left, f.right]  # monocular frames have no right view
     return {"sequence": sequence_fingerprint(source, frames), "config": flat_config(config), "prior": prior,
             "prior_path": None if prior_path is None else str(prior_path), "content": _digest(*pixels)}
 
@@ -152,8 +153,10 @@ def sequence_fingerprint(source: Any, frames: list[int]) -> str:
     h = hashlib.sha256()
     h.update(str(Path(source.path).resolve()).encode())
     h.update(repr((len(source), tuple(source.size), list(frames))).encode())
-    for a in (c.K_left, c.K_right, c.R, c.T, c.dist_left, c.dist_right):
-        h.update(np.ascontiguousarray(a, np.float64).tobytes())
+    for name in ("K_left", "K_right", "R", "T", "dist_left", "dist_right"):  # a MonoCalibration has the left two
+        a = getattr(c, name, None)
+        if a is not None:
+            h.update(np.ascontiguousarray(a, np.float64).tobytes())
     return h.hexdigest()[:16]
 
 
@@ -265,6 +268,8 @@ class Pipeline:
         k = max(1, int(self.cfg.run.keyframe_every))
         self.frames = list(range(self.start, end, k))
         self.priors = read_pose_prior(self.prior_path, self.frames, n) if self.prior_path else {}
+        if hasattr(self.front, "check_frames"):  # monocular: every frame has a depth map, the first one reads
+            self.front.check_frames(self.frames)
         self.stage = MappingStage(self.ws, self.rect.K, self.rect.size, self.cfg)
         self.mapper = self.stage.mapper
         self.fingerprints = run_fingerprints(self.raw, self.frames, self.cfg, self.priors, self.prior_path)
@@ -350,6 +355,10 @@ class Pipeline:
             odo = Trajectory.from_poses(self.odometry_poses, "rect")
             save_trajectory(self.ws.path("odometry.tum"), odo.to("raw", self.rect.T_rect_raw))
         write_gate_csv(self.ws.path("gate.csv"), [r.gate for r in self.odo.results if r.gate is not None])
+        if hasattr(self.odo, "fits"):  # monocular: the per-frame affine map of the depth
+            from t2m.io.monocular import DEPTH_FITS_FILE, write_depth_fits
+
+            write_depth_fits(self.ws.path(DEPTH_FITS_FILE), self.odo.fits)
         self._merge_metrics({"frames": [r.as_dict() for r in self.records], "summary": self.summary()})
 
     def _merge_metrics(self, update: dict[str, Any]) -> None:

@@ -170,6 +170,8 @@ def run_odometry(data: str | Path, ws: str | Path, config: Config, prior: str | 
     save = (lambda t, d: write_workspace_depth(ws.root, t, d)) if save_depth else None
     with FrontEnd.open(data, config, size=size, **plugins) as fe:
         priors = read_pose_prior(prior, range(len(fe)), len(fe)) if prior else {}
+        if hasattr(fe, "check_frames"):  # monocular: every frame has a depth map, the first one reads
+            fe.check_frames(list(range(len(fe))))
         write_rectification(ws, fe.rectifier, source=Path(data).resolve())
         save_config(config, ws.path("config.yaml"))
         bar = tqdm(total=len(fe), desc="odometry", unit="frame", disable=not progress)
@@ -187,12 +189,20 @@ def run_odometry(data: str | Path, ws: str | Path, config: Config, prior: str | 
     write_gate_csv(ws.path("gate.csv"), [r.gate for r in odo.results if r.gate is not None])
     write_tracks(ws.path("tracks.npz"), odo.tracks.arrays(), fe.K)
     write_g2o(ws.path("posegraph.g2o"), odo.graph)
+    fits = None
+    if hasattr(odo, "fits"):  # monocular: the per-frame affine map of the depth
+        from t2m.frontend.monodepth import fit_summary
+        from t2m.io.monocular import DEPTH_FITS_FILE, write_depth_fits
+
+        write_depth_fits(ws.path(DEPTH_FITS_FILE), odo.fits)
+        fits = fit_summary(odo.fits)
     statuses = [str(r.status) for r in odo.results]
     ms = {"depth": 1e3 * float(np.median(depth_s))}
     ms.update({k: 1e3 * float(np.median([r.seconds[k] for r in odo.results if k in r.seconds] or [0.0]))
                for k in ("track", "gate", "align", "graph")})
     return {"frames": len(odo.results), "statuses": {s: statuses.count(s) for s in dict.fromkeys(statuses)},
-            "use_gate": odo.use_gate, "prior": bool(priors), "ms_median": ms}
+            "use_gate": odo.use_gate, "prior": bool(priors), "ms_median": ms,
+            **({"depth_fits": fits} if fits is not None else {})}
 
 
 def _workspace_gates(path: Path) -> dict[int, tuple[float, bool]]:

@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import Any
 
 from t2m.cli.common import parse_size, show_progress
+from t2m.cli.monocular import add_monocular_arguments, apply_monocular_arguments, monocular_note
 from t2m.config import load_config
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
@@ -22,13 +23,15 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
             "and WS/config.yaml. See docs/frontend-motion.md."
         ),
     )
-    p.add_argument("data", metavar="DATA", help="sequence folder (or a stacked stereo video)")
+    p.add_argument("data", metavar="DATA",
+                   help="sequence folder (or a stacked stereo video); with --monocular also a left/ folder or a video")
     p.add_argument("--out", required=True, metavar="WS", help="workspace folder (created)")
     p.add_argument("--prior", default=None, metavar="FILE",
                    help="pose prior, TUM-like lines `frame tx ty tz qx qy qz qw` (e.g. groundtruth.txt)")
     p.add_argument("--no-gate", action="store_true", help="ablation: no motion gate (align on every frame)")
     p.add_argument("--size", default=None, metavar="WxH", help="processing size, e.g. 640x512 (default: native)")
     p.add_argument("--no-depth-files", action="store_true", help="do not keep WS/depth/NNNNNN.npy")
+    add_monocular_arguments(p)
     return p
 
 
@@ -41,10 +44,12 @@ def run(args: argparse.Namespace) -> int:
     cfg = load_config(getattr(args, "config", None), getattr(args, "overrides", []) or [])
     if args.no_gate:
         cfg.odometry.use_gate = False
+    cfg.validate(apply_monocular_arguments(cfg, args))
     size = parse_size(args.size) if args.size is not None else None
     with workspace_log(args.out, f"t2m odometry {args.data} --out {args.out}"):
         r = run_odometry(args.data, args.out, cfg, prior=args.prior, size=size, save_depth=not args.no_depth_files,
                          progress=show_progress(cfg, args))
+        r["note"] = monocular_note(cfg)
         _print(args, r)
     return 0
 
@@ -53,6 +58,6 @@ def _print(args: argparse.Namespace, r: dict) -> None:
     counts = ", ".join(f"{s} {n}" for s, n in r["statuses"].items())
     timing = ", ".join(f"{k} {v:.1f}" for k, v in r["ms_median"].items())
     print(f"t2m odometry: {r['frames']} frames ({counts}); gate {'on' if r['use_gate'] else 'off'}, "
-          f"prior {'from ' + args.prior if r['prior'] else 'none'}")
+          f"prior {'from ' + args.prior if r['prior'] else 'none'}{r.get('note', '')}")
     print(f"t2m odometry: median ms/frame: {timing}")
     print(f"t2m odometry: wrote {Path(args.out)}/odometry.tum, gate.csv, tracks.npz, posegraph.g2o, run.log")

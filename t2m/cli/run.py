@@ -7,6 +7,7 @@ import math
 from typing import Any
 
 from t2m.cli.common import parse_size, show_progress
+from t2m.cli.monocular import add_monocular_arguments, apply_monocular_arguments, monocular_note
 from t2m.config import load_config
 
 
@@ -26,7 +27,8 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
             "one. The workspace is locked while the run lasts (WS/.t2m.lock)."
         ),
     )
-    p.add_argument("data", metavar="DATA", help="sequence folder (or a stacked stereo video)")
+    p.add_argument("data", metavar="DATA",
+                   help="sequence folder (or a stacked stereo video); with --monocular also a left/ folder or a video")
     p.add_argument("--out", required=True, metavar="WS",
                    help="workspace folder (created; one that holds a run's outputs needs --resume or --overwrite)")
     p.add_argument("--prior", default=None, metavar="FILE",
@@ -46,6 +48,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
                    help="torch device of the mapper (mapping.device; default cpu; auto = cuda when torch sees a GPU)")
     p.add_argument("--rerun", nargs="?", const="spawn", default=None, metavar="FILE.rrd|spawn",
                    help="log every frame to Rerun: into FILE.rrd, or a spawned viewer (default); needs t2m[viz]")
+    add_monocular_arguments(p)
     return p
 
 
@@ -69,7 +72,10 @@ def run(args: argparse.Namespace) -> int:
         cfg.odometry.use_gate = False
     if args.device is not None:
         cfg.mapping.device = args.device
-    cfg.validate({"run.keyframe_every": f"--every {args.every}"} if args.every is not None else None)
+    origins = apply_monocular_arguments(cfg, args)
+    if args.every is not None:
+        origins["run.keyframe_every"] = f"--every {args.every}"
+    cfg.validate(origins)
     from t2m.mapping.mapper import resolve_device
 
     resolve_device(cfg.mapping.device)  # `cuda` without a GPU: one line, before anything is written
@@ -81,7 +87,7 @@ def run(args: argparse.Namespace) -> int:
     pipe = Pipeline(args.data, args.out, cfg, prior=args.prior, size=size, start=args.start, end=args.end,
                     resume=args.resume, overwrite=args.overwrite,
                     log_command=f"t2m run {args.data} --out {args.out}")  # WS/run.log once the checks pass
-    _report(_run_observed(pipe, args, show_progress(cfg, args)), pipe.ws.root)
+    _report(_run_observed(pipe, args, show_progress(cfg, args)), pipe.ws.root, monocular_note(cfg))
     return 0
 
 
@@ -101,10 +107,10 @@ def _run_observed(pipe: Any, args: argparse.Namespace, progress: bool) -> dict:
             viz.close()
 
 
-def _report(s: dict, root: Any) -> None:
+def _report(s: dict, root: Any, note: str = "") -> None:
     sec = s.get("seconds_median", {})
     print(f"t2m run: {s['frames']} frames, gate open on {s.get('gate_open', 0)}, "
-          f"{s.get('n_gaussians', 0)} Gaussians, mean PSNR {_f(s.get('psnr_mean'))} dB")
+          f"{s.get('n_gaussians', 0)} Gaussians, mean PSNR {_f(s.get('psnr_mean'))} dB{note}")
     print("t2m run: median s/frame: " + ", ".join(f"{k} {v:.3f}" for k, v in sec.items()))
     written = [n for n in ("trajectory.tum", "gaussians.ply", "mesh.ply", "pointcloud.ply", "metrics.json",
                            "run.log") if (root / n).is_file()]

@@ -26,6 +26,7 @@ synth:
   seed: 0
   distort: false
   pngs: false
+  mono: false               # also write OUT/mono/: left view + "learned" depth maps
   fps: 25.0                 # frame rate written into the .mp4
 
 logging:
@@ -173,3 +174,18 @@ run:
   mesh_trunc: 0.004         # TSDF truncation, m
   mesh_min_component: 100   # mesh.ply: drop connected components of fewer triangles (floaters; 0 = keep all)
   sh_degree: 0              # gaussians.ply SH degree (3: zero f_rest_0..44, as Inria-derived loaders expect)
+
+monocular:
+  enabled: false            # left view only, depth maps from depth_dir (--monocular)
+  depth_dir: ""             # one map per frame: NNNNNN.npy or 16-bit NNNNNN.png (--depth-dir)
+  depth_kind: metric        # metric | relative | inverse-relative (--depth-kind)
+  depth_scale: 0.0          # first frame's scale (--depth-scale); 0 = first frame median depth first_median_depth
+  png_scale: 0.001          # map value of one 16-bit PNG count
+  first_median_depth: 0.06  # m, with depth_scale 0 (relative kinds)
+  min_points: 20            # anchored tracks needed to fit a frame's scale and shift
+  pnp_reproj_px: 2.0        # PnP RANSAC inlier reprojection error, px
+  fit_threshold: 0.03       # RANSAC inlier bound on the relative depth residual
+  fit_iterations: 200       # RANSAC samples of the affine fit
+  min_spread: 0.02          # relative spread of the map at the anchors below this: scale-only fit
+  anchor_max_age: 8         # frames after which a track's 3D anchor is renewed
+  seed: 0

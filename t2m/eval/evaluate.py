@@ -12,6 +12,9 @@ What is compared:
   nearest timestamp within ``max_diff`` (default 0.01, as evo); unmatched
   estimates are dropped and counted.
 
+A monocular workspace (``rectification.json`` ``"camera": "monocular"``) also gets the ATE
+after a Sim(3) alignment and its scale (evo ``ape -as``; ``docs/monocular.md``).
+
 Figures (:func:`t2m.eval.trajectory_metrics.trajectory_errors`, which agrees
 with evo to 1e-9): ATE RMSE after SE(3) Umeyama alignment (evo ``ape -a``),
 without alignment (evo ``ape``), after aligning the first poses (evo ``ape
@@ -48,7 +51,7 @@ from typing import Any
 import numpy as np
 
 from t2m.errors import InputError
-from t2m.eval.trajectory_metrics import trajectory_errors
+from t2m.eval.trajectory_metrics import ate_sim3, trajectory_errors
 
 log = logging.getLogger(__name__)
 
@@ -80,9 +83,16 @@ def load_ground_truth(gt: str | Path) -> tuple[np.ndarray, np.ndarray, str]:
         return stamps, T, str(gt)
     if not gt.exists():
         raise InputError(f"--gt {gt}: not found (expected a sequence folder or a TUM / KITTI file)")
+    from t2m.errors import SequenceError
     from t2m.io.sources import open_sequence
 
-    with open_sequence(gt) as seq:
+    try:
+        seq = open_sequence(gt)
+    except SequenceError:  # a monocular sequence (a left/ folder, a plain video)
+        from t2m.io.monocular import open_mono_sequence
+
+        seq = open_mono_sequence(gt)
+    with seq:
         poses = seq.poses
     if poses is None:
         raise InputError(f"--gt {gt}: the sequence has no groundtruth.txt")
@@ -114,14 +124,34 @@ def align_origin(T_w_c_est: np.ndarray, T_w_c_gt: np.ndarray) -> np.ndarray:
     return T_w_c_gt[0] @ np.linalg.inv(T_w_c_est[0]) @ T_w_c_est
 
 
-def trajectory_report(T_w_c_est: np.ndarray, T_w_c_gt: np.ndarray, delta: int = 1) -> dict[str, Any]:
-    """ATE (SE(3)-aligned, unaligned, origin-aligned) and RPE in mm / degrees of associated poses."""
+def trajectory_report(T_w_c_est: np.ndarray, T_w_c_gt: np.ndarray, delta: int = 1,
+                      sim3: bool = False) -> dict[str, Any]:
+    """ATE (SE(3)-aligned, unaligned, origin-aligned) and RPE in mm / degrees of associated poses.
+
+    ``sim3``: also the ATE after a Sim(3) alignment and its scale (``ate_rmse_sim3_mm``,
+    ``sim3_scale``; a monocular run, whose scale is unobservable).
+    """
     err = trajectory_errors(T_w_c_est, T_w_c_gt, delta=delta, align=True)
     origin = trajectory_errors(align_origin(T_w_c_est, T_w_c_gt), T_w_c_gt, delta=delta, align=False)
     out = err.as_dict(mm_deg=True)
     out["ate_rmse_origin_mm"] = 1e3 * origin.ate_rmse_unaligned
     out["rpe_delta_frames"] = int(delta)
+    if sim3:
+        s3 = ate_sim3(T_w_c_est, T_w_c_gt)
+        out["ate_rmse_sim3_mm"], out["sim3_scale"] = 1e3 * s3.rmse, s3.scale
     return out
+
+
+def is_monocular_workspace(ws: str | Path) -> bool:
+    """Whether ``WS/rectification.json`` records a monocular run (False without a readable record)."""
+    from t2m.io.rectification import is_monocular, read_rectification
+
+    if not (Path(ws) / "rectification.json").is_file():
+        return False
+    try:
+        return is_monocular(read_rectification(ws))
+    except InputError:
+        return False
 
 
 def image_report(ws: str | Path, data: str | Path | None = None) -> dict[str, Any]:
@@ -207,8 +237,9 @@ def evaluate_workspace(ws: str | Path, gt: str | Path, delta: int = 1, max_diff:
     out: dict[str, Any] = {
         "estimate": str(est_path), "ground_truth": gt_desc, "matched": int(len(i_est)),
         "unmatched": int(len(T_est) - len(i_est)),
-        "trajectory": trajectory_report(T_est[i_est], T_gt[i_gt], delta=delta),
+        "monocular": is_monocular_workspace(ws),
     }
+    out["trajectory"] = trajectory_report(T_est[i_est], T_gt[i_gt], delta=delta, sim3=out["monocular"])
     from t2m.eval.depth_metrics import depth_report
 
     out["images"] = image_report(ws, data) if images else {"skipped": "not requested"}
@@ -228,6 +259,8 @@ def format_table(report: dict[str, Any]) -> str:
              f"{'ATE RMSE, SE(3)-aligned [mm]':<34}{t['ate_rmse_mm']:>12.4f}",
              f"{'ATE RMSE, unaligned [mm]':<34}{t['ate_rmse_unaligned_mm']:>12.4f}",
              f"{'ATE RMSE, first pose aligned [mm]':<34}{t['ate_rmse_origin_mm']:>12.4f}",
+             *([f"{'ATE RMSE, Sim(3)-aligned [mm]':<34}{t['ate_rmse_sim3_mm']:>12.4f}",
+                f"{'  Sim(3) scale (gt / estimate)':<34}{t['sim3_scale']:>12.4f}"] if "ate_rmse_sim3_mm" in t else []),
              f"{f'RPE trans RMSE, {d} frame [mm]':<34}{t['rpe_trans_rmse_mm']:>12.4f}",
              f"{f'RPE rot RMSE, {d} frame [deg]':<34}{t['rpe_rot_rmse_deg']:>12.4f}"]
     im = report.get("images", {})

@@ -3,6 +3,8 @@
 - **ATE** (absolute trajectory error): RMSE of the translation difference
   ``‖t_est,i − t_gt,i‖`` after an optional SE(3) Umeyama alignment of the
   estimated positions onto the ground truth (evo ``ape -a``, translation part).
+- **ATE, Sim(3)-aligned** (:func:`ate_sim3`): the same after a similarity
+  alignment (evo ``ape -as``), for monocular runs whose scale is unobservable.
 - **RPE** (relative pose error) at ``delta`` frames: for consecutive pairs
   ``E_i = (T_gt,i⁻¹ T_gt,i+δ)⁻¹ (T_est,i⁻¹ T_est,i+δ)``; translation RMSE of
   ``‖trans(E_i)‖`` and rotation RMSE of ``angle(E_i)`` (evo ``rpe`` with
@@ -105,3 +107,44 @@ def trajectory_errors(T_w_c_est: Any, T_w_c_gt: Any, delta: int = 1, align: bool
         ate_rmse=float(np.sqrt(np.mean(err ** 2))), ate_rmse_unaligned=float(np.sqrt(np.mean(err_un ** 2))),
         ate_max=float(err.max()), rpe_trans_rmse=rpe_t_rmse, rpe_rot_rmse=rpe_r_rmse, delta=int(delta),
         n=len(est), T_gt_est=T_align)
+
+
+@dataclass
+class Sim3ATE:
+    """ATE after a Sim(3) Umeyama alignment of the estimated positions (evo ``ape -as``).
+
+    Attributes:
+        rmse: RMSE of ``‖s R p_est + t − p_gt‖``, m.
+        scale: the fitted ``s`` (ground-truth metres per estimated unit).
+        T_gt_est: the (4, 4) ``[[s R, t], [0, 1]]`` applied to the estimate.
+        n: number of poses.
+    """
+
+    rmse: float
+    scale: float
+    T_gt_est: np.ndarray
+    n: int
+
+
+def ate_sim3(T_w_c_est: Any, T_w_c_gt: Any) -> Sim3ATE:
+    """ATE RMSE after a Sim(3) alignment (evo ``ape --align --correct_scale``, translation part).
+
+    Falls back to no alignment (scale 1) when the positions are degenerate (fewer than 3, collinear).
+
+    Raises:
+        InputError: shapes differ, non-finite poses.
+    """
+    est, gt = _check(T_w_c_est, "T_w_c_est"), _check(T_w_c_gt, "T_w_c_gt")
+    if est.shape != gt.shape or len(est) < 1:
+        raise InputError(f"ate_sim3: estimate {est.shape} and ground truth {gt.shape} must match")
+    p_est, p_gt = est[:, :3, 3], gt[:, :3, 3]
+    from t2m.errors import DegenerateError
+
+    try:
+        fit = umeyama(p_est, p_gt, with_scale=True)
+        T, scale = fit.T_dst_src, float(fit.scale)
+    except DegenerateError:
+        T, scale = np.eye(4), 1.0
+    p_al = p_est @ T[:3, :3].T + T[:3, 3]  # T[:3, :3] = s R
+    err = np.linalg.norm(p_al - p_gt, axis=1)
+    return Sim3ATE(rmse=float(np.sqrt(np.mean(err ** 2))), scale=scale, T_gt_est=T, n=len(est))

@@ -3,6 +3,7 @@
 * :class:`StereoCalibration` — intrinsics and extrinsics of a stereo rig in SI
   units, with :func:`make_calibration` (an ideal rectified rig) and
   :func:`validate_calibration` (its contract). Files: :mod:`t2m.io.calibration`.
+* :class:`MonoCalibration` — one camera (the monocular mode, ``docs/monocular.md``).
 * :class:`Frame` — one stereo frame as a source yields it. Files:
   :mod:`t2m.io.sources`.
 
@@ -19,8 +20,8 @@ import numpy as np
 
 from t2m.errors import CalibrationError, InputError
 
-__all__ = ["StereoCalibration", "Frame", "make_calibration", "validate_calibration",
-           "ROTATION_ORTHO_TOL", "RECTIFIED_R_TOL"]
+__all__ = ["StereoCalibration", "MonoCalibration", "Frame", "make_calibration", "validate_calibration",
+           "validate_mono_calibration", "ROTATION_ORTHO_TOL", "RECTIFIED_R_TOL"]
 
 #: Largest accepted ``max|R^T R - I|`` (files store R with a few digits only).
 ROTATION_ORTHO_TOL = 1e-4
@@ -277,19 +278,108 @@ def calibration_warnings(calib: StereoCalibration) -> list[str]:
 
 
 @dataclass(frozen=True)
+class MonoCalibration:
+    """Intrinsics of one camera (the monocular mode: the left view alone), SI units.
+
+    Attributes:
+        image_size: (width, height) in pixels.
+        K: (3, 3) float64 intrinsics.
+        dist: (n,) float64 OpenCV distortion coefficients (k1, k2, p1, p2[, k3[, k4, k5, k6]]).
+        source: the file it was read from, if any.
+
+    ``K_left`` / ``dist_left`` name the same arrays, so code that reads the left camera of a
+    :class:`StereoCalibration` reads this one too.
+    """
+
+    image_size: tuple[int, int]
+    K: np.ndarray
+    dist: np.ndarray
+    source: Path | None = field(default=None, compare=False)
+
+    @property
+    def K_left(self) -> np.ndarray:
+        return self.K
+
+    @property
+    def dist_left(self) -> np.ndarray:
+        return self.dist
+
+    @property
+    def has_distortion(self) -> bool:
+        """True when any distortion coefficient is nonzero."""
+        return bool(np.any(np.asarray(self.dist) != 0))
+
+    @classmethod
+    def left_of(cls, calib: StereoCalibration) -> "MonoCalibration":
+        """The left camera of a stereo rig."""
+        return validate_mono_calibration(cls(tuple(calib.image_size), np.asarray(calib.K_left, np.float64).copy(),
+                                             np.asarray(calib.dist_left, np.float64).copy(), calib.source))
+
+    def resized(self, width: int, height: int) -> "MonoCalibration":
+        """The camera seen through images resized to ``width`` x ``height`` (as :meth:`StereoCalibration.resized`)."""
+        width, height = int(width), int(height)
+        if width <= 0 or height <= 0:
+            raise InputError(f"resized: width and height must be positive, got {width}x{height}")
+        sx, sy = width / self.image_size[0], height / self.image_size[1]
+        K = np.array(self.K, dtype=np.float64, copy=True)
+        K[0, 0] *= sx
+        K[0, 1] *= sx
+        K[1, 1] *= sy
+        K[0, 2] = sx * (self.K[0, 2] + 0.5) - 0.5
+        K[1, 2] = sy * (self.K[1, 2] + 0.5) - 0.5
+        return replace(self, image_size=(width, height), K=K)
+
+    def summary(self) -> dict[str, Any]:
+        """width, height, fx, fy, cx, cy, distortion, source."""
+        K = self.K
+        return {"width": int(self.image_size[0]), "height": int(self.image_size[1]), "fx": float(K[0, 0]),
+                "fy": float(K[1, 1]), "cx": float(K[0, 2]), "cy": float(K[1, 2]),
+                "distortion": self.has_distortion, "source": None if self.source is None else str(self.source)}
+
+
+def validate_mono_calibration(calib: MonoCalibration, where: str | Path | None = None) -> MonoCalibration:
+    """Check a :class:`MonoCalibration` (as :func:`validate_calibration`) and return it with float64 arrays.
+
+    Raises:
+        CalibrationError: non-positive size or focal length, non-finite values, wrong shapes.
+    """
+    where = where if where is not None else (calib.source if calib.source is not None else "calibration")
+
+    def bad(problem: str) -> CalibrationError:
+        return CalibrationError(f"{where}: {problem}")
+
+    try:
+        w, h = (int(v) for v in calib.image_size)
+    except (TypeError, ValueError):
+        raise bad(f"image size must be (width, height), got {calib.image_size!r}") from None
+    if w <= 0 or h <= 0:
+        raise bad(f"image size must be positive, got {w}x{h}")
+    K = np.asarray(calib.K, dtype=np.float64)
+    if K.shape != (3, 3) or not np.all(np.isfinite(K)):
+        raise bad(f"K must be a finite 3x3 matrix, got shape {K.shape}")
+    _check_intrinsics("K", K, max(w, h), bad)
+    d = np.asarray(calib.dist, dtype=np.float64).reshape(-1)
+    if d.size not in (0, 4, 5, 8, 12, 14):
+        raise bad(f"distortion must have 4, 5, 8, 12 or 14 coefficients (OpenCV), got {d.size}")
+    if not np.all(np.isfinite(d)):
+        raise bad("distortion has non-finite values")
+    return replace(calib, image_size=(w, h), K=K, dist=d)
+
+
+@dataclass(frozen=True)
 class Frame:
     """One stereo frame.
 
     Attributes:
         index: position in the source, 0-based.
         left: (H, W, 3) float32 RGB in [0, 1], left view.
-        right: (H, W, 3) float32 RGB in [0, 1], right view.
+        right: (H, W, 3) float32 RGB in [0, 1], right view (None in the monocular mode).
         mask: (H, W) bool, True = tissue (usable pixel), or None without masks.
         timestamp: seconds or frame index (the frame index for every layout here).
     """
 
     index: int
     left: np.ndarray
-    right: np.ndarray
+    right: np.ndarray | None
     mask: np.ndarray | None
     timestamp: float

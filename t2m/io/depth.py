@@ -13,12 +13,18 @@ A folder holds one map per frame, named by the frame index:
 :class:`DepthFolder` reads them as (H, W) float32 metres, 0 = invalid, for
 :class:`t2m.frontend.depth.PrecomputedDepth` (which applies the depth range and
 the tool mask); :func:`open_precomputed` builds that estimator on a folder.
+The monocular mode (``t2m run --monocular --depth-dir DIR``, ``docs/monocular.md``) reads a folder
+the same way with ``DepthFolder(DIR, kind=..., png_scale=...)``: maps of any kind (metric, relative,
+inverse-relative), a 16-bit PNG count worth ``png_scale``, and stricter checks (NaN or inf, negative
+values, an all-zero map and a metric map implausibly far are errors, not invalid pixels).
+
 Every error names the file.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -29,7 +35,7 @@ from t2m.frontend.depth import PrecomputedDepth
 
 __all__ = ["PNG_DEPTH_UNIT_M", "NPY_IMPLAUSIBLE_M", "DepthFolder", "read_depth_map", "open_precomputed",
            "workspace_depth_path", "write_workspace_depth", "read_workspace_depth", "render_depth_path",
-           "write_render_depth"]
+           "write_render_depth", "check_mono_map"]
 
 #: Depth per unit of a 16-bit PNG depth map, metres (the files hold millimetres).
 PNG_DEPTH_UNIT_M = 1e-3
@@ -39,8 +45,15 @@ WS_DEPTH = "depth"
 NPY_IMPLAUSIBLE_M = 10.0
 
 
-def read_depth_map(path: str | Path) -> np.ndarray:
+def read_depth_map(path: str | Path, kind: str | None = None, png_scale: float = PNG_DEPTH_UNIT_M) -> np.ndarray:
     """One map file (``.npy`` in metres or 16-bit ``.png`` in millimetres) as (H, W) float32 metres, 0 = invalid.
+
+    Args:
+        path: the ``.npy`` or ``.png`` file.
+        kind: None (the stereo mode's precomputed metric maps, NaN/inf = invalid) or a monocular
+            ``depth_kind`` (``metric``, ``relative``, ``inverse-relative``): the map's own values
+            (``png_scale`` per PNG count), checked strictly (:func:`check_mono_map`).
+        png_scale: the value of one PNG count (default: millimetres in metres).
 
     Raises:
         InputError: an unreadable file, a non-float or non-2D ``.npy``, negative
@@ -57,6 +70,8 @@ def read_depth_map(path: str | Path) -> np.ndarray:
             a = a[..., 0]
         if a.ndim != 2 or not np.issubdtype(a.dtype, np.floating):
             raise InputError(f"{p}: expected an (H, W) float array of metres, got {a.dtype} {a.shape}")
+        if kind is not None:
+            return check_mono_map(a.astype(np.float32), kind, p)
         a = np.where(np.isfinite(a), a, 0.0).astype(np.float32)
         if (a < 0).any():
             raise InputError(f"{p}: negative depth values (expected metres >= 0, 0 = invalid)")
@@ -74,7 +89,32 @@ def read_depth_map(path: str | Path) -> np.ndarray:
         raise InputError(
             f"{p}: expected a single-channel 16-bit PNG of millimetres, got {img.dtype} with shape {img.shape}"
         )
+    if kind is not None:
+        return check_mono_map(img.astype(np.float32) * np.float32(png_scale), kind, p)
     return img.astype(np.float32) * np.float32(PNG_DEPTH_UNIT_M)
+
+
+def check_mono_map(a: np.ndarray, kind: str, path: str | Path) -> np.ndarray:
+    """A monocular map's values checked (returned unchanged, float32; 0 = invalid).
+
+    Raises:
+        InputError naming ``path``: NaN or inf (a broken export: invalid pixels are 0), negative
+        values, no positive value at all, or a ``metric`` map whose median exceeds
+        :data:`NPY_IMPLAUSIBLE_M` (millimetres, or a relative map passed as metric).
+    """
+    if not np.isfinite(a).all():
+        raise InputError(f"{path}: {int((~np.isfinite(a)).sum())} NaN or inf values (a monocular map marks "
+                         "invalid pixels with 0)")
+    if (a < 0).any():
+        raise InputError(f"{path}: negative values (min {float(a.min()):.4g}); maps must be >= 0, 0 = invalid")
+    pos = a[a > 0]
+    if not pos.size:
+        raise InputError(f"{path}: the map is zero everywhere (no valid pixel)")
+    if kind == "metric" and float(np.median(pos)) > NPY_IMPLAUSIBLE_M:
+        raise InputError(f"{path}: median {float(np.median(pos)):.4g} is implausible for metres: with "
+                         "--depth-kind metric the maps hold metres (is it a relative map? pass --depth-kind "
+                         "relative or inverse-relative; millimetres: --depth-scale 0.001)")
+    return a
 
 
 class DepthFolder:
@@ -84,13 +124,16 @@ class DepthFolder:
 
     Args:
         folder: the folder of maps.
+        kind: None (metric maps of the stereo mode) or the monocular ``depth_kind`` (see :func:`read_depth_map`).
+        png_scale: the value of one 16-bit PNG count (monocular maps).
 
     Raises:
         InputError: the folder is missing or holds no ``.npy``/``.png`` maps.
     """
 
-    def __init__(self, folder: str | Path):
+    def __init__(self, folder: str | Path, kind: str | None = None, png_scale: float = PNG_DEPTH_UNIT_M):
         self.folder = Path(folder)
+        self.kind, self.png_scale = kind, float(png_scale)
         if not self.folder.is_dir():
             raise InputError(f"{self.folder}: depth folder not found")
         if not any(p.suffix.lower() in (".npy", ".png") for p in self.folder.iterdir()):
@@ -116,7 +159,15 @@ class DepthFolder:
 
     def read(self, index: int) -> np.ndarray:
         """The map of frame ``index`` as (H, W) float32 metres, 0 = invalid (no range or mask applied)."""
-        return read_depth_map(self.path(index))
+        return read_depth_map(self.path(index), kind=self.kind, png_scale=self.png_scale)
+
+    def check_frames(self, indices: Any) -> None:
+        """InputError naming the first frame of ``indices`` without a map (before a run writes anything)."""
+        names = {p.name for p in self.folder.iterdir()}
+        for i in indices:
+            stem = f"{int(i):06d}"
+            if f"{stem}.npy" not in names and f"{stem}.png" not in names:
+                self.path(int(i))  # raises, naming the file
 
     def __repr__(self) -> str:
         return f"DepthFolder({str(self.folder)!r})"

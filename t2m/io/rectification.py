@@ -31,7 +31,7 @@ from t2m.io.sources import open_sequence
 from t2m.io.workspace import Workspace, atomic_write_text
 
 __all__ = ["RECTIFICATION_FILE", "rectification_path", "write_rectification", "read_rectification",
-           "load_rectifier", "open_rectified", "DATA_ENV", "resolve_source"]
+           "load_rectifier", "open_rectified", "DATA_ENV", "resolve_source", "is_monocular"]
 
 #: Environment variable naming the sequence's new place when it moved since the run.
 DATA_ENV = "T2M_DATA"
@@ -46,7 +46,7 @@ def rectification_path(ws: Workspace | str | Path) -> Path:
     return root / RECTIFICATION_FILE
 
 
-def write_rectification(ws: Workspace | str | Path, rectifier: StereoRectifier,
+def write_rectification(ws: Workspace | str | Path, rectifier: Any,
                         source: str | Path | None = None) -> Path:
     """Write ``WS/rectification.json`` atomically and return its path.
 
@@ -156,14 +156,28 @@ def read_rectification(ws: Workspace | str | Path) -> dict[str, Any]:
     return data
 
 
-def load_rectifier(ws: Workspace | str | Path) -> StereoRectifier:
+def is_monocular(record: dict[str, Any]) -> bool:
+    """Whether a rectification record is a monocular workspace's (``"camera": "monocular"``)."""
+    from t2m.frontend.mono import CAMERA_MONOCULAR
+
+    return record.get("camera") == CAMERA_MONOCULAR
+
+
+def load_rectifier(ws: Workspace | str | Path) -> Any:
     """Rebuild the rectifier stored in ``WS/rectification.json`` (see :func:`read_rectification`).
+
+    A monocular workspace's record gives a :class:`~t2m.frontend.mono.MonoRectifier`.
 
     Raises:
         InputError: as :func:`read_rectification`, or a record that
             :meth:`StereoRectifier.from_dict` refuses (names the file).
     """
-    return StereoRectifier.from_dict(read_rectification(ws), where=rectification_path(ws))
+    record = read_rectification(ws)
+    if is_monocular(record):
+        from t2m.frontend.mono import MonoRectifier
+
+        return MonoRectifier.from_dict(record, where=rectification_path(ws))
+    return StereoRectifier.from_dict(record, where=rectification_path(ws))
 
 
 def open_rectified(ws: Workspace | str | Path, data: str | Path | None = None) -> RectifiedSource:
@@ -180,7 +194,10 @@ def open_rectified(ws: Workspace | str | Path, data: str | Path | None = None) -
         SequenceError, CalibrationError: the sequence cannot be opened.
     """
     path = rectification_path(ws)
-    rect = StereoRectifier.from_dict(read_rectification(ws), where=path)
+    record = read_rectification(ws)
+    if is_monocular(record):
+        return _open_mono_rectified(ws, record, data)
+    rect = StereoRectifier.from_dict(record, where=path)
     src_path, calib_file = resolve_source(ws, data)
     source = open_sequence(src_path, calibration=calib_file, size=rect.size)
     c, r = source.calibration, rect.calibration
@@ -197,3 +214,23 @@ def open_rectified(ws: Workspace | str | Path, data: str | Path | None = None) -
             f"rerun `t2m rectify {src_path} --out {path.parent}`"
         )
     return RectifiedSource(source, rect)
+
+
+def _open_mono_rectified(ws: Workspace | str | Path, record: dict[str, Any], data: str | Path | None) -> Any:
+    """:func:`open_rectified` of a monocular workspace: the left view, undistorted as recorded."""
+    from t2m.frontend.mono import MonoRectifiedSource, MonoRectifier
+    from t2m.io.monocular import open_mono_sequence
+
+    path = rectification_path(ws)
+    rect = MonoRectifier.from_dict(record, where=path)
+    src_path, calib_file = resolve_source(ws, data)
+    source = open_mono_sequence(src_path, calibration=calib_file, size=rect.size)
+    c, r = source.calibration, rect.calibration
+    same = all(np.asarray(getattr(c, k)).size == np.asarray(getattr(r, k)).size
+               and np.allclose(np.asarray(getattr(c, k)).reshape(-1), np.asarray(getattr(r, k)).reshape(-1),
+                               rtol=1e-9, atol=1e-12) for k in ("K", "dist"))
+    if not same:
+        source.close()
+        raise InputError(f"{path}: the calibration of {src_path} differs from the one the monocular run recorded; "
+                         f"rerun `t2m odometry {src_path} --monocular ... --out {path.parent}`")
+    return MonoRectifiedSource(source, rect)

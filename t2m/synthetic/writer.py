@@ -17,6 +17,17 @@ Layout of ``OUT`` (see ``docs/synthetic.md``)::
     OUT/gt/camera_moving.csv       frame,camera_moving (0/1)
     OUT/gt/poses_left.npy          (T, 4, 4) float64 T_w_c of the left camera, bitwise exact
     OUT/gt/poses_right.npy         (T, 4, 4) float64 T_w_cr of the right camera
+
+With ``mono`` (``t2m synth --mono``) also a monocular copy (``docs/monocular.md``)::
+
+    OUT/mono/left/NNNNNN.png       the same noisy left view (lossless PNG)
+    OUT/mono/masks/NNNNNN.png      its tissue mask
+    OUT/mono/camera.yaml           the left camera (t2m camera YAML, with its distortion)
+    OUT/mono/groundtruth.txt       as OUT/groundtruth.txt
+    OUT/mono/depth_metric/         "learned" metric maps: the true depth blurred, with noise and a per-frame tilt
+    OUT/mono/depth_relative/       the same through a per-frame random affine map of depth
+    OUT/mono/depth_inverse/        the same through a per-frame random affine map of 1 / depth
+    OUT/mono/depth_affine.json     the per-frame affine maps (scale, shift) of the two relative kinds
 """
 
 from __future__ import annotations
@@ -50,7 +61,12 @@ VIDEO_FOURCC = "mp4v"  # the MPEG-4 Part 2 encoder every opencv-python FFmpeg bu
 SCENE_FORMAT_VERSION = 1  # bump when the gt/ layout changes
 _TMP_DIR = ".synth_tmp"
 # Everything write_sequence creates at the top level of OUT (removed first with overwrite=True).
-_OWNED = ("video_frames", "masks", "gt", "StereoCalibration.ini", "groundtruth.txt", "scene.json", _TMP_DIR)
+_OWNED = ("video_frames", "masks", "gt", "StereoCalibration.ini", "groundtruth.txt", "scene.json", "mono", _TMP_DIR)
+#: "Learned" monocular maps (``mono``): Gaussian blur of the true depth, px (at 320 px width); white multiplicative
+#: noise; a per-frame linear tilt across the image (peak relative error); the per-frame affine maps:
+#: log-normal scale spread, and the shift as a depth offset (relative) or a fraction of the mean 1/z (inverse).
+MONO_BLUR_PX, MONO_NOISE, MONO_TILT = 1.5, 0.01, 0.01
+MONO_SCALE_LOG_SIGMA, MONO_SHIFT_M, MONO_INV_SHIFT = 0.2, 0.005, 0.05
 
 
 @dataclass(frozen=True)
@@ -189,8 +205,12 @@ def _open_video(out: Path, cfg: SynthConfig) -> tuple[Path | None, cv2.VideoWrit
     return video_path, writer, tmp_video
 
 
-def _write_frame(out: Path, t: int, fr: sc.StereoFrame, cfg: SynthConfig, writer: cv2.VideoWriter | None) -> None:
-    """Write frame ``t``: the noisy stereo pair (video or PNGs), the masks, GT views and GT depths."""
+def _write_frame(out: Path, t: int, fr: sc.StereoFrame, cfg: SynthConfig,
+                 writer: cv2.VideoWriter | None) -> np.ndarray:
+    """Write frame ``t``: the noisy stereo pair (video or PNGs), the masks, GT views and GT depths.
+
+    Returns the noisy left view (uint8) as written.
+    """
     rng = frame_noise_rng(cfg.seed, t)
     noisy_l = noisy_uint8(fr.left, cfg.noise_sigma, rng)
     noisy_r = noisy_uint8(fr.right, cfg.noise_sigma, rng)
@@ -205,6 +225,62 @@ def _write_frame(out: Path, t: int, fr: sc.StereoFrame, cfg: SynthConfig, writer
     atomic_write_image(out / "gt" / "right" / f"{t:06d}.png", _frame_uint8(fr.right))
     atomic_save_npy(out / "gt" / "depth" / f"{t:06d}.npy", fr.depth_left)
     atomic_save_npy(out / "gt" / "depth_right" / f"{t:06d}.npy", fr.depth_right)
+    return noisy_l
+
+
+def learned_depth(depth: np.ndarray, seed: int, t: int) -> tuple[dict[str, np.ndarray], dict[str, list[float]]]:
+    """What a monocular network might give for the true ``depth`` of frame ``t``: maps of three kinds.
+
+    ``metric``: the depth blurred (:data:`MONO_BLUR_PX`), with white noise (:data:`MONO_NOISE`) and a
+    random tilt (:data:`MONO_TILT`); ``relative`` = ``a_t · metric + c_t``; ``inverse-relative`` =
+    ``a'_t / metric + c'_t``, with per-frame random ``a, c`` (seeded by ``seed`` and ``t``). 0 stays 0.
+
+    Returns:
+        (maps by kind, ``{"relative": [a, c], "inverse-relative": [a', c']}``).
+    """
+    rng = np.random.default_rng([int(seed), 7, int(t)])
+    H, W = depth.shape
+    valid = depth > 0
+    sigma = MONO_BLUR_PX * W / 320.0
+    blurred = cv2.GaussianBlur(depth.astype(np.float32), (0, 0), sigma)
+    weight = cv2.GaussianBlur(valid.astype(np.float32), (0, 0), sigma)
+    z = np.where(valid, blurred / np.maximum(weight, 1e-6), 0.0)
+    ang = rng.uniform(0.0, 2.0 * np.pi)
+    yy, xx = np.mgrid[0:H, 0:W]
+    ramp = ((xx - W / 2) * np.cos(ang) + (yy - H / 2) * np.sin(ang)) / (0.5 * np.hypot(W, H))
+    z = z * (1.0 + MONO_TILT * ramp) * (1.0 + MONO_NOISE * rng.standard_normal((H, W)))
+    z = np.where(valid, np.maximum(z, 1e-4), 0.0)
+    zbar = float(np.mean(z[valid])) if valid.any() else 1.0
+    a = float(np.exp(rng.normal(0.0, MONO_SCALE_LOG_SIGMA))) / zbar  # relative maps around 1
+    c = a * float(rng.uniform(-MONO_SHIFT_M, MONO_SHIFT_M))
+    ai = float(np.exp(rng.normal(0.0, MONO_SCALE_LOG_SIGMA))) * zbar
+    ci = float(rng.uniform(-MONO_INV_SHIFT, MONO_INV_SHIFT))
+    with np.errstate(divide="ignore"):
+        maps = {"metric": z, "relative": np.where(valid, np.maximum(a * z + c, 1e-6), 0.0),
+                "inverse-relative": np.where(valid, np.maximum(ai / np.where(valid, z, 1.0) + ci, 1e-6), 0.0)}
+    return {k: v.astype(np.float32) for k, v in maps.items()}, {"relative": [a, c], "inverse-relative": [ai, ci]}
+
+
+MONO_DEPTH_DIRS = {"metric": "depth_metric", "relative": "depth_relative", "inverse-relative": "depth_inverse"}
+
+
+def _write_mono_frame(out: Path, t: int, fr: sc.StereoFrame, noisy_left: np.ndarray, seed: int) -> dict:
+    """Frame ``t`` of the monocular copy; returns its affine maps."""
+    mono = out / "mono"
+    atomic_write_image(mono / "left" / f"{t:06d}.png", noisy_left)
+    atomic_write_image(mono / "masks" / f"{t:06d}.png", fr.mask_left.astype(np.uint8) * 255)
+    maps, affine = learned_depth(fr.depth_left, seed, t)
+    for kind, name in MONO_DEPTH_DIRS.items():
+        atomic_save_npy(mono / name / f"{t:06d}.npy", maps[kind])
+    return affine
+
+
+def _write_mono_rig(out: Path, scene: sc.SyntheticScene) -> None:
+    from t2m.geometry.rig import MonoCalibration
+    from t2m.io.monocular import write_mono_calibration
+
+    write_mono_calibration(out / "mono" / "camera.yaml", MonoCalibration.left_of(scene.rig))
+    shutil.copyfile(out / "groundtruth.txt", out / "mono" / "groundtruth.txt")
 
 
 def write_sequence(
@@ -254,6 +330,9 @@ def _write_sequence(cfg: SynthConfig | Config, out_dir: str | Path, overwrite: b
     W, H, T = cfg.width, cfg.height, cfg.frames
 
     _write_rig_and_poses(out, scene, T)
+    if cfg.mono:
+        _write_mono_rig(out, scene)
+    affine = {}
     video_path, writer, tmp_video = _open_video(out, cfg)
 
     N = len(scene.track_uv)
@@ -271,7 +350,9 @@ def _write_sequence(cfg: SynthConfig | Config, out_dir: str | Path, overwrite: b
             tr = fr.tracks
             points[t], visible[t] = tr["points"], tr["visible"]
             points_3d[t], points_cam[t] = tr["points_3d"], tr["points_cam"]
-            _write_frame(out, t, fr, cfg, writer)
+            noisy_left = _write_frame(out, t, fr, cfg, writer)
+            if cfg.mono:
+                affine[t] = _write_mono_frame(out, t, fr, noisy_left, cfg.seed)
         if writer is not None:
             writer.release()
             writer = None
@@ -292,6 +373,11 @@ def _write_sequence(cfg: SynthConfig | Config, out_dir: str | Path, overwrite: b
         frames=np.arange(T, dtype=np.int64),
         material_uv=scene.track_uv,
     )
+    if cfg.mono:
+        rows = {kind: [affine[t][kind] for t in range(T)] for kind in ("relative", "inverse-relative")}
+        atomic_write_text(out / "mono" / "depth_affine.json", json.dumps(
+            {"model": {"relative": "map = a * z + c", "inverse-relative": "map = a / z + c"},
+             "z": "the blurred, noisy metric map (depth_metric/), m", "per_frame_a_c": rows}, indent=1) + "\n")
     atomic_write_text(out / "scene.json", json.dumps(_scene_json(scene, cfg, video_path), indent=2) + "\n")
     seconds = time.perf_counter() - t_start
     log.info("wrote %d frames %dx%d to %s in %.1f s", T, W, H, out, seconds)
