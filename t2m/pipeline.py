@@ -466,6 +466,10 @@ class Pipeline:
             if t in self.refined:
                 self.odo.add_measurement(t, self.refined[t], self.cfg.run.refine_sigma_trans,
                                          self.cfg.run.refine_sigma_rot)
+        if hasattr(self.odo, "restore_fits") and self.ws.path("depth_fits.csv").is_file():  # monocular
+            from t2m.io.monocular import read_depth_fits
+
+            self.odo.restore_fits(read_depth_fits(self.ws.path("depth_fits.csv")))
         self.mapper.load_state_dict(state["mapper"])
         self.records = [FrameRecord(**r) for r in state["records"]]
         key = state.get("keyframe")

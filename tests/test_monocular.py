@@ -170,7 +170,6 @@ def _bad(tmp_path: Path, scene: Path, name: str, edit) -> Path:
     ("nan", "relative", "000000.npy: 1 NaN or inf values"),
     ("zero", "relative", "000000.npy: the map is zero everywhere"),
     ("millimetres", "metric", "000000.npy: median"),
-    ("swapped", "relative", "do not look relative (pass --depth-kind inverse-relative?)"),
     ("nodir", "relative", "depth folder not found"),
 ])
 def test_bad_depth_dirs_exit_2(scene, tmp_path, capsys, case, kind, fragment):
@@ -190,8 +189,6 @@ def test_bad_depth_dirs_exit_2(scene, tmp_path, capsys, case, kind, fragment):
                 np.save(p, np.load(scene / "mono" / "depth_metric" / p.name) * 1000.0)
 
     depth_dir = _bad(tmp_path, scene, case, edit)
-    if case == "swapped":
-        depth_dir = scene / "mono" / "depth_inverse"
     if case == "nodir":
         depth_dir = tmp_path / "nowhere"
     ws = tmp_path / "ws"
@@ -200,8 +197,8 @@ def test_bad_depth_dirs_exit_2(scene, tmp_path, capsys, case, kind, fragment):
     err = capsys.readouterr().err
     assert rc == 2 and fragment in err and "Traceback" not in err, err
     assert err.count("t2m: error:") == 1
-    if case not in ("swapped",):  # refused before the first frame: nothing written
-        assert not (ws / "odometry.tum").exists() and not (ws / "rectification.json").exists()
+    # refused before the first frame: nothing written
+    assert not (ws / "odometry.tum").exists() and not (ws / "rectification.json").exists()
 
 
 def test_options_need_each_other(scene, tmp_path, capsys):

@@ -234,7 +234,6 @@ class MonoDepthAligner:
         if kind not in ("metric", "relative", "inverse-relative"):
             raise InputError(f"MonoDepthAligner: unknown depth kind {kind!r}")
         self.kind, self.K, self.cfg, self.lift = kind, np.asarray(K, np.float64), config, lift
-        self.rng = np.random.default_rng(config.seed)
         self.anchors: dict[int, tuple[np.ndarray, int]] = {}  # track id -> (X_w (3,), frame anchored)
         self.fits: list[DepthFit] = []
 
@@ -280,14 +279,14 @@ class MonoDepthAligner:
         good = np.isfinite(z)
         if good.sum() < c.min_points:
             return kept
-        s, b, inl, status = fit_affine(r[good], z[good], self.kind, c.fit_threshold, c.fit_iterations, self.rng,
+        rng = np.random.default_rng([int(c.seed), int(index)])  # per frame: a resumed run samples the same
+        s, b, inl, status = fit_affine(r[good], z[good], self.kind, c.fit_threshold, c.fit_iterations, rng,
                                        c.min_spread, prev.shift)
         if not s > 0:
-            if len(self.fits) == 1:  # the first fitted frame: the map does not grow with depth as kind says
-                other = "inverse-relative" if self.kind == "relative" else "relative"
-                raise InputError(f"frame {index}: the depth maps decrease where the tracked points are farther: "
-                                 f"they do not look {self.kind} (pass --depth-kind {other}?)")
-            log.warning("frame %d: depth fit gave scale %.4g <= 0; previous fit kept", index, s)
+            # the map decreases where the anchors are farther, unlike the frames before (a map of the wrong
+            # kind on every frame is consistent with itself and cannot be told from this fit)
+            log.warning("frame %d: depth fit gave scale %.4g <= 0 (the map's kind changed?); previous fit kept",
+                        index, s)
             return kept
         g, h = _design(r[good], z[good], self.kind)
         res = np.abs(g * s + h * b - 1.0)[inl]
@@ -408,7 +407,9 @@ class MonocularOdometry(StereoOdometry):
         guess = self.graph.estimate(self._prev_index) if self._prev_index is not None else None
         if aligned:
             z = raw
-            self.aligner.fits.append(DepthFit(index, 1.0, 0.0, "given"))
+            prev = self.aligner.previous  # a resumed run replaces these with the recorded fits (restore_fits)
+            self.aligner.fits.append(DepthFit(index, prev.scale if prev else 1.0, prev.shift if prev else 0.0,
+                                              "given"))
         else:
             z, _ = self.aligner.align(index, raw, corr.track_id, corr.cur, guess)
         t2 = time.perf_counter()
@@ -427,6 +428,22 @@ class MonocularOdometry(StereoOdometry):
     @property
     def fits(self) -> list[DepthFit]:
         return self.aligner.fits
+
+    def restore_fits(self, rows: list[dict[str, Any]]) -> int:
+        """Replace the ``given`` fits of replayed frames by the recorded ones (``WS/depth_fits.csv`` rows).
+
+        A resumed run replays its front end from the saved, already aligned depth; the fits it recorded
+        say how each frame was aligned and give the next frame its fallback. Returns how many were restored.
+        """
+        by_frame = {int(r["frame"]): r for r in rows}
+        n = 0
+        for k, f in enumerate(self.aligner.fits):
+            r = by_frame.get(f.frame)
+            if f.status == "given" and r is not None:
+                self.aligner.fits[k] = DepthFit(f.frame, float(r["scale"]), float(r["shift"]), str(r["status"]),
+                                                int(r["n_points"]), int(r["n_inliers"]), float(r["residual"]))
+                n += 1
+        return n
 
 
 def fit_summary(fits: list[DepthFit]) -> dict[str, Any]:
