@@ -68,6 +68,9 @@ def depth_workspace(ws: str | Path, config: Config, precomputed: str | Path | No
     ws = Workspace(ws)
     coverage, empty, seconds = [], [], []
     with open_rectified(ws) as source:
+        if source.fB is None and precomputed is None:
+            raise InputError(f"{ws.root}: a monocular workspace (no right view for stereo depth): its depth comes "
+                             "from `t2m odometry DATA --monocular --depth-dir DIR`, or pass --precomputed DIR")
         maps = DepthFolder(precomputed) if precomputed is not None else None
         estimator = make_estimator(config.depth, source.fB, maps, width=source.size[0])
         for frame in tqdm(source, total=len(source), desc="depth", unit="frame", disable=not progress, leave=False):
