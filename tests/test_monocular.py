@@ -289,3 +289,38 @@ def test_left_of_a_stereomis_sequence(scene):
         np.testing.assert_array_equal(f.left, read_image_rgb(scene / "video_frames" / "000003l.png"))
     cfg = copy.deepcopy(load_config(SYNTH_CONFIG))
     assert not cfg.monocular.enabled
+
+
+def _video(path: Path, frames: list[np.ndarray]) -> None:
+    import cv2
+
+    h, w = frames[0].shape[:2]
+    vw = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), 10.0, (w, h))
+    for f in frames:
+        vw.write(f)
+    vw.release()
+
+
+def test_plain_and_stacked_videos(tmp_path):
+    K = np.array([[60.0, 0, 31.5], [0, 60.0, 23.5], [0, 0, 1]])
+    top, bottom = np.full((48, 64, 3), 40, np.uint8), np.full((48, 64, 3), 200, np.uint8)
+    plain = tmp_path / "plain"
+    plain.mkdir()
+    _video(plain / "plain.mp4", [top] * 3)
+    write_mono_calibration(plain / "camera.yaml", MonoCalibration((64, 48), K, np.zeros(5)))
+    with open_mono_sequence(plain) as src:
+        assert len(src) == 3 and src.size == (64, 48) and src.frame(1).right is None
+        assert abs(float(src.frame(1).left.mean()) - 40 / 255) < 0.02
+    # a StereoMIS stacked video with its stereo calibration: the top half is the left view
+    stacked = tmp_path / "stacked"
+    stacked.mkdir()
+    _video(stacked / "stacked.mp4", [np.vstack([top, bottom])] * 3)
+    lines = []
+    for sec in ("StereoLeft", "StereoRight"):
+        lines += [f"[{sec}]", "res_x=64", "res_y=48", "fc_x=60", "fc_y=60", "cc_x=31.5", "cc_y=23.5"]
+        lines += [f"kc_{i}=0" for i in range(8)]
+        if sec == "StereoRight":
+            lines += [f"R_{i}={float(i in (0, 4, 8))}" for i in range(9)] + ["T_0=-5", "T_1=0", "T_2=0"]
+    (stacked / "StereoCalibration.ini").write_text("\n".join(lines) + "\n")
+    with open_mono_sequence(stacked) as src:
+        assert src.size == (64, 48) and abs(float(src.frame(2).left.mean()) - 40 / 255) < 0.02
