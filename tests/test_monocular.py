@@ -324,3 +324,18 @@ def test_plain_and_stacked_videos(tmp_path):
     (stacked / "StereoCalibration.ini").write_text("\n".join(lines) + "\n")
     with open_mono_sequence(stacked) as src:
         assert src.size == (64, 48) and abs(float(src.frame(2).left.mean()) - 40 / 255) < 0.02
+
+
+def test_distorted_camera_is_undistorted_frames_and_maps_alike(tmp_path):
+    # the maps are of the raw (distorted) frames: t2m undistorts both with one map
+    seq = tmp_path / "seq"
+    write_sequence(SynthConfig(frames=8, width=160, height=128, seed=0, deform="tool", motion="moving", pngs=True,
+                               mono=True, distort=True), seq, progress=False)
+    ws = tmp_path / "ws"
+    run_odometry(seq / "mono", ws, mono_config(seq / "mono" / "depth_metric"))
+    rec = json.loads((ws / "rectification.json").read_text())
+    assert rec["camera"] == "monocular" and not rec["identity"] and any(rec["calibration"]["dist"])
+    _, gt = read_tum(seq / "groundtruth.txt")
+    est = load_trajectory(ws / "odometry.tum")
+    # measured 0.33 mm SE(3) on 12 frames of this rig (stereo: 0.39 mm)
+    assert trajectory_errors(est.T_w_c, gt).ate_rmse < 1e-3
