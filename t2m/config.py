@@ -230,6 +230,10 @@ class MappingConfig:
     seed_stride: int = 3  # first frame: one Gaussian per seed_stride-th pixel per axis on tissue with depth
     add_stride: int = 3  # later frames: the same for Gaussians added where the render is transparent
     add_alpha: float = 0.9  # add Gaussians on tissue pixels whose rendered alpha is below this
+    # > 0: also add Gaussians where the render's colour is off by more than this (mean |error| over channels,
+    # 0..1): detail the map lacks where it is opaque (the camera came closer, the view changed)
+    add_error: float = 0.0
+    seed_fill_px: int = 0  # > 0: seed / grow tissue pixels without depth at the nearest valid depth within this, px
     init_opacity: float = 0.8  # opacity of new Gaussians
     # new Gaussian scale = this x sqrt(mean squared 3-NN distance, existing Gaussians included)
     scale_factor: float = 0.8
@@ -266,6 +270,20 @@ class MappingConfig:
     freeze_visits: float = 100.0  # gradient weight 1 - sigmoid(freeze_slope (visits - freeze_visits)) (predecessor)
     freeze_slope: float = 0.1  # slope of that sigmoid, 1/iteration
     min_valid_pixels: int = 64  # fewer tissue pixels with valid depth: the frame adds and moves nothing
+    # per-frame convergence stop: a frame's mapping stops when its loss fell by less than converge_rtol (relative)
+    # over the last converge_window iterations; iterations stays the cap (0 = off: always the cap)
+    converge_window: int = 0
+    converge_rtol: float = 0.01
+    # per-frame affine exposure: the render times exp(gain) plus bias, per channel, optimised with the frame
+    # (initialised from the previous frame's), w_exposure |(gain, bias)|^2; the first frame is the reference
+    exposure: bool = False
+    w_exposure: float = 1.0
+    lr_exposure: float = 0.01
+    # specular highlights (HSV value >= specular_value and saturation <= specular_saturation, grown 2 px) are
+    # left out of the photometric and depth losses and of seeding (t2m.imageops.specular_mask); false = kept
+    specular: bool = False
+    specular_value: float = 0.9
+    specular_saturation: float = 0.3
     no_pose_opt: bool = False  # ablation: never refine the pose (T_t = T_t^init)
     no_gating: bool = False  # ablation: refine the pose on every frame, whatever g_t
     no_deformation: bool = False  # ablation: rigid scene (no anchors, no deformation)
@@ -285,6 +303,9 @@ class RunConfig:
     # > 0: map a frame only when tracks moved this far (median) since the last mapped one
     keyframe_min_flow_px: float = 0.0
     keyframe_max_gap: int = 10  # with keyframe_min_flow_px: map at least every this many processed frames
+    # > 0: every this-th processed frame (not the first) is held out of the mapping: rendered at the front end's
+    # pose and scored (metrics.json psnr_holdout), not optimised on (the EndoNeRF test split: 8; --holdout)
+    holdout_every: int = 0
     checkpoint_every: int = 10  # write WS/checkpoint/ every this many processed frames (0 = never)
     refine_sigma_trans: float = 0.0002  # the mapper's refined pose enters the pose graph with this sigma, m
     refine_sigma_rot: float = 0.002  # the same, rad
@@ -458,6 +479,8 @@ LIMITS: dict[str, Limit] = {
     "mapping.pose_iterations": ITERATIONS,
     "mapping.pose_alpha": Limit(0.0, 1.0, hi_open=True),
     "mapping.add_alpha": Limit(0.0, 1.0, lo_open=True),
+    "mapping.add_error": UNIT,
+    "mapping.seed_fill_px": Limit(0, MAX_IMAGE_SIDE),
     "mapping.init_opacity": Limit(0.0, 1.0, lo_open=True, hi_open=True),
     "mapping.prune_opacity": Limit(0.0, 1.0, hi_open=True),
     "mapping.min_valid_pixels": NONNEG,
@@ -468,6 +491,9 @@ LIMITS: dict[str, Limit] = {
     "mapping.track_max_disp": POS,
     "mapping.*_stride": AT_LEAST_1,
     "mapping.anchor_subsample": AT_LEAST_1,
+    "mapping.converge_window": Limit(0, MAX_ITERATIONS),
+    "mapping.converge_rtol": UNIT,
+    "mapping.specular_*": UNIT,
     "mapping.anchor_k": AT_LEAST_1,
     "mapping.track_k": AT_LEAST_1,
     "mapping.max_*": AT_LEAST_1,  # max_gaussians, max_anchors
@@ -476,6 +502,7 @@ LIMITS: dict[str, Limit] = {
     "run.keyframe_max_gap": AT_LEAST_1,
     "run.checkpoint_every": NONNEG,
     "run.keyframe_min_flow_px": NONNEG,
+    "run.holdout_every": Limit(0, 1_000_000),
     "run.mesh_min_component": NONNEG,
     "run.sh_degree": Limit(0, 3),
     "run.*": POS,  # refine sigmas, mesh_voxel, mesh_trunc

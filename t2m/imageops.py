@@ -1,4 +1,4 @@
-"""Image value conversions, each written once: float ↔ uint8, RGB → grey, RGB ↔ SH DC.
+"""Image value conversions, each written once: float ↔ uint8, RGB → grey, RGB ↔ SH DC; the specular mask.
 
 Inside t2m images are float RGB in [0, 1] (``DESIGN.md``); uint8 appears only
 where a file or an OpenCV routine wants it, and grey only where a matcher or
@@ -34,7 +34,7 @@ import numpy as np
 from t2m.errors import InputError
 from t2m.options import choices
 
-__all__ = ["SH_C0", "rgb_to_sh", "sh_to_rgb", "Rounding", "to_uint8", "rgb_to_grey"]
+__all__ = ["SH_C0", "rgb_to_sh", "sh_to_rgb", "Rounding", "to_uint8", "rgb_to_grey", "specular_mask"]
 
 #: Degree-0 real spherical harmonic, 1 / (2 sqrt(π)): colour = 0.5 + SH_C0 · f_dc (3DGS).
 SH_C0 = 0.28209479177387814
@@ -111,3 +111,43 @@ def rgb_to_grey(image: Any) -> np.ndarray:
     if a.ndim != 3 or a.shape[2] != 3:
         raise InputError(f"rgb_to_grey: image must be (H, W, 3) RGB, got {a.dtype} {tuple(a.shape)}")
     return cv2.cvtColor(a if a.dtype in (np.uint8, np.float32) else a.astype(np.float32), cv2.COLOR_RGB2GRAY)
+
+
+def specular_mask(image: Any, value_min: float = 0.9, saturation_max: float = 0.3, dilate_px: int = 2
+                  ) -> np.ndarray:
+    """Specular highlights of an RGB image: bright and colourless pixels, grown by ``dilate_px``.
+
+    A pixel is a highlight when its HSV value ``max(R, G, B)`` is at least
+    ``value_min`` and its HSV saturation ``(max − min) / max`` at most
+    ``saturation_max`` (tissue is red: saturated; a highlight on wet tissue is
+    white and near clipping). The highlight moves with the light, not with the
+    tissue, so it belongs neither in the photometric loss nor in stereo matching.
+
+    Args:
+        image: (H, W, 3) RGB, float in [0, 1] or uint8.
+        value_min: HSV value threshold in [0, 1].
+        saturation_max: HSV saturation threshold in [0, 1].
+        dilate_px: grow the mask by this many pixels (a square window; the halo of a highlight is
+            brighter than its tissue too); 0 = no growth.
+
+    Returns:
+        (H, W) bool, True = specular.
+
+    Example:
+        >>> img = np.zeros((3, 3, 3), np.float32); img[..., 0] = 0.6; img[1, 1] = 0.97
+        >>> specular_mask(img, dilate_px=0).sum()
+        1
+    """
+    a = np.asarray(image)
+    if a.ndim != 3 or a.shape[2] != 3:
+        raise InputError(f"specular_mask: image must be (H, W, 3) RGB, got {a.dtype} {tuple(a.shape)}")
+    a = a.astype(np.float32) / 255.0 if a.dtype == np.uint8 else a.astype(np.float32, copy=False)
+    hi, lo = a.max(axis=2), a.min(axis=2)
+    sat = (hi - lo) / np.maximum(hi, 1e-6)
+    spec = (hi >= value_min) & (sat <= saturation_max)
+    if dilate_px > 0 and spec.any():
+        import cv2
+
+        k = 2 * int(dilate_px) + 1
+        spec = cv2.dilate(spec.astype(np.uint8), np.ones((k, k), np.uint8)).astype(bool)
+    return spec

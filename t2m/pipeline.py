@@ -78,11 +78,12 @@ class FrameRecord:
     n_gaussians: int
     pose_optimised: bool
     seconds: dict[str, float] = field(default_factory=dict)
+    psnr_holdout: float = float("nan")  # a frame held out of the mapping (run.holdout_every): PSNR of its render
 
     def as_dict(self) -> dict[str, Any]:
         return {"frame": self.frame, "status": self.status, "gate": self.gate, "sigma_theta": self.sigma_theta,
                 "psnr": self.psnr, "n_gaussians": self.n_gaussians, "pose_optimised": self.pose_optimised,
-                "seconds": self.seconds}
+                "seconds": self.seconds, "psnr_holdout": self.psnr_holdout}
 
 
 def flat_config(config: Config) -> dict[str, Any]:
@@ -189,6 +190,24 @@ class MappingStage:
             write_render_depth(self.ws.root, t, m.render_depth)
         return m
 
+    def evaluate(self, t: int, frame: Any, T_w_c: np.ndarray) -> tuple[np.ndarray, float]:
+        """A held-out frame (``run.holdout_every``): render the map at ``T_w_c``, nothing optimised.
+
+        Returns:
+            (render (H, W, 3) float32, PSNR on tissue in dB; nan on an empty map or without tissue).
+        """
+        from t2m.eval.image_metrics import masked_psnr
+        from t2m.imageops import to_uint8
+        from t2m.io.workspace import atomic_write_image
+
+        rgb = self.mapper.render(T_w_c)["rgb"]
+        mask = np.ones(rgb.shape[:2], bool) if frame.mask is None else np.asarray(frame.mask, bool)
+        psnr = masked_psnr(rgb, frame.left, mask) if len(self.mapper.gaussians) and mask.any() else float("nan")
+        self.last = (t, frame, rgb)
+        if self.cfg.run.save_renders:
+            atomic_write_image(self.ws.frame_path("renders", t, "png"), to_uint8(rgb))
+        return rgb, psnr
+
 
 def summarise(records: list[FrameRecord]) -> dict[str, Any]:
     """Figures over the processed frames: PSNR, gate, Gaussians, seconds per frame by stage."""
@@ -196,9 +215,11 @@ def summarise(records: list[FrameRecord]) -> dict[str, Any]:
         return {"frames": 0}
     psnr = np.array([r.psnr for r in records if np.isfinite(r.psnr)] or [np.nan])  # mapped frames
     stages = sorted({k for r in records for k in r.seconds})
+    held = [r.psnr_holdout for r in records if np.isfinite(r.psnr_holdout)]
     return {
         "frames": len(records),
         "psnr_mean": float(np.nanmean(psnr)) if np.isfinite(psnr).any() else float("nan"),
+        **({"psnr_holdout_mean": float(np.mean(held)), "holdout_frames": len(held)} if held else {}),
         "gate_open": int(sum(r.gate for r in records)),
         "n_gaussians": records[-1].n_gaussians,
         "seconds_median": {k: float(np.median([r.seconds.get(k, 0.0) for r in records[1:]]
@@ -291,14 +312,16 @@ class Pipeline:
         threshold, when ``run.keyframe_max_gap`` frames have passed, or when too few
         tracks survive to tell; the pairs are chained through the track ids.
         """
-        if self._key is None or self.cfg.run.keyframe_min_flow_px <= 0:
+        by_flow = self.cfg.run.keyframe_min_flow_px > 0
+        if self._key is None or (not by_flow and self._since_key == 0):
             return True, r.correspondences
+        # pairs chained to the last mapped frame (keyframes, or a held-out frame in between)
         _, k_ids, k_pts, _ = self._key
         ids, pts, conf = self.odo.tracker.live()
         _, ia, ib = np.intersect1d(k_ids, ids, assume_unique=True, return_indices=True)
         gap = self._since_key + 1  # processed frames since the last mapped one, this one included
         flow = float(np.median(np.linalg.norm(pts[ib] - k_pts[ia], axis=1))) if len(ia) else float("inf")
-        due = (flow >= self.cfg.run.keyframe_min_flow_px or gap >= self.cfg.run.keyframe_max_gap
+        due = (not by_flow or flow >= self.cfg.run.keyframe_min_flow_px or gap >= self.cfg.run.keyframe_max_gap
                or len(ia) < self.cfg.gate.min_tracks)
         return due, (k_pts[ia], pts[ib], conf[ib])
 
@@ -308,11 +331,16 @@ class Pipeline:
         r = step.result
         t3 = time.perf_counter()
         self._moved_since_key |= r.status == "moving"
-        map_it, corr = self._keyframe(t, r)
+        held = self._held_out(t)
+        map_it, corr = (False, None) if held else self._keyframe(t, r)
         # the mapper's gate: did the camera move since the last mapped frame (this frame, without keyframes)
         gate_open = self._moved_since_key if map_it else r.status == "moving"
         m = None
-        if map_it:
+        psnr_holdout = float("nan")
+        if held:  # the EndoNeRF-style test split: rendered at the front end's pose, not optimised on
+            _, psnr_holdout = self.stage.evaluate(t, step.frame, r.T_w_c)
+            self._since_key += 1
+        elif map_it:
             m = self.stage.process(t, step.frame, step.depth, r.T_w_c, gate_open, corr)
             self._key = (t, *self.odo.tracker.live())
             self._moved_since_key = False
@@ -327,7 +355,8 @@ class Pipeline:
         seconds = {**step.seconds, "mapping": (m.seconds if m is not None else 0.0)}
         seconds["outputs"] = max(0.0, (t5 - t3) - seconds["mapping"])
         seconds["total"] = t5 - t0
-        rec = FrameRecord(frame=t, status=f"{r.status}/{m.status if m is not None else 'not mapped'}",
+        what = m.status if m is not None else ("held out" if held else "not mapped")
+        rec = FrameRecord(frame=t, status=f"{r.status}/{what}", psnr_holdout=psnr_holdout,
                           gate=int(gate_open),
                           sigma_theta=float("nan") if r.gate is None else float(r.gate.sigma_theta),
                           psnr=float(m.psnr) if m is not None else float("nan"),
@@ -336,6 +365,12 @@ class Pipeline:
                           seconds=seconds)
         self.records.append(rec)
         return rec
+
+    def _held_out(self, t: int) -> bool:
+        """Frame ``t`` is in the test split: every ``run.holdout_every``-th processed frame, the first one never."""
+        k = int(self.cfg.run.holdout_every)
+        p = (t - self.start) // max(1, int(self.cfg.run.keyframe_every))  # its position in the processed frames
+        return k > 0 and p > 0 and p % k == 0
 
     # ------------------------------------------------------------------ outputs
     def write_tables(self) -> None:

@@ -86,3 +86,20 @@ def test_rgb_to_grey():
     assert g8.dtype == np.uint8 and g8[0].tolist() == [76, 150, 255]
     with pytest.raises(InputError, match=r"^rgb_to_grey: image must be \(H, W, 3\) RGB, got float64 \(2, 3\)$"):
         rgb_to_grey(np.zeros((2, 3)))
+
+
+def test_specular_mask_bright_and_colourless_only():
+    from t2m.imageops import specular_mask
+
+    img = np.zeros((20, 20, 3), np.float32)
+    img[...] = (0.7, 0.25, 0.2)  # tissue: red, saturated
+    img[5, 5] = (0.98, 0.95, 0.93)  # a highlight: bright, white
+    img[12, 12] = (0.99, 0.3, 0.3)  # bright but red: tissue, not specular
+    img[15, 3] = (0.5, 0.5, 0.5)  # colourless but dark: not specular
+    m = specular_mask(img, dilate_px=0)
+    assert m.sum() == 1 and m[5, 5]
+    grown = specular_mask(img, dilate_px=2)
+    assert grown.sum() == 25 and grown[3:8, 3:8].all()
+    assert np.array_equal(specular_mask(to_uint8(img)), grown)  # uint8 in, the same mask
+    with pytest.raises(InputError, match=r"\(H, W, 3\)"):
+        specular_mask(img[..., 0])

@@ -35,6 +35,9 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--start", type=int, default=0, help="first frame")
     p.add_argument("--end", type=int, default=None, help="stop before this frame")
     p.add_argument("--every", type=int, default=None, help="process every k-th frame (run.keyframe_every)")
+    p.add_argument("--holdout", type=int, default=None, metavar="K",
+                   help="hold every K-th frame (not the first) out of the mapping: rendered at the front end's pose "
+                        "and scored, not optimised on (run.holdout_every; the EndoNeRF test split is 8)")
     p.add_argument("--no-gate", action="store_true",
                    help="ablation: no motion gate (no static constraints, pose refined on every frame)")
     p.add_argument("--resume", action="store_true",
@@ -63,13 +66,18 @@ def run(args: argparse.Namespace) -> int:
     cfg = load_config(getattr(args, "config", None), getattr(args, "overrides", []) or [])
     if args.every is not None:
         cfg.run.keyframe_every = int(args.every)
+    if args.holdout is not None:
+        cfg.run.holdout_every = int(args.holdout)
     if args.no_gate:
         cfg.mapping.no_gating = True
     if cfg.mapping.no_gating:
         cfg.odometry.use_gate = False
     if args.device is not None:
         cfg.mapping.device = args.device
-    cfg.validate({"run.keyframe_every": f"--every {args.every}"} if args.every is not None else None)
+    origins = {"run.keyframe_every": f"--every {args.every}"} if args.every is not None else {}
+    if args.holdout is not None:
+        origins["run.holdout_every"] = f"--holdout {args.holdout}"
+    cfg.validate(origins or None)
     from t2m.mapping.mapper import resolve_device
 
     resolve_device(cfg.mapping.device)  # `cuda` without a GPU: one line, before anything is written
@@ -104,7 +112,9 @@ def _run_observed(pipe: Any, args: argparse.Namespace, progress: bool) -> dict:
 def _report(s: dict, root: Any) -> None:
     sec = s.get("seconds_median", {})
     print(f"t2m run: {s['frames']} frames, gate open on {s.get('gate_open', 0)}, "
-          f"{s.get('n_gaussians', 0)} Gaussians, mean PSNR {_f(s.get('psnr_mean'))} dB")
+          f"{s.get('n_gaussians', 0)} Gaussians, mean PSNR {_f(s.get('psnr_mean'))} dB"
+          + (f", held-out PSNR {_f(s['psnr_holdout_mean'])} dB ({s['holdout_frames']} frames)"
+             if "psnr_holdout_mean" in s else ""))
     print("t2m run: median s/frame: " + ", ".join(f"{k} {v:.3f}" for k, v in sec.items()))
     written = [n for n in ("trajectory.tum", "gaussians.ply", "mesh.ply", "pointcloud.ply", "metrics.json",
                            "run.log") if (root / n).is_file()]

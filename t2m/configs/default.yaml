@@ -121,6 +121,8 @@ mapping:
   seed_stride: 3            # first frame: one Gaussian per 3rd pixel per axis on tissue
   add_stride: 3             # later frames: stride of added Gaussians
   add_alpha: 0.9            # add where the rendered alpha is below this (on tissue)
+  add_error: 0.0            # > 0: also add where the render's colour is off by more than this (0..1)
+  seed_fill_px: 0           # > 0: seed/grow tissue pixels without depth at the nearest valid depth within this, px
   init_opacity: 0.8         # opacity of new Gaussians
   scale_factor: 0.8         # scale = this x sqrt(mean squared 3-NN distance)
   prune_opacity: 0.005      # remove Gaussians below this opacity
@@ -153,6 +155,14 @@ mapping:
   freeze_visits: 100.0      # gradient weighting centre, iterations
   freeze_slope: 0.1         # gradient weighting slope, 1/iteration
   min_valid_pixels: 64      # fewer valid tissue pixels: frame adds and moves nothing
+  converge_window: 0        # > 0: stop a frame's mapping when the loss fell < converge_rtol over this many iterations
+  converge_rtol: 0.01       # relative loss decrease over converge_window that counts as converged
+  exposure: false           # per-frame affine exposure (gain, bias per channel), optimised with the frame
+  w_exposure: 1.0           # its regulariser |(log gain, bias)|^2
+  lr_exposure: 0.01         # Adam lr of the exposure parameters
+  specular: false           # leave specular highlights out of the photometric/depth losses and seeding
+  specular_value: 0.9       # highlight: HSV value at least this ...
+  specular_saturation: 0.3  # ... and HSV saturation at most this
   no_pose_opt: false        # ablation: no pose refinement
   no_gating: false          # ablation: refine the pose whatever the gate
   no_deformation: false     # ablation: rigid scene
@@ -164,6 +174,7 @@ run:
   keyframe_every: 1         # process every k-th frame of the range
   keyframe_min_flow_px: 0.0 # > 0: map only frames whose tracks moved this far since the last mapped one, px
   keyframe_max_gap: 10      # ... but at least every this many processed frames
+  holdout_every: 0          # > 0: every k-th processed frame (not the first) is rendered and scored, not mapped (EndoNeRF: 8)
   checkpoint_every: 10      # checkpoint every this many processed frames (0 = never)
   refine_sigma_trans: 0.0002  # sigma of the mapper's refined pose in the pose graph, m
   refine_sigma_rot: 0.002   # the same, rad

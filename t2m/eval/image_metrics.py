@@ -11,6 +11,12 @@
   full=True)`` map (cross-checked in the tests); SSIM is not cropped at the
   image border (the mask decides which pixels count).
 
+- **Sharpness** (:func:`gradient_energy_ratio`): the image-gradient energy of
+  the render over that of the input on tissue (1 = as sharp as the input, a
+  blur lowers it). On real tissue PSNR rewards blur (a blurred render of a
+  noisy, slightly misregistered input scores higher), so this ratio sits
+  beside PSNR in ``tools/bench_real.py``.
+
 Images are float RGB (H, W, 3) or grey (H, W) in [0, 1]; uint8 is accepted and
 divided by 255. Masks are bool (H, W), True = tissue; None = every pixel.
 """
@@ -140,3 +146,50 @@ def masked_ssim(pred: Any, target: Any, mask: Any = None) -> float:
     """
     p, t, m = _prepare(pred, target, mask, "masked_ssim")
     return float(ssim_map(p, t)[m].mean())
+
+
+def _grey(a: np.ndarray) -> np.ndarray:
+    """Luma 0.299 R + 0.587 G + 0.114 B of (H, W, 3); (H, W, 1) as it is."""
+    if a.shape[2] == 1:
+        return a[..., 0]
+    return a[..., 0] * 0.299 + a[..., 1] * 0.587 + a[..., 2] * 0.114
+
+
+def gradient_energy(image: Any, mask: Any = None) -> float:
+    """Mean squared forward difference of the grey image over tissue pixel pairs.
+
+    A pair (a pixel and its right, or lower, neighbour) counts when both are
+    tissue, so tool and image borders add nothing. Mean over the pairs of both
+    directions, grey 0..1 units per px squared.
+    """
+    g, _, m = _prepare(image, image, mask, "gradient_energy")
+    y = _grey(g)
+    dx, mx = y[:, 1:] - y[:, :-1], m[:, 1:] & m[:, :-1]
+    dy, my = y[1:, :] - y[:-1, :], m[1:, :] & m[:-1, :]
+    n = int(mx.sum()) + int(my.sum())
+    if n == 0:
+        raise InputError("gradient_energy: the mask has no pair of neighbouring tissue pixels")
+    return float(((dx[mx] ** 2).sum() + (dy[my] ** 2).sum()) / n)
+
+
+def gradient_energy_ratio(pred: Any, target: Any, mask: Any = None) -> float:
+    """Sharpness of a render: :func:`gradient_energy` of ``pred`` / that of ``target`` on tissue.
+
+    1 = as much fine structure as the input; a Gaussian blur of σ px lowers a
+    sinusoid of angular frequency ω (rad/px) by exactly ``exp(-σ² ω²)`` (its
+    amplitude by ``exp(-σ² ω² / 2)``, tested); more than 1 = speckle or noise
+    the input does not have.
+
+    Args:
+        pred: (H, W, 3) render in [0, 1] (or uint8, or grey).
+        target: the same shape, the input image.
+        mask: (H, W) bool, True = tissue; None = all pixels.
+
+    Returns:
+        the ratio (``inf`` when the target is flat on tissue and the render is not, nan when both are).
+    """
+    p, t, m = _prepare(pred, target, mask, "gradient_energy_ratio")
+    ep, et = gradient_energy(p, m), gradient_energy(t, m)
+    if et == 0.0:
+        return float("nan") if ep == 0.0 else float("inf")
+    return ep / et

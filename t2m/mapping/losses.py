@@ -12,6 +12,7 @@ inner loop.
 - :func:`track_loss`: L_trk, the L1 2D reprojection of the tracked points of
   t−1 under the estimated pose.
 - :func:`pose_prior`: ‖δξ‖².
+- :func:`apply_exposure`: the per-frame affine exposure of a render.
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ import torch
 from t2m.geometry.se3 import quat_wxyz_to_matrix_torch
 
 __all__ = ["masked_l1", "rigidity_loss", "isometry_loss", "rotation_loss", "track_loss",
-           "pose_prior", "psnr"]
+           "pose_prior", "psnr", "apply_exposure"]
 
 # Inside the square root of the rotation loss (its gradient is infinite at 0).
 _ROT_EPS = 1e-20
@@ -130,3 +131,11 @@ def psnr(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> float:
     mse = (((pred - target) ** 2) * m[..., None]).sum() / n
     mse = float(mse)
     return float("inf") if mse == 0 else float(-10.0 * torch.log10(torch.tensor(mse)))
+
+
+def apply_exposure(rgb: torch.Tensor, exposure: torch.Tensor) -> torch.Tensor:
+    """``rgb · exp(gain) + bias`` per channel: ``exposure`` (2, 3) = [log gain; bias]; (H, W, 3) in and out.
+
+    Zero exposure is the identity (exactly: exp(0) = 1, + 0).
+    """
+    return rgb * torch.exp(exposure[0]) + exposure[1]

@@ -61,6 +61,7 @@ from t2m.config import Config, MappingConfig
 from t2m.errors import InputError
 from t2m.geometry.align import MAPPER_LIFT_LIMITS, lift_correspondences
 from t2m.geometry.se3 import se3_exp, se3_exp_torch, se3_inverse
+from t2m.imageops import specular_mask
 from t2m.mapping import losses
 from t2m.mapping.deformation import AnchorDeformation, DeformationHistory, anchor_weights
 from t2m.mapping.gaussians import PARAM_NAMES, GaussianModel
@@ -161,7 +162,8 @@ class _Frame:
     image: np.ndarray  # (H, W, 3) float32 RGB
     depth: np.ndarray  # (H, W) float32 m, 0 = invalid
     mask: np.ndarray  # (H, W) bool, True = tissue
-    valid: np.ndarray  # (H, W) bool, tissue with depth
+    valid: np.ndarray  # (H, W) bool, tissue with depth (specular highlights out, with mapping.specular)
+    photo: np.ndarray  # (H, W) bool, the photometric loss's pixels: tissue (specular highlights out)
     T_w_c_init: np.ndarray  # (4, 4) float64
     t_start: float  # perf_counter at the start of process()
 
@@ -178,6 +180,7 @@ class _Targets:
     T_c_w_init_np: np.ndarray  # (4, 4) float64
     T_c_w_init: torch.Tensor  # (4, 4)
     curve: list[float] | None  # PSNR after each iteration, with record_curve
+    exposure: torch.Tensor | None = None  # (2, 3) [log gain; bias] per channel applied to the render, or None
 
 
 @dataclass
@@ -264,6 +267,8 @@ class Mapper:
         self.n_frames = 0
         # Depth, mask and refined pose of the previous processed frame (for eqs. 4-5 and L_trk).
         self._prev: PrevFrame | None = None
+        # the last frame's exposure [log gain; bias] per channel (mapping.exposure; the first frame: identity)
+        self._exposure = torch.zeros(2, 3, dtype=self.dtype, device=self.device)
 
     # ------------------------------------------------------------------ inputs
     def _check_frame(self, image: Any, depth: Any, mask: Any, T_w_c_init: Any) -> tuple[np.ndarray, ...]:
@@ -364,6 +369,7 @@ class Mapper:
             "rng": copy.deepcopy(self.rng.bit_generator.state),
             "prev": None if self._prev is None else self._prev.to_dict(),
             "history": None if self.history is None else self.history.arrays(),
+            "exposure": self._exposure.detach().cpu().clone(),
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -379,6 +385,8 @@ class Mapper:
         self._prev = None if prev is None else PrevFrame.from_dict(prev)
         hist = state.get("history")
         self.history = None if hist is None else DeformationHistory.from_arrays(hist)
+        if state.get("exposure") is not None:
+            self._exposure = torch.as_tensor(state["exposure"]).to(dtype=self.dtype, device=self.device).clone()
 
     def gaussian_arrays(self, frame: int | None = None) -> dict[str, np.ndarray]:
         """The Gaussians in their current deformed state (``frame``: as at that frame), as the 3DGS PLY stores them.
@@ -442,15 +450,24 @@ class Mapper:
         return n
 
     def _grow(self, fr: _Frame, tg: _Targets, delta_xi: torch.Tensor | None) -> int:
-        """Add Gaussians where the render at the current pose estimate is transparent on tissue with depth."""
+        """Add Gaussians where the render at the current pose estimate is transparent on tissue with depth,
+        and (``add_error`` > 0) where its colour is off by more than ``add_error`` (mean over channels)."""
         cfg = self.cfg
         T_c_w_cur = self._current_T_c_w(delta_xi, tg.T_c_w_init_np)
         with torch.no_grad():
             means_now, quats_now = self._deformed()
             out = self._render(self._tensor(T_c_w_cur), means_now, quats_now)
             visible_now = means_now[out.radii > 0].double().cpu().numpy()
-        sel = fr.valid & (out.alpha.cpu().numpy() < cfg.add_alpha)
-        params = self.gaussians.candidates_from_rgbd(fr.image, fr.depth, sel, self.K, se3_inverse(T_c_w_cur),
+            err = None
+            if cfg.add_error > 0:
+                rgb = out.rgb if tg.exposure is None else losses.apply_exposure(out.rgb, tg.exposure)
+                err = (rgb - tg.image).abs().mean(-1).cpu().numpy()
+        depth, valid = self._seed_depth(fr)
+        want = out.alpha.cpu().numpy() < cfg.add_alpha
+        if err is not None:
+            want |= err > cfg.add_error
+        sel = valid & want
+        params = self.gaussians.candidates_from_rgbd(fr.image, depth, sel, self.K, se3_inverse(T_c_w_cur),
                                                      cfg.add_stride, opacity=cfg.init_opacity,
                                                      scale_factor=cfg.scale_factor,
                                                      offset=self._grid_offset(cfg.add_stride),
@@ -574,10 +591,15 @@ class Mapper:
         if silhouette:
             covered = out.alpha.detach() > cfg.pose_alpha
             cmask, dmask = cmask & covered, dmask & covered
+        rgb = out.rgb
+        if tg.exposure is not None:
+            rgb = losses.apply_exposure(rgb, tg.exposure)
         parts = {
-            "color": cfg.w_color * losses.masked_l1(out.rgb, tg.image, cmask),
+            "color": cfg.w_color * losses.masked_l1(rgb, tg.image, cmask),
             "depth": cfg.w_depth * losses.masked_l1(out.depth, tg.depth, dmask),
         }
+        if tg.exposure is not None and tg.exposure.requires_grad:
+            parts["exposure"] = cfg.w_exposure * (tg.exposure * tg.exposure).sum()
         if ref is not None and self.deformation.n_anchors >= 2:
             parts.update(self._deformation_terms(ref))
         if delta_xi is not None:
@@ -598,18 +620,23 @@ class Mapper:
 
     def _iterate(self, tg: _Targets, opt: torch.optim.Optimizer, iterations: int, *,
                  delta_xi: torch.Tensor | None, track: tuple[torch.Tensor, torch.Tensor] | None,
-                 ref: _AnchorRef | None, mapping: bool) -> tuple[bool, dict[str, float]]:
-        """``iterations`` steps of ``opt`` on :meth:`_loss`; (finite, last terms). Stops at a non-finite loss.
+                 ref: _AnchorRef | None, mapping: bool) -> tuple[bool, dict[str, float], int]:
+        """Up to ``iterations`` steps of ``opt`` on :meth:`_loss`; (finite, last terms, steps run).
 
-        ``mapping``: the scene is optimised (visits counted, Gaussian gradients
-        weighted by the freeze factor); otherwise pose tracking (silhouette masks).
+        Stops at a non-finite loss, and (``mapping`` with ``converge_window`` > 0) when the
+        loss fell by less than ``converge_rtol`` of itself over the last ``converge_window``
+        steps (after at least two windows). ``mapping``: the scene is optimised (visits
+        counted, Gaussian gradients weighted by the freeze factor); otherwise pose tracking
+        (silhouette masks).
         """
         cfg, g = self.cfg, self.gaussians
         freeze = None
         if mapping:
             freeze = 1.0 - torch.sigmoid(cfg.freeze_slope * (g.visits.to(self.dtype) - cfg.freeze_visits))
         terms: dict[str, float] = {}
-        for _ in range(iterations):
+        window = int(cfg.converge_window) if mapping else 0
+        history: list[float] = []
+        for it in range(iterations):
             opt.zero_grad(set_to_none=True)
             T_c_w = self._pose(delta_xi, tg.T_c_w_init)
             means, quats = self._deformed()
@@ -620,7 +647,7 @@ class Mapper:
                 log.warning("mapper: frame %d: non-finite loss (%s); the frame's optimisation stops and the "
                             "previous state is kept", tg.frame,
                             ", ".join(f"{k}={float(v.detach()):.3g}" for k, v in parts.items()))
-                return False, {k: float(v.detach()) for k, v in parts.items()}
+                return False, {k: float(v.detach()) for k, v in parts.items()}, it + 1
             loss.backward()
             if freeze is not None:
                 self._freeze_gradients(freeze)
@@ -634,7 +661,9 @@ class Mapper:
                 tg.curve.append(self._psnr_now(T_c_w.detach(), tg.image, tg.color_mask))
             terms = {k: float(v.detach()) for k, v in parts.items()}
             terms["total"] = float(loss.detach())
-        return True, terms
+            if window and _converged(history, terms["total"], window, cfg.converge_rtol):
+                return True, terms, it + 1
+        return True, terms, iterations
 
     def _freeze_gradients(self, freeze: torch.Tensor) -> None:
         """Gaussian gradients × (1 − sigmoid(freeze_slope (visits − freeze_visits))), per Gaussian."""
@@ -644,7 +673,7 @@ class Mapper:
                 gr.mul_(freeze.view(-1, *([1] * (gr.ndim - 1))))
 
     def _track_pose(self, tg: _Targets, delta_xi: torch.Tensor, track: tuple[torch.Tensor, torch.Tensor] | None
-                    ) -> tuple[bool, dict[str, float]]:
+                    ) -> tuple[bool, dict[str, float], int]:
         """Pose tracking (as MonoGS's front-end tracking): ``pose_iterations`` Adam steps on δξ alone.
 
         The scene is fixed; L_photo + L_geo on the rendered silhouette, L_trk, ‖δξ‖².
@@ -654,26 +683,34 @@ class Mapper:
                              mapping=False)
 
     def _map(self, tg: _Targets, iterations: int, *, deform: bool, delta_xi: torch.Tensor | None,
-             track: tuple[torch.Tensor, torch.Tensor] | None) -> tuple[bool, dict[str, float]]:
-        """Mapping (as MonoGS's back-end mapping): ``iterations`` Adam steps on the Gaussians.
+             track: tuple[torch.Tensor, torch.Tensor] | None) -> tuple[bool, dict[str, float], int]:
+        """Mapping (as MonoGS's back-end mapping): up to ``iterations`` Adam steps on the Gaussians.
 
         With ``deform`` also on the anchors' state, regularised (L_def) against its
         state now; with ``delta_xi`` also on the pose, jointly, at ``lr_pose_joint``
-        of the pose-tracking rate. Fresh Adam moments, eps 1e-15.
+        of the pose-tracking rate; with ``mapping.exposure`` (not on the first frame) also on the
+        frame's exposure. Fresh Adam moments, eps 1e-15. Returns (finite, last terms, iterations run).
         """
         ref = self._anchor_reference() if deform else None
         groups = self._scene_groups() + (self._deformation_groups() if deform else [])
         if delta_xi is not None:
             groups.append({"params": [delta_xi], "lr": self.cfg.lr_pose_joint, "name": "delta_xi"})
+        if tg.exposure is not None:
+            tg.exposure = tg.exposure.detach().clone().requires_grad_(True)
+            groups.append({"params": [tg.exposure], "lr": self.cfg.lr_exposure, "name": "exposure"})
         opt = torch.optim.Adam(groups, eps=1e-15)
         if tg.curve is not None:  # the PSNR after the initialisation, before any step
             tg.curve.append(self._psnr_now(self._current_T_c_w_t(delta_xi, tg.T_c_w_init), tg.image, tg.color_mask))
-        ok, terms = self._iterate(tg, opt, iterations, delta_xi=delta_xi, track=track, ref=ref, mapping=True)
+        ok, terms, n_it = self._iterate(tg, opt, iterations, delta_xi=delta_xi, track=track, ref=ref, mapping=True)
+        if tg.exposure is not None:
+            tg.exposure = tg.exposure.detach()
+            if ok:
+                self._exposure = tg.exposure.clone()
         g, d = self.gaussians, self.deformation
         for name in PARAM_NAMES:
             setattr(g, name, getattr(g, name).detach())
         d.translation, d.dquat = d.translation.detach(), d.dquat.detach()
-        return ok, terms
+        return ok, terms, n_it
 
     def _anchor_reference(self) -> _AnchorRef:
         """The anchors' deformed positions and rotations now (L_def's frame-start state)."""
@@ -739,7 +776,10 @@ class Mapper:
         """
         t_start = time.perf_counter()
         image, depth, mask, T_init = self._check_frame(image, depth, mask, T_w_c_init)
-        fr = _Frame(int(frame_index), image, depth, mask, mask & (depth > 0), T_init, t_start)
+        photo = mask
+        if self.cfg.specular:
+            photo = mask & ~specular_mask(image, self.cfg.specular_value, self.cfg.specular_saturation)
+        fr = _Frame(int(frame_index), image, depth, mask, photo & (depth > 0), photo, T_init, t_start)
         n_valid = int(fr.valid.sum())
         if n_valid < self.cfg.min_valid_pixels:
             log.warning("mapper: frame %d: %d tissue pixels with valid depth (< %d): nothing added, the scene "
@@ -754,25 +794,40 @@ class Mapper:
     def _targets(self, fr: _Frame) -> _Targets:
         T_c_w_init_np = se3_inverse(fr.T_w_c_init)
         return _Targets(frame=fr.index, image=self._tensor(fr.image), depth=self._tensor(fr.depth),
-                        color_mask=self._tensor(fr.mask, torch.bool), depth_mask=self._tensor(fr.valid, torch.bool),
+                        color_mask=self._tensor(fr.photo, torch.bool), depth_mask=self._tensor(fr.valid, torch.bool),
                         T_c_w_init_np=T_c_w_init_np, T_c_w_init=self._tensor(T_c_w_init_np),
-                        curve=[] if self.record_curve else None)
+                        curve=[] if self.record_curve else None,
+                        exposure=self._exposure if self.cfg.exposure and len(self.gaussians) else None)
+
+    def _seed_depth(self, fr: _Frame) -> tuple[np.ndarray, np.ndarray]:
+        """(depth, select) for seeding: with ``seed_fill_px`` > 0, tissue pixels without depth (SGBM holes)
+        take the depth of the nearest valid pixel within that many px, so the map has no speckle holes
+        (the depth loss still uses measured depth only)."""
+        if self.cfg.seed_fill_px <= 0 or fr.valid.all() or not fr.valid.any():
+            return fr.depth, fr.valid
+        from scipy.ndimage import distance_transform_edt
+
+        dist, (ri, ci) = distance_transform_edt(~fr.valid, return_indices=True)
+        fill = fr.photo & ~fr.valid & (dist <= self.cfg.seed_fill_px)
+        depth = np.where(fill, fr.depth[ri, ci], fr.depth).astype(np.float32)
+        return depth, fr.valid | fill
 
     def _seed_frame(self, fr: _Frame, tg: _Targets, snap: dict[str, Any]) -> MapResult:
         """The first frame: seed the Gaussians and the anchors, map ``iterations_first`` steps."""
         cfg = self.cfg
-        params = self.gaussians.candidates_from_rgbd(fr.image, fr.depth, fr.valid, self.K, fr.T_w_c_init,
+        depth, select = self._seed_depth(fr)
+        params = self.gaussians.candidates_from_rgbd(fr.image, depth, select, self.K, fr.T_w_c_init,
                                                      cfg.seed_stride, opacity=cfg.init_opacity,
                                                      scale_factor=cfg.scale_factor)
         n_added = self._add(params, fr.index)
-        ok, terms = self._map(tg, cfg.iterations_first, deform=False, delta_xi=None, track=None)
+        ok, terms, n_it = self._map(tg, cfg.iterations_first, deform=False, delta_xi=None, track=None)
         if not ok:
             self._restore(snap)
             # A failed seeding keeps the previous-frame record as it was (the next frame seeds again).
             return self._end_frame(fr, MapStatus.NAN, fr.T_w_c_init.copy(), record_prev=False, losses=terms)
         n_pruned = self._prune()
         return self._end_frame(fr, MapStatus.FIRST, fr.T_w_c_init.copy(), **self._final_render(tg, tg.T_c_w_init),
-                               n_added=n_added, n_pruned=n_pruned, iterations=cfg.iterations_first,
+                               n_added=n_added, n_pruned=n_pruned, iterations=n_it,
                                losses=terms, psnr_curve=tg.curve or [])
 
     def _map_frame(self, fr: _Frame, tg: _Targets, snap: dict[str, Any], gate_open: bool,
@@ -787,15 +842,15 @@ class Mapper:
         terms: dict[str, float] = {}
         ok = True
         if optimise_pose and cfg.pose_iterations > 0:
-            ok, terms = self._track_pose(tg, delta_xi, track)
-            iters += cfg.pose_iterations
+            ok, terms, n_it = self._track_pose(tg, delta_xi, track)
+            iters += n_it
         if ok:
             n_added = self._grow(fr, tg, delta_xi)
             # The mapping step takes the regularisers' frame-start state after the additions (new anchors
             # start at their interpolated state; pose tracking does not move anchors), so new anchors are in it.
             deform = not cfg.no_deformation and self.deformation.n_anchors > 0
-            ok, terms = self._map(tg, cfg.iterations, deform=deform, delta_xi=delta_xi, track=track)
-            iters += cfg.iterations
+            ok, terms, n_it = self._map(tg, cfg.iterations, deform=deform, delta_xi=delta_xi, track=track)
+            iters += n_it
         if not ok:
             self._restore(snap)
             return self._end_frame(fr, MapStatus.NAN, fr.T_w_c_init.copy(), losses=terms, iterations=iters,
@@ -842,6 +897,15 @@ class Mapper:
         return MapResult(frame=fr.index, T_w_c=T_w_c, n_gaussians=len(self.gaussians),
                          n_anchors=self.deformation.n_anchors, seconds=time.perf_counter() - fr.t_start,
                          status=status, **kw)
+
+
+def _converged(history: list[float], loss: float, window: int, rtol: float) -> bool:
+    """Append ``loss``; True when, after two windows, it fell by less than ``rtol`` of the loss a window ago."""
+    history.append(loss)
+    if len(history) < 2 * window:
+        return False
+    before = history[-1 - window]
+    return before - loss < rtol * abs(before)
 
 
 def _unpack_correspondences(corr: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:

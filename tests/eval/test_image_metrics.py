@@ -73,3 +73,46 @@ def test_bad_input():
         masked_psnr(np.full_like(pred, np.nan), target)
     with pytest.raises(InputError, match=r"\(H, W, 3\)"):
         masked_psnr(np.zeros((4, 4, 2)), np.zeros((4, 4, 2)))
+
+
+def _sinusoid(omega: float, amp: float = 0.3, shape=(64, 96)) -> np.ndarray:
+    x = np.arange(shape[1])
+    row = 0.5 + amp * np.sin(omega * x)
+    return np.repeat(np.repeat(row[None, :, None], shape[0], 0), 3, 2)
+
+
+def test_gradient_energy_ratio_of_a_blur_is_exp_minus_sigma2_omega2():
+    from scipy.ndimage import gaussian_filter
+
+    from t2m.eval.image_metrics import gradient_energy_ratio
+
+    omega = 2 * np.pi / 16  # 6 periods over 96 px: the wrap-around blur is exact
+    target = _sinusoid(omega)
+    for sigma in (1.0, 2.0, 3.0):
+        blurred = gaussian_filter(target, sigma=(0, sigma, 0), mode="wrap", truncate=6.0)
+        ratio = gradient_energy_ratio(blurred, target)
+        assert ratio == pytest.approx(np.exp(-(sigma * omega) ** 2), rel=2e-3)
+    assert gradient_energy_ratio(target, target) == pytest.approx(1.0)
+    # the same on tissue only: a masked-out band of noise does not count
+    mask = np.ones(target.shape[:2], bool)
+    mask[:, 40:56] = False
+    noisy = target.copy()
+    noisy[:, 40:56] = np.random.default_rng(0).random((64, 16, 3))
+    assert gradient_energy_ratio(noisy, target, mask) == pytest.approx(1.0)
+    assert gradient_energy_ratio(noisy, target) > 1.5
+
+
+def test_gradient_energy_ratio_edge_cases():
+    from t2m.eval.image_metrics import gradient_energy, gradient_energy_ratio
+
+    flat = np.full((8, 8, 3), 0.5)
+    assert np.isnan(gradient_energy_ratio(flat, flat))
+    assert gradient_energy_ratio(_sinusoid(1.0, shape=(8, 8)), flat) == np.inf
+    lone = np.zeros((8, 8), bool)
+    lone[3, 3] = True
+    with pytest.raises(InputError, match="neighbouring"):
+        gradient_energy(flat, lone)
+    # uint8 is read as /255: the same energy
+    img = _sinusoid(0.5, shape=(8, 16))
+    u8 = np.rint(img * 255).astype(np.uint8)
+    assert gradient_energy(u8) == pytest.approx(gradient_energy(u8.astype(np.float64) / 255.0))

@@ -1,0 +1,193 @@
+"""The mapper on real stereo footage (issue 17): sharpness, training-view and held-out PSNR/SSIM, s/frame.
+
+    python tools/bench_real.py [DATA] --out DIR [--size 320x240] [--holdout 8] [--end N]
+                               [--no-gate] [--set mapping.iterations=60 ...] [--strips 1,5,9] [--label NAME]
+
+Runs ``t2m run`` (the :class:`t2m.pipeline.Pipeline`, in-process) on DATA
+(default ``/work/shared/data/hamlyn6``) into ``DIR/ws`` with every
+``--holdout``-th frame held out of the mapping optimisation
+(``run.holdout_every``: the front end still gives it a pose, the mapper renders
+it there without optimising on it; the EndoNeRF-style test split), and
+reports per frame, on tissue pixels:
+
+- ``psnr`` / ``ssim``: the render at the frame's final pose against its input
+  (training views: after the frame's optimisation; held-out views: the map as
+  it stands, at the front end's pose);
+- ``sharp``: :func:`t2m.eval.image_metrics.gradient_energy_ratio` of the
+  render to the input (1 = as sharp as the input; PSNR rewards blur on real
+  tissue, this does not);
+- ``holes``: the fraction of tissue pixels the render leaves transparent
+  (alpha < 0.5: unseeded, newly seen area);
+- ``iters``: mapper iterations run; ``s``: wall seconds of the frame.
+
+Writes ``DIR/bench_real.json`` (per frame + summary) and, for the ``--strips``
+frames, ``DIR/strips/NNNNNN.png``: input | depth (turbo, near = warm) | render.
+Timings are wall clock on whatever machine runs it: report the load with them.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # before torch: idle OpenMP threads must not spin
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import logging  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+DEFAULT_DATA = "/work/shared/data/hamlyn6"
+
+
+def _depth_colour(depth: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """(H, W, 3) uint8 RGB: turbo over the 2nd-98th percentile of the valid depth, black where invalid."""
+    import cv2
+
+    ok = depth > 0
+    out = np.zeros((*depth.shape, 3), np.uint8)
+    if not ok.any():
+        return out
+    lo, hi = np.percentile(depth[ok], [2, 98])
+    x = np.clip((hi - depth) / max(hi - lo, 1e-9), 0, 1)  # near = 1 (warm)
+    col = cv2.applyColorMap((x * 255).astype(np.uint8), cv2.COLORMAP_TURBO)[..., ::-1]
+    out[ok] = col[ok]
+    out[~mask] //= 3
+    return out
+
+
+class Recorder:
+    """The per-frame figures of a run, from ``Pipeline.stage.last`` after each frame."""
+
+    def __init__(self, pipe, strips: set[int], strip_dir: Path):
+        self.pipe, self.strips, self.strip_dir = pipe, strips, strip_dir
+        self.rows: list[dict] = []
+
+    def __call__(self, rec) -> None:
+        from t2m.eval.image_metrics import gradient_energy_ratio, masked_psnr, masked_ssim
+
+        stage = self.pipe.stage
+        t, frame, res = stage.last if stage.last is not None else (None, None, None)
+        row = {"frame": rec.frame, "status": rec.status, "gate": rec.gate, "s": rec.seconds.get("total", np.nan),
+               "mapping_s": rec.seconds.get("mapping", np.nan), "n_gaussians": rec.n_gaussians}
+        if t != rec.frame:  # not mapped (skipped by keyframing)
+            self.rows.append(row)
+            return
+        held = not hasattr(res, "render")
+        if held:
+            rgb, T_w_c, iters = res, self.pipe.odometry_poses[t], 0
+        else:
+            rgb, T_w_c, iters = res.render, res.T_w_c, res.iterations
+        mask = np.ones(frame.left.shape[:2], bool) if frame.mask is None else np.asarray(frame.mask, bool)
+        row["kind"] = "heldout" if held else ("first" if str(res.status) == "first" else "train")
+        row["iters"] = int(iters)
+        if rgb is None or not mask.any():
+            self.rows.append(row)
+            return
+        alpha = stage.mapper.render(T_w_c)["alpha"]
+        row.update(psnr=masked_psnr(rgb, frame.left, mask), ssim=masked_ssim(rgb, frame.left, mask),
+                   sharp=gradient_energy_ratio(rgb, frame.left, mask), holes=float((alpha[mask] < 0.5).mean()))
+        self.rows.append(row)
+        if rec.frame in self.strips:
+            self._strip(rec.frame, frame.left, mask, rgb)
+
+    def _strip(self, t: int, image: np.ndarray, mask: np.ndarray, rgb: np.ndarray) -> None:
+        from t2m.imageops import to_uint8
+        from t2m.io.depth import read_workspace_depth
+        from t2m.io.workspace import atomic_write_image
+
+        try:
+            depth = read_workspace_depth(self.pipe.ws.root, t)
+        except Exception:  # noqa: BLE001 (a frame without a saved depth map: a black panel)
+            depth = np.zeros(image.shape[:2], np.float32)
+        sep = np.full((image.shape[0], 4, 3), 255, np.uint8)
+        strip = np.concatenate([to_uint8(image), sep, _depth_colour(depth, mask), sep, to_uint8(rgb)], 1)
+        self.strip_dir.mkdir(parents=True, exist_ok=True)
+        atomic_write_image(self.strip_dir / f"{t:06d}.png", strip)
+
+
+def summarise_rows(rows: list[dict]) -> dict:
+    def pick(kind: tuple[str, ...], key: str) -> np.ndarray:
+        return np.array([r[key] for r in rows if r.get("kind") in kind and np.isfinite(r.get(key, np.nan))])
+
+    out: dict = {"frames": len(rows)}
+    for name, kinds in (("train", ("first", "train")), ("later", ("train",)), ("heldout", ("heldout",))):
+        for key in ("psnr", "ssim", "sharp", "holes"):
+            v = pick(kinds, key)
+            if len(v):
+                out[f"{name}_{key}_mean"] = float(v.mean())
+                out[f"{name}_{key}_min"] = float(v.min())
+    s = np.array([r["s"] for r in rows[1:]] or [np.nan])
+    out["s_per_frame_median"] = float(np.nanmedian(s))
+    out["s_per_frame_mean"] = float(np.nanmean(s))
+    it = pick(("train",), "iters")
+    out["iters_mean"] = float(it.mean()) if len(it) else float("nan")
+    out["gate_open"] = int(sum(r["gate"] for r in rows))
+    return out
+
+
+def _fmt(x, spec: str) -> str:
+    return "-" if x is None or (isinstance(x, float) and not np.isfinite(x)) else format(x, spec)
+
+
+def print_table(rows: list[dict], summary: dict, label: str) -> None:
+    print(f"{label}: per frame (tissue pixels)")
+    print(f"{'frame':>5} {'kind':>7} {'gate':>4} {'psnr':>6} {'ssim':>6} {'sharp':>6} {'holes':>6} {'iters':>5} "
+          f"{'s':>6}  status")
+    for r in rows:
+        print(f"{r['frame']:5d} {r.get('kind', '-'):>7} {r['gate']:4d} {_fmt(r.get('psnr'), '6.2f')} "
+              f"{_fmt(r.get('ssim'), '6.3f')} {_fmt(r.get('sharp'), '6.3f')} {_fmt(r.get('holes'), '6.3f')} "
+              f"{r.get('iters', 0):5d} {_fmt(r['s'], '6.2f')}  {r['status']}")
+    print(f"{label}: " + ", ".join(f"{k} {_fmt(v, '.3f') if isinstance(v, float) else v}"
+                                   for k, v in summary.items()))
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("data", nargs="?", default=DEFAULT_DATA)
+    ap.add_argument("--out", required=True, help="output folder (the workspace goes in OUT/ws)")
+    ap.add_argument("--size", default=None, help="processing size WxH (default: native)")
+    ap.add_argument("--holdout", type=int, default=8, help="hold every K-th frame out (0 = none)")
+    ap.add_argument("--end", type=int, default=None, help="stop before this frame")
+    ap.add_argument("--no-gate", action="store_true", help="refine the pose on every frame (mapping.no_gating)")
+    ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    ap.add_argument("--strips", default="1,5,8,9,16", help="frames to save input|depth|render strips of")
+    ap.add_argument("--label", default="bench_real")
+    args = ap.parse_args(argv)
+
+    from t2m.cli.common import parse_size
+    from t2m.config import load_config
+    from t2m.pipeline import Pipeline
+
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    cfg = load_config(None, args.overrides)
+    cfg.run.holdout_every = int(args.holdout)
+    cfg.run.checkpoint_every = 0
+    if args.no_gate:
+        cfg.mapping.no_gating = True
+        cfg.odometry.use_gate = False
+    cfg.validate()
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    size = parse_size(args.size) if args.size else None
+    pipe = Pipeline(args.data, out / "ws", cfg, size=size, end=args.end, overwrite=True)
+    strips = {int(s) for s in args.strips.split(",") if s.strip()}
+    rec = Recorder(pipe, strips, out / "strips")
+    t0 = time.perf_counter()
+    run_summary = pipe.run(on_frame=rec)
+    wall = time.perf_counter() - t0
+    summary = summarise_rows(rec.rows)
+    summary["wall_s"] = wall
+    summary["load"] = os.getloadavg()[0]
+    print_table(rec.rows, summary, args.label)
+    doc = {"label": args.label, "data": str(args.data), "size": args.size, "holdout": args.holdout,
+           "no_gate": bool(args.no_gate), "overrides": args.overrides, "summary": summary,
+           "run_summary": run_summary, "frames": rec.rows}
+    (out / "bench_real.json").write_text(json.dumps(doc, indent=1, default=float))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
