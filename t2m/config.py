@@ -223,7 +223,7 @@ class MappingConfig:
     the predecessor's rigidity/isometry weights 4 and 10 were per 0.1 m.
     """
 
-    iterations: int = 30  # Adam iterations per frame after the first (scene, deformation, and delta-xi when g_t = 1)
+    iterations: int = 100  # Adam iterations per frame after the first (scene, deformation, and delta-xi when g_t = 1)
     iterations_first: int = 200  # Adam iterations on the first frame (scene only)
     pose_iterations: int = 10  # pose-only iterations before adding Gaussians when delta-xi is optimised
     pose_alpha: float = 0.95  # pose-only iterations: only pixels whose rendered alpha exceeds this enter the loss
@@ -232,8 +232,11 @@ class MappingConfig:
     add_alpha: float = 0.9  # add Gaussians on tissue pixels whose rendered alpha is below this
     # > 0: also add Gaussians where the render's colour is off by more than this (mean |error| over channels,
     # 0..1): detail the map lacks where it is opaque (the camera came closer, the view changed)
-    add_error: float = 0.0
-    seed_fill_px: int = 0  # > 0: seed / grow tissue pixels without depth at the nearest valid depth within this, px
+    add_error: float = 0.1
+    seed_fill_px: int = 8  # > 0: seed / grow tissue pixels without depth at the nearest valid depth within this, px
+    # > 0: Gaussians on the observed surface larger than this x a new Gaussian's size (scale_factor x add_stride
+    # px) in the current view are replaced by finer ones (the camera came closer than the map was seeded from)
+    refine_coarse: float = 2.0
     init_opacity: float = 0.8  # opacity of new Gaussians
     # new Gaussian scale = this x sqrt(mean squared 3-NN distance, existing Gaussians included)
     scale_factor: float = 0.8
@@ -272,7 +275,7 @@ class MappingConfig:
     min_valid_pixels: int = 64  # fewer tissue pixels with valid depth: the frame adds and moves nothing
     # per-frame convergence stop: a frame's mapping stops when its loss fell by less than converge_rtol (relative)
     # over the last converge_window iterations; iterations stays the cap (0 = off: always the cap)
-    converge_window: int = 0
+    converge_window: int = 10
     converge_rtol: float = 0.01
     # per-frame affine exposure: the render times exp(gain) plus bias, per channel, optimised with the frame
     # (initialised from the previous frame's), w_exposure |(gain, bias)|^2; the first frame is the reference

@@ -72,6 +72,9 @@ __all__ = ["Mapper", "MapResult", "MapStatus", "STATUSES"]
 
 log = logging.getLogger(__name__)
 
+# Pixels darker than this in every channel are no tissue to seed (the rectification's black border).
+_BLACK = 0.04
+
 
 class MapStatus(StrEnum):
     """What the mapper did with a frame (:attr:`MapResult.status`); a member equals its string value."""
@@ -269,6 +272,7 @@ class Mapper:
         self._prev: PrevFrame | None = None
         # the last frame's exposure [log gain; bias] per channel (mapping.exposure; the first frame: identity)
         self._exposure = torch.zeros(2, 3, dtype=self.dtype, device=self.device)
+        self._n_replaced = 0  # Gaussians replaced by _replace_coarse in the current frame
 
     # ------------------------------------------------------------------ inputs
     def _check_frame(self, image: Any, depth: Any, mask: Any, T_w_c_init: Any) -> tuple[np.ndarray, ...]:
@@ -454,6 +458,7 @@ class Mapper:
         and (``add_error`` > 0) where its colour is off by more than ``add_error`` (mean over channels)."""
         cfg = self.cfg
         T_c_w_cur = self._current_T_c_w(delta_xi, tg.T_c_w_init_np)
+        self._n_replaced = self._replace_coarse(fr, T_c_w_cur)
         with torch.no_grad():
             means_now, quats_now = self._deformed()
             out = self._render(self._tensor(T_c_w_cur), means_now, quats_now)
@@ -473,6 +478,44 @@ class Mapper:
                                                      offset=self._grid_offset(cfg.add_stride),
                                                      others=visible_now)
         return self._add(params, fr.index)
+
+    def _replace_coarse(self, fr: _Frame, T_c_w: np.ndarray) -> int:
+        """Remove the Gaussians too coarse for this view, so :meth:`_grow` re-seeds their pixels finely.
+
+        With ``refine_coarse`` > 0: a Gaussian whose centre lands on a tissue pixel with depth,
+        on the observed surface (within 10 % of the depth), and whose largest scale covers more
+        than ``refine_coarse × scale_factor × add_stride`` px there (a new Gaussian's size) goes.
+        When the camera comes closer than the map was seeded from (hamlyn6: 157 → 56 mm), the
+        old Gaussians blur the view and, frozen by the gradient weighting, cannot shrink.
+        Returns the number removed.
+        """
+        cfg, g, d = self.cfg, self.gaussians, self.deformation
+        if cfg.refine_coarse <= 0 or len(g) == 0:
+            return 0
+        with torch.no_grad():
+            means, _ = self._deformed()
+            T = torch.as_tensor(T_c_w, dtype=torch.float64, device=self.device)
+            P = (means.double() @ T[:3, :3].T + T[:3, 3]).cpu().numpy()
+            big = torch.exp(g.log_scales.detach().max(1).values).double().cpu().numpy()
+        z = P[:, 2]
+        K, (H, W) = self.K, fr.depth.shape
+        zs = np.where(z > 1e-6, z, 1.0)
+        u = K[0, 0] * P[:, 0] / zs + K[0, 1] * P[:, 1] / zs + K[0, 2]
+        v = K[1, 1] * P[:, 1] / zs + K[1, 2]
+        iu, iv = np.rint(u).astype(np.int64), np.rint(v).astype(np.int64)
+        on = (z > 1e-6) & (iu >= 0) & (iu < W) & (iv >= 0) & (iv < H)
+        iu, iv = np.clip(iu, 0, W - 1), np.clip(iv, 0, H - 1)
+        obs = fr.depth[iv, iu]
+        on &= fr.valid[iv, iu] & (np.abs(z - obs) < 0.1 * np.maximum(obs, 1e-9))
+        coarse = on & (big * K[0, 0] / zs > cfg.refine_coarse * cfg.scale_factor * cfg.add_stride)
+        n = int(coarse.sum())
+        if n == 0:
+            return 0
+        keep = torch.as_tensor(~coarse, device=self.device)
+        g.keep(keep)
+        if not cfg.no_deformation and d.n_anchors:
+            d.prune(keep, g.means)
+        return n
 
     def _grid_offset(self, stride: int) -> tuple[int, int]:
         """Pixel-grid phase of this frame's additions: cycles through all stride² phases, so thin
@@ -808,7 +851,8 @@ class Mapper:
         from scipy.ndimage import distance_transform_edt
 
         dist, (ri, ci) = distance_transform_edt(~fr.valid, return_indices=True)
-        fill = fr.photo & ~fr.valid & (dist <= self.cfg.seed_fill_px)
+        # specular highlights too; never the black border a rectification leaves (nothing to see there)
+        fill = fr.mask & ~fr.valid & (dist <= self.cfg.seed_fill_px) & (fr.image.max(axis=2) > _BLACK)
         depth = np.where(fill, fr.depth[ri, ci], fr.depth).astype(np.float32)
         return depth, fr.valid | fill
 
@@ -844,6 +888,7 @@ class Mapper:
         if optimise_pose and cfg.pose_iterations > 0:
             ok, terms, n_it = self._track_pose(tg, delta_xi, track)
             iters += n_it
+        self._n_replaced = 0
         if ok:
             n_added = self._grow(fr, tg, delta_xi)
             # The mapping step takes the regularisers' frame-start state after the additions (new anchors
@@ -855,7 +900,7 @@ class Mapper:
             self._restore(snap)
             return self._end_frame(fr, MapStatus.NAN, fr.T_w_c_init.copy(), losses=terms, iterations=iters,
                                    n_track_anchors=n_track)
-        n_pruned = self._prune()
+        n_pruned = self._prune() + self._n_replaced
         if optimise_pose:
             T_c_w_np = self._current_T_c_w(delta_xi, tg.T_c_w_init_np)
             T_w_c = se3_inverse(T_c_w_np)

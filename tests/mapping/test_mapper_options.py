@@ -1,0 +1,125 @@
+"""The mapper's real-tissue options (issue 17): convergence stop, exposure, specular mask, depth-hole fill,
+error-driven growth, on a small synthetic scene (160×128)."""
+
+import numpy as np
+import pytest
+import torch
+
+from t2m.config import MappingConfig, SynthConfig
+from t2m.mapping import losses
+from t2m.mapping.mapper import Mapper, _converged
+from t2m.synthetic import SyntheticScene
+
+W, H = 160, 128
+
+
+def _cfg(**kw):
+    base = dict(iterations_first=60, iterations=10, pose_iterations=5)
+    base.update(kw)
+    return MappingConfig(**base)
+
+
+@pytest.fixture(scope="module")
+def scene():
+    sc = SyntheticScene(SynthConfig(frames=3, width=W, height=H, deform="none", motion="moving"))
+    return sc, [sc.render(t, tracks=True) for t in range(3)]
+
+
+def _first(sc, f, **kw):
+    m = Mapper(sc.K, W, H, _cfg(**kw))
+    return m, m.process(0, f.left, f.depth_left, f.mask_left, f.T_w_c, False)
+
+
+def test_converged_rule():
+    h: list[float] = []
+    # a loss that halves every step never converges at rtol 0.1; a flat one does after two windows
+    assert not any(_converged(h, 2.0 ** -i, 3, 0.1) for i in range(12))
+    h = []
+    assert [_converged(h, 1.0, 3, 0.1) for _ in range(6)] == [False] * 5 + [True]
+
+
+def test_convergence_stop_bounds_the_iterations(scene):
+    sc, frames = scene
+    f = frames[0]
+    _, capped = _first(sc, f, iterations_first=40)
+    assert capped.iterations == 40
+    _, early = _first(sc, f, iterations_first=40, converge_window=5, converge_rtol=0.9)
+    assert early.iterations == 10  # two windows, then the (huge) tolerance says converged
+    _, loose = _first(sc, f, iterations_first=40, converge_window=5, converge_rtol=1e-4)
+    assert 10 <= loose.iterations <= 40
+
+
+def test_apply_exposure_identity_and_gain():
+    rgb = torch.rand(4, 5, 3)
+    assert torch.equal(losses.apply_exposure(rgb, torch.zeros(2, 3)), rgb)
+    e = torch.tensor([[np.log(0.5)] * 3, [0.1] * 3], dtype=torch.float32)
+    assert torch.allclose(losses.apply_exposure(rgb, e), rgb * 0.5 + 0.1)
+
+
+def test_exposure_absorbs_a_darker_frame(scene):
+    sc, frames = scene
+    f0, f1 = frames[0], frames[1]
+    dark = (f1.left * 0.8).astype(np.float32)
+    res = {}
+    for on in (False, True):
+        m, _ = _first(sc, f0, exposure=on, iterations=30)
+        r = m.process(1, dark, f1.depth_left, f1.mask_left, f1.T_w_c, False)
+        res[on] = (m, r)
+    m_on, _ = res[True]
+    # the fitted affine darkens the map's colours by about the frame's 0.8 (regularised towards identity)
+    e = m_on._exposure
+    mean_colour = f0.left[f0.mask_left].mean(0)
+    scaled = (torch.as_tensor(mean_colour, dtype=torch.float32) * torch.exp(e[0]) + e[1]) / torch.as_tensor(
+        mean_colour, dtype=torch.float32)
+    assert float(scaled.min()) > 0.75 and float(scaled.max()) < 0.95
+    # the map keeps the reference brightness: its render of frame 1 is closer to the undarkened image
+    err = {on: float(np.abs(m.render(f1.T_w_c)["rgb"][f1.mask_left] - f1.left[f1.mask_left]).mean())
+           for on, (m, _) in res.items()}
+    assert err[True] < err[False]
+    assert "exposure" in res[True][1].losses and "exposure" not in res[False][1].losses
+
+
+def test_specular_pixels_leave_the_losses(scene):
+    sc, frames = scene
+    f = frames[0]
+    img = f.left.copy()
+    img[40:60, 60:90] = 0.97  # a white highlight
+    m = Mapper(sc.K, W, H, _cfg(specular=True))
+    r_on = m.process(0, img, f.depth_left, f.mask_left, f.T_w_c, False)
+    m_off = Mapper(sc.K, W, H, _cfg())
+    r_off = m_off.process(0, img, f.depth_left, f.mask_left, f.T_w_c, False)
+    # without depth fill the highlight (grown 2 px) is not seeded: fewer Gaussians, by about its area / 9
+    area = 24 * 34
+    assert r_off.n_added - r_on.n_added == pytest.approx(area / 9, rel=0.15)
+    # with the fill it is seeded (at the neighbours' depth), but still out of the photometric loss
+    m_fill = Mapper(sc.K, W, H, _cfg(specular=True, seed_fill_px=4))
+    r_fill = m_fill.process(0, img, f.depth_left, f.mask_left, f.T_w_c, False)
+    assert r_fill.n_added == pytest.approx(r_off.n_added, rel=0.02)
+
+
+def test_seed_fill_closes_depth_holes(scene):
+    sc, frames = scene
+    f = frames[0]
+    depth = f.depth_left.copy()
+    holes = np.zeros_like(f.mask_left)
+    holes[30:100:12, 20:140:12] = True  # SGBM-like speckle holes, 5 px wide
+    holes = np.asarray(np.convolve(holes.ravel(), np.ones(5), "same").reshape(holes.shape) > 0)
+    holes = holes | np.roll(holes, 1, 0) | np.roll(holes, 2, 0) | np.roll(holes, -1, 0) | np.roll(holes, -2, 0)
+    depth[holes] = 0.0
+    alpha = {}
+    for px in (0, 6):
+        m, _ = _first(sc, f, seed_fill_px=px)
+        alpha[px] = float(m.render(f.T_w_c)["alpha"][holes & f.mask_left].mean())
+    assert alpha[0] < alpha[6] and alpha[6] > 0.9
+
+
+def test_error_driven_growth_adds_where_the_colour_is_off(scene):
+    sc, frames = scene
+    f0, f1 = frames[0], frames[1]
+    changed = f1.left.copy()
+    changed[30:70, 40:100] = changed[30:70, 40:100][:, ::-1]  # new detail where the map is opaque
+    added = {}
+    for thr in (0.0, 0.1):
+        m, _ = _first(sc, f0, add_error=thr)
+        added[thr] = m.process(1, changed, f1.depth_left, f1.mask_left, f1.T_w_c, False).n_added
+    assert added[0.1] > added[0.0] + 50
