@@ -20,7 +20,8 @@ reports per frame, on tissue pixels:
   (alpha < 0.5: unseeded, newly seen area);
 - ``iters``: mapper iterations run; ``s``: wall seconds of the frame.
 
-Writes ``DIR/bench_real.json`` (per frame + summary) and, for the ``--strips``
+Writes ``DIR/bench_real.json`` (per frame + summary; ``DIR/bench_real.partial.json``
+holds the rows so far while it runs) and, for the ``--strips``
 frames, ``DIR/strips/NNNNNN.png``: input | depth (turbo, near = warm) | render.
 Timings are wall clock on whatever machine runs it: report the load with them.
 """
@@ -61,11 +62,16 @@ def _depth_colour(depth: np.ndarray, mask: np.ndarray) -> np.ndarray:
 class Recorder:
     """The per-frame figures of a run, from ``Pipeline.stage.last`` after each frame."""
 
-    def __init__(self, pipe, strips: set[int], strip_dir: Path):
-        self.pipe, self.strips, self.strip_dir = pipe, strips, strip_dir
+    def __init__(self, pipe, strips: set[int], strip_dir: Path, partial: Path | None = None):
+        self.pipe, self.strips, self.strip_dir, self.partial = pipe, strips, strip_dir, partial
         self.rows: list[dict] = []
 
     def __call__(self, rec) -> None:
+        self._record(rec)
+        if self.partial is not None:  # the rows so far, so that a long run cut short still leaves its figures
+            self.partial.write_text(json.dumps(self.rows, indent=1, default=float))
+
+    def _record(self, rec) -> None:
         from t2m.eval.image_metrics import gradient_energy_ratio, masked_psnr, masked_ssim
 
         stage = self.pipe.stage
@@ -174,7 +180,7 @@ def main(argv: list[str] | None = None) -> int:
     size = parse_size(args.size) if args.size else None
     pipe = Pipeline(args.data, out / "ws", cfg, size=size, end=args.end, overwrite=True)
     strips = {int(s) for s in args.strips.split(",") if s.strip()}
-    rec = Recorder(pipe, strips, out / "strips")
+    rec = Recorder(pipe, strips, out / "strips", partial=out / "bench_real.partial.json")
     t0 = time.perf_counter()
     run_summary = pipe.run(on_frame=rec)
     wall = time.perf_counter() - t0

@@ -162,7 +162,8 @@ def _plane_frame(z=0.08):
 
 def test_track_anchored_init_moves_gaussians_by_interpolated_anchor_displacement():
     K, image, depth = _plane_frame()
-    m = Mapper(K, W, H, _cfg(iterations_first=0, iterations=0, pose_iterations=0, add_alpha=1e-6))
+    m = Mapper(K, W, H, _cfg(iterations_first=0, iterations=0, pose_iterations=0, add_alpha=1e-6, add_error=0.0,
+                            refine_coarse=0.0))
     m.process(0, image, depth, None, np.eye(4), False)
     canon = m.gaussians.means.clone()
     ys, xs = np.mgrid[0:H:2, 0:W - 2:2]  # dense enough that every anchor has tracks within track_radius
@@ -175,7 +176,7 @@ def test_track_anchored_init_moves_gaussians_by_interpolated_anchor_displacement
     means_d, _ = m.deformation.deform(m.gaussians.means, m.gaussians.quats)
     np.testing.assert_allclose((means_d - canon).numpy(), np.tile(dP, (len(canon), 1)), atol=1e-7)
     # zero initialisation leaves the deformation at the identity
-    z = Mapper(K, W, H, _cfg(iterations_first=0, iterations=0, pose_iterations=0, add_alpha=1e-6,
+    z = Mapper(K, W, H, _cfg(iterations_first=0, iterations=0, pose_iterations=0, add_alpha=1e-6, add_error=0.0,
                              deform_init="zero"))
     z.process(0, image, depth, None, np.eye(4), False)
     z.process(1, image, depth, None, np.eye(4), False, (prev, cur, None))

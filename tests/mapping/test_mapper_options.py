@@ -41,7 +41,7 @@ def test_converged_rule():
 def test_convergence_stop_bounds_the_iterations(scene):
     sc, frames = scene
     f = frames[0]
-    _, capped = _first(sc, f, iterations_first=40)
+    _, capped = _first(sc, f, iterations_first=40, converge_window=0)
     assert capped.iterations == 40
     _, early = _first(sc, f, iterations_first=40, converge_window=5, converge_rtol=0.9)
     assert early.iterations == 10  # two windows, then the (huge) tolerance says converged
@@ -84,9 +84,9 @@ def test_specular_pixels_leave_the_losses(scene):
     f = frames[0]
     img = f.left.copy()
     img[40:60, 60:90] = 0.97  # a white highlight
-    m = Mapper(sc.K, W, H, _cfg(specular=True))
+    m = Mapper(sc.K, W, H, _cfg(specular=True, seed_fill_px=0))
     r_on = m.process(0, img, f.depth_left, f.mask_left, f.T_w_c, False)
-    m_off = Mapper(sc.K, W, H, _cfg())
+    m_off = Mapper(sc.K, W, H, _cfg(seed_fill_px=0))
     r_off = m_off.process(0, img, f.depth_left, f.mask_left, f.T_w_c, False)
     # without depth fill the highlight (grown 2 px) is not seeded: fewer Gaussians, by about its area / 9
     area = 24 * 34
