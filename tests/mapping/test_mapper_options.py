@@ -92,7 +92,7 @@ def test_specular_pixels_leave_the_losses(scene):
     area = 24 * 34
     assert r_off.n_added - r_on.n_added == pytest.approx(area / 9, rel=0.15)
     # with the fill it is seeded (at the neighbours' depth), but still out of the photometric loss
-    m_fill = Mapper(sc.K, W, H, _cfg(specular=True, seed_fill_px=4))
+    m_fill = Mapper(sc.K, W, H, _cfg(specular=True, seed_fill_px=20))
     r_fill = m_fill.process(0, img, f.depth_left, f.mask_left, f.T_w_c, False)
     assert r_fill.n_added == pytest.approx(r_off.n_added, rel=0.02)
 
@@ -102,15 +102,17 @@ def test_seed_fill_closes_depth_holes(scene):
     f = frames[0]
     depth = f.depth_left.copy()
     holes = np.zeros_like(f.mask_left)
-    holes[30:100:12, 20:140:12] = True  # SGBM-like speckle holes, 5 px wide
-    holes = np.asarray(np.convolve(holes.ravel(), np.ones(5), "same").reshape(holes.shape) > 0)
-    holes = holes | np.roll(holes, 1, 0) | np.roll(holes, 2, 0) | np.roll(holes, -1, 0) | np.roll(holes, -2, 0)
+    for r in range(20, 110, 24):
+        for c in range(20, 150, 24):
+            holes[r:r + 9, c:c + 9] = True  # SGBM-like holes, 9 px wide
+    holes &= f.mask_left
     depth[holes] = 0.0
     alpha = {}
     for px in (0, 6):
-        m, _ = _first(sc, f, seed_fill_px=px)
-        alpha[px] = float(m.render(f.T_w_c)["alpha"][holes & f.mask_left].mean())
-    assert alpha[0] < alpha[6] and alpha[6] > 0.9
+        m = Mapper(sc.K, W, H, _cfg(seed_fill_px=px))
+        m.process(0, f.left, depth, f.mask_left, f.T_w_c, False)
+        alpha[px] = float(m.render(f.T_w_c)["alpha"][holes].mean())
+    assert alpha[0] < 0.8 and alpha[6] > 0.9
 
 
 def test_error_driven_growth_adds_where_the_colour_is_off(scene):
