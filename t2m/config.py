@@ -241,7 +241,8 @@ class MappingConfig:
     # new Gaussian scale = this x sqrt(mean squared 3-NN distance, existing Gaussians included)
     scale_factor: float = 0.8
     prune_opacity: float = 0.005  # Gaussians below this opacity are removed after each frame
-    max_gaussians: int = 20000  # upper bound on their number (the longest unseen are dropped first)
+    # upper bound on their number (the longest unseen are dropped first); 20000 cracked 640x480 maps (issue 17)
+    max_gaussians: int = 80000
     anchor_subsample: int = 64  # one anchor per this many Gaussians (random, seeded)
     anchor_k: int = 4  # nearest anchors per Gaussian (N of paper eq. 5)
     anchor_alpha: float = 45.0  # alpha of eq. 5, 1/m (predecessor: 4.5 per 0.1 m)

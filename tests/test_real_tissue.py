@@ -33,6 +33,7 @@ def run(tmp_path_factory):
     def on_frame(rec):
         t, frame, res = pipe.stage.last
         mask = np.asarray(frame.mask, bool) if frame.mask is not None else np.ones(frame.left.shape[:2], bool)
+        assert res.render is not None, rec.status  # every frame of this clip is mapped (none skipped)
         seen[rec.frame] = {"status": rec.status, "sharp": gradient_energy_ratio(res.render, frame.left, mask),
                            "psnr": masked_psnr(res.render, frame.left, mask), "mask": mask}
 

@@ -127,7 +127,7 @@ mapping:
   init_opacity: 0.8         # opacity of new Gaussians
   scale_factor: 0.8         # scale = this x sqrt(mean squared 3-NN distance)
   prune_opacity: 0.005      # remove Gaussians below this opacity
-  max_gaussians: 20000      # cap (longest unseen dropped first)
+  max_gaussians: 80000      # cap (longest unseen dropped first); 20000 cracked 640x480 maps
   anchor_subsample: 64      # one anchor per 64 Gaussians
   anchor_k: 4               # nearest anchors per Gaussian (paper eq. 5)
   anchor_alpha: 45.0        # alpha of eq. 5, 1/m

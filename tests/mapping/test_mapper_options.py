@@ -107,12 +107,16 @@ def test_seed_fill_closes_depth_holes(scene):
             holes[r:r + 9, c:c + 9] = True  # SGBM-like holes, 9 px wide
     holes &= f.mask_left
     depth[holes] = 0.0
-    alpha = {}
+    added, alpha = {}, {}
     for px in (0, 6):
-        m = Mapper(sc.K, W, H, _cfg(seed_fill_px=px))
-        m.process(0, f.left, depth, f.mask_left, f.T_w_c, False)
+        m = Mapper(sc.K, W, H, _cfg(seed_fill_px=px, iterations_first=0))
+        added[px] = m.process(0, f.left, depth, f.mask_left, f.T_w_c, False).n_added
         alpha[px] = float(m.render(f.T_w_c)["alpha"][holes].mean())
-    assert alpha[0] < 0.8 and alpha[6] > 0.9
+    # the fill seeds the holes' pixels of the stride-3 grid (4 px from their edge at most: all within 6 px)
+    grid = np.zeros_like(holes)
+    grid[::3, ::3] = True
+    assert added[6] - added[0] == int((holes & grid).sum())
+    assert alpha[6] > alpha[0] + 0.1  # before any optimisation closes them by growing the neighbours
 
 
 def test_error_driven_growth_adds_where_the_colour_is_off(scene):
