@@ -18,6 +18,7 @@ pluggable (any :class:`~t2m.frontend.depth.DepthEstimator` /
 
 from __future__ import annotations
 
+import logging
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,12 +27,33 @@ from typing import Any
 import numpy as np
 
 from t2m.config import Config
+from t2m.frontend.borders import BorderMask, detect_image_mask
 from t2m.frontend.depth import DepthEstimator, make_estimator
 from t2m.frontend.odometry import FrameResult, StereoOdometry
 from t2m.frontend.rectify import RectifiedSource, StereoRectifier
 from t2m.geometry.trajectory import Camera, Trajectory
 
-__all__ = ["FrontEnd", "FrontEndStep"]
+__all__ = ["FrontEnd", "FrontEndStep", "auto_image_mask"]
+
+log = logging.getLogger(__name__)
+
+
+def auto_image_mask(source: RectifiedSource, config: Config) -> BorderMask | None:
+    """The sequence's border mask from its first ``rectify.auto_mask_frames`` rectified left views.
+
+    None when ``rectify.auto_mask`` is off. Deterministic for a sequence (the first frames,
+    whatever range a run processes), so a resumed run finds the same mask.
+    """
+    if not config.rectify.auto_mask:
+        return None
+    n = min(len(source), int(config.rectify.auto_mask_frames))
+    found = detect_image_mask([source.frame(i).left for i in range(n)])
+    if found.kind != "none":
+        log.info("image mask: %s, %.1f %% of the image masked (no depth, tracks or loss there)",
+                 found.kind, 100 * found.fraction_masked)
+    elif "refused" in found.reason:
+        log.warning("image mask: %s", found.reason)
+    return found
 
 
 @dataclass
@@ -62,12 +84,20 @@ class FrontEnd:
             ``fB``, ``K`` and the size); default: ``config.depth``'s, built for the rig.
         tracker: a point tracker (default: the LK tracker of ``config.tracking``).
         use_gate: None = ``config.odometry.use_gate``; False = the no-gate ablation.
+        image_mask: (H, W) bool valid-image mask of the sequence (a recorded ``WS/image_mask.png``);
+            None = detect it (:func:`auto_image_mask`, unless ``rectify.auto_mask`` is off).
     """
 
     def __init__(self, raw: Any, rectifier: StereoRectifier, config: Config, estimator: Any = None,
-                 tracker: Any = None, use_gate: bool | None = None):
+                 tracker: Any = None, use_gate: bool | None = None, image_mask: np.ndarray | None = None):
         self.raw, self.rectifier, self.cfg = raw, rectifier, config
         self.source = RectifiedSource(raw, rectifier)
+        #: what the border detection found (None: a given mask, or detection off)
+        self.border: BorderMask | None = None
+        if image_mask is None:
+            self.border = auto_image_mask(self.source, config)
+            image_mask = None if self.border is None else self.border.valid
+        self.source.set_image_mask(image_mask)
         if estimator is None:
             estimator = make_estimator(config.depth, rectifier.fB, width=rectifier.size[0])
         elif not isinstance(estimator, DepthEstimator) and callable(estimator):
@@ -95,8 +125,9 @@ class FrontEnd:
         """Re-open the sequence of a workspace with the rectification the run recorded there."""
         from t2m.io.rectification import open_rectified
 
-        rectified = open_rectified(ws)
+        rectified = open_rectified(ws)  # with the image mask the run recorded, if any
         try:
+            kw.setdefault("image_mask", rectified.image_mask)
             return cls(rectified.source, rectified.rectifier, config, **kw)
         except BaseException:
             rectified.close()
@@ -115,6 +146,11 @@ class FrontEnd:
     def size(self) -> tuple[int, int]:
         """(width, height) of the rectified frames."""
         return self.rectifier.size
+
+    @property
+    def image_mask(self) -> np.ndarray | None:
+        """(H, W) bool valid-image mask ANDed into every frame's mask (None: no border)."""
+        return self.source.image_mask
 
     def frame(self, t: int) -> Any:
         """The rectified frame ``t``."""

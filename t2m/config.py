@@ -103,6 +103,10 @@ class TrackingConfig:
     photo_scale: float = 0.05  # confidence factor exp(-e_photo / photo_scale)
     mask_dilate_px: int = 3  # the tool mask is grown by this many px before rejecting points
     border_px: int = 4  # points closer than this to the image edge are dropped, px
+    # LK runs on the grey image with its local mean and contrast removed, over a Gaussian of this sigma as a
+    # fraction of the image width (0 = raw grey): real footage changes exposure between frames, which LK's
+    # brightness constancy does not survive (hamlyn6, docs/frontend-motion.md)
+    normalize_sigma: float = 0.05
 
 
 @dataclass
@@ -171,6 +175,10 @@ class RectifyConfig:
     """Stereo rectification (``t2m rectify``, ``t2m/frontend/rectify.py``)."""
 
     alpha: float = 0.0  # cv2.stereoRectify free scaling: 0 = only valid pixels (zoomed), 1 = every source pixel kept
+    # detect black / constant image borders and the scope's circular vignette once per sequence
+    # (t2m/frontend/borders.py) and mask them like the tool: no depth, no tracks, no loss there
+    auto_mask: bool = True
+    auto_mask_frames: int = 8  # the first this many frames the border detection looks at
 
     def validate(self) -> "RectifyConfig":
         return validate_section(self)
@@ -425,6 +433,7 @@ LIMITS: dict[str, Limit] = {
     "tracking.min_eig": NONNEG,
     "tracking.mask_dilate_px": Limit(0, MAX_IMAGE_SIDE),
     "tracking.border_px": Limit(0, MAX_IMAGE_SIDE // 2),  # and < half the frame: t2m/frontend/tracking.py
+    "tracking.normalize_sigma": Limit(0.0, 1.0),
     "tracking.*": POS,  # fb_max_px, fb_scale_px, photo_max, photo_scale
     "gate.tau": POS,  # rad; finite (inf would open the gate on every frame)
     "gate.min_flow_px": NONNEG,
@@ -444,6 +453,7 @@ LIMITS: dict[str, Limit] = {
     "odometry.seed": SEED,
     "odometry.*": POS,  # hold sigmas
     "rectify.alpha": UNIT,
+    "rectify.auto_mask_frames": Limit(1, 1000),
     "depth.block_size": Limit(1, 25, parity="odd"),
     "depth.p1": NONNEG,
     "depth.uniqueness": Limit(0, 100),

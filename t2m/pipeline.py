@@ -480,7 +480,7 @@ class Pipeline:
              logs: contextlib.ExitStack) -> dict[str, Any]:
         from tqdm import tqdm
 
-        from t2m.io.rectification import write_rectification
+        from t2m.io.rectification import write_image_mask, write_rectification
         from t2m.io.workspace import deferred_renames
 
         state = self._check_start()  # check first, write after
@@ -491,6 +491,7 @@ class Pipeline:
         with deferred_renames():
             save_config(self.cfg, self.ws.path("config.yaml"))
             write_rectification(self.ws, self.rect, source=self.data.resolve())
+            write_image_mask(self.ws, self.front.image_mask)
         first = self._restore(state) if state is not None else 0
         every = int(self.cfg.run.checkpoint_every)
         bar = tqdm(self.frames[first:], desc="t2m run", unit="frame", disable=not progress)

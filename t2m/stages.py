@@ -35,16 +35,21 @@ def rectify_sequence(data: str | Path, ws: str | Path, config: Config,
     (the path written).
     """
     from t2m.frontend.rectify import RectifiedSource, StereoRectifier, vertical_offset
-    from t2m.io.rectification import write_rectification
+    from t2m.chain import auto_image_mask
+    from t2m.io.rectification import write_image_mask, write_rectification
     from t2m.io.sources import open_sequence
     from t2m.io.workspace import Workspace
 
     ws = Workspace(ws)
     with open_sequence(data, size=size) as source:
         rect = StereoRectifier(source.calibration, alpha=config.rectify.alpha)
-        frame = RectifiedSource(source, rect).frame(0)
+        rectified = RectifiedSource(source, rect)
+        border = auto_image_mask(rectified, config)
+        rectified.set_image_mask(None if border is None else border.valid)
+        frame = rectified.frame(0)
         offset = vertical_offset(frame.left, frame.right, frame.mask)
         record = write_rectification(ws, rect, source=Path(data).resolve())
+        write_image_mask(ws, rectified.image_mask)
         save_config(config, ws.path("config.yaml"))
         n = len(source)
     return {**rect.summary(), "frames": n, "offset": offset, "record": record}

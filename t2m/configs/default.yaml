@@ -47,6 +47,7 @@ tracking:
   photo_scale: 0.05         # confidence exp(-e_photo / scale)
   mask_dilate_px: 3         # tool mask growth before rejecting points, px
   border_px: 4              # image border without tracks, px
+  normalize_sigma: 0.05     # LK on grey with local mean/contrast removed (Gaussian sigma / image width; 0 = raw)
 
 gate:
   mode: rigid               # rigid: robust rigid fit to the lifted tracks | sigma_theta: paper eq. 1
@@ -87,6 +88,8 @@ posegraph:
 
 rectify:
   alpha: 0.0                # stereoRectify free scaling: 0 = only valid pixels, 1 = all source pixels
+  auto_mask: true           # black/constant borders and circular vignette masked like the tool (WS/image_mask.png)
+  auto_mask_frames: 8       # first frames the border detection looks at
 
 depth:
   min_depth: 0.03           # nearest depth searched and kept, m

@@ -381,8 +381,9 @@ class RectifiedSource:
         rectifier: the :class:`StereoRectifier` of its rig.
 
     Frames keep their index and timestamp; ``mask`` is the rectified tool mask
-    AND the rectifier's valid region (or the valid region alone when the source
-    has no masks and the region is not the whole image; else None).
+    AND the rectifier's valid region AND the :attr:`image_mask` (the sequence's
+    black / constant border, :func:`t2m.frontend.borders.detect_image_mask`)
+    — or whichever of them exist; None when none does.
     """
 
     layout = "rectified"
@@ -398,6 +399,14 @@ class RectifiedSource:
         self.source = source
         self.rectifier = rectifier
         self._full_region = bool(rectifier.valid_region.all())
+        #: (H, W) bool valid-image mask of the sequence (its border masked), ANDed into every frame's mask
+        self.image_mask: np.ndarray | None = None
+
+    def set_image_mask(self, mask: Any) -> None:
+        """Use ``mask`` ((H, W) bool, True = image content, at the rectified size; None = none) on every frame."""
+        w, h = self.size
+        m = as_mask(mask, "mask", "RectifiedSource.set_image_mask", (h, w), cast=True)
+        self.image_mask = None if m is None or m.all() else m.copy()
 
     def __len__(self) -> int:
         return len(self.source)
@@ -449,6 +458,8 @@ class RectifiedSource:
             mask = self.rectifier.rectify_mask(f.mask) & self.rectifier.valid_region
         else:
             mask = None if self._full_region else self.rectifier.valid_region.copy()
+        if self.image_mask is not None:
+            mask = self.image_mask.copy() if mask is None else mask & self.image_mask
         return Frame(index=f.index, left=left, right=right, mask=mask, timestamp=f.timestamp)
 
     def __iter__(self) -> Iterator[Frame]:

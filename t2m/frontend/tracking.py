@@ -50,6 +50,7 @@ __all__ = [
     "LKTracker",
     "TrackLog",
     "check_frame",
+    "local_contrast",
 ]
 
 log = logging.getLogger(__name__)
@@ -153,6 +154,30 @@ def check_frame(image: Any, mask: Any, fn: str) -> tuple[np.ndarray, np.ndarray 
     return img, as_mask(mask, "mask", fn, img.shape[:2])
 
 
+#: :func:`local_contrast`: the normalised image's contrast (grey levels per local std) and its noise floor (grey
+#: levels: a flat patch keeps its noise instead of being stretched to full contrast).
+_CONTRAST_GAIN, _CONTRAST_FLOOR = 40.0, 2.0
+
+
+def local_contrast(grey: np.ndarray, sigma: float) -> np.ndarray:
+    """(H, W) uint8 grey with its local mean removed and its local contrast equalised.
+
+    ``(I − G_σ * I) / sqrt(G_σ * (I − G_σ * I)² + floor²)``, mapped around 128: a brightness
+    change (exposure, the light source's distance) or a slow shading gradient leaves it
+    unchanged, so Lucas–Kanade's brightness constancy holds again (the census/ZNCC idea).
+
+    Args:
+        grey: (H, W) uint8 grey image.
+        sigma: Gaussian sigma of the local statistics, px (> 0).
+    """
+    g = grey.astype(np.float32)
+    mean = cv2.GaussianBlur(g, (0, 0), float(sigma))
+    d = g - mean
+    var = cv2.GaussianBlur(d * d, (0, 0), float(sigma))
+    out = d / np.sqrt(var + _CONTRAST_FLOOR ** 2) * _CONTRAST_GAIN + 128.0
+    return np.clip(np.rint(out), 0, 255).astype(np.uint8)
+
+
 class _WindowBuffer:
     """The live tracks of the last W frames, assembled into Tracks on demand."""
 
@@ -239,8 +264,9 @@ class LKTracker(PointTracker):
         # The Python binding of calcOpticalFlowPyrLK does not accept the pyramid
         # list of cv2.buildOpticalFlowPyramid, so OpenCV builds the pyramids
         # inside each call; the grey image is still converted once per frame.
-        pyr = grey
         H, W = grey.shape
+        sigma = float(self.cfg.normalize_sigma) * W
+        pyr = local_contrast(grey, sigma) if sigma > 0 else grey
         usable = np.ones((H, W), np.uint8)
         if mask is not None:
             usable = mask.astype(np.uint8)

@@ -28,16 +28,58 @@ import numpy as np
 from t2m.errors import InputError
 from t2m.frontend.rectify import RectifiedSource, StereoRectifier
 from t2m.io.sources import open_sequence
-from t2m.io.workspace import Workspace, atomic_write_text
+from t2m.io.workspace import Workspace, atomic_write_image, atomic_write_text
 
 __all__ = ["RECTIFICATION_FILE", "rectification_path", "write_rectification", "read_rectification",
-           "load_rectifier", "open_rectified", "DATA_ENV", "resolve_source"]
+           "load_rectifier", "open_rectified", "DATA_ENV", "resolve_source", "IMAGE_MASK_FILE",
+           "write_image_mask", "read_image_mask"]
 
 #: Environment variable naming the sequence's new place when it moved since the run.
 DATA_ENV = "T2M_DATA"
 
 #: File name of the rectification record in a workspace.
 RECTIFICATION_FILE = "rectification.json"
+
+
+#: File name of the sequence's valid-image mask (its border masked; white = image) in a workspace.
+IMAGE_MASK_FILE = "image_mask.png"
+
+
+def write_image_mask(ws: Workspace | str | Path, mask: np.ndarray | None) -> Path | None:
+    """Write ``WS/image_mask.png`` (255 = image, 0 = border) atomically; None removes a stale one.
+
+    Returns the path written, or None.
+    """
+    ws = ws if isinstance(ws, Workspace) else Workspace(ws)
+    path = ws.path(IMAGE_MASK_FILE)
+    if mask is None:
+        path.unlink(missing_ok=True)
+        return None
+    atomic_write_image(path, np.asarray(mask, bool).astype(np.uint8) * 255)
+    return path
+
+
+def read_image_mask(ws: Workspace | str | Path, size: tuple[int, int] | None = None) -> np.ndarray | None:
+    """``WS/image_mask.png`` as (H, W) bool (True = image), or None when the workspace has none.
+
+    Raises:
+        InputError: the file is unreadable or not ``size`` (width, height).
+    """
+    from t2m.errors import SequenceError
+    from t2m.io.sources import read_mask
+
+    root = ws.root if isinstance(ws, Workspace) else Path(ws)
+    path = root / IMAGE_MASK_FILE
+    if not path.is_file():
+        return None
+    try:
+        mask = read_mask(path)
+    except SequenceError as exc:
+        raise InputError(str(exc)) from None
+    if size is not None and mask.shape != (size[1], size[0]):
+        raise InputError(f"{path}: {mask.shape[1]}x{mask.shape[0]}, the rectified frames are {size[0]}x{size[1]}; "
+                         "remove it (the next `t2m run` detects the border again)")
+    return mask
 
 
 def rectification_path(ws: Workspace | str | Path) -> Path:
@@ -196,4 +238,10 @@ def open_rectified(ws: Workspace | str | Path, data: str | Path | None = None) -
             f"{path}: the calibration of {src_path} differs from the one recorded by `t2m rectify`; "
             f"rerun `t2m rectify {src_path} --out {path.parent}`"
         )
-    return RectifiedSource(source, rect)
+    rectified = RectifiedSource(source, rect)
+    try:
+        rectified.set_image_mask(read_image_mask(ws, rect.size))
+    except BaseException:
+        source.close()
+        raise
+    return rectified
