@@ -18,6 +18,7 @@ pluggable (any :class:`~t2m.frontend.depth.DepthEstimator` /
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
 from dataclasses import dataclass, field
@@ -31,9 +32,10 @@ from t2m.frontend.borders import BorderMask, detect_image_mask
 from t2m.frontend.depth import DepthEstimator, make_estimator
 from t2m.frontend.odometry import FrameResult, StereoOdometry
 from t2m.frontend.rectify import RectifiedSource, StereoRectifier
+from t2m.geometry.scale import ScaleInfo, needs_observation, resolve_scale, wide_disparity_range
 from t2m.geometry.trajectory import Camera, Trajectory
 
-__all__ = ["FrontEnd", "FrontEndStep", "auto_image_mask"]
+__all__ = ["FrontEnd", "FrontEndStep", "auto_image_mask", "resolve_config"]
 
 log = logging.getLogger(__name__)
 
@@ -54,6 +56,31 @@ def auto_image_mask(source: RectifiedSource, config: Config) -> BorderMask | Non
     elif "refused" in found.reason:
         log.warning("image mask: %s", found.reason)
     return found
+
+
+def resolve_config(source: RectifiedSource, config: Config, estimator: Any = None) -> tuple[Config, ScaleInfo]:
+    """``config`` with its ``auto`` depth range and alignment thresholds derived for the sequence's rig.
+
+    The first frame is observed (its disparities) with ``estimator`` when one is given (precomputed
+    maps), else with SGBM over a wide search (:func:`~t2m.geometry.scale.wide_disparity_range`);
+    see :func:`~t2m.geometry.scale.resolve_scale`. Logs what was derived.
+    """
+    fB, width = source.fB, source.size[0]
+    disparity = None
+    if needs_observation(config) and len(source):
+        if estimator is None:
+            lo, hi = wide_disparity_range(fB, width)
+            estimator = make_estimator(dataclasses.replace(config.depth, min_depth=lo, max_depth=hi), fB, width=width)
+        depth = estimator.estimate_frame(source.frame(0)).depth
+        with np.errstate(divide="ignore"):
+            disparity = np.where(depth > 0, fB / np.maximum(depth, 1e-12), 0.0)
+    resolved, info = resolve_scale(config, fB, width, disparity)
+    if info.resolved:
+        log.info("scale (f*B %.4g px*m, first-frame disparity %s px): %s", fB,
+                 "none" if info.disparity_median_px is None else
+                 f"{info.disparity_far_px:.1f}..{info.disparity_median_px:.1f} (far..median)",
+                 ", ".join(f"{k} {v:.4g}" for k, v in info.resolved.items()))
+    return resolved, info
 
 
 @dataclass
@@ -98,10 +125,13 @@ class FrontEnd:
             self.border = auto_image_mask(self.source, config)
             image_mask = None if self.border is None else self.border.valid
         self.source.set_image_mask(image_mask)
+        if estimator is not None and not isinstance(estimator, DepthEstimator) and callable(estimator):
+            estimator = estimator(rectifier)
+        # the auto depth range / thresholds, derived once for this rig (t2m/geometry/scale.py)
+        config, self.scale = resolve_config(self.source, config, estimator)
+        self.cfg = config
         if estimator is None:
             estimator = make_estimator(config.depth, rectifier.fB, width=rectifier.size[0])
-        elif not isinstance(estimator, DepthEstimator) and callable(estimator):
-            estimator = estimator(rectifier)
         self.estimator = estimator
         # the world frame is the raw left camera of the first frame (as groundtruth.txt)
         self.odometry = StereoOdometry(rectifier.K, config, tracker=tracker, use_gate=use_gate,

@@ -39,6 +39,12 @@ from t2m.options import (
     choices,
 )
 
+#: A scale-dependent field's value that is derived per sequence from the calibration and the first frame's
+#: disparities (:func:`t2m.geometry.scale.resolve_scale`, docs/scale.md) instead of written in the config.
+AUTO = "auto"
+#: The annotation of such a field: a number, or :data:`AUTO`.
+AutoFloat = typing.Union[float, typing.Literal["auto"]]
+
 DEFAULT_CONFIG = Path(__file__).resolve().parent / "configs" / "default.yaml"
 
 # The allowed values of the option fields, from their Literal types (t2m/options.py).
@@ -127,7 +133,7 @@ class GateConfig:
 class AlignConfig:
     """RANSAC + robust Umeyama alignment of lifted tracks, paper eq. 2 (``t2m/geometry/align.py``)."""
 
-    threshold: float = 0.002  # inlier distance, m
+    threshold: AutoFloat = AUTO  # inlier distance, m (auto: 0.7 px of disparity at the first frame's median depth)
     max_iterations: int = 1000  # cap on RANSAC hypotheses
     confidence_level: float = 0.999  # probability of drawing one all-inlier sample (adaptive count)
     kernel: RobustKernel = "huber"  # IRLS kernel on the inliers
@@ -135,8 +141,8 @@ class AlignConfig:
     min_inliers: int = 12  # fewer inliers: degenerate (pose held)
     # pycolmap (COLMAP LO-RANSAC, faster, same accuracy after IRLS) | ransac (t2m reference)
     sampler: RansacSampler = "pycolmap"
-    min_depth: float = 0.005  # lifted points nearer than this are invalid, m
-    max_depth: float = 0.5  # lifted points farther than this are invalid, m
+    min_depth: AutoFloat = AUTO  # lifted points nearer than this are invalid, m (auto: depth.min_depth)
+    max_depth: AutoFloat = AUTO  # lifted points farther than this are invalid, m (auto: depth.max_depth)
     max_depth_jump: float = 0.05  # relative depth spread of the 2x2 neighbourhood above this: edge, invalid
     refine: AlignRefine = "reprojection"  # reprojection (LM on the inliers' 2D error after the 3D fit) | none
 
@@ -192,8 +198,10 @@ LR_CHECKS = choices(LRCheck)
 class DepthConfig:
     """Stereo depth: SGBM + left-right check + WLS filter (``t2m depth``, ``t2m/frontend/depth.py``)."""
 
-    min_depth: float = 0.03  # nearest depth searched and kept, m (sets the largest disparity)
-    max_depth: float = 0.20  # farthest depth kept, m (sets the smallest disparity)
+    # nearest depth searched and kept, m (sets the largest disparity; auto: disparity width / 6)
+    min_depth: AutoFloat = AUTO
+    # farthest depth kept, m (sets the smallest disparity; auto: a third of the first frame's smallest disparity)
+    max_depth: AutoFloat = AUTO
     block_size: int = 5  # SGBM matching block side, px (odd)
     p1: float = 8.0  # SGBM P1 per block pixel (P1 = p1 * block_size^2): penalty of +-1 px disparity steps
     p2: float = 32.0  # SGBM P2 per block pixel: penalty of larger jumps (> p1)
@@ -298,8 +306,8 @@ class RunConfig:
     refine_sigma_rot: float = 0.002  # the same, rad
     save_renders: bool = True  # write WS/renders/NNNNNN.png
     save_render_depth: bool = False  # also write the rendered depth, WS/renders/depth/NNNNNN.npy (float32 m)
-    mesh_voxel: float = 0.001  # TSDF voxel of the exported mesh, m
-    mesh_trunc: float = 0.004  # TSDF truncation distance, m
+    mesh_voxel: AutoFloat = AUTO  # TSDF voxel of the exported mesh, m (auto: the map's median depth / 60)
+    mesh_trunc: AutoFloat = AUTO  # TSDF truncation distance, m (auto: 4 voxels)
     mesh_min_component: int = 100  # mesh.ply: connected components of fewer triangles are dropped (0 = keep all)
     sh_degree: int = 0  # gaussians.ply SH degree: 0 = f_dc only; 1..3 add zero f_rest_* (3: the 45 Inria loaders want)
 
@@ -334,6 +342,8 @@ class Config:
             validate_section(getattr(self, name), origins)
         for lo_key, hi_key in ORDERED:
             lo, hi = _get(self, lo_key), _get(self, hi_key)
+            if AUTO in (lo, hi):  # resolved per sequence, checked there (t2m.geometry.scale)
+                continue
             if not lo < hi:
                 key = max((lo_key, hi_key), key=lambda k: _rank((origins or {}).get(k)))
                 raise ConfigError(f"{_label(key, origins)}: need {lo_key} < {hi_key}, got {lo} and {hi}")
@@ -553,6 +563,9 @@ def validate_section(section: Any, origins: dict[str, str] | None = None) -> Any
         elif key in STRING_CHOICES:
             if str(value).upper() not in STRING_CHOICES[key]:
                 problem = f"expected one of {STRING_CHOICES[key]}, got {value!r}"
+        elif typ == AutoFloat:
+            if value != AUTO:
+                problem = (_cached_limit(key) or FINITE).problem(value)
         elif typ in (int, float) and not isinstance(value, bool):
             problem = (_cached_limit(key) or FINITE).problem(value)
         if problem:
@@ -566,6 +579,10 @@ def _coerce(value: Any, typ: Any, where: str) -> Any:
     An option field (a ``Literal`` of strings) is read as a string here; ``validate``
     checks the value against its choices (and every number against :data:`LIMITS`).
     """
+    if typ == AutoFloat:
+        if isinstance(value, str) and value.strip().lower() == AUTO:
+            return AUTO
+        return _number(value, float, f"{where} (a number or {AUTO!r})")
     if typing.get_origin(typ) is typing.Literal:
         typ = str
     if typ is bool:

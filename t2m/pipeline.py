@@ -47,7 +47,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from t2m.config import Config, save_config
+from t2m.config import AUTO, Config, save_config
 from t2m.errors import InputError
 
 log = logging.getLogger(__name__)
@@ -257,6 +257,9 @@ class Pipeline:
         from t2m.io.trajectory import read_pose_prior
 
         self.front = FrontEnd.open(self.data, self.cfg, size=self.size, **self._plugins)
+        # the resolved configuration (auto depth range / thresholds derived for this rig): what the
+        # mapper, config.yaml and a resumed run see
+        self.cfg = self.front.cfg
         self.raw, self.rect, self.odo = self.front.raw, self.front.rectifier, self.front.odometry
         n = len(self.raw)
         end = n if self.end is None else min(int(self.end), n)
@@ -430,11 +433,12 @@ class Pipeline:
         from t2m.io.workspace import remove_orphaned_temporaries
 
         for key in ("mesh_voxel", "mesh_trunc"):
-            v = float(getattr(self.cfg.run, key))
-            if not (np.isfinite(v) and v > 0):
+            v = getattr(self.cfg.run, key)
+            if v != AUTO and not (np.isfinite(float(v)) and float(v) > 0):
                 raise ConfigError(f"run.{key}: must be a positive number of metres (the mesh export at the end "
                                   f"needs it), got {v}")
-        if not self.cfg.run.mesh_trunc > self.cfg.run.mesh_voxel:
+        if AUTO not in (self.cfg.run.mesh_trunc, self.cfg.run.mesh_voxel) and \
+                not self.cfg.run.mesh_trunc > self.cfg.run.mesh_voxel:
             raise ConfigError(f"run.mesh_trunc ({self.cfg.run.mesh_trunc}) must exceed run.mesh_voxel "
                               f"({self.cfg.run.mesh_voxel})")
         remove_orphaned_temporaries(self.ws.root)
@@ -536,22 +540,41 @@ def export_gaussians(g: dict[str, np.ndarray], path: str | Path, sh_degree: int 
     return int(n)
 
 
-def export_mesh(mapper: Any, path: str | Path, T_w_c_rect: list[np.ndarray], voxel: float, trunc: float,
-                min_component: int = 0) -> dict:
+def export_mesh(mapper: Any, path: str | Path, T_w_c_rect: list[np.ndarray], voxel: Any, trunc: Any,
+                min_component: int = 0, depth_max: Any = None) -> dict:
     """TSDF fusion of the map rendered at every given pose (rectified left camera) into ``path``.
+
+    ``voxel`` / ``trunc``: m, or ``"auto"`` (:func:`t2m.geometry.scale.mesh_scale`: from the map's
+    rendered depth); ``depth_max``: farthest depth fused, m (the run's ``depth.max_depth``), or
+    None / ``"auto"``: twice the farthest rendered depth. A map that renders nothing, or nothing
+    within ``depth_max``, gives ``{"vertices": 0}`` and a warning, no file.
 
     The mesh is the map's own surface, consistent across views, rather than the
     noisier per-frame stereo depth; pixels the map covers with alpha < 0.5 are left out.
     Connected components of fewer than ``min_component`` triangles (floaters) are dropped
     (:func:`~t2m.qa.mesh.drop_small_components`); the summary counts them.
     """
+    from t2m.geometry.scale import mesh_scale
     from t2m.qa.mesh import TSDFFusion, drop_small_components, mesh_summary, write_mesh
 
-    fusion = TSDFFusion(mapper.K, mapper.width, mapper.height, voxel=voxel, sdf_trunc=trunc)
-    for T_w_c in T_w_c_rect:
+    def view(T_w_c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         r = mapper.render(T_w_c)
-        d = np.where(r["alpha"] > 0.5, r["depth"], 0.0).astype(np.float32)
-        fusion.integrate(d, np.clip(r["rgb"], 0, 1), T_w_c)
+        return np.where(r["alpha"] > 0.5, r["depth"], 0.0).astype(np.float32), np.clip(r["rgb"], 0, 1)
+
+    # the scale of an `auto` voxel and of an unknown range: the map's depth at up to 8 of the poses
+    probe = [view(T_w_c_rect[i])[0] for i in np.unique(np.linspace(0, len(T_w_c_rect) - 1, 8).astype(int))] \
+        if len(T_w_c_rect) else []
+    if not any((d > 0).any() for d in probe):
+        log.warning("the map renders no depth at the processed poses; %s not written", path)
+        return {"vertices": 0}
+    voxel, trunc = mesh_scale(voxel, trunc, np.concatenate([d.ravel() for d in probe]))
+    if depth_max is None or depth_max == AUTO:
+        depth_max = 2.0 * max(float(d.max()) for d in probe)
+    fusion = TSDFFusion(mapper.K, mapper.width, mapper.height, voxel=voxel, sdf_trunc=trunc,
+                        depth_max=float(depth_max))
+    for T_w_c in T_w_c_rect:
+        d, rgb = view(T_w_c)
+        fusion.integrate(d, rgb, T_w_c)
     mesh = fusion.extract_mesh()
     if len(mesh.vertices) == 0:
         log.warning("TSDF fusion gave an empty mesh; %s not written", path)
@@ -580,7 +603,7 @@ def export_map(mapper: Any, out_dir: str | Path, T_w_c_rect: list[np.ndarray], c
         return out
     if mesh:
         out["mesh"] = export_mesh(mapper, out_dir / "mesh.ply", T_w_c_rect, cfg.run.mesh_voxel, cfg.run.mesh_trunc,
-                                  cfg.run.mesh_min_component)
+                                  cfg.run.mesh_min_component, depth_max=cfg.depth.max_depth)
     if pointcloud:
         cam = T_w_c_rect[0][:3, 3] if len(T_w_c_rect) else None
         cloud, qa = pointcloud_qa(g["means"].astype(np.float64), np.clip(sh_to_rgb(g["f_dc"]), 0, 1),

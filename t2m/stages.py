@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from t2m.config import Config, save_config
+from t2m.config import AUTO, Config, save_config
 from t2m.errors import InputError
 from t2m.imageops import to_uint8
 from t2m.pipeline import FrameRecord, MappingStage, export_map, load_checkpoint, summarise
@@ -65,6 +65,7 @@ def depth_workspace(ws: str | Path, config: Config, precomputed: str | Path | No
     """
     from tqdm import tqdm
 
+    from t2m.chain import resolve_config
     from t2m.frontend.depth import make_estimator
     from t2m.io.depth import DepthFolder, write_workspace_depth
     from t2m.io.rectification import open_rectified
@@ -74,6 +75,7 @@ def depth_workspace(ws: str | Path, config: Config, precomputed: str | Path | No
     coverage, empty, seconds = [], [], []
     with open_rectified(ws) as source:
         maps = DepthFolder(precomputed) if precomputed is not None else None
+        config, _ = resolve_config(source, config)  # the auto depth range for this rig
         estimator = make_estimator(config.depth, source.fB, maps, width=source.size[0])
         for frame in tqdm(source, total=len(source), desc="depth", unit="frame", disable=not progress, leave=False):
             t0 = time.perf_counter()
@@ -87,7 +89,8 @@ def depth_workspace(ws: str | Path, config: Config, precomputed: str | Path | No
                 empty.append(frame.index)
                 log.warning("frame %d: depth invalid everywhere (written as zeros; later stages skip it)", frame.index)
     save_config(config, ws.path("config.yaml"))
-    return {"coverage": coverage, "empty": empty, "seconds": seconds}
+    return {"coverage": coverage, "empty": empty, "seconds": seconds,
+            "min_depth": config.depth.min_depth, "max_depth": config.depth.max_depth}
 
 
 def track_workspace(ws: str | Path, config: Config, progress: bool = False) -> dict[str, Any]:
@@ -139,6 +142,14 @@ def gate_workspace(ws: str | Path, config: Config) -> list[Any]:
     data = read_tracks(ws / "tracks.npz")
     if "K" not in data:
         raise InputError(f"{ws / 'tracks.npz'}: no intrinsics K (written by an older t2m?): run `t2m track WS` again")
+    if config.align.threshold == AUTO:  # derived from the rig and the first frame's lifted tracks' depth
+        from t2m.geometry.scale import resolve_scale
+        from t2m.io.rectification import load_rectifier
+
+        rect = load_rectifier(ws)
+        z = data["obs_P_c"][data["obs_frame"] == data["frames"][0], 2] if len(data["frames"]) else np.zeros(0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            config, _ = resolve_scale(config, rect.fB, rect.size[0], np.where(z > 0, rect.fB / z, 0.0))
     gate = MotionGate(config.gate, config.align, data["K"], seed=config.odometry.seed)
     results = [gate.decide(q0, q1, w, P0, P1, frame=f)
                for _, f, q0, q1, w, P0, P1 in consecutive_lifted_pairs(data)]

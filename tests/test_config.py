@@ -74,7 +74,8 @@ def test_bad_files(tmp_path: Path):
         ("gate.tau=inf", "--set gate.tau=inf: must be a finite number, got inf"),
         ("gate.tau=nan", "--set gate.tau=nan: must be a finite number, got nan"),
         ("tracking.border_px=100000", "--set tracking.border_px=100000: must be in [0, 4096], got 100000"),
-        ("align.min_depth=0.6", "--set align.min_depth=0.6: need align.min_depth < align.max_depth, got 0.6 and 0.5"),
+        ("align.min_depth=-1", "--set align.min_depth=-1: must be > 0, got -1.0"),
+        ("align.threshold=nope", "--set align.threshold=nope (a number or 'auto'): expected a number, got 'nope'"),
         ("mapping.iterations=1.0e+23", "--set mapping.iterations=1.0e+23: must be in [0, 100000], got 1e+23"),
         ("mapping.iterations=1e30", "--set mapping.iterations=1e30: must be in [0, 100000], got 1e+30"),
         ("run.checkpoint_every=-1", "--set run.checkpoint_every=-1: must be >= 0, got -1"),
@@ -101,11 +102,12 @@ def test_file_errors_name_the_file_and_the_key(tmp_path: Path):
     f.write_text("posegraph:\n  anchor_sigma: .nan\n")
     with pytest.raises(ConfigError, match=r"^.*c\.yaml: posegraph\.anchor_sigma: must be a finite number, got nan$"):
         load_config(f)
-    f.write_text("depth:\n  min_depth: 0.3\n")
+    f.write_text("depth:\n  min_depth: 0.3\n  max_depth: 0.2\n")
     with pytest.raises(ConfigError, match=r"c\.yaml: depth\.min_depth: need depth\.min_depth < depth\.max_depth"):
         load_config(f)
     # the override wins the blame when it makes the pair inconsistent
-    f.write_text("depth:\n  min_depth: 0.05\n")
+    f.write_text("depth:\n  min_depth: 0.05\n")  # max_depth auto: the pair is checked once both are numbers
+    load_config(f)
     with pytest.raises(ConfigError, match=r"^--set depth\.max_depth=0\.04: need depth\.min_depth < depth\.max_depth"):
         load_config(f, ["depth.max_depth=0.04"])
 

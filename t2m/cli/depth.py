@@ -46,7 +46,7 @@ def run(args: argparse.Namespace) -> int:
     )
     print(
         f"t2m depth: {len(cov)} frames, {kind}, "
-        f"range {cfg.depth.min_depth * 100:.0f}-{cfg.depth.max_depth * 100:.0f} cm\n"
+        f"range {r['min_depth'] * 100:.3g}-{r['max_depth'] * 100:.3g} cm\n"
         f"t2m depth: coverage of usable (tissue) pixels: median {100 * np.median(cov):.1f} %, "
         f"min {100 * cov.min():.1f} %; {len(empty)} frame(s) with no valid depth"
         f"{' (' + ', '.join(map(str, empty[:10])) + (', ...' if len(empty) > 10 else '') + ')' if empty else ''}; "

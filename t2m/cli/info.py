@@ -49,8 +49,12 @@ def describe(source: FrameSource, config: Config | None = None) -> dict[str, Any
     from t2m.frontend.depth import disparity_range
     from t2m.frontend.rectify import StereoRectifier
 
-    depth = (config or Config()).depth
+    from t2m.chain import resolve_config
+    from t2m.frontend.rectify import RectifiedSource
+
     rect = StereoRectifier(source.calibration)
+    # an `auto` depth range is derived from the rig and the first frame (t2m/geometry/scale.py)
+    depth = resolve_config(RectifiedSource(source, rect), config or Config())[0].depth
     d_min, n = disparity_range(rect.fB, depth.min_depth, depth.max_depth, rect.size[0])
     calib = source.calibration.summary()
     calib["baseline_mm"] = calib["baseline_m"] * 1e3

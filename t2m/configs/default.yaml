@@ -60,15 +60,15 @@ gate:
   min_tracks: 10            # fewer correspondences: gate closed, pose held
 
 align:
-  threshold: 0.002          # inlier distance, m
+  threshold: auto           # inlier distance, m (auto: 0.7 px of disparity at the first frame's median depth)
   max_iterations: 1000      # RANSAC hypotheses cap
   confidence_level: 0.999   # adaptive RANSAC confidence
   kernel: huber             # huber | cauchy | none
   irls_iterations: 10       # IRLS rounds
   min_inliers: 12           # fewer inliers: degenerate
   sampler: pycolmap         # pycolmap | ransac
-  min_depth: 0.005          # m
-  max_depth: 0.5            # m
+  min_depth: auto           # lifted points nearer are invalid, m (auto: depth.min_depth)
+  max_depth: auto           # lifted points farther are invalid, m (auto: depth.max_depth)
   max_depth_jump: 0.05      # relative 2x2 depth spread marking an edge
   refine: reprojection      # reprojection (LM on the inliers' 2D error after the 3D fit) | none
 
@@ -92,8 +92,8 @@ rectify:
   auto_mask_frames: 8       # first frames the border detection looks at
 
 depth:
-  min_depth: 0.03           # nearest depth searched and kept, m
-  max_depth: 0.2            # farthest depth kept, m
+  min_depth: auto           # nearest depth searched and kept, m (auto: disparity of 1/6 image width)
+  max_depth: auto           # farthest depth kept, m (auto: 1/3 of the first frame's smallest disparity)
   block_size: 5             # SGBM block side, px (odd)
   p1: 8.0                   # SGBM P1 per block pixel
   p2: 32.0                  # SGBM P2 per block pixel
@@ -172,7 +172,7 @@ run:
   refine_sigma_rot: 0.002   # the same, rad
   save_renders: true        # WS/renders/NNNNNN.png
   save_render_depth: false  # WS/renders/depth/NNNNNN.npy, rendered depth (float32 m) for `t2m eval`'s depth metrics
-  mesh_voxel: 0.001         # TSDF voxel of mesh.ply, m
-  mesh_trunc: 0.004         # TSDF truncation, m
+  mesh_voxel: auto          # TSDF voxel of mesh.ply, m (auto: the map's median depth / 60)
+  mesh_trunc: auto          # TSDF truncation, m (auto: 4 voxels)
   mesh_min_component: 100   # mesh.ply: drop connected components of fewer triangles (floaters; 0 = keep all)
   sh_degree: 0              # gaussians.ply SH degree (3: zero f_rest_0..44, as Inria-derived loaders expect)

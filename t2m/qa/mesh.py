@@ -120,14 +120,20 @@ class TSDFFusion:
         T = np.asarray(T_w_c, np.float64)
         if T.shape != (4, 4) or not np.all(np.isfinite(T)):
             raise InputError(f"TSDFFusion.integrate: T_w_c must be a finite (4, 4) pose, got {T.shape}")
+        D = np.where(D <= self.depth_max, D, 0.0).astype(np.float32)  # Open3D ignores them anyway
         if not np.any(D > 0):
-            return  # nothing to fuse (Open3D would abort: no block touched)
+            return  # nothing to fuse (Open3D would abort: "No block is touched in TSDF volume")
         d = o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(D))).to(self._device)
         c = o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(C))).to(self._device)
         T_c_w = o3c.Tensor(np.linalg.inv(T), o3c.float64)  # Open3D's extrinsic is world-to-camera
         trunc_mult = self.sdf_trunc / self.voxel
-        blocks = self._grid.compute_unique_block_coordinates(d, self._K, T_c_w, 1.0, self.depth_max,
-                                                             trunc_voxel_multiplier=trunc_mult)
+        try:
+            blocks = self._grid.compute_unique_block_coordinates(d, self._K, T_c_w, 1.0, self.depth_max,
+                                                                 trunc_voxel_multiplier=trunc_mult)
+        except RuntimeError as exc:  # every valid pixel outside the volume Open3D can hash
+            if "No block is touched" not in str(exc):
+                raise
+            return
         self._grid.integrate(blocks, d, c, self._K, T_c_w, 1.0, self.depth_max, trunc_voxel_multiplier=trunc_mult)
         self.frames += 1
 

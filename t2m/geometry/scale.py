@@ -1,0 +1,173 @@
+"""Scale-aware defaults: the depth range, alignment thresholds and TSDF voxel from the rig (docs/scale.md).
+
+An endoscope sees tissue at 3–20 cm with f·B ≈ 1–4 px·m; a room-scale stereo
+camera (EuRoC: f·B ≈ 50 px·m) sees walls at 1–10 m. Constants written for one
+are wrong for the other (the depth range drops everything, the 2 mm inlier
+threshold is below the depth noise). The scale-dependent fields of the
+configuration default to ``auto`` and are resolved here, once per sequence,
+from the rectified rig (``fB`` = f·B, px·m; the image width) and the
+disparities of the first frame (SGBM over a wide search), in disparity pixels —
+the unit in which stereo error is the same at every scale:
+
+- ``depth.min_depth`` = fB / (width / 6): the largest disparity searched is a
+  sixth of the image width (a nearer point is seen by both views in less than
+  5/6 of the image, and SGBM's invalid left band grows with the search);
+- ``depth.max_depth`` = fB / max(d_far / 3, 1 px): three times farther than the
+  farthest point of the first frame (``d_far``: its 2nd-percentile disparity),
+  never beyond 1 px of disparity;
+- ``align.min_depth`` / ``align.max_depth`` = the depth range (a lifted track
+  outside it has no depth anyway);
+- ``align.threshold`` = 0.7 px · z0² / fB: 0.7 px of disparity error at the
+  first frame's median depth z0 (depth noise grows as z²/(f·B));
+- ``run.mesh_voxel`` = z / 60 at the map's median rendered depth z (resolved at
+  export, :func:`mesh_scale`), ``run.mesh_trunc`` = 4 voxels.
+
+On t2m's synthetic scenes (320×256, f·B = 1.14 px·m, tissue at 6 cm) the rule
+gives the SGBM search of the old constants (disparities 5–52 → 6–53) and an
+inlier threshold of 2.0 mm (was 2 mm), i.e. the endoscope values; explicit
+numbers in a configuration are kept as they are.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from t2m.config import AUTO, Config
+from t2m.errors import InputError
+
+__all__ = ["ScaleInfo", "resolve_scale", "mesh_scale", "wide_disparity_range", "needs_observation",
+           "NEAR_FRACTION", "FAR_FACTOR", "MIN_DISPARITY_PX", "THRESHOLD_PX", "VOXEL_DEPTH_RATIO", "TRUNC_VOXELS"]
+
+#: The rule's constants (module docstring): the largest disparity searched as a fraction of the width; how much
+#: farther than the first frame's farthest point the range reaches; the smallest disparity kept, px; the inlier
+#: threshold in disparity px at the median depth; the mesh voxel as a fraction of the depth; truncation, voxels.
+NEAR_FRACTION, FAR_FACTOR, MIN_DISPARITY_PX, THRESHOLD_PX, VOXEL_DEPTH_RATIO, TRUNC_VOXELS = (
+    1 / 6, 3.0, 1.0, 0.7, 1 / 60, 4.0)
+#: Percentiles of the first frame's disparities taken as its farthest point and its median; the least fraction
+#: of pixels with a disparity for the observation to count.
+FAR_PERCENTILE, MIN_VALID_FRACTION = 2.0, 0.01
+
+_DEPTH_KEYS = ("depth.min_depth", "depth.max_depth", "align.min_depth", "align.max_depth", "align.threshold")
+
+
+@dataclass
+class ScaleInfo:
+    """What :func:`resolve_scale` derived, for the run log and ``metrics.json``.
+
+    Attributes:
+        fB: px·m of the rectified rig.
+        width: image width, px.
+        disparity_far_px, disparity_median_px: the first frame's 2nd-percentile and median disparity (None
+            without an observation).
+        resolved: ``"section.key" -> value`` of every field that was ``auto``.
+    """
+
+    fB: float
+    width: int
+    disparity_far_px: float | None
+    disparity_median_px: float | None
+    resolved: dict[str, float]
+
+    def summary(self) -> dict[str, Any]:
+        return {"fB": self.fB, "width": self.width, "disparity_far_px": self.disparity_far_px,
+                "disparity_median_px": self.disparity_median_px, "resolved": dict(self.resolved)}
+
+
+def _get(cfg: Config, key: str) -> Any:
+    section, name = key.split(".")
+    return getattr(getattr(cfg, section), name)
+
+
+def _set(cfg: Config, key: str, value: float) -> None:
+    section, name = key.split(".")
+    setattr(getattr(cfg, section), name, float(value))
+
+
+def needs_observation(cfg: Config) -> bool:
+    """True when a field that needs the first frame's disparities is ``auto``."""
+    return any(_get(cfg, k) == AUTO for k in ("depth.max_depth", "align.threshold", "align.max_depth"))
+
+
+def wide_disparity_range(fB: float, width: int) -> tuple[float, float]:
+    """``(min_depth, max_depth)`` m of the wide search the first frame is observed with: 1 px .. width / 4."""
+    return fB / max(width / 4.0, 2.0), fB / MIN_DISPARITY_PX
+
+
+def resolve_scale(cfg: Config, fB: float, width: int, disparity: Any = None) -> tuple[Config, ScaleInfo]:
+    """A copy of ``cfg`` with every ``auto`` depth/alignment field derived (module docstring).
+
+    Args:
+        cfg: the configuration (explicit numbers are kept).
+        fB: f·B of the rectified rig, px·m (> 0).
+        width: rectified image width, px.
+        disparity: the first frame's disparities, px (any shape; <= 0 or non-finite = invalid), or None
+            (then ``max_depth`` falls back to 1 px of disparity and the threshold's depth to the middle,
+            in disparity, of the depth range).
+
+    Returns:
+        ``(resolved config, ScaleInfo)``; ``run.mesh_voxel`` / ``run.mesh_trunc`` stay ``auto`` here
+        (:func:`mesh_scale` resolves them from the map at export).
+
+    Raises:
+        InputError: ``fB`` or ``width`` not positive, or explicit and derived values that contradict
+            (``min_depth >= max_depth``).
+    """
+    if not (math.isfinite(fB) and fB > 0) or int(width) < 2:
+        raise InputError(f"resolve_scale: need fB > 0 px*m and a width >= 2 px, got {fB}, {width}")
+    out = copy.deepcopy(cfg)
+    d_far = d_med = None
+    if disparity is not None:
+        d = np.asarray(disparity, np.float64).ravel()
+        ok = d[np.isfinite(d) & (d > 0)]
+        if ok.size >= max(16, MIN_VALID_FRACTION * d.size):
+            d_far, d_med = float(np.percentile(ok, FAR_PERCENTILE)), float(np.median(ok))
+    d_near = max(math.floor(int(width) * NEAR_FRACTION), 2.0 * MIN_DISPARITY_PX)
+    # (1 + 1e-9): fB / min_depth must round back to d_near, not to d_near + 1 (one more SGBM block of 16)
+    derived = {"depth.min_depth": fB / d_near * (1.0 + 1e-9),
+               "depth.max_depth": fB / max(d_far / FAR_FACTOR if d_far else MIN_DISPARITY_PX, MIN_DISPARITY_PX)}
+    resolved: dict[str, float] = {}
+    for key in ("depth.min_depth", "depth.max_depth"):
+        if _get(out, key) == AUTO:
+            _set(out, key, derived[key])
+            resolved[key] = float(derived[key])
+    for key, src in (("align.min_depth", "depth.min_depth"), ("align.max_depth", "depth.max_depth")):
+        if _get(out, key) == AUTO:
+            _set(out, key, _get(out, src))
+            resolved[key] = float(_get(out, src))
+    if out.align.threshold == AUTO:
+        # z0: the first frame's median depth, else the middle (in disparity) of the kept range
+        d0 = d_med if d_med else 0.5 * (fB / out.depth.min_depth + fB / out.depth.max_depth)
+        z0 = fB / d0
+        out.align.threshold = float(THRESHOLD_PX * z0 * z0 / fB)  # σ_z = z² σ_d / (f·B)
+        resolved["align.threshold"] = out.align.threshold
+    for lo, hi in (("depth.min_depth", "depth.max_depth"), ("align.min_depth", "align.max_depth")):
+        if not _get(out, lo) < _get(out, hi):
+            raise InputError(f"{lo} = {_get(out, lo):.4g} m and {hi} = {_get(out, hi):.4g} m (one of them derived "
+                             f"from f*B = {fB:.4g} px*m and the first frame): need {lo} < {hi}; set both")
+    return out, ScaleInfo(float(fB), int(width), d_far, d_med, resolved)
+
+
+def mesh_scale(voxel: Any, trunc: Any, depth: Any) -> tuple[float, float]:
+    """``(voxel, trunc)`` m of the TSDF: explicit values kept, ``auto`` derived from the map's rendered depth.
+
+    Args:
+        voxel, trunc: ``run.mesh_voxel`` / ``run.mesh_trunc`` (numbers or ``"auto"``).
+        depth: rendered depths of the map, m (any shape; <= 0 = none).
+
+    Raises:
+        InputError: a value ``auto`` with no depth to derive it from.
+    """
+    if voxel == AUTO:
+        d = np.asarray(depth, np.float64).ravel()
+        d = d[np.isfinite(d) & (d > 0)]
+        if d.size == 0:
+            raise InputError("run.mesh_voxel = auto: the map renders no depth to derive the voxel from")
+        voxel = float(np.median(d)) * VOXEL_DEPTH_RATIO
+    voxel = float(voxel)
+    trunc = TRUNC_VOXELS * voxel if trunc == AUTO else float(trunc)
+    return voxel, trunc
