@@ -48,7 +48,7 @@ def test_room_scale_rig():
     assert out.depth.min_depth == pytest.approx(fB / 125, rel=1e-6)  # 0.40 m
     assert out.depth.max_depth == pytest.approx(3 * fB / np.percentile(d, 2))  # 3x the farthest wall: 22 m
     d0 = np.median(_disparity(5.0, 100.0))
-    assert out.align.threshold == pytest.approx(0.7 * (fB / d0) ** 2 / fB, rel=1e-3)  # ~0.15 m at 0.96 m
+    assert out.align.threshold == pytest.approx(0.7 * (fB / d0) ** 2 / fB, rel=1e-3)  # 13 mm at 0.96 m
     d_min, n = disparity_range(fB, out.depth.min_depth, out.depth.max_depth, 752)
     assert d_min <= 2 and d_min + n - 1 >= 125
 

@@ -74,12 +74,13 @@ def cache_scene(out: Path, deform: str, motion: str, seed: int, size: tuple[int,
             depth = fe.depth(frame)
             corr = odo.tracker.step(t, frame.left, frame.mask)
             if prev_depth is not None:
-                P_prev, P_cur = lift_pair(corr, prev_depth, depth, fe.K, cfg)
+                P_prev, P_cur = lift_pair(corr, prev_depth, depth, fe.K, fe.cfg)  # the scene's resolved range
                 arrays[f"f{t}_prev"], arrays[f"f{t}_cur"] = corr.prev, corr.cur
                 arrays[f"f{t}_conf"] = corr.confidence
                 arrays[f"f{t}_P_prev"], arrays[f"f{t}_P_cur"] = P_prev, P_cur
             prev_depth = depth
         arrays["K"] = fe.K
+        arrays["align_threshold"] = np.float64(fe.cfg.align.threshold)  # `auto` resolved for the scene
     path.parent.mkdir(parents=True, exist_ok=True)
     np.savez_compressed(path, **arrays)
     return path
@@ -102,9 +103,13 @@ def lift_pair(corr, depth_prev: np.ndarray, depth_cur: np.ndarray, K: np.ndarray
 def load_pairs(path: Path) -> tuple[np.ndarray, np.ndarray, list[dict]]:
     z = np.load(path)
     moving, K = z["moving"], z["K"]
+    # caches written before the scale-aware defaults: the old fixed threshold
+    pairs_threshold = float(z["align_threshold"]) if "align_threshold" in z else 0.002
     pairs = [{"frame": t, "prev": z[f"f{t}_prev"], "cur": z[f"f{t}_cur"], "conf": z[f"f{t}_conf"],
               "P_prev": z[f"f{t}_P_prev"], "P_cur": z[f"f{t}_P_cur"]}
              for t in range(1, len(moving))]
+    for p in pairs:
+        p["threshold"] = pairs_threshold
     return moving, K, pairs
 
 
@@ -113,7 +118,11 @@ def evaluate(pairs: list[dict], K: np.ndarray, overrides: list[str]) -> list:
     from t2m.config import load_config
     from t2m.frontend.gate import MotionGate
 
+    from t2m.config import AUTO
+
     cfg = load_config(None, overrides)
+    if cfg.align.threshold == AUTO and pairs:  # the scene's resolved value (t2m/geometry/scale.py)
+        cfg.align.threshold = pairs[0]["threshold"]
     gate = MotionGate(cfg.gate, cfg.align, K)
     return [gate.decide(p["prev"], p["cur"], p["conf"], p["P_prev"], p["P_cur"], frame=p["frame"])
             for p in pairs]
@@ -146,9 +155,9 @@ def hamlyn_pairs(root: Path, labels: Path | None, size: tuple[int, int] | None =
             depth = fe.depth(frame)
             corr = odo.tracker.step(t, frame.left, frame.mask)
             if prev_depth is not None:
-                P_prev, P_cur = lift_pair(corr, prev_depth, depth, fe.K, cfg)
+                P_prev, P_cur = lift_pair(corr, prev_depth, depth, fe.K, fe.cfg)
                 pairs.append({"frame": t, "prev": corr.prev, "cur": corr.cur, "conf": corr.confidence,
-                              "P_prev": P_prev, "P_cur": P_cur})
+                              "P_prev": P_prev, "P_cur": P_cur, "threshold": fe.cfg.align.threshold})
             prev_depth = depth
         K = fe.K
     if labels is None or not labels.is_file():

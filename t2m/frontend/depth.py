@@ -30,6 +30,7 @@ import numpy as np
 
 from t2m.checks import as_mask
 from t2m.config import MAX_IMAGE_SIDE, DepthConfig
+from t2m.geometry.scale import concrete
 from t2m.errors import InputError
 from t2m.imageops import rgb_to_grey, to_uint8
 from t2m.options import DepthMode
@@ -211,7 +212,7 @@ class SGBMDepth(DepthEstimator):
     """
 
     def __init__(self, fB: float, config: DepthConfig | None = None, width: int | None = None):
-        cfg = config if config is not None else DepthConfig()
+        cfg = concrete(config if config is not None else DepthConfig())  # `auto` unresolved: the endoscope's
         cfg.validate()
         fB = float(fB)
         if not (np.isfinite(fB) and fB > 0):
@@ -374,7 +375,7 @@ class PrecomputedDepth(DepthEstimator):
     def __init__(self, maps: DepthMaps, fB: float | None = None, config: DepthConfig | None = None):
         self.maps = maps
         self.fB = None if fB is None else float(fB)
-        self.config = (config if config is not None else DepthConfig()).validate()
+        self.config = concrete(config if config is not None else DepthConfig()).validate()
 
     def load(self, index: int, shape: tuple[int, int] | None = None, mask: np.ndarray | None = None) -> DepthResult:
         """Frame ``index`` as a :class:`DepthResult`, checked against ``shape`` (H, W) and masked."""

@@ -354,7 +354,10 @@ class MotionGate:
         mode: GateMode = gate_cfg.mode
         if mode not in choices(GateMode):
             raise InputError(f"MotionGate: mode must be one of {choices(GateMode)}, got {mode!r}")
-        self.cfg, self.align_cfg, self.K = gate_cfg, align_cfg, np.asarray(K, dtype=np.float64)
+        from t2m.geometry.scale import concrete
+
+        # `auto` alignment values unresolved (no FrontEnd): the endoscopic constants
+        self.cfg, self.align_cfg, self.K = gate_cfg, concrete(align_cfg), np.asarray(K, dtype=np.float64)
         self._rng = np.random.default_rng(seed)
         self._open = False
         self._direction = None

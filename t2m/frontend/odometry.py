@@ -44,6 +44,7 @@ from t2m.frontend.gate import GateResult, MotionGate
 from t2m.frontend.posegraph import PoseGraph
 from t2m.frontend.tracking import Correspondences, LKTracker, PointTracker, TrackLog
 from t2m.geometry.align import AlignResult, estimate_rigid_robust, lift_correspondences, refine_reprojection
+from t2m.geometry.scale import concrete
 from t2m.geometry.trajectory import Trajectory
 from t2m.options import StrEnum
 
@@ -98,6 +99,7 @@ def lift_pixels(uv: np.ndarray, depth: np.ndarray, K: np.ndarray, cfg: Any) -> n
     """(M, 3) camera points of pixels ``uv`` with ``depth`` (NaN where invalid)."""
     if len(uv) == 0:
         return np.zeros((0, 3))
+    cfg = concrete(cfg)
     P, _, _, valid = lift_correspondences(uv, uv, depth, depth, K, None, min_depth=cfg.min_depth,
                                           max_depth=cfg.max_depth, max_depth_jump=cfg.max_depth_jump)
     P[~valid] = np.nan
@@ -129,7 +131,8 @@ class StereoOdometry:
 
     def __init__(self, K: Any, config: Config | None = None, tracker: PointTracker | None = None,
                  use_gate: bool | None = None, T_w_c0: Any = None):
-        self.cfg = config if config is not None else Config()
+        # `auto` depth/alignment values unresolved (no FrontEnd): the endoscopic constants (t2m/geometry/scale.py)
+        self.cfg = concrete(config if config is not None else Config())
         self.K = as_intrinsics(K, "K", "StereoOdometry", upper_triangular=False)
         self.T_w_c0 = np.eye(4) if T_w_c0 is None else as_pose(T_w_c0, "T_w_c0", "StereoOdometry")
         self.tracker = tracker if tracker is not None else LKTracker(self.cfg.tracking)

@@ -208,8 +208,9 @@ class _WindowBuffer:
 class LKTracker(PointTracker):
     """Pyramidal Lucas–Kanade tracker with a forward–backward check.
 
-    Per frame: one greyscale conversion (reused as the previous image next
-    frame); forward LK of the live tracks, backward LK from the
+    Per frame: one greyscale conversion and its local-contrast normalisation
+    (:func:`local_contrast`, ``normalize_sigma`` × the width; LK runs on it,
+    seeding on the grey; both reused as the previous image next frame); forward LK of the live tracks, backward LK from the
     results (initialised at the start points), then the checks: both LK runs
     converged, forward–backward error ≤ ``fb_max_px``, mean intensity residual
     ≤ ``photo_max``, inside the image by ``border_px``, and on tissue (the tool

@@ -616,6 +616,9 @@ class LiftLimits:
     @classmethod
     def from_config(cls, cfg: Any) -> LiftLimits:
         """The limits of an ``AlignConfig`` (its ``min_depth``, ``max_depth``, ``max_depth_jump``)."""
+        from t2m.geometry.scale import concrete
+
+        cfg = concrete(cfg)  # `auto`: the endoscopic range unless resolved for a rig
         return cls(cfg.min_depth, cfg.max_depth, cfg.max_depth_jump)
 
     def valid(self, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:

@@ -31,6 +31,7 @@ numbers in a configuration are kept as they are.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -40,7 +41,8 @@ import numpy as np
 from t2m.config import AUTO, Config
 from t2m.errors import InputError
 
-__all__ = ["ScaleInfo", "resolve_scale", "mesh_scale", "wide_disparity_range", "needs_observation",
+__all__ = ["ScaleInfo", "resolve_scale", "mesh_scale", "concrete", "ENDOSCOPE_FALLBACK", "wide_disparity_range",
+           "needs_observation",
            "NEAR_FRACTION", "FAR_FACTOR", "MIN_DISPARITY_PX", "THRESHOLD_PX", "VOXEL_DEPTH_RATIO", "TRUNC_VOXELS"]
 
 #: The rule's constants (module docstring): the largest disparity searched as a fraction of the width; how much
@@ -52,7 +54,33 @@ NEAR_FRACTION, FAR_FACTOR, MIN_DISPARITY_PX, THRESHOLD_PX, VOXEL_DEPTH_RATIO, TR
 #: of pixels with a disparity for the observation to count.
 FAR_PERCENTILE, MIN_VALID_FRACTION = 2.0, 0.01
 
-_DEPTH_KEYS = ("depth.min_depth", "depth.max_depth", "align.min_depth", "align.max_depth", "align.threshold")
+#: What an ``auto`` field means where no rig was observed (a component built on its own, e.g. ``SGBMDepth(fB)``,
+#: ``StereoOdometry(K)``, ``MotionGate(...)`` in a test or a script): the endoscopic constants t2m had before.
+ENDOSCOPE_FALLBACK = {"depth.min_depth": 0.03, "depth.max_depth": 0.2, "align.min_depth": 0.005,
+                      "align.max_depth": 0.5, "align.threshold": 0.002}
+
+
+def concrete(obj: Any) -> Any:
+    """A :class:`~t2m.config.Config` or its ``depth`` / ``align`` section with every ``auto`` field replaced by
+    :data:`ENDOSCOPE_FALLBACK` (a copy; ``obj`` itself when nothing is ``auto``).
+
+    The front end (:class:`t2m.chain.FrontEnd`) resolves ``auto`` for the rig first (:func:`resolve_scale`);
+    this is the fallback of the components used without it.
+    """
+    if isinstance(obj, Config):
+        keys = [k for k in ENDOSCOPE_FALLBACK if _get(obj, k) == AUTO]
+        if not keys:
+            return obj
+        out = copy.deepcopy(obj)
+        for k in keys:
+            _set(out, k, ENDOSCOPE_FALLBACK[k])
+        return out
+    section = {"DepthConfig": "depth", "AlignConfig": "align"}.get(type(obj).__name__)
+    if section is None:
+        return obj
+    repl = {f.name: ENDOSCOPE_FALLBACK[f"{section}.{f.name}"] for f in dataclasses.fields(obj)
+            if getattr(obj, f.name) == AUTO and f"{section}.{f.name}" in ENDOSCOPE_FALLBACK}
+    return dataclasses.replace(obj, **repl) if repl else obj
 
 
 @dataclass
