@@ -58,20 +58,19 @@ def auto_image_mask(source: RectifiedSource, config: Config) -> BorderMask | Non
     return found
 
 
-def resolve_config(source: RectifiedSource, config: Config, estimator: Any = None) -> tuple[Config, ScaleInfo]:
+def resolve_config(source: RectifiedSource, config: Config) -> tuple[Config, ScaleInfo]:
     """``config`` with its ``auto`` depth range and alignment thresholds derived for the sequence's rig.
 
-    The first frame is observed (its disparities) with ``estimator`` when one is given (precomputed
-    maps), else with SGBM over a wide search (:func:`~t2m.geometry.scale.wide_disparity_range`);
+    The first frame is observed (its disparities) with SGBM over a wide search
+    (:func:`~t2m.geometry.scale.wide_disparity_range`; a user's estimator is not called for it);
     see :func:`~t2m.geometry.scale.resolve_scale`. Logs what was derived.
     """
     fB, width = source.fB, source.size[0]
     disparity = None
     if needs_observation(config) and len(source):
-        if estimator is None:
-            lo, hi = wide_disparity_range(fB, width)
-            estimator = make_estimator(dataclasses.replace(config.depth, min_depth=lo, max_depth=hi), fB, width=width)
-        depth = estimator.estimate_frame(source.frame(0)).depth
+        lo, hi = wide_disparity_range(fB, width)
+        wide = make_estimator(dataclasses.replace(config.depth, min_depth=lo, max_depth=hi), fB, width=width)
+        depth = wide.estimate_frame(source.frame(0)).depth
         with np.errstate(divide="ignore"):
             disparity = np.where(depth > 0, fB / np.maximum(depth, 1e-12), 0.0)
     resolved, info = resolve_scale(config, fB, width, disparity)
@@ -128,7 +127,7 @@ class FrontEnd:
         if estimator is not None and not isinstance(estimator, DepthEstimator) and callable(estimator):
             estimator = estimator(rectifier)
         # the auto depth range / thresholds, derived once for this rig (t2m/geometry/scale.py)
-        config, self.scale = resolve_config(self.source, config, estimator)
+        config, self.scale = resolve_config(self.source, config)
         self.cfg = config
         if estimator is None:
             estimator = make_estimator(config.depth, rectifier.fB, width=rectifier.size[0])
