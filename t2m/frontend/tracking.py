@@ -211,7 +211,8 @@ class LKTracker(PointTracker):
     Per frame: one greyscale conversion and its local-contrast normalisation
     (:func:`local_contrast`, ``normalize_sigma`` × the width; LK runs on it,
     seeding on the grey; both reused as the previous image next frame);
-    forward LK of the live tracks, backward LK from the results (initialised at the start points), then the checks: both LK runs
+    forward LK of the live tracks, backward LK from the results (initialised
+    at the start points), then the checks: both LK runs
     converged, forward–backward error ≤ ``fb_max_px``, mean intensity residual
     ≤ ``photo_max``, inside the image by ``border_px``, and on tissue (the tool
     mask grown by ``mask_dilate_px``). Failing tracks die (ids are never reused).
