@@ -112,7 +112,7 @@ class TrackingConfig:
     # LK runs on the grey image with its local mean and contrast removed, over a Gaussian of this sigma as a
     # fraction of the image width (0 = raw grey): real footage changes exposure between frames, which LK's
     # brightness constancy does not survive (hamlyn6, docs/frontend-motion.md)
-    normalize_sigma: float = 0.1
+    normalize_sigma: float = 0.2
 
 
 @dataclass

@@ -50,9 +50,10 @@ def main(argv=None) -> int:
     cfg = load_config(None, args.overrides)
     rows, prev_med = [], None
     with FrontEnd.open(args.data, cfg, size=size) as fe:
+        scale, border = getattr(fe, "scale", None), getattr(fe, "border", None)  # (older trees: neither)
         info = {"size": list(fe.size), "fB": fe.rectifier.fB,
-                "scale": fe.scale.summary() if fe.scale is not None else None,
-                "border": fe.border.summary() if fe.border is not None else None}
+                "scale": scale.summary() if scale is not None else None,
+                "border": border.summary() if border is not None else None}
         prev_T = None
         for t in range(len(fe)):
             st = fe.step(t)

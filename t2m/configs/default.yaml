@@ -47,7 +47,7 @@ tracking:
   photo_scale: 0.05         # confidence exp(-e_photo / scale)
   mask_dilate_px: 3         # tool mask growth before rejecting points, px
   border_px: 4              # image border without tracks, px
-  normalize_sigma: 0.1      # LK on grey with local mean/contrast removed (Gaussian sigma / image width; 0 = raw)
+  normalize_sigma: 0.2      # LK on grey with local mean/contrast removed (Gaussian sigma / image width; 0 = raw)
 
 gate:
   mode: rigid               # rigid: robust rigid fit to the lifted tracks | sigma_theta: paper eq. 1

@@ -129,3 +129,32 @@ def test_a_border_wider_than_the_image_is_an_error():
     with pytest.raises(InputError, match=r"tracking.border_px = 40: no pixel of a 80x64 image .* \(at most 31\)"):
         tracker.step(0, np.full((64, 80, 3), 0.5, np.float32))
     LKTracker(TrackingConfig(border_px=31)).step(0, np.full((64, 80, 3), 0.5, np.float32))
+
+
+def test_local_contrast_is_invariant_to_exposure_and_lk_survives_it():
+    """Issue 17: real footage changes exposure between frames; LK runs on the local-contrast image."""
+    import cv2
+
+    from t2m.frontend.tracking import local_contrast
+
+    rng = np.random.default_rng(3)
+    tex = cv2.GaussianBlur(rng.random((120, 160)).astype(np.float32), (0, 0), 2.0)
+    tex = (tex - tex.min()) / (tex.max() - tex.min())
+    grey = np.rint(40 + 120 * tex).astype(np.uint8)
+    brighter = np.clip(np.rint(1.3 * grey.astype(np.float32) + 10), 0, 255).astype(np.uint8)
+    a, b = local_contrast(grey, 16.0).astype(int), local_contrast(brighter, 16.0).astype(int)
+    assert np.median(np.abs(a - b)) <= 1  # gain and offset removed (up to rounding)
+    assert np.abs(a.astype(int) - 128).max() > 40  # the texture is kept
+
+    # a 3 px shift with the exposure up 30 %: tracked with the normalisation, mostly lost without
+    img0 = np.repeat((grey / 255.0).astype(np.float32)[..., None], 3, 2)
+    shifted = np.roll(brighter, 3, axis=1)
+    img1 = np.repeat((shifted / 255.0).astype(np.float32)[..., None], 3, 2)
+    survived = {}
+    for sigma in (0.2, 0.0):
+        tr = LKTracker(TrackingConfig(normalize_sigma=sigma, border_px=8))
+        tr.step(0, img0)
+        corr = tr.step(1, img1)
+        good = np.abs(corr.flow[:, 0] - 3.0) < 0.5
+        survived[sigma] = int(good.sum())
+    assert survived[0.2] >= 40 and survived[0.2] > 2 * survived[0.0]
