@@ -176,7 +176,7 @@ def run_odometry(data: str | Path, ws: str | Path, config: Config, prior: str | 
     from t2m.chain import FrontEnd
     from t2m.io.g2o import write_g2o
     from t2m.io.gate import write_gate_csv
-    from t2m.io.rectification import write_rectification
+    from t2m.io.rectification import write_image_mask, write_rectification
     from t2m.io.tracks import write_tracks
     from t2m.io.trajectory import read_pose_prior, save_trajectory
     from t2m.io.depth import write_workspace_depth
@@ -187,6 +187,8 @@ def run_odometry(data: str | Path, ws: str | Path, config: Config, prior: str | 
     with FrontEnd.open(data, config, size=size, **plugins) as fe:
         priors = read_pose_prior(prior, range(len(fe)), len(fe)) if prior else {}
         write_rectification(ws, fe.rectifier, source=Path(data).resolve())
+        write_image_mask(ws, fe.image_mask)
+        config = fe.cfg  # the resolved configuration (auto depth range / thresholds for this rig)
         save_config(config, ws.path("config.yaml"))
         bar = tqdm(total=len(fe), desc="odometry", unit="frame", disable=not progress)
         depth_s = []

@@ -53,6 +53,8 @@ NEAR_FRACTION, FAR_FACTOR, MIN_DISPARITY_PX, THRESHOLD_PX, VOXEL_DEPTH_RATIO, TR
 #: Percentiles of the first frame's disparities taken as its farthest point and its median; the least fraction
 #: of pixels with a disparity for the observation to count.
 FAR_PERCENTILE, MIN_VALID_FRACTION = 2.0, 0.01
+#: An auto nearest depth beyond this, m, is a calibration in the wrong unit (a baseline in metres read as mm).
+MAX_NEAREST_M = 100.0
 
 #: What an ``auto`` field means where no rig was observed (a component built on its own, e.g. ``SGBMDepth(fB)``,
 #: ``StereoOdometry(K)``, ``MotionGate(...)`` in a test or a script): the endoscopic constants t2m had before.
@@ -158,6 +160,10 @@ def resolve_scale(cfg: Config, fB: float, width: int, disparity: Any = None) -> 
     # (1 + 1e-9): fB / min_depth must round back to d_near, not to d_near + 1 (one more SGBM block of 16)
     derived = {"depth.min_depth": fB / d_near * (1.0 + 1e-9),
                "depth.max_depth": fB / max(d_far / FAR_FACTOR if d_far else MIN_DISPARITY_PX, MIN_DISPARITY_PX)}
+    if _get(out, "depth.min_depth") == AUTO and derived["depth.min_depth"] > MAX_NEAREST_M:
+        raise InputError(f"depth: f*B = {fB:.4g} px*m puts the nearest depth a {int(width)} px wide image can match "
+                         f"at {derived['depth.min_depth']:.4g} m: is the calibration's baseline in millimetres "
+                         "(an endoscope's is 0.5..50 mm, a room-scale rig's 50..500 mm)?")
     resolved: dict[str, float] = {}
     for key in ("depth.min_depth", "depth.max_depth"):
         if _get(out, key) == AUTO:

@@ -205,11 +205,16 @@ def test_info_deep_decodes_a_video_corrupt_in_the_middle(tmp_path: Path, capsys)
 
 def test_info_shows_the_disparity_search_and_refuses_an_unsearchable_one(tmp_path: Path, capsys):
     seq = png_seq(tmp_path / "seq", n=2)
-    assert cli_main.main(["info", str(seq), "--json", "--set", "depth.min_depth=0.01"]) == 0
+    assert cli_main.main(["info", str(seq), "--json", "--set", "depth.min_depth=0.01",
+                          "--set", "depth.max_depth=0.2"]) == 0
     d = json.loads(capsys.readouterr().out)["disparity"]
     assert d == {"min_px": 0, "max_px": 15, "min_depth": 0.01, "max_depth": 0.2}  # f*B = 20 px * 5 mm = 0.1 px*m
     (seq / "StereoCalibration.ini").write_text(ini().replace("T_0 = -5.0", "T_0 = -5000000.0"))  # 5 km
-    assert_one_error(*run_info(capsys, seq), "beyond the image width (16 px)", "baseline in millimetres")
+    # an explicit range the image cannot search, and the auto range of an absurd rig: one error each
+    rc = cli_main.main(["info", str(seq), "--set", "depth.min_depth=0.03", "--set", "depth.max_depth=0.2"])
+    assert_one_error(rc, capsys.readouterr().err.strip().splitlines(), "beyond the image width (16 px)",
+                     "baseline in millimetres")
+    assert_one_error(*run_info(capsys, seq), "nearest depth a 16 px wide image can match", "baseline in millimetres")
 
 
 @pytest.mark.parametrize("stage", ["info", "eval", "perturb"])
