@@ -385,7 +385,9 @@ class MotionGate:
                                        previous_direction=self._direction)
         # hysteresis for one frame only: after a frame that opened on the full threshold. A gate
         # kept open by the lower one does not lower it again, so slow tissue motion after a move
-        # cannot hold the gate open frame after frame.
-        self._open = bool(result.gate and result.rigid_flow_px >= g.open_angle * self.K[0, 0])
+        # cannot hold the gate open frame after frame. Nor does a frame opened on the 2D flow alone
+        # (no usable depth: a jump, tracks across a cut): its flow is not a camera motion to continue.
+        self._open = bool(result.gate and not result.reason.endswith("_2d")
+                          and result.rigid_flow_px >= g.open_angle * self.K[0, 0])
         self._direction = result.flow_direction
         return result

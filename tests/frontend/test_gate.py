@@ -305,7 +305,9 @@ def test_default_gate_on_real_in_vivo_frames():
                 P0, P1, _, _ = lift_correspondences(c.prev, c.cur, prev_depth, depth, fe.K, c.confidence)
                 res.append(gate.decide(c.prev, c.cur, c.confidence, P0, P1, frame=t))
             prev_depth = depth
-    assert [r.gate for r in res] == [True, False, False]
-    assert res[0].reason == "moving" and res[0].sigma_theta > PAPER_TAU
-    assert res[1].reason == "too_few_tracks"
+    assert res[0].gate and res[0].reason == "moving" and res[0].sigma_theta > PAPER_TAU
+    # the 16 s jump: tracking lost, or (LK on local contrast, issue 17) a few tracks without depth in both
+    # frames, gated on their 2D flow; either way no rigid motion to continue into the next pair
+    assert res[1].reason in ("too_few_tracks", "moving_2d") and res[1].n_tracks < 40
+    assert not res[2].gate  # the resting pair after the jump: no hysteresis from a 2D-only decision
     assert res[2].reason == "slow" and res[2].motion_chi2 > cfg.gate.significance  # tissue motion: significant, slow
