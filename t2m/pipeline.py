@@ -520,7 +520,10 @@ class Pipeline:
             exports = self.export()
             log.debug("exports: %s", exports)
             summary = self.summary()
-            self._merge_metrics({"summary": summary, "exports": exports})
+            # what was derived for this sequence: the auto scale (docs/scale.md) and the border mask
+            front = {"scale": self.front.scale.summary() if self.front.scale is not None else None,
+                     "image_mask": self.front.border.summary() if self.front.border is not None else None}
+            self._merge_metrics({"summary": summary, "exports": exports, "front_end": front})
         log.info("summary: %s", summary)
         return summary
 
