@@ -108,8 +108,10 @@ def run(args: argparse.Namespace) -> int:
     """Print the description of ``args.data``; T2MErrors propagate to ``t2m.cli.main``."""
     cfg = stage_config(args)
     with open_sequence(args.data) as source:
+        # the frames are checked first: describe() reads frame 0 to resolve an `auto` depth range
+        checked = check_decode(source) if args.deep else check_headers(source)
         info = describe(source, cfg)
         info["checked"] = "decoded" if args.deep else "headers"
-        info["checked_files"] = check_decode(source) if args.deep else check_headers(source)
+        info["checked_files"] = checked
     print(json.dumps(info, indent=2) if args.json else format_table(info))
     return 0
