@@ -281,7 +281,10 @@ def rigid_motion_gate(prev: Any, cur: Any, weights: Any, P_prev: Any, P_cur: Any
     Returns:
         GateResult with ``mode="rigid"`` and the statistics filled.
     """
+    from t2m.geometry.scale import concrete
+
     fn = "rigid_motion_gate"
+    align_cfg = concrete(align_cfg)  # `auto` unresolved (no FrontEnd): the endoscopic constants
     a, b, conf = _as_pairs(fn, prev, cur, weights)
     K = np.asarray(K, dtype=np.float64)
     if K.shape != (3, 3):
