@@ -249,7 +249,9 @@ def test_lift_correspondences_limits_and_field_overrides_agree():
     default = lift_correspondences(uv, uv, depth, depth, K)
     mapper = lift_correspondences(uv, uv, depth, depth, K, limits=MAPPER_LIFT_LIMITS)
     front = lift_correspondences(uv, uv, depth, depth, K, limits=FRONTEND_LIFT_LIMITS)
-    a = AlignConfig()
+    from t2m.geometry.scale import concrete
+
+    a = concrete(AlignConfig())  # `auto` unresolved: the endoscopic range the front end falls back to
     fields = lift_correspondences(uv, uv, depth, depth, K, min_depth=a.min_depth, max_depth=a.max_depth,
                                   max_depth_jump=a.max_depth_jump)
     for x, y in zip(default, mapper):
