@@ -499,6 +499,10 @@ def estimate_rigid_robust(P_src: Any, P_dst: Any, confidence: Any = None, *,
         (True, [0.001, 0.0, 0.0])
     """
     fn = "estimate_rigid_robust"
+    if isinstance(threshold, str) and threshold == "auto":  # an unresolved AlignConfig.threshold passed as is
+        from t2m.geometry.scale import ENDOSCOPE_FALLBACK
+
+        threshold = ENDOSCOPE_FALLBACK["align.threshold"]
     src, dst, conf = _check_robust_inputs(fn, P_src, P_dst, confidence, threshold, confidence_level,
                                           kernel, sampler, max_iterations, irls_iterations, min_inliers)
     n = src.shape[0]
@@ -669,7 +673,8 @@ def lift_correspondences(prev_uv: Any, cur_uv: Any, depth_prev: Any, depth_cur: 
     m = a.shape[0]
     conf = np.ones(m) if confidence is None else as_float64(confidence, "confidence", fn, (m,), batched=False)
     given = {"min_depth": min_depth, "max_depth": max_depth, "max_depth_jump": max_depth_jump}
-    limits = dataclasses.replace(limits, **{k: v for k, v in given.items() if v is not None})
+    # an unresolved `auto` (an AlignConfig field passed as is) keeps the limits' value
+    limits = dataclasses.replace(limits, **{k: v for k, v in given.items() if v is not None and v != "auto"})
 
     def read(depth: Any, uv: np.ndarray, name: str) -> np.ndarray:
         d = _as_depth(depth, fn).astype(np.float64)
