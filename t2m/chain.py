@@ -18,6 +18,8 @@ pluggable (any :class:`~t2m.frontend.depth.DepthEstimator` /
 
 from __future__ import annotations
 
+import dataclasses
+import logging
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,12 +28,58 @@ from typing import Any
 import numpy as np
 
 from t2m.config import Config
+from t2m.frontend.borders import BorderMask, detect_image_mask
 from t2m.frontend.depth import DepthEstimator, make_estimator
 from t2m.frontend.odometry import FrameResult, StereoOdometry
 from t2m.frontend.rectify import RectifiedSource, StereoRectifier
+from t2m.geometry.scale import ScaleInfo, concrete, needs_observation, resolve_scale, wide_disparity_range
 from t2m.geometry.trajectory import Camera, Trajectory
 
-__all__ = ["FrontEnd", "FrontEndStep", "MonoFrontEnd"]
+__all__ = ["FrontEnd", "FrontEndStep", "MonoFrontEnd", "auto_image_mask", "resolve_config"]
+
+log = logging.getLogger(__name__)
+
+
+def auto_image_mask(source: RectifiedSource, config: Config) -> BorderMask | None:
+    """The sequence's border mask from its first ``rectify.auto_mask_frames`` rectified left views.
+
+    None when ``rectify.auto_mask`` is off. Deterministic for a sequence (the first frames,
+    whatever range a run processes), so a resumed run finds the same mask.
+    """
+    if not config.rectify.auto_mask:
+        return None
+    n = min(len(source), int(config.rectify.auto_mask_frames))
+    found = detect_image_mask([source.frame(i).left for i in range(n)])
+    if found.kind != "none":
+        log.info("image mask: %s, %.1f %% of the image masked (no depth, tracks or loss there)",
+                 found.kind, 100 * found.fraction_masked)
+    elif "refused" in found.reason:
+        log.warning("image mask: %s", found.reason)
+    return found
+
+
+def resolve_config(source: RectifiedSource, config: Config) -> tuple[Config, ScaleInfo]:
+    """``config`` with its ``auto`` depth range and alignment thresholds derived for the sequence's rig.
+
+    The first frame is observed (its disparities) with SGBM over a wide search
+    (:func:`~t2m.geometry.scale.wide_disparity_range`; a user's estimator is not called for it);
+    see :func:`~t2m.geometry.scale.resolve_scale`. Logs what was derived.
+    """
+    fB, width = source.fB, source.size[0]
+    disparity = None
+    if needs_observation(config) and len(source):
+        lo, hi = wide_disparity_range(fB, width)
+        wide = make_estimator(dataclasses.replace(config.depth, min_depth=lo, max_depth=hi), fB, width=width)
+        depth = wide.estimate_frame(source.frame(0)).depth
+        with np.errstate(divide="ignore"):
+            disparity = np.where(depth > 0, fB / np.maximum(depth, 1e-12), 0.0)
+    resolved, info = resolve_scale(config, fB, width, disparity)
+    if info.resolved:
+        log.info("scale (f*B %.4g px*m, first-frame disparity %s px): %s", fB,
+                 "none" if info.disparity_median_px is None else
+                 f"{info.disparity_far_px:.1f}..{info.disparity_median_px:.1f} (far..median)",
+                 ", ".join(f"{k} {v:.4g}" for k, v in info.resolved.items()))
+    return resolved, info
 
 
 @dataclass
@@ -62,16 +110,27 @@ class FrontEnd:
             ``fB``, ``K`` and the size); default: ``config.depth``'s, built for the rig.
         tracker: a point tracker (default: the LK tracker of ``config.tracking``).
         use_gate: None = ``config.odometry.use_gate``; False = the no-gate ablation.
+        image_mask: (H, W) bool valid-image mask of the sequence (a recorded ``WS/image_mask.png``);
+            None = detect it (:func:`auto_image_mask`, unless ``rectify.auto_mask`` is off).
     """
 
     def __init__(self, raw: Any, rectifier: StereoRectifier, config: Config, estimator: Any = None,
-                 tracker: Any = None, use_gate: bool | None = None):
+                 tracker: Any = None, use_gate: bool | None = None, image_mask: np.ndarray | None = None):
         self.raw, self.rectifier, self.cfg = raw, rectifier, config
         self.source = RectifiedSource(raw, rectifier)
+        #: what the border detection found (None: a given mask, or detection off)
+        self.border: BorderMask | None = None
+        if image_mask is None:
+            self.border = auto_image_mask(self.source, config)
+            image_mask = None if self.border is None else self.border.valid
+        self.source.set_image_mask(image_mask)
+        if estimator is not None and not isinstance(estimator, DepthEstimator) and callable(estimator):
+            estimator = estimator(rectifier)
+        # the auto depth range / thresholds, derived once for this rig (t2m/geometry/scale.py)
+        config, self.scale = resolve_config(self.source, config)
+        self.cfg = config
         if estimator is None:
             estimator = make_estimator(config.depth, rectifier.fB, width=rectifier.size[0])
-        elif not isinstance(estimator, DepthEstimator) and callable(estimator):
-            estimator = estimator(rectifier)
         self.estimator = estimator
         # the world frame is the raw left camera of the first frame (as groundtruth.txt)
         self.odometry = StereoOdometry(rectifier.K, config, tracker=tracker, use_gate=use_gate,
@@ -100,9 +159,11 @@ class FrontEnd:
         """Re-open the sequence of a workspace with the rectification the run recorded there."""
         from t2m.io.rectification import open_rectified
 
-        rectified = open_rectified(ws)
+        rectified = open_rectified(ws)  # with the image mask the run recorded, if any
         if getattr(rectified, "layout", None) == "monocular" and cls is FrontEnd:
             cls = MonoFrontEnd  # a monocular workspace (rectification.json "camera": "monocular")
+        elif cls is not MonoFrontEnd:
+            kw.setdefault("image_mask", rectified.image_mask)
         try:
             return cls(rectified.source, rectified.rectifier, config, **kw)
         except BaseException:
@@ -122,6 +183,11 @@ class FrontEnd:
     def size(self) -> tuple[int, int]:
         """(width, height) of the rectified frames."""
         return self.rectifier.size
+
+    @property
+    def image_mask(self) -> np.ndarray | None:
+        """(H, W) bool valid-image mask ANDed into every frame's mask (None: no border; monocular: never)."""
+        return getattr(self.source, "image_mask", None)
 
     def frame(self, t: int) -> Any:
         """The rectified frame ``t``."""
@@ -195,7 +261,11 @@ class MonoFrontEnd(FrontEnd):
         from t2m.frontend.monodepth import MonoDepthMaps, MonocularOdometry
 
         mc = config.monocular
+        # no stereo rig to derive the `auto` ranges from (t2m/geometry/scale.py): the endoscope constants
+        config = concrete(config)
         self.raw, self.rectifier, self.cfg = raw, rectifier, config
+        self.scale = None
+        self.border = None
         self.source = MonoRectifiedSource(raw, rectifier)
         if estimator is None:
             estimator = _depth_folder(config)

@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from t2m.config import Config, save_config
+from t2m.config import AUTO, Config, save_config
 from t2m.errors import InputError
 from t2m.imageops import to_uint8
 from t2m.pipeline import FrameRecord, MappingStage, export_map, load_checkpoint, summarise
@@ -35,16 +35,21 @@ def rectify_sequence(data: str | Path, ws: str | Path, config: Config,
     (the path written).
     """
     from t2m.frontend.rectify import RectifiedSource, StereoRectifier, vertical_offset
-    from t2m.io.rectification import write_rectification
+    from t2m.chain import auto_image_mask
+    from t2m.io.rectification import write_image_mask, write_rectification
     from t2m.io.sources import open_sequence
     from t2m.io.workspace import Workspace
 
     ws = Workspace(ws)
     with open_sequence(data, size=size) as source:
         rect = StereoRectifier(source.calibration, alpha=config.rectify.alpha)
-        frame = RectifiedSource(source, rect).frame(0)
+        rectified = RectifiedSource(source, rect)
+        border = auto_image_mask(rectified, config)
+        rectified.set_image_mask(None if border is None else border.valid)
+        frame = rectified.frame(0)
         offset = vertical_offset(frame.left, frame.right, frame.mask)
         record = write_rectification(ws, rect, source=Path(data).resolve())
+        write_image_mask(ws, rectified.image_mask)
         save_config(config, ws.path("config.yaml"))
         n = len(source)
     return {**rect.summary(), "frames": n, "offset": offset, "record": record}
@@ -60,6 +65,7 @@ def depth_workspace(ws: str | Path, config: Config, precomputed: str | Path | No
     """
     from tqdm import tqdm
 
+    from t2m.chain import resolve_config
     from t2m.frontend.depth import make_estimator
     from t2m.io.depth import DepthFolder, write_workspace_depth
     from t2m.io.rectification import open_rectified
@@ -72,6 +78,7 @@ def depth_workspace(ws: str | Path, config: Config, precomputed: str | Path | No
             raise InputError(f"{ws.root}: a monocular workspace (no right view for stereo depth): its depth comes "
                              "from `t2m odometry DATA --monocular --depth-dir DIR`, or pass --precomputed DIR")
         maps = DepthFolder(precomputed) if precomputed is not None else None
+        config, _ = resolve_config(source, config)  # the auto depth range for this rig
         estimator = make_estimator(config.depth, source.fB, maps, width=source.size[0])
         for frame in tqdm(source, total=len(source), desc="depth", unit="frame", disable=not progress, leave=False):
             t0 = time.perf_counter()
@@ -85,7 +92,8 @@ def depth_workspace(ws: str | Path, config: Config, precomputed: str | Path | No
                 empty.append(frame.index)
                 log.warning("frame %d: depth invalid everywhere (written as zeros; later stages skip it)", frame.index)
     save_config(config, ws.path("config.yaml"))
-    return {"coverage": coverage, "empty": empty, "seconds": seconds}
+    return {"coverage": coverage, "empty": empty, "seconds": seconds,
+            "min_depth": config.depth.min_depth, "max_depth": config.depth.max_depth}
 
 
 def track_workspace(ws: str | Path, config: Config, progress: bool = False) -> dict[str, Any]:
@@ -137,6 +145,14 @@ def gate_workspace(ws: str | Path, config: Config) -> list[Any]:
     data = read_tracks(ws / "tracks.npz")
     if "K" not in data:
         raise InputError(f"{ws / 'tracks.npz'}: no intrinsics K (written by an older t2m?): run `t2m track WS` again")
+    if config.align.threshold == AUTO:  # derived from the rig and the first frame's lifted tracks' depth
+        from t2m.geometry.scale import resolve_scale
+        from t2m.io.rectification import load_rectifier
+
+        rect = load_rectifier(ws)
+        z = data["obs_P_c"][data["obs_frame"] == data["frames"][0], 2] if len(data["frames"]) else np.zeros(0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            config, _ = resolve_scale(config, rect.fB, rect.size[0], np.where(z > 0, rect.fB / z, 0.0))
     gate = MotionGate(config.gate, config.align, data["K"], seed=config.odometry.seed)
     results = [gate.decide(q0, q1, w, P0, P1, frame=f)
                for _, f, q0, q1, w, P0, P1 in consecutive_lifted_pairs(data)]
@@ -163,7 +179,7 @@ def run_odometry(data: str | Path, ws: str | Path, config: Config, prior: str | 
     from t2m.chain import FrontEnd
     from t2m.io.g2o import write_g2o
     from t2m.io.gate import write_gate_csv
-    from t2m.io.rectification import write_rectification
+    from t2m.io.rectification import write_image_mask, write_rectification
     from t2m.io.tracks import write_tracks
     from t2m.io.trajectory import read_pose_prior, save_trajectory
     from t2m.io.depth import write_workspace_depth
@@ -176,6 +192,8 @@ def run_odometry(data: str | Path, ws: str | Path, config: Config, prior: str | 
         if hasattr(fe, "check_frames"):  # monocular: every frame has a depth map, the first one reads
             fe.check_frames(list(range(len(fe))))
         write_rectification(ws, fe.rectifier, source=Path(data).resolve())
+        write_image_mask(ws, fe.image_mask)
+        config = fe.cfg  # the resolved configuration (auto depth range / thresholds for this rig)
         save_config(config, ws.path("config.yaml"))
         bar = tqdm(total=len(fe), desc="odometry", unit="frame", disable=not progress)
         depth_s = []

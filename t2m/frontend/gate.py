@@ -281,7 +281,10 @@ def rigid_motion_gate(prev: Any, cur: Any, weights: Any, P_prev: Any, P_cur: Any
     Returns:
         GateResult with ``mode="rigid"`` and the statistics filled.
     """
+    from t2m.geometry.scale import concrete
+
     fn = "rigid_motion_gate"
+    align_cfg = concrete(align_cfg)  # `auto` unresolved (no FrontEnd): the endoscopic constants
     a, b, conf = _as_pairs(fn, prev, cur, weights)
     K = np.asarray(K, dtype=np.float64)
     if K.shape != (3, 3):
@@ -354,7 +357,10 @@ class MotionGate:
         mode: GateMode = gate_cfg.mode
         if mode not in choices(GateMode):
             raise InputError(f"MotionGate: mode must be one of {choices(GateMode)}, got {mode!r}")
-        self.cfg, self.align_cfg, self.K = gate_cfg, align_cfg, np.asarray(K, dtype=np.float64)
+        from t2m.geometry.scale import concrete
+
+        # `auto` alignment values unresolved (no FrontEnd): the endoscopic constants
+        self.cfg, self.align_cfg, self.K = gate_cfg, concrete(align_cfg), np.asarray(K, dtype=np.float64)
         self._rng = np.random.default_rng(seed)
         self._open = False
         self._direction = None
@@ -382,7 +388,9 @@ class MotionGate:
                                        previous_direction=self._direction)
         # hysteresis for one frame only: after a frame that opened on the full threshold. A gate
         # kept open by the lower one does not lower it again, so slow tissue motion after a move
-        # cannot hold the gate open frame after frame.
-        self._open = bool(result.gate and result.rigid_flow_px >= g.open_angle * self.K[0, 0])
+        # cannot hold the gate open frame after frame. Nor does a frame opened on the 2D flow alone
+        # (no usable depth: a jump, tracks across a cut): its flow is not a camera motion to continue.
+        self._open = bool(result.gate and not result.reason.endswith("_2d")
+                          and result.rigid_flow_px >= g.open_angle * self.K[0, 0])
         self._direction = result.flow_direction
         return result
