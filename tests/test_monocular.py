@@ -18,6 +18,7 @@ import pytest
 from t2m.chain import FrontEnd, MonoFrontEnd
 from t2m.cli import main as cli_main
 from t2m.config import DEFAULT_CONFIG, SynthConfig, load_config
+from t2m.geometry.scale import concrete
 from t2m.errors import CalibrationError, InputError
 from t2m.eval.trajectory_metrics import ate_sim3, trajectory_errors
 from t2m.frontend.monodepth import affine_to_depth, fit_affine
@@ -47,7 +48,9 @@ def scene(tmp_path_factory) -> Path:
 @pytest.fixture(scope="module")
 def stereo_ws(scene, tmp_path_factory) -> Path:
     ws = tmp_path_factory.mktemp("mono") / "stereo"
-    run_odometry(scene, ws, load_config(SYNTH_CONFIG))
+    # the monocular mode has no rig to derive the `auto` ranges from (it takes the endoscope constants):
+    # the stereo run gets the same concrete values, so the two front ends see one configuration
+    run_odometry(scene, ws, concrete(load_config(SYNTH_CONFIG)))
     return ws
 
 
