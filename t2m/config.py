@@ -26,12 +26,14 @@ import yaml
 from t2m.errors import ConfigError
 from t2m.options import (
     AlignRefine,
+    AsyncFull,
     DeformInit,
     DepthMode,
     Device,
     GateMode,
     GateWeighting,
     LRCheck,
+    MappingMode,
     RansacSampler,
     RobustKernel,
     SynthDeform,
@@ -294,6 +296,12 @@ class RunConfig:
     mesh_trunc: float = 0.004  # TSDF truncation distance, m
     mesh_min_component: int = 100  # mesh.ply: connected components of fewer triangles are dropped (0 = keep all)
     sh_degree: int = 0  # gaussians.ply SH degree: 0 = f_dc only; 1..3 add zero f_rest_* (3: the 45 Inria loaders want)
+    # sync: map every frame in the loop (deterministic; --resume) | async: a worker thread maps keyframes
+    # while the front end runs ahead, refined poses join the pose graph when they arrive (t2m/pipeline_async.py)
+    mapping_mode: MappingMode = "sync"
+    async_queue: int = 1  # async: keyframes waiting for the mapper at most (the one being mapped not counted)
+    async_full: AsyncFull = "skip"  # async, a keyframe due with the queue full: skip = render it only | wait
+    async_max_lag: int = 16  # async: frames the front end may run ahead of the mapper (then it waits)
 
 
 @dataclass
@@ -478,6 +486,8 @@ LIMITS: dict[str, Limit] = {
     "run.keyframe_min_flow_px": NONNEG,
     "run.mesh_min_component": NONNEG,
     "run.sh_degree": Limit(0, 3),
+    "run.async_queue": Limit(1, 1000),
+    "run.async_max_lag": Limit(1, 100_000),
     "run.*": POS,  # refine sigmas, mesh_voxel, mesh_trunc
 }
 

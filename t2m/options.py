@@ -31,6 +31,8 @@ __all__ = [
     "NoiseModel",
     "NoiseLevel",
     "Device",
+    "MappingMode",
+    "AsyncFull",
     "choices",
     "StrEnum",
 ]
@@ -64,6 +66,12 @@ NoiseModel = Literal["uniform", "gaussian"]
 NoiseLevel = Literal["light", "heavy"]
 #: Torch device of the mapper: CUDA when torch sees a GPU (else the CPU), the CPU, or CUDA (an error without one).
 Device = Literal["auto", "cpu", "cuda"]
+#: How ``t2m run`` maps: in the loop, frame after frame (``sync``, deterministic, resumable), or in a
+#: background worker on keyframes while the front end runs ahead (``async``, docs/architecture.md).
+MappingMode = Literal["sync", "async"]
+#: Async mapping, a keyframe due while the mapper's queue is full: map it later and let the front end
+#: wait (``wait``), or render it only and go on (``skip``).
+AsyncFull = Literal["skip", "wait"]
 
 
 def choices(option_type: typing.Any) -> tuple[str, ...]:

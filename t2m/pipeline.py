@@ -189,6 +189,32 @@ class MappingStage:
             write_render_depth(self.ws.root, t, m.render_depth)
         return m
 
+    def render_only(self, t: int, frame: Any, T_w_c: np.ndarray) -> float:
+        """Render the map as it is at ``T_w_c`` for a frame the mapper does not map; write it; its PSNR on tissue.
+
+        Async mapping (:mod:`t2m.pipeline_async`) gives every frame it skips a render this
+        way, so the renders and the per-frame PSNR stay complete. nan on an empty map (nothing written).
+        """
+        import torch
+
+        from t2m.imageops import to_uint8
+        from t2m.io.workspace import atomic_write_image
+        from t2m.mapping.losses import psnr
+
+        if len(self.mapper.gaussians) == 0:
+            return float("nan")
+        r = self.mapper.render(T_w_c)
+        mask = np.ones(r["alpha"].shape, bool) if frame.mask is None else np.asarray(frame.mask, bool)
+        value = psnr(torch.from_numpy(r["rgb"]), torch.from_numpy(np.asarray(frame.left, np.float32)),
+                     torch.from_numpy(mask))
+        if self.cfg.run.save_renders:
+            atomic_write_image(self.ws.frame_path("renders", t, "png"), to_uint8(r["rgb"]))
+        if self.cfg.run.save_render_depth:
+            from t2m.io.depth import write_render_depth
+
+            write_render_depth(self.ws.root, t, r["depth"])
+        return value
+
 
 def summarise(records: list[FrameRecord]) -> dict[str, Any]:
     """Figures over the processed frames: PSNR, gate, Gaussians, seconds per frame by stage."""
@@ -245,6 +271,7 @@ class Pipeline:
         self._key: tuple | None = None  # (frame, track ids, points, confidence) of the last mapped frame
         self._moved_since_key = False
         self._since_key = 0  # processed frames since the last mapped one
+        self.async_stats: dict[str, int] | None = None  # async mapping: keyframes mapped, due ones rendered only
 
     # ------------------------------------------------------------------ set-up
     def _open(self) -> None:
@@ -359,7 +386,10 @@ class Pipeline:
 
     def summary(self) -> dict[str, Any]:
         """Figures over the processed frames: PSNR, gate, Gaussians, seconds per frame by stage."""
-        return summarise(self.records)
+        s = summarise(self.records)
+        if self.async_stats is not None:
+            s["async"] = dict(self.async_stats)
+        return s
 
     def export(self) -> dict[str, Any]:
         """Write tracks, pose graph, 3DGS PLY, mesh, point cloud + QA at the end of a run."""
@@ -437,6 +467,10 @@ class Pipeline:
         if not self.cfg.run.mesh_trunc > self.cfg.run.mesh_voxel:
             raise ConfigError(f"run.mesh_trunc ({self.cfg.run.mesh_trunc}) must exceed run.mesh_voxel "
                               f"({self.cfg.run.mesh_voxel})")
+        if self.resume and self.cfg.run.mapping_mode == "async":
+            raise ConfigError("--resume: run.mapping_mode=async is not resumable (which frames the mapper took "
+                              "depends on timing); resume with run.mapping_mode=sync, the mode that writes "
+                              "checkpoints during a run")
         remove_orphaned_temporaries(self.ws.root)
         if not self.resume:
             self._check_fresh()
@@ -492,21 +526,11 @@ class Pipeline:
             save_config(self.cfg, self.ws.path("config.yaml"))
             write_rectification(self.ws, self.rect, source=self.data.resolve())
         first = self._restore(state) if state is not None else 0
-        every = int(self.cfg.run.checkpoint_every)
         bar = tqdm(self.frames[first:], desc="t2m run", unit="frame", disable=not progress)
-        for k, t in enumerate(bar, start=first):
-            rec = self._step(t)
-            log.debug("frame %d: %s gate=%d sigma_theta=%.3f PSNR=%.2f N=%d pose_refined=%s seconds %s", t,
-                      rec.status, rec.gate, rec.sigma_theta, rec.psnr, rec.n_gaussians, rec.pose_optimised,
-                      " ".join(f"{name}={sec:.3f}" for name, sec in rec.seconds.items()))
-            bar.set_postfix_str(f"σθ={rec.sigma_theta:.2f} g={rec.gate} PSNR={rec.psnr:.1f} "
-                                f"N={rec.n_gaussians} {rec.seconds['total']:.2f}s")
-            if on_frame is not None:
-                on_frame(rec)
-            if every > 0 and (k + 1) % every == 0:
-                with deferred_renames():  # tables and checkpoint of one frame, or neither
-                    self.write_tables()
-                    self.save_checkpoint(t)
+        if self.cfg.run.mapping_mode == "async":
+            self._loop_async(bar, on_frame)
+        else:
+            self._loop_sync(bar, first, on_frame)
         bar.close()
         with deferred_renames():  # the final outputs all replace the last checkpoint's, or none does
             self.write_tables()
@@ -518,6 +542,50 @@ class Pipeline:
             self._merge_metrics({"summary": summary, "exports": exports})
         log.info("summary: %s", summary)
         return summary
+
+
+    def _loop_sync(self, bar: Any, first: int, on_frame: Callable[[FrameRecord], None] | None) -> None:
+        """Map every frame in turn; tables and checkpoint every ``run.checkpoint_every`` frames."""
+        from t2m.io.workspace import deferred_renames
+
+        every = int(self.cfg.run.checkpoint_every)
+        for k, t in enumerate(bar, start=first):
+            rec = self._step(t)
+            self._show(rec, bar, on_frame)
+            if every > 0 and (k + 1) % every == 0:
+                with deferred_renames():  # tables and checkpoint of one frame, or neither
+                    self.write_tables()
+                    self.save_checkpoint(t)
+
+    def _loop_async(self, bar: Any, on_frame: Callable[[FrameRecord], None] | None) -> None:
+        """The front end here, the mapper in a worker thread (:mod:`t2m.pipeline_async`); tables only on the way."""
+        from t2m.io.workspace import deferred_renames
+        from t2m.pipeline_async import AsyncMapping
+
+        every = int(self.cfg.run.checkpoint_every)
+        loop = AsyncMapping(self)
+        try:
+            for k, t in enumerate(bar):
+                for rec in loop.step(t):
+                    self._show(rec, bar, on_frame)
+                if every > 0 and (k + 1) % every == 0:
+                    with deferred_renames():  # the frames complete so far; no checkpoint (not resumable)
+                        self.write_tables()
+            for rec in loop.finish():
+                self._show(rec, bar, on_frame)
+        finally:
+            loop.close()
+        self.async_stats = {"keyframes": loop.n_keyframes, "skipped": loop.n_skipped}
+
+    @staticmethod
+    def _show(rec: FrameRecord, bar: Any, on_frame: Callable[[FrameRecord], None] | None) -> None:
+        log.debug("frame %d: %s gate=%d sigma_theta=%.3f PSNR=%.2f N=%d pose_refined=%s seconds %s", rec.frame,
+                  rec.status, rec.gate, rec.sigma_theta, rec.psnr, rec.n_gaussians, rec.pose_optimised,
+                  " ".join(f"{name}={sec:.3f}" for name, sec in rec.seconds.items()))
+        bar.set_postfix_str(f"σθ={rec.sigma_theta:.2f} g={rec.gate} PSNR={rec.psnr:.1f} "
+                            f"N={rec.n_gaussians} {rec.seconds['total']:.2f}s")
+        if on_frame is not None:
+            on_frame(rec)
 
 
 def export_gaussians(g: dict[str, np.ndarray], path: str | Path, sh_degree: int = 0) -> int:

@@ -8,6 +8,7 @@ from typing import Any
 
 from t2m.cli.common import parse_size, show_progress
 from t2m.config import load_config
+from t2m.errors import ConfigError
 
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
@@ -44,6 +45,9 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
                    help="replace the outputs of an earlier run in WS (without it a workspace holding any is refused)")
     p.add_argument("--device", choices=("cpu", "cuda", "auto"), default=None,
                    help="torch device of the mapper (mapping.device; default cpu; auto = cuda when torch sees a GPU)")
+    p.add_argument("--mapping-mode", choices=("sync", "async"), default=None,
+                   help="run.mapping_mode: sync maps every frame in the loop (deterministic, resumable); async maps "
+                        "keyframes in a background worker while the front end runs ahead (docs/architecture.md)")
     p.add_argument("--rerun", nargs="?", const="spawn", default=None, metavar="FILE.rrd|spawn",
                    help="log every frame to Rerun: into FILE.rrd, or a spawned viewer (default); needs t2m[viz]")
     return p
@@ -69,12 +73,18 @@ def run(args: argparse.Namespace) -> int:
         cfg.odometry.use_gate = False
     if args.device is not None:
         cfg.mapping.device = args.device
+    if args.mapping_mode is not None:
+        cfg.run.mapping_mode = args.mapping_mode
     cfg.validate({"run.keyframe_every": f"--every {args.every}"} if args.every is not None else None)
     from t2m.mapping.mapper import resolve_device
 
     resolve_device(cfg.mapping.device)  # `cuda` without a GPU: one line, before anything is written
     if args.rerun is not None:
         from t2m.viz.rerun import check_target
+
+        if cfg.run.mapping_mode == "async":
+            raise ConfigError("--rerun needs run.mapping_mode=sync (the viewer reads the map while the async "
+                              "mapper changes it in its own thread)")
 
         check_target(args.rerun)  # a bad --rerun (or no rerun-sdk): before the workspace is made
     size = parse_size(args.size) if args.size is not None else None

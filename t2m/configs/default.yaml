@@ -173,3 +173,7 @@ run:
   mesh_trunc: 0.004         # TSDF truncation, m
   mesh_min_component: 100   # mesh.ply: drop connected components of fewer triangles (floaters; 0 = keep all)
   sh_degree: 0              # gaussians.ply SH degree (3: zero f_rest_0..44, as Inria-derived loaders expect)
+  mapping_mode: sync        # sync: map every frame in the loop (deterministic, --resume) | async: background worker
+  async_queue: 1            # async: keyframes waiting for the mapper at most
+  async_full: skip          # async, keyframe due with the queue full: skip (render it only) | wait (front end waits)
+  async_max_lag: 16         # async: frames the front end may run ahead of the mapper before it waits
