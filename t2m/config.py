@@ -34,6 +34,7 @@ from t2m.options import (
     GateWeighting,
     LRCheck,
     MappingMode,
+    MappingScaling,
     RansacSampler,
     RobustKernel,
     SynthDeform,
@@ -302,6 +303,10 @@ class RunConfig:
     async_queue: int = 1  # async: keyframes waiting for the mapper at most (the one being mapped not counted)
     async_full: AsyncFull = "skip"  # async, a keyframe due with the queue full: skip = render it only | wait
     async_max_lag: int = 16  # async: frames the front end may run ahead of the mapper (then it waits)
+    # auto: above 320x256 px, mapping.max_gaussians x r^budget_exponent and the seed/add strides x
+    # r^((1 - budget_exponent) / 2), r = pixels / (320 x 256) (scale_mapping_to_size) | fixed: as given
+    mapping_scaling: MappingScaling = "auto"
+    budget_exponent: float = 0.5  # 0: the same number of Gaussians, coarser | 1: the same density (x pixels)
 
 
 @dataclass
@@ -488,6 +493,7 @@ LIMITS: dict[str, Limit] = {
     "run.sh_degree": Limit(0, 3),
     "run.async_queue": Limit(1, 1000),
     "run.async_max_lag": Limit(1, 100_000),
+    "run.budget_exponent": UNIT,
     "run.*": POS,  # refine sigmas, mesh_voxel, mesh_trunc
 }
 
@@ -697,6 +703,36 @@ def load_config(path: str | Path | None = None, overrides: typing.Sequence[str] 
     for item in overrides:
         update_from_dict(cfg, parse_override(item), where=f"--set {item}", origins=origins)
     return cfg.validate(origins)
+
+
+#: Pixels of the size the mapping defaults are tuned at (320 x 256); ``run.mapping_scaling: auto`` scales above it.
+REFERENCE_PIXELS = 320 * 256
+
+
+def scale_mapping_to_size(cfg: Config, width: int, height: int) -> Config:
+    """The configuration the mapper of a ``width`` x ``height`` run uses (``run.mapping_scaling``).
+
+    With ``auto`` and ``r = width * height / REFERENCE_PIXELS > 1``, the Gaussian budget
+    grows as ``max_gaussians * r ** a`` (``a = run.budget_exponent``) and the seeding and
+    growth strides as ``stride * r ** ((1 - a) / 2)`` (rounded, never below the configured
+    one), so the first frame seeds the same share of the budget as at 320 x 256: a = 1
+    keeps the density (every pixel as many Gaussians), a = 0 the count (coarser ones),
+    a = 0.5 (default) grows the budget with the image's side. At 640 x 512 (r = 4):
+    40000 Gaussians, stride 4. At or below 320 x 256, or with ``fixed``, ``cfg`` itself
+    is returned; otherwise a copy (the run's own configuration, saved as given, is not
+    changed: ``WS/config.yaml`` read back scales again, not twice).
+    """
+    r = int(width) * int(height) / REFERENCE_PIXELS
+    if cfg.run.mapping_scaling == "fixed" or r <= 1.0:
+        return cfg
+    a = float(cfg.run.budget_exponent)
+    out = copy.deepcopy(cfg)
+    m = out.mapping
+    m.max_gaussians = min(INT32_MAX, int(round(m.max_gaussians * r ** a)))
+    f = r ** ((1.0 - a) / 2.0)
+    m.seed_stride = max(m.seed_stride, int(round(m.seed_stride * f)))
+    m.add_stride = max(m.add_stride, int(round(m.add_stride * f)))
+    return out
 
 
 def save_config(cfg: Config, path: str | Path) -> None:

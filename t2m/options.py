@@ -33,6 +33,7 @@ __all__ = [
     "Device",
     "MappingMode",
     "AsyncFull",
+    "MappingScaling",
     "choices",
     "StrEnum",
 ]
@@ -72,6 +73,9 @@ MappingMode = Literal["sync", "async"]
 #: Async mapping, a keyframe due while the mapper's queue is full: map it later and let the front end
 #: wait (``wait``), or render it only and go on (``skip``).
 AsyncFull = Literal["skip", "wait"]
+#: The mapper's Gaussian budget and seeding strides at a processing size above 320x256: scaled from the
+#: configured values (``auto``, :func:`t2m.config.scale_mapping_to_size`) or used as given (``fixed``).
+MappingScaling = Literal["auto", "fixed"]
 
 
 def choices(option_type: typing.Any) -> tuple[str, ...]:

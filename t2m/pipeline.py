@@ -167,10 +167,16 @@ class MappingStage:
     """
 
     def __init__(self, ws: Any, K: np.ndarray, size: tuple[int, int], config: Config):
+        from t2m.config import scale_mapping_to_size
         from t2m.mapping.mapper import Mapper
 
         self.ws, self.cfg = ws, config
-        self.mapper = Mapper(K, size[0], size[1], config)
+        mapping_cfg = scale_mapping_to_size(config, size[0], size[1])  # the budget and strides at this size
+        if mapping_cfg is not config:
+            m = mapping_cfg.mapping
+            log.info("mapping at %dx%d: max_gaussians %d, seed_stride %d, add_stride %d (run.mapping_scaling=auto)",
+                     size[0], size[1], m.max_gaussians, m.seed_stride, m.add_stride)
+        self.mapper = Mapper(K, size[0], size[1], mapping_cfg)
         self.last: tuple[int, Any, Any] | None = None  # (t, rectified frame, MapResult) of the last mapped frame
 
     def process(self, t: int, frame: Any, depth: np.ndarray, T_w_c_init: np.ndarray, gate_open: bool,

@@ -177,3 +177,5 @@ run:
   async_queue: 1            # async: keyframes waiting for the mapper at most
   async_full: skip          # async, keyframe due with the queue full: skip (render it only) | wait (front end waits)
   async_max_lag: 16         # async: frames the front end may run ahead of the mapper before it waits
+  mapping_scaling: auto     # auto: above 320x256, Gaussian budget x r^budget_exponent, strides x r^((1-e)/2) | fixed
+  budget_exponent: 0.5      # r = pixels / (320x256); 0.5: 640x512 -> 40000 Gaussians, stride 4
