@@ -4,11 +4,14 @@ Writes a 160×128 synthetic sequence (cached under ``--out``), runs the online
 loop on it (the code of ``t2m run``, in this process) and samples the resident
 set size every ``--every`` frames. Prints a table (frame, RSS MiB, median
 seconds per frame over the last window) and the two figures of the goal: RSS
-flat after warm-up (≤ 1.5 GB) and the per-frame time near the last frame within
-1.2× of that near frame 100 (medians over ``--every`` frames). Writes JSON.
-Asserts nothing.
+flat after warm-up (≤ 1.5 GB; the process's peak RSS from ``getrusage`` too) and
+the per-frame time near the last frame within 1.2× of that near frame
+``--early`` (default 100; medians over ``--every`` frames), for the loop's
+per-frame time and the mapper's. The load average at the start and the end
+is printed beside them. Writes JSON. Asserts nothing.
 
     python tools/bench_soak.py --frames 1000 --out bench_out
+    python tools/bench_soak.py --frames 300 --size 320x256 --early 50 --out bench_out   # issue 11's figure
     python tools/bench_soak.py --frames 1000 --set mapping.iterations=4 --out bench_out   # faster
     OMP_WAIT_POLICY=PASSIVE python tools/bench_soak.py --threads 1 ...   # on a shared machine
 """
@@ -18,6 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import resource
 import sys
 import time
@@ -43,6 +47,7 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--size", default="160x128")
     p.add_argument("--every", type=int, default=50, help="sample RSS every this many frames")
+    p.add_argument("--early", type=int, default=100, help="the early frame of the time ratio (default 100)")
     p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's own)")
     p.add_argument("--set", dest="overrides", action="append", default=[], help="extra config overrides")
     p.add_argument("--out", default="bench_out")
@@ -67,10 +72,13 @@ def main(argv=None) -> int:
     cfg = load_config(synth_yaml, args.overrides)
     samples: list[dict] = []
     seconds: list[float] = []
+    mapping: list[float] = []
     t_start = time.perf_counter()
+    load_start = os.getloadavg()[0]
 
     def on_frame(rec) -> None:
         seconds.append(float(rec.seconds.get("total", 0.0)))
+        mapping.append(float(rec.seconds.get("mapping", 0.0)))
         n = len(seconds)
         if n % args.every == 0 or n == 1:
             window = seconds[-args.every:]
@@ -84,7 +92,11 @@ def main(argv=None) -> int:
     ws = out / "ws"
     Pipeline(seq, ws, cfg, overwrite=True).run(on_frame=on_frame)
     rss_end = rss_mib()
-    result = _figures(samples, seconds, args.every, rss_end)
+    result = _figures(samples, seconds, args.every, rss_end, args.early)
+    m = _figures(samples, mapping, args.every, rss_end, args.early)
+    result.update(mapping_early=m["s_early"], mapping_late=m["s_late"], mapping_ratio=m["time_ratio"],
+                  peak_rss_mib=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+                  load_start=load_start, load_end=os.getloadavg()[0], wall_s=time.perf_counter() - t_start)
     print(f"\nt2m run soak: {args.frames} synthetic frames {args.size}, seed {args.seed}, "
           f"overrides {args.overrides or 'none'}")
     print(f"{'frame':>6} {'RSS MiB':>9} {'s/frame':>9} {'Gaussians':>10}")
@@ -94,18 +106,23 @@ def main(argv=None) -> int:
           f"max later {result['rss_max_mib']:.1f} MiB, after export {rss_end:.1f} MiB "
           f"(growth {result['rss_growth_mib']:+.1f} MiB; goal flat, <= 1536 MiB)")
     print(f"s/frame near frame {result['early_frame']}: {result['s_early']:.3f}, near frame "
-          f"{result['late_frame']}: {result['s_late']:.3f} (ratio {result['time_ratio']:.2f}; goal <= 1.2)")
+          f"{result['late_frame']}: {result['s_late']:.3f} (ratio {result['time_ratio']:.2f}; goal <= 1.2); "
+          f"mapping {result['mapping_early']:.3f} -> {result['mapping_late']:.3f} "
+          f"(ratio {result['mapping_ratio']:.2f})")
+    print(f"peak RSS {result['peak_rss_mib']:.0f} MiB; load average {result['load_start']:.1f} at the start, "
+          f"{result['load_end']:.1f} at the end; wall {result['wall_s']:.0f} s")
     path = out / "bench_soak.json"
-    path.write_text(json.dumps({"args": vars(args), "samples": samples, "seconds": seconds, **result}, indent=1))
+    path.write_text(json.dumps({"args": vars(args), "samples": samples, "seconds": seconds, "mapping": mapping,
+                                **result}, indent=1))
     print(f"\nwrote {path}")
     return 0
 
 
-def _figures(samples: list[dict], seconds: list[float], every: int, rss_end: float) -> dict:
-    """The goal's figures: RSS after warm-up vs later, median s/frame near frame 100 vs the last frame."""
+def _figures(samples: list[dict], seconds: list[float], every: int, rss_end: float, early: int = 100) -> dict:
+    """The goal's figures: RSS after warm-up vs later, median s/frame near frame ``early`` vs the last frame."""
     warm = next((s for s in samples if s["frame"] >= 2 * every), samples[-1])
     later = [s["rss_mib"] for s in samples if s["frame"] >= warm["frame"]]
-    early_frame = min(100, len(seconds))
+    early_frame = min(early, len(seconds))
     early = float(np.median(seconds[max(1, early_frame - every):early_frame] or seconds[:1]))
     late = float(np.median(seconds[-every:]))
     return {"warm_frame": warm["frame"], "rss_warm_mib": warm["rss_mib"], "rss_max_mib": max(later),
