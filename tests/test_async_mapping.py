@@ -181,6 +181,14 @@ def test_async_run_outputs_are_complete_and_in_order(sequence, sync_run, tmp_pat
     assert not _worker_threads()
 
 
+def test_a_run_without_checkpoints_keeps_every_frame_in_metrics(sequence, tmp_path):
+    """run.checkpoint_every=0: the first metrics.json is written in the final block, with the exports."""
+    ws = tmp_path / "ws"
+    Pipeline(sequence, ws, _cfg("run.checkpoint_every=0", "run.mapping_mode=async")).run()
+    m = json.loads((ws / "metrics.json").read_text())
+    assert [f["frame"] for f in m["frames"]] == list(range(N)) and "exports" in m and m["summary"]["frames"] == N
+
+
 def test_async_ctrl_c_stops_the_worker_and_leaves_whole_files(sequence, tmp_path):
     ws = tmp_path / "ws"
 

@@ -26,8 +26,14 @@ runs then run one at a time, alone, with the default threads. The machine,
 versions, seeds and the command are written into the output. Nothing is
 asserted.
 
+The "Online speed" section (the default `t2m run`, sync against async mapping,
+at 320×256 and 640×512, with the defaults) comes from `tools/bench_online.py`:
+``--online`` runs it and puts its section into the page (replacing the one there);
+a run of the tables keeps the section the page has.
+
     python tools/reproduce.py            # full suite -> docs/benchmarks.md, bench_out/reproduce/full/reproduce.json
     python tools/reproduce.py --quick    # the same tables, smaller -> bench_out/reproduce/quick/benchmarks.md
+    python tools/reproduce.py --online   # only the "Online speed" section of docs/benchmarks.md
 """
 
 from __future__ import annotations
@@ -58,6 +64,11 @@ PRIORS = ("none", "light", "heavy", "clean")
 # that 2 cores allow; the tables compare settings on equal terms.
 SPEED = {"quick": ["mapping.iterations=10", "mapping.iterations_first=60", "mapping.pose_iterations=5"],
          "full": ["mapping.iterations=10", "mapping.iterations_first=100", "mapping.pose_iterations=5"]}
+#: What every table but "Online speed" overrides, said under each heading.
+OVERRIDES_NOTE = ("Overrides the defaults: `mapping.iterations` 10 (default 30), `mapping.iterations_first` 100 "
+                  "(200; 60 with --quick), `mapping.pose_iterations` 5 (10); everything else default "
+                  "(`configs/synthetic.yaml`).")
+ONLINE_HEADING = "## Online speed"
 ABLATIONS = {"full": [], "no_pose_opt": ["mapping.no_pose_opt=true"],
              "no_gating": ["mapping.no_gating=true", "odometry.use_gate=false"],
              "no_deformation": ["mapping.no_deformation=true"]}
@@ -183,12 +194,19 @@ def _parse_args(argv) -> argparse.Namespace:
     """The command line (see the module docstring)."""
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--quick", action="store_true", help="160x128, 24 frames, one seed, fewer iterations")
+    p.add_argument("--online", action="store_true",
+                   help="only the Online speed section into the page: tools/bench_online.py, given the arguments "
+                        "this parser does not know (e.g. --frames 300 --psnr)")
     p.add_argument("--seeds", type=int, nargs="+", default=None, help="scene / noise seeds (default: 0)")
     p.add_argument("--jobs", type=int, default=2, help="worker processes for the runs of tables 1-3 (default 2)")
     p.add_argument("--out", default="bench_out/reproduce")
     p.add_argument("--doc", default=None, help="page to write (default: docs/benchmarks.md for the full suite, "
                    "OUT/quick/benchmarks.md for --quick, so a quick run never replaces the committed page)")
-    return p.parse_args(argv)
+    args, rest = p.parse_known_args(argv)
+    if rest and not args.online:
+        p.error(f"unrecognized arguments: {' '.join(rest)}")
+    args.online_args = rest
+    return args
 
 
 def _table_jobs(out: Path, seeds: list[int], frames: int, size: tuple[int, int], speed: list[str]) -> list[tuple]:
@@ -277,12 +295,14 @@ def _doc_header(meta: dict, quick: bool, seeds: list[int], frames: int, speed: l
 def _doc_tables(results: dict) -> list[str]:
     """Markdown of the table 1, 2 and 3 analogues."""
     doc = ["## Table 1 analogue — reconstruction under pose priors (PSNR dB / SSIM on tissue)", "",
+           OVERRIDES_NOTE, "",
            "| sequence | " + " | ".join(PRIORS) + " |", "|---|" + "---|" * len(PRIORS)]
     for name in SUITE:
         cells = [f"{_cell([i.get('psnr_mean_db') for i in results['t1'][(name, pr)]])} / "
                  f"{_cell([i.get('ssim_mean') for i in results['t1'][(name, pr)]], '.3f')}" for pr in PRIORS]
         doc.append(f"| {name} | " + " | ".join(cells) + " |")
     doc += ["", "## Table 2 analogue — trajectory without a prior (ATE mm aligned / RPE mm / RPE deg)", "",
+            OVERRIDES_NOTE, "",
             "| sequence | t2m | t2m front end alone | Open3D RGB-D odometry |", "|---|---|---|---|"]
     for name in SUITE:
         rs = results["t2"][name]
@@ -293,6 +313,7 @@ def _doc_tables(results: dict) -> list[str]:
                          f"{_cell([r[k]['rpe_rot_rmse_deg'] for r in rs], '.3f')}")
         doc.append(f"| {name} | " + " | ".join(cells) + " |")
     doc += ["", "## Table 3 analogue — ablations under light and heavy noise (PSNR dB / ATE mm)", "",
+            OVERRIDES_NOTE, "",
             "| sequence | noise | " + " | ".join(ABLATIONS) + " |", "|---|---|" + "---|" * len(ABLATIONS)]
     for name in SUITE:
         for prior in ("light", "heavy"):
@@ -305,6 +326,7 @@ def _doc_tables(results: dict) -> list[str]:
 def _doc_cost(cost_len: list[dict], cost_res: list[dict], tag: str) -> list[str]:
     """Markdown of the cost table, its note and the two plots."""
     doc = ["", "## Cost — seconds per frame by stage (median) and peak RSS", "",
+           OVERRIDES_NOTE + " The default `t2m run`'s cost is in \"Online speed\" below.", "",
            "| frames | size | total | mapping | depth | front end | Gaussians | peak RSS MB |",
            "|---|---|---|---|---|---|---|---|"]
     for r in cost_len + cost_res:
@@ -319,9 +341,37 @@ def _doc_cost(cost_len: list[dict], cost_res: list[dict], tag: str) -> list[str]
     return doc
 
 
+def _online_section(page: Path) -> list[str]:
+    """The page's "Online speed" section (to its end), or nothing."""
+    if not page.is_file():
+        return []
+    lines = page.read_text().splitlines()
+    at = next((i for i, x in enumerate(lines) if x.startswith(ONLINE_HEADING)), None)
+    return [] if at is None else lines[at:] + [""]
+
+
+def _run_online(args: argparse.Namespace) -> int:
+    """``--online``: tools/bench_online.py, its section put into the page in place of the old one."""
+    import bench_online
+
+    page = Path(args.doc or ROOT / "docs" / "benchmarks.md")
+    extra = list(args.online_args) + ["--out", str(Path(args.out))]
+    if bench_online.main(extra) != 0:
+        return 1
+    section = (Path(args.out) / "online" / "online.md").read_text().splitlines()
+    lines = page.read_text().splitlines() if page.is_file() else ["# Benchmarks", ""]
+    at = next((i for i, x in enumerate(lines) if x.startswith(ONLINE_HEADING)), len(lines))
+    page.write_text("\n".join(lines[:at] + section) + "\n")
+    print(f"wrote the Online speed section of {page}")
+    return 0
+
+
 def main(argv=None) -> int:
     args = _parse_args(argv)
     logging.basicConfig(level=logging.ERROR)
+    if args.online:
+        sys.path.insert(0, str(Path(__file__).resolve().parent))
+        return _run_online(args)
     t_start = time.time()
     quick = args.quick
     seeds = args.seeds or ([0] if quick else [0, 1])
@@ -349,6 +399,7 @@ def main(argv=None) -> int:
 
     meta = _run_meta(args, quick, seeds, frames, size, speed, threads, t_start)
     doc = _doc_header(meta, quick, seeds, frames, speed) + _doc_tables(results) + _doc_cost(cost_len, cost_res, tag)
+    doc += _online_section(Path(args.doc))  # kept: `--online` regenerates it
     Path(args.doc).write_text("\n".join(doc))
     flat = {"meta": meta, "t1": {" | ".join(k): v for k, v in results["t1"].items()},
             "t2": results["t2"], "t3": {" | ".join(k): v for k, v in results["t3"].items()},

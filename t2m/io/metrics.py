@@ -79,7 +79,8 @@ def update_metrics(ws: str | Path, update: dict[str, Any]) -> Path:
         InputError: an existing ``metrics.json`` that is not a JSON object (it is left untouched).
     """
     path = Path(ws) / METRICS_FILE
-    data: dict[str, Any] = _parse(path) if path.is_file() else {}
+    # inside deferred_renames the last write may still be pending: read that (a first write is not on disk yet)
+    data: dict[str, Any] = _parse(path) if current_version(path).is_file() else {}
     data.update(update)
     atomic_write_text(path, json.dumps(strict_json(data), indent=1, allow_nan=False) + "\n")
     return path
