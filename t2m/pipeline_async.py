@@ -44,6 +44,7 @@ import logging
 import threading
 import time
 from dataclasses import dataclass
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -281,7 +282,9 @@ class AsyncMapping:
         self.n_skipped += int(due and not key)
         gate_open = p._moved_since_key if key else r.status == "moving"
         ref = None if p._key is None else int(p._key[0])
-        job = MapJob(t, step.frame, step.depth if key else None, np.array(r.T_w_c, np.float64),
+        # a render-only job keeps what the render needs (the left view and the mask), not the right view
+        frame = step.frame if key else SimpleNamespace(left=step.frame.left, mask=step.frame.mask)
+        job = MapJob(t, frame, step.depth if key else None, np.array(r.T_w_c, np.float64),
                      ref, None if ref is None else np.array(p.odo.graph.estimate(ref), np.float64), gate_open,
                      corr if key else None)
         waited = self.worker.submit(job)
