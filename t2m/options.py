@@ -70,9 +70,10 @@ Device = Literal["auto", "cpu", "cuda"]
 #: How ``t2m run`` maps: in the loop, frame after frame (``sync``, deterministic, resumable), or in a
 #: background worker on keyframes while the front end runs ahead (``async``, docs/architecture.md).
 MappingMode = Literal["sync", "async"]
-#: Async mapping, a keyframe due while the mapper's queue is full: map it later and let the front end
-#: wait (``wait``), or render it only and go on (``skip``).
-AsyncFull = Literal["skip", "wait"]
+#: Async mapping, a keyframe due while the mapper's queue is full: render it only and go on when the camera
+#: rested since the last keyframe, else wait for the mapper (``skip_static``: new surface gets mapped); render
+#: it only whatever the camera did (``skip``); or map it later and let the front end wait (``wait``).
+AsyncFull = Literal["skip_static", "skip", "wait"]
 #: The mapper's Gaussian budget and seeding strides at a processing size above 320x256: scaled from the
 #: configured values (``auto``, :func:`t2m.config.scale_mapping_to_size`) or used as given (``fixed``).
 MappingScaling = Literal["auto", "fixed"]

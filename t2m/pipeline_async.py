@@ -14,10 +14,14 @@ kernels, so the two overlap on two cores):
   the frame's pose, written to ``WS/renders/`` with its PSNR, so the renders and
   the per-frame figures stay complete and in order;
 - **back-pressure**: at most ``run.async_queue`` keyframes wait for the mapper; a
-  keyframe due while they do is, with ``run.async_full: skip`` (default), rendered
-  only (the front end never waits for a mapping step), with ``wait`` queued once
-  the mapper takes the next one (the front end waits). Whatever the policy the
-  front end runs at most ``run.async_max_lag`` frames ahead of the mapper.
+  keyframe due while they do is, with ``run.async_full: skip_static`` (default),
+  rendered only when the camera rested since the last keyframe and queued once
+  the mapper takes the waiting one when it moved (new surface enters the view:
+  a render-only frame would show holes at the borders); with ``skip`` rendered
+  only whatever the camera did (the front end never waits for a mapping step);
+  with ``wait`` always queued (every due frame mapped, the front end waits).
+  Whatever the policy the front end runs at most ``run.async_max_lag`` frames
+  ahead of the mapper.
 
 **Late poses.** The mapper finishes frame t while the front end is several frames
 further; its refined pose enters the pose graph for t's key at the start of the
@@ -231,7 +235,7 @@ class AsyncMapping:
     def __init__(self, pipe: Any):
         self.p = pipe
         rc = pipe.cfg.run
-        self.wait_when_full = rc.async_full == "wait"
+        self.full = rc.async_full
         self.worker = MappingWorker(pipe.stage, rc.async_queue, rc.async_max_lag)
         self._pending: dict[int, dict[str, Any]] = {}  # frame -> what the record needs from the front end
         self._prev: int | None = None  # the previous processed frame
@@ -278,7 +282,9 @@ class AsyncMapping:
         r = step.result
         p._moved_since_key |= r.status == "moving"
         due, corr = self._due(r)
-        key = due and (self.wait_when_full or self.worker.keyframe_room())
+        # queue full: wait for the mapper (wait; skip_static when the camera moved: new surface), or render only
+        key = due and (self.full == "wait" or (self.full == "skip_static" and p._moved_since_key)
+                       or self.worker.keyframe_room())
         self.n_skipped += int(due and not key)
         gate_open = p._moved_since_key if key else r.status == "moving"
         ref = None if p._key is None else int(p._key[0])

@@ -154,7 +154,7 @@ def _ate_mm(ws: Path, sequence: Path) -> float:
     return trajectory_errors(T, gt).as_dict()["ate_rmse_mm"]
 
 
-@pytest.mark.parametrize("full", ["skip", "wait"])
+@pytest.mark.parametrize("full", ["skip_static", "skip", "wait"])
 def test_async_run_outputs_are_complete_and_in_order(sequence, sync_run, tmp_path, full):
     ws = tmp_path / "ws"
     seen = []
@@ -173,6 +173,9 @@ def test_async_run_outputs_are_complete_and_in_order(sequence, sync_run, tmp_pat
     assert summary["async"]["keyframes"] == len(mapped) >= 1
     if full == "wait":
         assert mapped == list(range(N)) and summary["async"]["skipped"] == 0  # every due keyframe waits its turn
+    if full == "skip_static":  # a frame where the camera moved is always mapped (new surface at its borders)
+        assert not [f for f in frames if f["status"].startswith("moving/") and f["status"].endswith("/rendered")]
+        assert any(f["status"].startswith("moving/") for f in frames)
     assert summary["psnr_mean"] > 20
     # the final checkpoint (t2m export reads it) and the exports
     assert (ws / "checkpoint" / "state.pt").is_file() and (ws / "gaussians.ply").is_file()

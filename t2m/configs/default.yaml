@@ -175,7 +175,7 @@ run:
   sh_degree: 0              # gaussians.ply SH degree (3: zero f_rest_0..44, as Inria-derived loaders expect)
   mapping_mode: sync        # sync: map every frame in the loop (deterministic, --resume) | async: background worker
   async_queue: 1            # async: keyframes waiting for the mapper at most
-  async_full: skip          # async, keyframe due with the queue full: skip (render it only) | wait (front end waits)
+  async_full: skip_static   # async, keyframe due, queue full: skip_static (render only if the camera rested) | skip | wait
   async_max_lag: 16         # async: frames the front end may run ahead of the mapper before it waits
   mapping_scaling: auto     # auto: above 320x256, Gaussian budget x r^budget_exponent, strides x r^((1-e)/2) | fixed
   budget_exponent: 0.5      # r = pixels / (320x256); 0.5: 640x512 -> 40000 Gaussians, stride 4
