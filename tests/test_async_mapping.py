@@ -158,8 +158,10 @@ def _ate_mm(ws: Path, sequence: Path) -> float:
 def test_async_run_outputs_are_complete_and_in_order(sequence, sync_run, tmp_path, full):
     ws = tmp_path / "ws"
     seen = []
-    summary = Pipeline(sequence, ws, _cfg("run.mapping_mode=async", f"run.async_full={full}",
-                                          "run.async_max_lag=3")).run(on_frame=lambda r: seen.append(r.frame))
+    # skip: also without a checkpoint during the run (the first metrics.json is written in the final block)
+    every = ["run.checkpoint_every=0"] if full == "skip" else []
+    summary = Pipeline(sequence, ws, _cfg("run.mapping_mode=async", f"run.async_full={full}", "run.async_max_lag=3",
+                                          *every)).run(on_frame=lambda r: seen.append(r.frame))
     assert seen == list(range(N))  # on_frame in frame order, once each
     ts, _ = read_tum(ws / "trajectory.tum")
     assert np.array_equal(ts, np.arange(N))
@@ -182,14 +184,6 @@ def test_async_run_outputs_are_complete_and_in_order(sequence, sync_run, tmp_pat
     assert "exports" in m
     assert _ate_mm(ws, sequence) < 2.0 * _ate_mm(sync_run, sequence) + 0.1
     assert not _worker_threads()
-
-
-def test_a_run_without_checkpoints_keeps_every_frame_in_metrics(sequence, tmp_path):
-    """run.checkpoint_every=0: the first metrics.json is written in the final block, with the exports."""
-    ws = tmp_path / "ws"
-    Pipeline(sequence, ws, _cfg("run.checkpoint_every=0", "run.mapping_mode=async")).run()
-    m = json.loads((ws / "metrics.json").read_text())
-    assert [f["frame"] for f in m["frames"]] == list(range(N)) and "exports" in m and m["summary"]["frames"] == N
 
 
 def test_async_ctrl_c_stops_the_worker_and_leaves_whole_files(sequence, tmp_path):
