@@ -304,7 +304,7 @@ class RunConfig:
     # async, a keyframe due with the queue full: skip_static = render it only if the camera rested since the
     # last keyframe, else wait | skip = render it only | wait = the front end waits for the mapper
     async_full: AsyncFull = "skip_static"
-    async_max_lag: int = 16  # async: frames the front end may run ahead of the mapper (then it waits)
+    async_max_lag: int = 4  # async: frames the front end may run ahead of the mapper (then it waits)
     # auto: above 320x256 px, mapping.max_gaussians x r^budget_exponent and the seed/add strides x
     # r^((1 - budget_exponent) / 2), r = pixels / (320 x 256) (scale_mapping_to_size) | fixed: as given
     mapping_scaling: MappingScaling = "auto"

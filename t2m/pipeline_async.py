@@ -115,7 +115,7 @@ class MappingWorker:
         max_lag: jobs waiting at most, render-only ones included (``run.async_max_lag``).
     """
 
-    def __init__(self, stage: Any, max_keyframes: int = 1, max_lag: int = 16):
+    def __init__(self, stage: Any, max_keyframes: int = 1, max_lag: int = 4):
         self.stage = stage
         self.max_keyframes, self.max_lag = max(1, int(max_keyframes)), max(1, int(max_lag))
         self._jobs: collections.deque[MapJob] = collections.deque()

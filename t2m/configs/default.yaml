@@ -176,6 +176,6 @@ run:
   mapping_mode: sync        # sync: map every frame in the loop (deterministic, --resume) | async: background worker
   async_queue: 1            # async: keyframes waiting for the mapper at most
   async_full: skip_static   # async, keyframe due, queue full: skip_static (render only if the camera rested) | skip | wait
-  async_max_lag: 16         # async: frames the front end may run ahead of the mapper before it waits
+  async_max_lag: 4          # async: frames the front end may run ahead of the mapper before it waits
   mapping_scaling: auto     # auto: above 320x256, Gaussian budget x r^budget_exponent, strides x r^((1-e)/2) | fixed
   budget_exponent: 0.5      # r = pixels / (320x256); 0.5: 640x512 -> 40000 Gaussians, stride 4
