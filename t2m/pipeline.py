@@ -549,7 +549,6 @@ class Pipeline:
         log.info("summary: %s", summary)
         return summary
 
-
     def _loop_sync(self, bar: Any, first: int, on_frame: Callable[[FrameRecord], None] | None) -> None:
         """Map every frame in turn; tables and checkpoint every ``run.checkpoint_every`` frames."""
         from t2m.io.workspace import deferred_renames
