@@ -65,7 +65,7 @@ def main(argv=None) -> int:
     w, h = map(int, args.size.lower().split("x"))
     out = Path(args.out) / f"soak_s{args.seed}_n{args.frames}_{w}x{h}"
     seq = out / "scene"
-    if not (seq / "groundtruth.txt").is_file():
+    if not _complete(seq, args.frames):
         c = load_config(synth_yaml)
         c.synth.frames, c.synth.seed, c.synth.width, c.synth.height = args.frames, args.seed, w, h
         write_sequence(c.synth, seq, overwrite=True, progress=False)
@@ -116,6 +116,20 @@ def main(argv=None) -> int:
                                 **result}, indent=1))
     print(f"\nwrote {path}")
     return 0
+
+
+def _complete(seq: Path, frames: int) -> bool:
+    """Whether the cached sequence is there whole (an interrupted write leaves groundtruth.txt without frames)."""
+    from t2m.errors import T2MError
+    from t2m.io.sources import open_sequence
+
+    if not (seq / "groundtruth.txt").is_file():
+        return False
+    try:
+        with open_sequence(seq) as src:
+            return len(src) == frames
+    except T2MError:
+        return False
 
 
 def _figures(samples: list[dict], seconds: list[float], every: int, rss_end: float, early: int = 100) -> dict:
