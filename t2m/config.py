@@ -26,6 +26,7 @@ import yaml
 from t2m.errors import ConfigError
 from t2m.options import (
     AlignRefine,
+    AsyncFull,
     DeformInit,
     DepthKind,
     DepthMode,
@@ -33,6 +34,8 @@ from t2m.options import (
     GateMode,
     GateWeighting,
     LRCheck,
+    MappingMode,
+    MappingScaling,
     RansacSampler,
     RobustKernel,
     SynthDeform,
@@ -259,8 +262,9 @@ class MappingConfig:
     # new Gaussian scale = this x sqrt(mean squared 3-NN distance, existing Gaussians included)
     scale_factor: float = 0.8
     prune_opacity: float = 0.005  # Gaussians below this opacity are removed after each frame
-    # upper bound on their number (the longest unseen are dropped first); 20000 cracked 640x480 maps (issue 17)
-    max_gaussians: int = 80000
+    # upper bound on their number at 320x256 (the longest unseen are dropped first); run.mapping_scaling grows it
+    # with the image: 40000 -> 77500 at 640x480 (20000 cracked 640x480 maps, 80000 held them: issue 17)
+    max_gaussians: int = 40000
     anchor_subsample: int = 64  # one anchor per this many Gaussians (random, seeded)
     anchor_k: int = 4  # nearest anchors per Gaussian (N of paper eq. 5)
     anchor_alpha: float = 45.0  # alpha of eq. 5, 1/m (predecessor: 4.5 per 0.1 m)
@@ -337,6 +341,18 @@ class RunConfig:
     mesh_trunc: AutoFloat = AUTO  # TSDF truncation distance, m (auto: 4 voxels)
     mesh_min_component: int = 100  # mesh.ply: connected components of fewer triangles are dropped (0 = keep all)
     sh_degree: int = 0  # gaussians.ply SH degree: 0 = f_dc only; 1..3 add zero f_rest_* (3: the 45 Inria loaders want)
+    # sync: map every frame in the loop (deterministic; --resume) | async: a worker thread maps keyframes
+    # while the front end runs ahead, refined poses join the pose graph when they arrive (t2m/pipeline_async.py)
+    mapping_mode: MappingMode = "sync"
+    async_queue: int = 1  # async: keyframes waiting for the mapper at most (the one being mapped not counted)
+    # async, a keyframe due with the queue full: skip_static = render it only if the camera rested since the
+    # last keyframe, else wait | skip = render it only | wait = the front end waits for the mapper
+    async_full: AsyncFull = "skip_static"
+    async_max_lag: int = 4  # async: frames the front end may run ahead of the mapper (then it waits)
+    # auto: above 320x256 px, mapping.max_gaussians x r^budget_exponent and the seed/add strides x
+    # r^((1 - budget_exponent) / 2), r = pixels / (320 x 256) (scale_mapping_to_size) | fixed: as given
+    mapping_scaling: MappingScaling = "auto"
+    budget_exponent: float = 0.5  # 0: the same number of Gaussians, coarser | 1: the same density (x pixels)
 
 
 @dataclass
@@ -554,6 +570,9 @@ LIMITS: dict[str, Limit] = {
     "run.holdout_every": Limit(0, 1_000_000),
     "run.mesh_min_component": NONNEG,
     "run.sh_degree": Limit(0, 3),
+    "run.async_queue": Limit(1, 1000),
+    "run.async_max_lag": Limit(1, 100_000),
+    "run.budget_exponent": UNIT,
     "run.*": POS,  # refine sigmas, mesh_voxel, mesh_trunc
     "monocular.depth_scale": NONNEG,  # 0 = automatic
     "monocular.min_points": Limit(6),  # PnP needs 6 points
@@ -777,6 +796,36 @@ def load_config(path: str | Path | None = None, overrides: typing.Sequence[str] 
     for item in overrides:
         update_from_dict(cfg, parse_override(item), where=f"--set {item}", origins=origins)
     return cfg.validate(origins)
+
+
+#: Pixels of the size the mapping defaults are tuned at (320 x 256); ``run.mapping_scaling: auto`` scales above it.
+REFERENCE_PIXELS = 320 * 256
+
+
+def scale_mapping_to_size(cfg: Config, width: int, height: int) -> Config:
+    """The configuration the mapper of a ``width`` x ``height`` run uses (``run.mapping_scaling``).
+
+    With ``auto`` and ``r = width * height / REFERENCE_PIXELS > 1``, the Gaussian budget
+    grows as ``max_gaussians * r ** a`` (``a = run.budget_exponent``) and the seeding and
+    growth strides as ``stride * r ** ((1 - a) / 2)`` (rounded, never below the configured
+    one), so the first frame seeds the same share of the budget as at 320 x 256: a = 1
+    keeps the density (every pixel as many Gaussians), a = 0 the count (coarser ones),
+    a = 0.5 (default) grows the budget with the image's side. At 640 x 512 (r = 4):
+    2 x max_gaussians (80000 by default), stride 4. At or below 320 x 256, or with ``fixed``, ``cfg`` itself
+    is returned; otherwise a copy (the run's own configuration, saved as given, is not
+    changed: ``WS/config.yaml`` read back scales again, not twice).
+    """
+    r = int(width) * int(height) / REFERENCE_PIXELS
+    if cfg.run.mapping_scaling == "fixed" or r <= 1.0:
+        return cfg
+    a = float(cfg.run.budget_exponent)
+    out = copy.deepcopy(cfg)
+    m = out.mapping
+    m.max_gaussians = min(INT32_MAX, int(round(m.max_gaussians * r ** a)))
+    f = r ** ((1.0 - a) / 2.0)
+    m.seed_stride = max(m.seed_stride, int(round(m.seed_stride * f)))
+    m.add_stride = max(m.add_stride, int(round(m.add_stride * f)))
+    return out
 
 
 def save_config(cfg: Config, path: str | Path) -> None:

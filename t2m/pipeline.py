@@ -171,10 +171,16 @@ class MappingStage:
     """
 
     def __init__(self, ws: Any, K: np.ndarray, size: tuple[int, int], config: Config):
+        from t2m.config import scale_mapping_to_size
         from t2m.mapping.mapper import Mapper
 
         self.ws, self.cfg = ws, config
-        self.mapper = Mapper(K, size[0], size[1], config)
+        mapping_cfg = scale_mapping_to_size(config, size[0], size[1])  # the budget and strides at this size
+        if mapping_cfg is not config:
+            m = mapping_cfg.mapping
+            log.info("mapping at %dx%d: max_gaussians %d, seed_stride %d, add_stride %d (run.mapping_scaling=auto)",
+                     size[0], size[1], m.max_gaussians, m.seed_stride, m.add_stride)
+        self.mapper = Mapper(K, size[0], size[1], mapping_cfg)
         self.last: tuple[int, Any, Any] | None = None  # (t, rectified frame, MapResult) of the last mapped frame
 
     def process(self, t: int, frame: Any, depth: np.ndarray, T_w_c_init: np.ndarray, gate_open: bool,
@@ -193,22 +199,43 @@ class MappingStage:
             write_render_depth(self.ws.root, t, m.render_depth)
         return m
 
-    def evaluate(self, t: int, frame: Any, T_w_c: np.ndarray) -> tuple[np.ndarray, float]:
+    def evaluate(self, t: int, frame: Any, T_w_c: np.ndarray) -> tuple[np.ndarray | None, float]:
         """A held-out frame (``run.holdout_every``): render the map at ``T_w_c``, nothing optimised.
 
         Returns:
-            (render (H, W, 3) float32, PSNR on tissue in dB; nan on an empty map or without tissue).
+            (render (H, W, 3) float32 or None on an empty map, PSNR on tissue in dB; nan on an empty map
+            or without tissue).
         """
+        rgb, psnr = self._render_at(t, frame, T_w_c)
+        self.last = (t, frame, rgb)
+        return rgb, psnr
+
+    def render_only(self, t: int, frame: Any, T_w_c: np.ndarray) -> float:
+        """Render the map as it is at ``T_w_c`` for a frame the mapper does not map; write it; its PSNR on tissue.
+
+        Async mapping (:mod:`t2m.pipeline_async`) gives every frame it skips a render this
+        way, so the renders and the per-frame PSNR stay complete. nan on an empty map (nothing written).
+        """
+        return self._render_at(t, frame, T_w_c)[1]
+
+    def _render_at(self, t: int, frame: Any, T_w_c: np.ndarray) -> tuple[np.ndarray | None, float]:
+        """Render at ``T_w_c``, write the render (and its depth, as configured), score it on tissue."""
         from t2m.eval.image_metrics import masked_psnr
         from t2m.imageops import to_uint8
         from t2m.io.workspace import atomic_write_image
 
-        rgb = self.mapper.render(T_w_c)["rgb"]
+        if len(self.mapper.gaussians) == 0:
+            return None, float("nan")
+        r = self.mapper.render(T_w_c)
+        rgb = r["rgb"]
         mask = np.ones(rgb.shape[:2], bool) if frame.mask is None else np.asarray(frame.mask, bool)
-        psnr = masked_psnr(rgb, frame.left, mask) if len(self.mapper.gaussians) and mask.any() else float("nan")
-        self.last = (t, frame, rgb)
+        psnr = masked_psnr(rgb, frame.left, mask) if mask.any() else float("nan")
         if self.cfg.run.save_renders:
             atomic_write_image(self.ws.frame_path("renders", t, "png"), to_uint8(rgb))
+        if self.cfg.run.save_render_depth:
+            from t2m.io.depth import write_render_depth
+
+            write_render_depth(self.ws.root, t, r["depth"])
         return rgb, psnr
 
 
@@ -269,6 +296,7 @@ class Pipeline:
         self._key: tuple | None = None  # (frame, track ids, points, confidence) of the last mapped frame
         self._moved_since_key = False
         self._since_key = 0  # processed frames since the last mapped one
+        self.async_stats: dict[str, int] | None = None  # async mapping: keyframes mapped, due ones rendered only
 
     # ------------------------------------------------------------------ set-up
     def _open(self) -> None:
@@ -406,7 +434,10 @@ class Pipeline:
 
     def summary(self) -> dict[str, Any]:
         """Figures over the processed frames: PSNR, gate, Gaussians, seconds per frame by stage."""
-        return summarise(self.records)
+        s = summarise(self.records)
+        if self.async_stats is not None:
+            s["async"] = dict(self.async_stats)
+        return s
 
     def export(self) -> dict[str, Any]:
         """Write tracks, pose graph, 3DGS PLY, mesh, point cloud + QA at the end of a run."""
@@ -485,6 +516,13 @@ class Pipeline:
                 not self.cfg.run.mesh_trunc > self.cfg.run.mesh_voxel:
             raise ConfigError(f"run.mesh_trunc ({self.cfg.run.mesh_trunc}) must exceed run.mesh_voxel "
                               f"({self.cfg.run.mesh_voxel})")
+        if self.cfg.run.mapping_mode == "async" and int(self.cfg.run.holdout_every) > 0:
+            raise ConfigError("run.holdout_every: the held-out split needs run.mapping_mode=sync (the async worker "
+                              "chooses the mapped frames by timing)")
+        if self.resume and self.cfg.run.mapping_mode == "async":
+            raise ConfigError("--resume: run.mapping_mode=async is not resumable (which frames the mapper took "
+                              "depends on timing); resume with run.mapping_mode=sync, the mode that writes "
+                              "checkpoints during a run")
         remove_orphaned_temporaries(self.ws.root)
         if not self.resume:
             self._check_fresh()
@@ -545,21 +583,11 @@ class Pipeline:
             write_rectification(self.ws, self.rect, source=self.data.resolve())
             write_image_mask(self.ws, self.front.image_mask)
         first = self._restore(state) if state is not None else 0
-        every = int(self.cfg.run.checkpoint_every)
         bar = tqdm(self.frames[first:], desc="t2m run", unit="frame", disable=not progress)
-        for k, t in enumerate(bar, start=first):
-            rec = self._step(t)
-            log.debug("frame %d: %s gate=%d sigma_theta=%.3f PSNR=%.2f N=%d pose_refined=%s seconds %s", t,
-                      rec.status, rec.gate, rec.sigma_theta, rec.psnr, rec.n_gaussians, rec.pose_optimised,
-                      " ".join(f"{name}={sec:.3f}" for name, sec in rec.seconds.items()))
-            bar.set_postfix_str(f"σθ={rec.sigma_theta:.2f} g={rec.gate} PSNR={rec.psnr:.1f} "
-                                f"N={rec.n_gaussians} {rec.seconds['total']:.2f}s")
-            if on_frame is not None:
-                on_frame(rec)
-            if every > 0 and (k + 1) % every == 0:
-                with deferred_renames():  # tables and checkpoint of one frame, or neither
-                    self.write_tables()
-                    self.save_checkpoint(t)
+        if self.cfg.run.mapping_mode == "async":
+            self._loop_async(bar, on_frame)
+        else:
+            self._loop_sync(bar, first, on_frame)
         bar.close()
         with deferred_renames():  # the final outputs all replace the last checkpoint's, or none does
             self.write_tables()
@@ -574,6 +602,49 @@ class Pipeline:
             self._merge_metrics({"summary": summary, "exports": exports, "front_end": front})
         log.info("summary: %s", summary)
         return summary
+
+    def _loop_sync(self, bar: Any, first: int, on_frame: Callable[[FrameRecord], None] | None) -> None:
+        """Map every frame in turn; tables and checkpoint every ``run.checkpoint_every`` frames."""
+        from t2m.io.workspace import deferred_renames
+
+        every = int(self.cfg.run.checkpoint_every)
+        for k, t in enumerate(bar, start=first):
+            rec = self._step(t)
+            self._show(rec, bar, on_frame)
+            if every > 0 and (k + 1) % every == 0:
+                with deferred_renames():  # tables and checkpoint of one frame, or neither
+                    self.write_tables()
+                    self.save_checkpoint(t)
+
+    def _loop_async(self, bar: Any, on_frame: Callable[[FrameRecord], None] | None) -> None:
+        """The front end here, the mapper in a worker thread (:mod:`t2m.pipeline_async`); tables only on the way."""
+        from t2m.io.workspace import deferred_renames
+        from t2m.pipeline_async import AsyncMapping
+
+        every = int(self.cfg.run.checkpoint_every)
+        loop = AsyncMapping(self)
+        try:
+            for k, t in enumerate(bar):
+                for rec in loop.step(t):
+                    self._show(rec, bar, on_frame)
+                if every > 0 and (k + 1) % every == 0:
+                    with deferred_renames():  # the frames complete so far; no checkpoint (not resumable)
+                        self.write_tables()
+            for rec in loop.finish():
+                self._show(rec, bar, on_frame)
+        finally:
+            loop.close()
+        self.async_stats = {"keyframes": loop.n_keyframes, "skipped": loop.n_skipped}
+
+    @staticmethod
+    def _show(rec: FrameRecord, bar: Any, on_frame: Callable[[FrameRecord], None] | None) -> None:
+        log.debug("frame %d: %s gate=%d sigma_theta=%.3f PSNR=%.2f N=%d pose_refined=%s seconds %s", rec.frame,
+                  rec.status, rec.gate, rec.sigma_theta, rec.psnr, rec.n_gaussians, rec.pose_optimised,
+                  " ".join(f"{name}={sec:.3f}" for name, sec in rec.seconds.items()))
+        bar.set_postfix_str(f"σθ={rec.sigma_theta:.2f} g={rec.gate} PSNR={rec.psnr:.1f} "
+                            f"N={rec.n_gaussians} {rec.seconds['total']:.2f}s")
+        if on_frame is not None:
+            on_frame(rec)
 
 
 def export_gaussians(g: dict[str, np.ndarray], path: str | Path, sh_degree: int = 0) -> int:

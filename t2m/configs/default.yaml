@@ -131,7 +131,7 @@ mapping:
   init_opacity: 0.8         # opacity of new Gaussians
   scale_factor: 0.8         # scale = this x sqrt(mean squared 3-NN distance)
   prune_opacity: 0.005      # remove Gaussians below this opacity
-  max_gaussians: 80000      # cap (longest unseen dropped first); 20000 cracked 640x480 maps
+  max_gaussians: 40000      # cap at 320x256 (longest unseen dropped first); x r^budget_exponent above it (run.*)
   anchor_subsample: 64      # one anchor per 64 Gaussians
   anchor_k: 4               # nearest anchors per Gaussian (paper eq. 5)
   anchor_alpha: 45.0        # alpha of eq. 5, 1/m
@@ -189,6 +189,12 @@ run:
   mesh_trunc: auto          # TSDF truncation, m (auto: 4 voxels)
   mesh_min_component: 100   # mesh.ply: drop connected components of fewer triangles (floaters; 0 = keep all)
   sh_degree: 0              # gaussians.ply SH degree (3: zero f_rest_0..44, as Inria-derived loaders expect)
+  mapping_mode: sync        # sync: map every frame in the loop (deterministic, --resume) | async: background worker
+  async_queue: 1            # async: keyframes waiting for the mapper at most
+  async_full: skip_static   # async, keyframe due, queue full: skip_static (render only if the camera rested) | skip | wait
+  async_max_lag: 4          # async: frames the front end may run ahead of the mapper before it waits
+  mapping_scaling: auto     # auto: above 320x256, Gaussian budget x r^budget_exponent, strides x r^((1-e)/2) | fixed
+  budget_exponent: 0.5      # r = pixels / (320x256); 0.5: 640x512 -> 2x max_gaussians, stride 4
 
 monocular:
   enabled: false            # left view only, depth maps from depth_dir (--monocular)
