@@ -246,11 +246,11 @@ def test_mapping_budget_and_strides_scale_with_the_image():
     assert scale_mapping_to_size(cfg, 320, 256) is cfg and scale_mapping_to_size(cfg, 160, 128) is cfg
     big = scale_mapping_to_size(cfg, 640, 512)  # r = 4, exponent 0.5: budget x 2, strides x sqrt(2), rounded
     assert (big.mapping.max_gaussians, big.mapping.seed_stride, big.mapping.add_stride) == (80000, 4, 4)
-    assert (cfg.mapping.max_gaussians, cfg.mapping.seed_stride) == (20000, 3)  # the run's own config untouched
+    assert (cfg.mapping.max_gaussians, cfg.mapping.seed_stride) == (40000, 3)  # the run's own config untouched
     dense = scale_mapping_to_size(load_config(None, ["run.budget_exponent=1"]), 640, 512)
-    assert (dense.mapping.max_gaussians, dense.mapping.seed_stride) == (80000, 3)
+    assert (dense.mapping.max_gaussians, dense.mapping.seed_stride) == (160000, 3)
     same = scale_mapping_to_size(load_config(None, ["run.budget_exponent=0"]), 640, 512)
-    assert (same.mapping.max_gaussians, same.mapping.seed_stride) == (20000, 6)
+    assert (same.mapping.max_gaussians, same.mapping.seed_stride) == (40000, 6)
     fixed = load_config(None, ["run.mapping_scaling=fixed"])
     assert scale_mapping_to_size(fixed, 640, 512) is fixed
     with pytest.raises(ConfigError, match="run.budget_exponent"):
