@@ -22,13 +22,14 @@ the z of a point does not change, the rotation being the identity).
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any
 
 import cv2
 import numpy as np
 
 from t2m.checks import as_mask
 from t2m.errors import InputError
+from t2m.frontend.rectify import RectifiedSource
 from t2m.geometry.rig import Frame, MonoCalibration, validate_mono_calibration
 
 __all__ = ["MonoRectifier", "MonoRectifiedSource", "MONO_RECTIFICATION_VERSION", "CAMERA_MONOCULAR"]
@@ -188,7 +189,7 @@ class MonoRectifier:
         return rect
 
 
-class MonoRectifiedSource:
+class MonoRectifiedSource(RectifiedSource):
     """A one-view frame source undistorted on the fly (as :class:`~t2m.frontend.rectify.RectifiedSource`).
 
     Args:
@@ -197,33 +198,12 @@ class MonoRectifiedSource:
         rectifier: its :class:`MonoRectifier`.
 
     Frames keep their index and timestamp, ``right`` is None, ``mask`` is the undistorted tool mask AND
-    the valid region (or the region alone where it is not the whole image; else None).
+    the valid region (or the region alone where it is not the whole image; else None) AND the
+    :attr:`image_mask`, if one is set. Length, size, path, K, masks, iteration and closing are
+    :class:`RectifiedSource`'s.
     """
 
     layout = "monocular"
-
-    def __init__(self, source: Any, rectifier: MonoRectifier):
-        src_size = tuple(int(v) for v in source.size)
-        if src_size not in (rectifier.size, rectifier.input_size):
-            raise InputError(f"MonoRectifiedSource: the source yields {src_size[0]}x{src_size[1]} frames but the "
-                             f"rectifier expects {rectifier.size[0]}x{rectifier.size[1]}")
-        self.source, self.rectifier = source, rectifier
-        self._full_region = bool(rectifier.valid_region.all())
-
-    def __len__(self) -> int:
-        return len(self.source)
-
-    @property
-    def size(self) -> tuple[int, int]:
-        return self.rectifier.size
-
-    @property
-    def path(self) -> Path | None:
-        return getattr(self.source, "path", None)
-
-    @property
-    def K(self) -> np.ndarray:
-        return self.rectifier.K.copy()
 
     @property
     def fB(self) -> None:
@@ -236,10 +216,6 @@ class MonoRectifiedSource:
                                self.rectifier.calibration.source)
 
     @property
-    def has_masks(self) -> bool:
-        return bool(getattr(self.source, "has_masks", False))
-
-    @property
     def poses(self) -> np.ndarray | None:
         """Ground-truth ``T_w_c`` of the camera (the undistorted camera is the raw one), or None."""
         return getattr(self.source, "poses", None)
@@ -247,25 +223,7 @@ class MonoRectifiedSource:
     def frame(self, i: int) -> Frame:
         f = self.source.frame(i)
         left = self.rectifier.rectify_image(f.left)
-        if f.mask is not None:
-            mask = self.rectifier.rectify_mask(f.mask) & self.rectifier.valid_region
-        else:
-            mask = None if self._full_region else self.rectifier.valid_region.copy()
-        return Frame(index=f.index, left=left, right=None, mask=mask, timestamp=f.timestamp)
-
-    def __iter__(self) -> Iterator[Frame]:
-        for i in range(len(self)):
-            yield self.frame(i)
-
-    def close(self) -> None:
-        if hasattr(self.source, "close"):
-            self.source.close()
-
-    def __enter__(self) -> "MonoRectifiedSource":
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
+        return Frame(index=f.index, left=left, right=None, mask=self._mask(f.mask), timestamp=f.timestamp)
 
     def __repr__(self) -> str:
         return f"MonoRectifiedSource({self.source!r}, size={self.size[0]}x{self.size[1]})"

@@ -392,7 +392,7 @@ class RectifiedSource:
         src_size = tuple(int(v) for v in source.size)
         if src_size not in (rectifier.size, rectifier.input_size):
             raise InputError(
-                f"RectifiedSource: the source yields {src_size[0]}x{src_size[1]} frames but the rectifier "
+                f"{type(self).__name__}: the source yields {src_size[0]}x{src_size[1]} frames but the rectifier "
                 f"expects {rectifier.size[0]}x{rectifier.size[1]} "
                 f"(or {rectifier.input_size[0]}x{rectifier.input_size[1]})"
             )
@@ -454,13 +454,17 @@ class RectifiedSource:
     def frame(self, i: int) -> Frame:
         f = self.source.frame(i)
         left, right = self.rectifier.rectify_pair(f.left, f.right)
-        if f.mask is not None:
-            mask = self.rectifier.rectify_mask(f.mask) & self.rectifier.valid_region
+        return Frame(index=f.index, left=left, right=right, mask=self._mask(f.mask), timestamp=f.timestamp)
+
+    def _mask(self, raw_mask: Any) -> np.ndarray | None:
+        """A raw frame's tool mask rectified, AND the valid region, AND the image mask (None: all valid)."""
+        if raw_mask is not None:
+            mask = self.rectifier.rectify_mask(raw_mask) & self.rectifier.valid_region
         else:
             mask = None if self._full_region else self.rectifier.valid_region.copy()
         if self.image_mask is not None:
             mask = self.image_mask.copy() if mask is None else mask & self.image_mask
-        return Frame(index=f.index, left=left, right=right, mask=mask, timestamp=f.timestamp)
+        return mask
 
     def __iter__(self) -> Iterator[Frame]:
         for i in range(len(self)):
