@@ -118,12 +118,7 @@ class FrontEnd:
                  tracker: Any = None, use_gate: bool | None = None, image_mask: np.ndarray | None = None):
         self.raw, self.rectifier, self.cfg = raw, rectifier, config
         self.source = RectifiedSource(raw, rectifier)
-        #: what the border detection found (None: a given mask, or detection off)
-        self.border: BorderMask | None = None
-        if image_mask is None:
-            self.border = auto_image_mask(self.source, config)
-            image_mask = None if self.border is None else self.border.valid
-        self.source.set_image_mask(image_mask)
+        self._use_image_mask(image_mask, config)
         if estimator is not None and not isinstance(estimator, DepthEstimator) and callable(estimator):
             estimator = estimator(rectifier)
         # the auto depth range / thresholds, derived once for this rig (t2m/geometry/scale.py)
@@ -162,13 +157,21 @@ class FrontEnd:
         rectified = open_rectified(ws)  # with the image mask the run recorded, if any
         if getattr(rectified, "layout", None) == "monocular" and cls is FrontEnd:
             cls = MonoFrontEnd  # a monocular workspace (rectification.json "camera": "monocular")
-        elif cls is not MonoFrontEnd:
-            kw.setdefault("image_mask", rectified.image_mask)
+        kw.setdefault("image_mask", rectified.image_mask)
         try:
             return cls(rectified.source, rectified.rectifier, config, **kw)
         except BaseException:
             rectified.close()
             raise
+
+    def _use_image_mask(self, image_mask: np.ndarray | None, config: Config) -> None:
+        """Set the image mask on ``self.source``: the given one, or the detected one (:func:`auto_image_mask`)."""
+        #: what the border detection found (None: a given mask, or detection off)
+        self.border: BorderMask | None = None
+        if image_mask is None:
+            self.border = auto_image_mask(self.source, config)
+            image_mask = None if self.border is None else self.border.valid
+        self.source.set_image_mask(image_mask)
 
     # ------------------------------------------------------------------ frames
     def __len__(self) -> int:
@@ -252,11 +255,11 @@ class MonoFrontEnd(FrontEnd):
         config: the run's configuration (``monocular``: depth kind, scale, fit).
         estimator: the raw maps, a reader with ``read(index)`` / ``path(index)`` (default: a
             :class:`t2m.io.depth.DepthFolder` on ``config.monocular.depth_dir``).
-        tracker, use_gate: as :class:`FrontEnd`.
+        tracker, use_gate, image_mask: as :class:`FrontEnd`.
     """
 
     def __init__(self, raw: Any, rectifier: Any, config: Config, estimator: Any = None,
-                 tracker: Any = None, use_gate: bool | None = None):
+                 tracker: Any = None, use_gate: bool | None = None, image_mask: np.ndarray | None = None):
         from t2m.frontend.mono import MonoRectifiedSource
         from t2m.frontend.monodepth import MonoDepthMaps, MonocularOdometry
 
@@ -265,8 +268,8 @@ class MonoFrontEnd(FrontEnd):
         config = concrete(config)
         self.raw, self.rectifier, self.cfg = raw, rectifier, config
         self.scale = None
-        self.border = None
         self.source = MonoRectifiedSource(raw, rectifier)
+        self._use_image_mask(image_mask, config)  # black borders / vignette, as in stereo
         if estimator is None:
             estimator = _depth_folder(config)
         metric = mc.depth_kind == "metric"

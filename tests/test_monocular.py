@@ -342,3 +342,19 @@ def test_distorted_camera_is_undistorted_frames_and_maps_alike(tmp_path):
     est = load_trajectory(ws / "odometry.tum")
     # measured 0.33 mm SE(3) on 12 frames of this rig (stereo: 0.39 mm)
     assert trajectory_errors(est.T_w_c, gt).ate_rmse < 1e-3
+
+
+def test_a_black_border_is_masked_in_the_monocular_mode_too(scene, tmp_path):
+    # the monocular copy with a 12 px black band painted on the left of every frame (a recorded border)
+    import cv2
+
+    mono = tmp_path / "mono"
+    shutil.copytree(scene / "mono", mono)
+    for png in sorted((mono / "left").glob("*.png")):
+        img = cv2.imread(str(png), cv2.IMREAD_UNCHANGED)
+        img[:, :12] = 0
+        cv2.imwrite(str(png), img)
+    with FrontEnd.open(mono, mono_config(mono / "depth_metric")) as front:
+        assert front.border is not None and front.border.kind != "none"
+        mask = front.frame(0).mask
+        assert mask is not None and not mask[:, :10].any() and mask[:, 20:-20].mean() > 0.9

@@ -281,4 +281,10 @@ def _open_mono_rectified(ws: Workspace | str | Path, record: dict[str, Any], dat
         source.close()
         raise InputError(f"{path}: the calibration of {src_path} differs from the one the monocular run recorded; "
                          f"rerun `t2m odometry {src_path} --monocular ... --out {path.parent}`")
-    return MonoRectifiedSource(source, rect)
+    rectified = MonoRectifiedSource(source, rect)
+    try:
+        rectified.set_image_mask(read_image_mask(ws, rect.size))
+    except BaseException:
+        source.close()
+        raise
+    return rectified
