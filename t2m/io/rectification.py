@@ -255,11 +255,15 @@ def open_rectified(ws: Workspace | str | Path, data: str | Path | None = None) -
             f"{path}: the calibration of {src_path} differs from the one recorded by `t2m rectify`; "
             f"rerun `t2m rectify {src_path} --out {path.parent}`"
         )
-    rectified = RectifiedSource(source, rect)
+    return _with_recorded_mask(RectifiedSource(source, rect), ws)
+
+
+def _with_recorded_mask(rectified: RectifiedSource, ws: Workspace | str | Path) -> RectifiedSource:
+    """``rectified`` with the image mask the run recorded (``WS/image_mask.png``, if any); closed on an error."""
     try:
-        rectified.set_image_mask(read_image_mask(ws, rect.size))
+        rectified.set_image_mask(read_image_mask(ws, rectified.size))
     except BaseException:
-        source.close()
+        rectified.close()
         raise
     return rectified
 
@@ -281,10 +285,4 @@ def _open_mono_rectified(ws: Workspace | str | Path, record: dict[str, Any], dat
         source.close()
         raise InputError(f"{path}: the calibration of {src_path} differs from the one the monocular run recorded; "
                          f"rerun `t2m odometry {src_path} --monocular ... --out {path.parent}`")
-    rectified = MonoRectifiedSource(source, rect)
-    try:
-        rectified.set_image_mask(read_image_mask(ws, rect.size))
-    except BaseException:
-        source.close()
-        raise
-    return rectified
+    return _with_recorded_mask(MonoRectifiedSource(source, rect), ws)
