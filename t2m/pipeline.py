@@ -80,11 +80,12 @@ class FrameRecord:
     pose_optimised: bool
     seconds: dict[str, float] = field(default_factory=dict)
     psnr_holdout: float = float("nan")  # a frame held out of the mapping (run.holdout_every): PSNR of its render
+    iterations: int = 0  # the mapper's optimisation steps on this frame (pose-only ones included; 0: not mapped)
 
     def as_dict(self) -> dict[str, Any]:
         return {"frame": self.frame, "status": self.status, "gate": self.gate, "sigma_theta": self.sigma_theta,
                 "psnr": self.psnr, "n_gaussians": self.n_gaussians, "pose_optimised": self.pose_optimised,
-                "seconds": self.seconds, "psnr_holdout": self.psnr_holdout}
+                "seconds": self.seconds, "psnr_holdout": self.psnr_holdout, "iterations": self.iterations}
 
 
 def flat_config(config: Config) -> dict[str, Any]:
@@ -398,7 +399,7 @@ class Pipeline:
                           psnr=float(m.psnr) if m is not None else float("nan"),
                           n_gaussians=len(self.mapper.gaussians),
                           pose_optimised=bool(m is not None and m.pose_optimised),
-                          seconds=seconds)
+                          seconds=seconds, iterations=int(m.iterations) if m is not None else 0)
         self.records.append(rec)
         return rec
 
@@ -638,8 +639,9 @@ class Pipeline:
 
     @staticmethod
     def _show(rec: FrameRecord, bar: Any, on_frame: Callable[[FrameRecord], None] | None) -> None:
-        log.debug("frame %d: %s gate=%d sigma_theta=%.3f PSNR=%.2f N=%d pose_refined=%s seconds %s", rec.frame,
-                  rec.status, rec.gate, rec.sigma_theta, rec.psnr, rec.n_gaussians, rec.pose_optimised,
+        log.debug("frame %d: %s gate=%d sigma_theta=%.3f PSNR=%.2f N=%d pose_refined=%s iterations=%d seconds %s",
+                  rec.frame, rec.status, rec.gate, rec.sigma_theta, rec.psnr, rec.n_gaussians, rec.pose_optimised,
+                  rec.iterations,
                   " ".join(f"{name}={sec:.3f}" for name, sec in rec.seconds.items()))
         bar.set_postfix_str(f"σθ={rec.sigma_theta:.2f} g={rec.gate} PSNR={rec.psnr:.1f} "
                             f"N={rec.n_gaussians} {rec.seconds['total']:.2f}s")

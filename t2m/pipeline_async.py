@@ -104,6 +104,7 @@ class MapOutcome:
     T_w_c: np.ndarray
     pose_optimised: bool
     seconds: float
+    iterations: int = 0
 
 
 class MappingWorker:
@@ -218,7 +219,7 @@ class MappingWorker:
             m = self.stage.process(job.t, job.frame, job.depth, T_init, job.gate_open, job.correspondences)
             self._ref = (job.t, np.asarray(m.T_w_c, np.float64).copy())
             return MapOutcome(job.t, True, str(m.status), float(m.psnr), int(m.n_gaussians), self._ref[1].copy(),
-                              bool(m.pose_optimised), time.perf_counter() - t0)
+                              bool(m.pose_optimised), time.perf_counter() - t0, int(m.iterations))
         p = self.stage.render_only(job.t, job.frame, T_init)
         return MapOutcome(job.t, False, "rendered", float(p), len(self.stage.mapper.gaussians), T_init, False,
                           time.perf_counter() - t0)
@@ -268,7 +269,7 @@ class AsyncMapping:
             seconds = {**d["seconds"], "mapping": o.seconds}
             rec = FrameRecord(frame=o.t, status=f"{d['status']}/{o.status}", gate=d["gate"],
                               sigma_theta=d["sigma_theta"], psnr=o.psnr, n_gaussians=o.n_gaussians,
-                              pose_optimised=o.pose_optimised, seconds=seconds)
+                              pose_optimised=o.pose_optimised, seconds=seconds, iterations=o.iterations)
             p.records.append(rec)
             out.append(rec)
         return out

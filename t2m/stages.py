@@ -287,10 +287,10 @@ def map_workspace(ws: str | Path, config: Config, frames: int | None = None, pro
             refined[t] = m.T_w_c
             rec = FrameRecord(frame=t, status=m.status, gate=int(gate), sigma_theta=float(sigma), psnr=float(m.psnr),
                               n_gaussians=m.n_gaussians, pose_optimised=m.pose_optimised,
-                              seconds={"mapping": m.seconds})
+                              seconds={"mapping": m.seconds}, iterations=m.iterations)
             records.append(rec)
             rows.append({**rec.as_dict(), "n_anchors": m.n_anchors, "n_added": m.n_added, "n_pruned": m.n_pruned,
-                         "iterations": m.iterations, "losses": m.losses})
+                         "losses": m.losses})
             bar.update(1)
             bar.set_postfix_str(f"PSNR {m.psnr:.1f} N {m.n_gaussians}")
         bar.close()

@@ -68,7 +68,8 @@ class FakeStage:
             raise InputError(f"frame {t}: broken on purpose")
         self.calls.append(("map", t, T_w_c_init))
         T = se3_exp(np.r_[0.001 * (t + 1), 0, 0, 0, 0, 0]) @ T_w_c_init  # a "refinement" of 1 mm per frame
-        return SimpleNamespace(status="mapped", psnr=30.0 + t, n_gaussians=7, T_w_c=T, pose_optimised=True)
+        return SimpleNamespace(status="mapped", psnr=30.0 + t, n_gaussians=7, T_w_c=T, pose_optimised=True,
+                               iterations=5)
 
     def render_only(self, t, frame, T_w_c):
         self.calls.append(("render", t, T_w_c))

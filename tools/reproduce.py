@@ -65,14 +65,25 @@ SUITE = {
     "tool, long static": dict(deform="tool", motion="intermittent"),  # segments of half the sequence
 }
 PRIORS = ("none", "light", "heavy", "clean")
-# Fewer mapper iterations than the defaults (30 / 200 / 10) keep the suite's 40 runs per seed in the hour
-# that 2 cores allow; the tables compare settings on equal terms.
+# Fewer mapper iterations than the defaults (t2m/config.py MappingConfig) keep the suite's 40 runs per seed in
+# the hour that 2 cores allow; the tables compare settings on equal terms.
 SPEED = {"quick": ["mapping.iterations=10", "mapping.iterations_first=60", "mapping.pose_iterations=5"],
          "full": ["mapping.iterations=10", "mapping.iterations_first=100", "mapping.pose_iterations=5"]}
-#: What every table but "Online speed" overrides, said under each heading.
-OVERRIDES_NOTE = ("Overrides the defaults: `mapping.iterations` 10 (default 30), `mapping.iterations_first` 100 "
-                  "(200; 60 with --quick), `mapping.pose_iterations` 5 (10); everything else default "
-                  "(`configs/synthetic.yaml`).")
+
+
+def overrides_note(quick: bool = False) -> str:
+    """What every table but "Online speed" overrides, with the defaults it departs from (read from the config)."""
+    from t2m.config import load_config
+
+    cfg = load_config()
+    parts = []
+    for item in SPEED["quick" if quick else "full"]:
+        key, _, value = item.partition("=")
+        section, name = key.split(".")
+        parts.append(f"`{key}` {value} (default {getattr(getattr(cfg, section), name)})")
+    return f"Overrides the defaults: {', '.join(parts)}; everything else default (`configs/synthetic.yaml`)."
+
+
 ONLINE_HEADING = "## Online speed"
 ABLATIONS = {"full": [], "no_pose_opt": ["mapping.no_pose_opt=true"],
              "no_gating": ["mapping.no_gating=true", "odometry.use_gate=false"],
@@ -299,17 +310,18 @@ def _doc_header(meta: dict, quick: bool, seeds: list[int], frames: int, speed: l
             f"took {meta['minutes']} min. Cells: median over seeds [min–max].", ""]
 
 
-def _doc_tables(results: dict) -> list[str]:
+def _doc_tables(results: dict, quick: bool) -> list[str]:
     """Markdown of the table 1, 2 and 3 analogues."""
+    note = overrides_note(quick)
     doc = ["## Table 1 analogue — reconstruction under pose priors (PSNR dB / SSIM on tissue)", "",
-           OVERRIDES_NOTE, "",
+           note, "",
            "| sequence | " + " | ".join(PRIORS) + " |", "|---|" + "---|" * len(PRIORS)]
     for name in SUITE:
         cells = [f"{_cell([i.get('psnr_mean_db') for i in results['t1'][(name, pr)]])} / "
                  f"{_cell([i.get('ssim_mean') for i in results['t1'][(name, pr)]], '.3f')}" for pr in PRIORS]
         doc.append(f"| {name} | " + " | ".join(cells) + " |")
     doc += ["", "## Table 2 analogue — trajectory without a prior (ATE mm aligned / RPE mm / RPE deg)", "",
-            OVERRIDES_NOTE, "",
+            note, "",
             "| sequence | t2m | t2m front end alone | Open3D RGB-D odometry |", "|---|---|---|---|"]
     for name in SUITE:
         rs = results["t2"][name]
@@ -320,7 +332,7 @@ def _doc_tables(results: dict) -> list[str]:
                          f"{_cell([r[k]['rpe_rot_rmse_deg'] for r in rs], '.3f')}")
         doc.append(f"| {name} | " + " | ".join(cells) + " |")
     doc += ["", "## Table 3 analogue — ablations under light and heavy noise (PSNR dB / ATE mm)", "",
-            OVERRIDES_NOTE, "",
+            note, "",
             "| sequence | noise | " + " | ".join(ABLATIONS) + " |", "|---|---|" + "---|" * len(ABLATIONS)]
     for name in SUITE:
         for prior in ("light", "heavy"):
@@ -330,10 +342,10 @@ def _doc_tables(results: dict) -> list[str]:
     return doc
 
 
-def _doc_cost(cost_len: list[dict], cost_res: list[dict], tag: str) -> list[str]:
+def _doc_cost(cost_len: list[dict], cost_res: list[dict], tag: str, quick: bool) -> list[str]:
     """Markdown of the cost table, its note and the two plots."""
     doc = ["", "## Cost — seconds per frame by stage (median) and peak RSS", "",
-           OVERRIDES_NOTE + " The default `t2m run`'s cost is in \"Online speed\" below.", "",
+           overrides_note(quick) + " The default `t2m run`'s cost is in \"Online speed\" below.", "",
            "| frames | size | total | mapping | depth | front end | Gaussians | peak RSS MB |",
            "|---|---|---|---|---|---|---|---|"]
     for r in cost_len + cost_res:
@@ -417,7 +429,8 @@ def main(argv=None) -> int:
     _plot(plots / f"cost_resolution_{tag}.png", cost_res, "size", "resolution")
 
     meta = _run_meta(args, quick, seeds, frames, size, speed, threads, t_start)
-    doc = _doc_header(meta, quick, seeds, frames, speed) + _doc_tables(results) + _doc_cost(cost_len, cost_res, tag)
+    doc = (_doc_header(meta, quick, seeds, frames, speed) + _doc_tables(results, quick)
+           + _doc_cost(cost_len, cost_res, tag, quick))
     doc += _online_section(Path(args.doc))  # kept: `--online` regenerates it
     Path(args.doc).write_text("\n".join(doc))
     flat = {"meta": meta, "t1": {" | ".join(k): v for k, v in results["t1"].items()},
