@@ -271,7 +271,7 @@ def _profile_mapper(W: int, H: int, n: int, seed: int = 0):
         keep = torch.zeros(len(g), dtype=torch.bool)
         keep[torch.randperm(len(g), generator=torch.Generator().manual_seed(seed))[:n]] = True
         g.keep(keep)
-        m.deformation.prune(keep, g.means)
+        m.deformation.prune(keep)
     fr = _Frame(1, f1.left.astype(np.float32), f1.depth_left.astype(np.float32), f1.mask_left,
                 f1.mask_left & (f1.depth_left > 0), f1.T_w_c, time.perf_counter())
     return m, fr

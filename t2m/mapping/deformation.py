@@ -218,19 +218,22 @@ class AnchorDeformation:
         self.nbr_idx = self.nbr_idx[mask].clone()
         self.nbr_w = self.nbr_w[mask].clone()
 
-    def prune(self, keep: torch.Tensor, means: torch.Tensor) -> None:
-        """Remove pruned Gaussians' rows, then the anchors no Gaussian uses any more (the rest re-bound).
+    def prune(self, keep: torch.Tensor) -> None:
+        """Remove pruned Gaussians' rows, then the anchors no Gaussian uses any more.
+
+        The kept Gaussians keep their anchors and weights (an anchor that goes is in no
+        one's list; only the indices are renumbered), so their deformation is unchanged.
 
         Args:
             keep: (N,) bool over the Gaussians bound before pruning, True = kept.
-            means: (N', 3) canonical centres of the kept Gaussians (re-bound when anchors go).
         """
         self.keep_gaussians(keep)
         used = np.zeros(self.n_anchors, bool)
         used[np.unique(self.nbr_idx.cpu().numpy())] = True
         if not used.all() and used.any():
             self.keep_anchors(used)
-            self.bind(means.detach().cpu().double().numpy())
+            renumber = torch.as_tensor(np.cumsum(used) - 1, dtype=self.nbr_idx.dtype, device=self.nbr_idx.device)
+            self.nbr_idx = renumber[self.nbr_idx]
 
     # ------------------------------------------------------------------ deformation
     @staticmethod

@@ -441,15 +441,19 @@ class Mapper:
         else:
             pick = np.nonzero(self.rng.random(n) < 1.0 / cfg.anchor_subsample)[0]
         pick = pick[:max(0, cfg.max_anchors - d.n_anchors)]
-        means_all = self.gaussians.means.detach().cpu().double().numpy()
+        first = d.n_anchors == 0
         if len(pick):
-            if d.n_anchors:
+            if not first:
                 tr, dqa = d.state_at(P_can[pick])  # continuous field: new anchors take the interpolated state
             else:
                 tr, dqa = None, None
             d.add_anchors(P_can[pick], tr, dqa)
-            d.bind(means_all)
+        if first:
+            d.bind(self.gaussians.means.detach().cpu().double().numpy())
         else:
+            # Only the new Gaussians are bound (against the tree with the new anchors); the others keep
+            # their anchors: re-binding them changed their deformed positions at once (up to 1.2 dB of
+            # the frame's PSNR lost before its first step, docs/mapper.md "Binding").
             d.bind_new(P_can)
         return n
 
@@ -514,7 +518,7 @@ class Mapper:
         keep = torch.as_tensor(~coarse, device=self.device)
         g.keep(keep)
         if not cfg.no_deformation and d.n_anchors:
-            d.prune(keep, g.means)
+            d.prune(keep)
         return n
 
     def _grid_offset(self, stride: int) -> tuple[int, int]:
@@ -539,7 +543,7 @@ class Mapper:
             return 0
         g.keep(keep)
         if not cfg.no_deformation and d.n_anchors:
-            d.prune(keep, g.means)
+            d.prune(keep)
         return n_drop
 
     # ------------------------------------------------------------------ track-anchored init (eqs. 4-5)

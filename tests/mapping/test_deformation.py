@@ -144,16 +144,24 @@ def test_snapshot_restore_is_independent_of_later_changes():
                 torch.equal(got, v) if isinstance(v, torch.Tensor) else got == v), name
 
 
-def test_prune_drops_rows_and_orphan_anchors():
+def test_prune_drops_rows_and_orphan_anchors_and_keeps_the_deformation():
     d, anchors, means, _ = _setup(n_anchors=12, n_gauss=300)
+    with torch.no_grad():
+        d.translation += torch.as_tensor(np.random.default_rng(3).normal(0, 1e-3, d.translation.shape),
+                                         dtype=d.translation.dtype)
     # keep only the Gaussians bound to anchor 0 first: the anchors none of them uses go
     keep = d.nbr_idx[:, 0] == 0
     kept = means[keep.numpy()]
-    d.prune(keep, torch.as_tensor(kept))
+    nbr_pos = d.anchors[d.nbr_idx[keep].numpy()]  # (n, k, 3) each kept Gaussian's anchors, by position
+    w_before = d.nbr_w[keep].clone()
+    moved_before = d.displacement()[keep]
+    d.prune(keep)
     assert d.n_bound == len(kept) and d.n_anchors < len(anchors)
     assert len(np.unique(d.nbr_idx.numpy())) == d.n_anchors  # every anchor left is used
-    idx, _ = _brute_weights(kept, d.anchors)
-    np.testing.assert_array_equal(np.sort(d.nbr_idx.numpy(), 1), np.sort(idx, 1))  # re-bound to the rest
+    # the kept Gaussians keep their anchors and weights (renumbered, not re-bound): same deformation
+    np.testing.assert_array_equal(d.anchors[d.nbr_idx.numpy()], nbr_pos)
+    assert torch.equal(d.nbr_w, w_before)
+    assert torch.equal(d.displacement(), moved_before)
     e, _, _, _ = _setup()
-    e.prune(torch.ones(300, dtype=torch.bool), torch.as_tensor(means))  # nothing removed: nothing changes
+    e.prune(torch.ones(300, dtype=torch.bool))  # nothing removed: nothing changes
     assert e.n_anchors == len(anchors) and e.n_bound == 300

@@ -227,6 +227,29 @@ def test_bounded_gaussian_count_and_orphan_anchors(rigid):
     assert len(used) == m.deformation.n_anchors  # anchors no Gaussian uses are dropped
 
 
+def test_added_gaussians_and_anchors_leave_the_others_deformation_unchanged(rigid):
+    """New anchors bind only the new Gaussians: re-binding all changed the old ones' deformed centres at once."""
+    from t2m.mapping.gaussians import PARAM_NAMES
+
+    sc, frames, state, _ = rigid
+    m = _mapper(sc, state, anchor_subsample=4)
+    d, g = m.deformation, m.gaussians
+    with torch.no_grad():  # a non-uniform anchor field, as after a few frames of tracking
+        d.translation += torch.as_tensor(np.random.default_rng(0).normal(0, 2e-3, d.translation.shape),
+                                         dtype=d.translation.dtype)
+        before, _ = m._deformed()
+    n0, a0 = len(g), d.n_anchors
+    pick = np.arange(0, n0, 7)
+    params = {name: getattr(g, name).detach()[pick].cpu().numpy().copy() for name in PARAM_NAMES}
+    params["means"] = params["means"] + 1e-3  # observed (deformed) centres 1 mm off existing ones
+    assert m._add(params, frame=1) == len(pick)
+    assert d.n_anchors > a0 and len(g) == n0 + len(pick)
+    with torch.no_grad():
+        after, _ = m._deformed()
+    assert torch.equal(after[:n0], before)
+    assert (d.nbr_idx[:n0] < a0).all() and (d.nbr_idx[n0:] >= a0).any()  # the new anchors serve the new ones
+
+
 def test_bad_inputs(rigid):
     sc, frames, state, _ = rigid
     m = _mapper(sc, state)
