@@ -246,11 +246,15 @@ class MappingConfig:
 
     iterations: int = 100  # Adam iterations per frame after the first (scene, deformation, and delta-xi when g_t = 1)
     iterations_first: int = 200  # Adam iterations on the first frame (scene only)
-    pose_iterations: int = 10  # pose-only iterations before adding Gaussians when delta-xi is optimised
+    # pose-only iterations before growth and the joint ones when delta-xi is optimised (MonoGS-style tracking);
+    # 0: the pose is optimised in the joint iterations only (10 until issue 11: their PSNR stayed flat or fell)
+    pose_iterations: int = 0
     pose_alpha: float = 0.95  # pose-only iterations: only pixels whose rendered alpha exceeds this enter the loss
     seed_stride: int = 3  # first frame: one Gaussian per seed_stride-th pixel per axis on tissue with depth
     add_stride: int = 3  # later frames: the same for Gaussians added where the render is transparent
-    add_alpha: float = 0.9  # add Gaussians on tissue pixels whose rendered alpha is below this
+    # add Gaussians on tissue pixels whose rendered alpha is below this (0.9 until issue 11: it filled the
+    # map's 0.5-0.9 speckle with opaque blobs, -1 dB at once on the demo)
+    add_alpha: float = 0.5
     # > 0: also add Gaussians where the render's colour is off by more than this (mean |error| over channels,
     # 0..1): detail the map lacks where it is opaque (the camera came closer, the view changed)
     add_error: float = 0.1
@@ -300,6 +304,11 @@ class MappingConfig:
     # over the last converge_window iterations; iterations stays the cap (0 = off: always the cap)
     converge_window: int = 10
     converge_rtol: float = 0.01
+    # > 0: a later frame's mapping also stops, after converge_min iterations, once its photometric L1 on tissue
+    # is at most this x the first frame's final one (what the map achieves after iterations_first: the
+    # sequence's attainable fit; frames already that well explained need no more steps); 0 = off
+    converge_floor: float = 1.15
+    converge_min: int = 10
     # per-frame affine exposure: the render times exp(gain) plus bias, per channel, optimised with the frame
     # (initialised from the previous frame's), w_exposure |(gain, bias)|^2; the first frame is the reference
     exposure: bool = False
@@ -558,6 +567,8 @@ LIMITS: dict[str, Limit] = {
     "mapping.anchor_subsample": AT_LEAST_1,
     "mapping.converge_window": Limit(0, MAX_ITERATIONS),
     "mapping.converge_rtol": UNIT,
+    "mapping.converge_floor": NONNEG,
+    "mapping.converge_min": Limit(1, MAX_ITERATIONS),
     "mapping.specular_*": UNIT,
     "mapping.anchor_k": AT_LEAST_1,
     "mapping.track_k": AT_LEAST_1,

@@ -120,11 +120,11 @@ odometry:
 mapping:
   iterations: 100           # cap on the Adam iterations per frame after the first (converge_window stops earlier)
   iterations_first: 200     # Adam iterations on the first frame (scene only)
-  pose_iterations: 10       # pose-only iterations before adding Gaussians when delta-xi is optimised
+  pose_iterations: 0        # pose-only iterations before the joint ones when delta-xi is optimised (0: joint only)
   pose_alpha: 0.95          # pose-only iterations: only pixels rendered with alpha above this (no holes)
   seed_stride: 3            # first frame: one Gaussian per 3rd pixel per axis on tissue
   add_stride: 3             # later frames: stride of added Gaussians
-  add_alpha: 0.9            # add where the rendered alpha is below this (on tissue)
+  add_alpha: 0.5            # add where the rendered alpha is below this (on tissue)
   add_error: 0.1            # > 0: also add where the render's colour is off by more than this (0..1)
   seed_fill_px: 8           # > 0: seed/grow tissue pixels without depth at the nearest valid depth within this, px
   refine_coarse: 2.0        # > 0: replace Gaussians larger than this x a new one's size in the current view
@@ -162,6 +162,10 @@ mapping:
   min_valid_pixels: 64      # fewer valid tissue pixels: frame adds and moves nothing
   converge_window: 10       # > 0: stop a frame's mapping when the loss fell < converge_rtol over this many iterations
   converge_rtol: 0.01       # relative loss decrease over converge_window that counts as converged
+  converge_floor: 1.15      # > 0: also stop (after converge_min) at this x the first frame's photometric L1
+  converge_min: 10          # iterations before converge_floor may stop a frame
+  converge_floor: 1.15      # > 0: also stop (after converge_min) at this x the first frame's photometric L1
+  converge_min: 10          # iterations before converge_floor may stop a frame
   exposure: false           # per-frame affine exposure (gain, bias per channel), optimised with the frame
   w_exposure: 1.0           # its regulariser |(log gain, bias)|^2
   lr_exposure: 0.01         # Adam lr of the exposure parameters

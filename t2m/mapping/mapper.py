@@ -273,6 +273,8 @@ class Mapper:
         # the last frame's exposure [log gain; bias] per channel (mapping.exposure; the first frame: identity)
         self._exposure = torch.zeros(2, 3, dtype=self.dtype, device=self.device)
         self._n_replaced = 0  # Gaussians replaced by _replace_coarse in the current frame
+        # the first frame's final weighted photometric term (mapping.converge_floor; None before it is mapped)
+        self._color_floor: float | None = None
 
     # ------------------------------------------------------------------ inputs
     def _check_frame(self, image: Any, depth: Any, mask: Any, T_w_c_init: Any) -> tuple[np.ndarray, ...]:
@@ -374,6 +376,7 @@ class Mapper:
             "prev": None if self._prev is None else self._prev.to_dict(),
             "history": None if self.history is None else self.history.arrays(),
             "exposure": self._exposure.detach().cpu().clone(),
+            "color_floor": self._color_floor,
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -391,6 +394,8 @@ class Mapper:
         self.history = None if hist is None else DeformationHistory.from_arrays(hist)
         if state.get("exposure") is not None:
             self._exposure = torch.as_tensor(state["exposure"]).to(dtype=self.dtype, device=self.device).clone()
+        floor = state.get("color_floor")
+        self._color_floor = None if floor is None else float(floor)
 
     def gaussian_arrays(self, frame: int | None = None) -> dict[str, np.ndarray]:
         """The Gaussians in their current deformed state (``frame``: as at that frame), as the 3DGS PLY stores them.
@@ -672,9 +677,11 @@ class Mapper:
 
         Stops at a non-finite loss, and (``mapping`` with ``converge_window`` > 0) when the
         loss fell by less than ``converge_rtol`` of itself over the last ``converge_window``
-        steps (after at least two windows). ``mapping``: the scene is optimised (visits
-        counted, Gaussian gradients weighted by the freeze factor); otherwise pose tracking
-        (silhouette masks).
+        steps (after at least two windows), and (``mapping``, a later frame, ``converge_floor``
+        > 0) after ``converge_min`` steps once the photometric term is at most
+        ``converge_floor`` × the first frame's final one. ``mapping``: the scene is optimised
+        (visits counted, Gaussian gradients weighted by the freeze factor); otherwise pose
+        tracking (silhouette masks).
         """
         cfg, g = self.cfg, self.gaussians
         freeze = None
@@ -682,6 +689,8 @@ class Mapper:
             freeze = 1.0 - torch.sigmoid(cfg.freeze_slope * (g.visits.to(self.dtype) - cfg.freeze_visits))
         terms: dict[str, float] = {}
         window = int(cfg.converge_window) if mapping else 0
+        floor = cfg.converge_floor * self._color_floor if (
+            mapping and cfg.converge_floor > 0 and self._color_floor is not None) else None
         history: list[float] = []
         for it in range(iterations):
             opt.zero_grad(set_to_none=True)
@@ -709,6 +718,8 @@ class Mapper:
             terms = {k: float(v.detach()) for k, v in parts.items()}
             terms["total"] = float(loss.detach())
             if window and _converged(history, terms["total"], window, cfg.converge_rtol):
+                return True, terms, it + 1
+            if floor is not None and it + 1 >= cfg.converge_min and terms["color"] <= floor:
                 return True, terms, it + 1
         return True, terms, iterations
 
@@ -874,6 +885,7 @@ class Mapper:
             # A failed seeding keeps the previous-frame record as it was (the next frame seeds again).
             return self._end_frame(fr, MapStatus.NAN, fr.T_w_c_init.copy(), record_prev=False, losses=terms)
         n_pruned = self._prune()
+        self._color_floor = float(terms["color"]) if "color" in terms else None  # none after 0 iterations
         return self._end_frame(fr, MapStatus.FIRST, fr.T_w_c_init.copy(), **self._final_render(tg, tg.T_c_w_init),
                                n_added=n_added, n_pruned=n_pruned, iterations=n_it,
                                losses=terms, psnr_curve=tg.curve or [])

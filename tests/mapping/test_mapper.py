@@ -88,7 +88,8 @@ def test_gate_closed_pose_bitwise_unchanged(rigid):
 
 def test_pose_refinement_reduces_perturbed_error(rigid):
     sc, frames, state, _ = rigid
-    m = _mapper(sc, state, iterations=20, pose_iterations=40)
+    # all 20 joint steps (converge_floor off): the injected 1 mm / 0.5 deg is far above a front end's error
+    m = _mapper(sc, state, iterations=20, pose_iterations=40, converge_floor=0.0)
     T_gt = frames[2].T_w_c
     T_init = _perturb(T_gt)
     r = m.process(2, frames[2].left, frames[2].depth_left, frames[2].mask_left, T_init, True,

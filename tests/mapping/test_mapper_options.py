@@ -49,6 +49,28 @@ def test_convergence_stop_bounds_the_iterations(scene):
     assert 10 <= loose.iterations <= 40
 
 
+def test_floor_stop_ends_a_frame_explained_as_well_as_the_first(scene):
+    """converge_floor: a later frame stops after converge_min steps once its photometric term is at most
+    floor x the first frame's final one; the floor travels with the state (a resumed run stops alike)."""
+    sc, frames = scene
+    m, r0 = _first(sc, frames[0], iterations=40, converge_window=0, converge_floor=1e6, converge_min=3)
+    assert r0.iterations == 60  # the first frame never stops on the floor (it sets it)
+    assert m._color_floor == pytest.approx(r0.losses["color"])
+    state = m.state_dict()
+    f = frames[1]
+    r1 = m.process(1, f.left, f.depth_left, f.mask_left, f.T_w_c, False)
+    assert r1.iterations == 3  # a huge floor: stopped at converge_min
+    m2 = Mapper(sc.K, W, H, _cfg(iterations=40, converge_window=0, converge_floor=1e6, converge_min=3))
+    m2.load_state_dict(state)
+    assert m2.process(1, f.left, f.depth_left, f.mask_left, f.T_w_c, False).iterations == 3
+    m3 = Mapper(sc.K, W, H, _cfg(iterations=40, converge_window=0, converge_floor=1e-6, converge_min=3))
+    m3.load_state_dict(state)
+    assert m3.process(1, f.left, f.depth_left, f.mask_left, f.T_w_c, False).iterations == 40  # never reached
+    m4 = Mapper(sc.K, W, H, _cfg(iterations=40, converge_window=0, converge_floor=0.0, converge_min=3))
+    m4.load_state_dict(state)
+    assert m4.process(1, f.left, f.depth_left, f.mask_left, f.T_w_c, False).iterations == 40  # off
+
+
 def test_apply_exposure_identity_and_gain():
     rgb = torch.rand(4, 5, 3)
     assert torch.equal(losses.apply_exposure(rgb, torch.zeros(2, 3)), rgb)
