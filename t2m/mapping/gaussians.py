@@ -115,7 +115,8 @@ class GaussianModel:
 
     # ------------------------------------------------------------------ construction
     def candidates_from_rgbd(self, image: np.ndarray, depth: np.ndarray, select: np.ndarray, K: np.ndarray,
-                             T_w_c: np.ndarray, stride: int, *, opacity: float, scale_factor: float = 1.0,
+                             T_w_c: np.ndarray, stride: int, *, opacity: float | np.ndarray,
+                             scale_factor: float = 1.0,
                              max_scale_px: float = 2.0, offset: tuple[int, int] = (0, 0),
                              others: np.ndarray | None = None) -> dict[str, np.ndarray]:
         """Parameters (numpy) of one Gaussian per ``stride``-th pixel where ``select`` is True.
@@ -126,7 +127,7 @@ class GaussianModel:
             select: (H, W) bool, pixels allowed (tissue, valid depth, low alpha, ...).
             K: (3, 3) intrinsics; T_w_c: (4, 4) camera-to-world pose of the frame.
             stride: keep pixels whose row and column are ``offset`` modulo ``stride``.
-            opacity: initial opacity in (0, 1).
+            opacity: initial opacity in (0, 1), one for all or (H, W) per pixel.
             scale_factor: the isotropic scale is this × the 3-NN distance.
             max_scale_px: the scale is clamped to ``[0.25, max_scale_px] × stride`` pixel footprints.
             offset: (x, y) phase of the pixel grid.
@@ -148,12 +149,16 @@ class GaussianModel:
         s = np.clip(s, 0.25 * foot, max_scale_px * foot)
         quats = np.zeros((n, 4))
         quats[:, 0] = 1.0
-        logit = math.log(opacity / (1.0 - opacity))
+        o = np.asarray(opacity, np.float64)
+        o = np.full(n, float(o)) if o.ndim == 0 else o[rows, cols]
+        if not ((o > 0) & (o < 1)).all():
+            raise InputError("GaussianModel.candidates_from_rgbd: opacity must be in (0, 1)")
+        logit = np.log(o / (1.0 - o))
         return {
             "means": P_w,
             "quats": quats,
             "log_scales": np.repeat(np.log(s)[:, None], 3, 1),
-            "opacity_logits": np.full(n, float(np.clip(logit, -_LOGIT_LIMIT, _LOGIT_LIMIT))),
+            "opacity_logits": np.clip(logit, -_LOGIT_LIMIT, _LOGIT_LIMIT),
             "f_dc": rgb_to_sh(image[rows, cols].astype(np.float64)),
         }
 

@@ -477,12 +477,19 @@ class Mapper:
                 rgb = out.rgb if tg.exposure is None else losses.apply_exposure(out.rgb, tg.exposure)
                 err = (rgb - tg.image).abs().mean(-1).cpu().numpy()
         depth, valid = self._seed_depth(fr)
-        want = out.alpha.cpu().numpy() < cfg.add_alpha
+        alpha = out.alpha.cpu().numpy()
+        want = alpha < cfg.add_alpha
+        opacity: float | np.ndarray = cfg.init_opacity
+        if cfg.add_fill:  # fill the coverage the render lacks, do not cover the pixel (issue 11)
+            opacity = cfg.init_opacity * np.clip(1.0 - alpha, 0.05, 1.0)
         if err is not None:
-            want |= err > cfg.add_error
+            wrong = err > cfg.add_error
+            want |= wrong
+            if cfg.add_fill:
+                opacity = np.where(wrong, cfg.init_opacity, opacity)  # detail the map lacks: as a new one
         sel = valid & want
         params = self.gaussians.candidates_from_rgbd(fr.image, depth, sel, self.K, se3_inverse(T_c_w_cur),
-                                                     cfg.add_stride, opacity=cfg.init_opacity,
+                                                     cfg.add_stride, opacity=opacity,
                                                      scale_factor=cfg.scale_factor,
                                                      offset=self._grid_offset(cfg.add_stride),
                                                      others=visible_now)

@@ -1,8 +1,10 @@
 """Gaussian model: SH DC colour, seeding from RGB-D, growth and pruning bookkeeping."""
 
 import numpy as np
+import pytest
 import torch
 
+from t2m.errors import InputError
 from t2m.mapping.gaussians import SH_C0, GaussianModel, knn_mean_distance, rgb_to_sh, sh_to_rgb
 
 
@@ -46,6 +48,21 @@ def test_seed_one_per_stride_pixel_on_tissue_with_depth():
     T[:3, 3] = [1.0, 2.0, 3.0]
     p2 = g.candidates_from_rgbd(image, depth, mask, K, T, 2, opacity=0.8)
     np.testing.assert_allclose(p2["means"] - p1["means"], np.tile([1.0, 2.0, 3.0], (len(p1["means"]), 1)))
+
+
+def test_per_pixel_opacity_and_its_bounds():
+    """mapping.add_fill passes an (H, W) opacity: each candidate takes its own pixel's."""
+    K, depth, image = _plane()
+    mask = np.ones(depth.shape, bool)
+    o = np.full(depth.shape, 0.8)
+    o[:, 16:] = 0.8 * (1 - 0.85)  # the right half rendered at alpha 0.85: fill the missing 15 %
+    p = GaussianModel().candidates_from_rgbd(image, depth, mask, K, np.eye(4), 2, opacity=o)
+    got = 1 / (1 + np.exp(-p["opacity_logits"]))
+    u = p["means"][:, 0] / p["means"][:, 2] * 40.0 + K[0, 2]
+    np.testing.assert_allclose(got, np.where(np.rint(u) >= 16, 0.12, 0.8), rtol=1e-9)
+    o[0, 0] = 1.0
+    with pytest.raises(InputError, match="opacity"):
+        GaussianModel().candidates_from_rgbd(image, depth, mask, K, np.eye(4), 2, opacity=o)
 
 
 def test_knn_mean_distance_against_brute_force():
