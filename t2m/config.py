@@ -253,9 +253,9 @@ class MappingConfig:
     seed_stride: int = 3  # first frame: one Gaussian per seed_stride-th pixel per axis on tissue with depth
     add_stride: int = 3  # later frames: the same for Gaussians added where the render is transparent
     add_alpha: float = 0.9  # add Gaussians on tissue pixels whose rendered alpha is below this
-    # new Gaussians on partly covered pixels get init_opacity x (1 - rendered alpha) (at least 0.05 of it), so they
-    # fill the missing coverage; false: init_opacity everywhere (before issue 11: opaque blobs on the map's
-    # 0.5-0.9 alpha speckle, -1 dB at once on the demo)
+    # new Gaussians on partly covered pixels get the opacity that lifts the pixel to add_alpha (at least 0.05 x
+    # init_opacity, at most init_opacity), so they fill the missing coverage; false: init_opacity everywhere
+    # (before issue 11: opaque blobs on the map's 0.5-0.9 alpha speckle, -1 dB at once on the demo)
     add_fill: bool = True
     # > 0: also add Gaussians where the render's colour is off by more than this (mean |error| over channels,
     # 0..1): detail the map lacks where it is opaque (the camera came closer, the view changed)

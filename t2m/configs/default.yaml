@@ -125,7 +125,7 @@ mapping:
   seed_stride: 3            # first frame: one Gaussian per 3rd pixel per axis on tissue
   add_stride: 3             # later frames: stride of added Gaussians
   add_alpha: 0.9            # add where the rendered alpha is below this (on tissue)
-  add_fill: true            # new Gaussians there get init_opacity x (1 - rendered alpha): fill, not cover
+  add_fill: true            # new Gaussians there get the opacity that lifts the pixel to add_alpha: fill, not cover
   add_error: 0.1            # > 0: also add where the render's colour is off by more than this (0..1)
   seed_fill_px: 8           # > 0: seed/grow tissue pixels without depth at the nearest valid depth within this, px
   refine_coarse: 2.0        # > 0: replace Gaussians larger than this x a new one's size in the current view

@@ -481,7 +481,9 @@ class Mapper:
         want = alpha < cfg.add_alpha
         opacity: float | np.ndarray = cfg.init_opacity
         if cfg.add_fill:  # fill the coverage the render lacks, do not cover the pixel (issue 11)
-            opacity = cfg.init_opacity * np.clip(1.0 - alpha, 0.05, 1.0)
+            # the opacity that lifts the pixel to add_alpha: 1 - (1 - a)(1 - o) = add_alpha
+            need = 1.0 - (1.0 - cfg.add_alpha) / np.maximum(1.0 - alpha, 1e-6)
+            opacity = np.clip(need, 0.05 * cfg.init_opacity, cfg.init_opacity)
         if err is not None:
             wrong = err > cfg.add_error
             want |= wrong
