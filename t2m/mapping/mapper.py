@@ -888,6 +888,7 @@ class Mapper:
                                                      cfg.seed_stride, opacity=cfg.init_opacity,
                                                      scale_factor=cfg.scale_factor)
         n_added = self._add(params, fr.index)
+        self._color_floor = None  # a seeding frame runs its iterations_first and sets the floor anew
         ok, terms, n_it = self._map(tg, cfg.iterations_first, deform=False, delta_xi=None, track=None)
         if not ok:
             self._restore(snap)

@@ -278,14 +278,16 @@ def canonical_mesh(mesh: Any) -> Any:
     Open3D's parallel TSDF extraction emits the same vertices and triangles in a
     thread-dependent order (each triangle's own vertex order, its orientation, is
     fixed). Vertices are sorted by (x, y, z, colour), the triangles renumbered
-    and sorted; normals and colours follow their vertex (the order
-    ``tools/demo_digest.py`` hashes in).
+    and sorted; colours follow their vertex (the order ``tools/demo_digest.py``
+    hashes in). Vertex normals, when the mesh has them, are recomputed from the
+    sorted triangles (area-weighted face normals summed in that order):
+    Open3D's ``compute_vertex_normals`` sums in the extraction's thread order,
+    so its normals differ in the last bit from run to run.
     """
     import open3d as o3d
 
     v = np.asarray(mesh.vertices)
     colours = np.asarray(mesh.vertex_colors) if mesh.has_vertex_colors() else np.zeros((len(v), 0))
-    normals = np.asarray(mesh.vertex_normals) if mesh.has_vertex_normals() else None
     order = np.lexsort(np.hstack([v, colours]).T[::-1])
     rank = np.empty_like(order)
     rank[order] = np.arange(len(order))
@@ -295,9 +297,19 @@ def canonical_mesh(mesh: Any) -> Any:
                                     o3d.utility.Vector3iVector(tri.astype(np.int32)))
     if colours.shape[1]:
         out.vertex_colors = o3d.utility.Vector3dVector(colours[order])
-    if normals is not None:
-        out.vertex_normals = o3d.utility.Vector3dVector(normals[order])
+    if mesh.has_vertex_normals():
+        out.vertex_normals = o3d.utility.Vector3dVector(_vertex_normals(v[order], tri))
     return out
+
+
+def _vertex_normals(v: np.ndarray, tri: np.ndarray) -> np.ndarray:
+    """(V, 3) unit vertex normals: the sum of the adjacent triangles' cross products, in ``tri``'s order."""
+    face = np.cross(v[tri[:, 1]] - v[tri[:, 0]], v[tri[:, 2]] - v[tri[:, 0]])
+    n = np.zeros_like(v)
+    for k in range(3):
+        np.add.at(n, tri[:, k], face)
+    length = np.linalg.norm(n, axis=1, keepdims=True)
+    return np.where(length > 0, n / np.where(length > 0, length, 1.0), 0.0)
 
 
 def write_mesh(path: str | Path, mesh: Any) -> Path:
