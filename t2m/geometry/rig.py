@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -182,6 +182,23 @@ def make_calibration(
     return validate_calibration(calib, "make_calibration")
 
 
+def _complaint(calib: Any, where: str | Path | None) -> Callable[[str], CalibrationError]:
+    """The error maker of a validation: ``CalibrationError("<where>: <problem>")``, where = the file if known."""
+    where = where if where is not None else (calib.source if calib.source is not None else "calibration")
+    return lambda problem: CalibrationError(f"{where}: {problem}")
+
+
+def _checked_size(calib: Any, bad: Callable[[str], CalibrationError]) -> tuple[int, int]:
+    """``calib.image_size`` as positive (width, height) ints."""
+    try:
+        w, h = (int(v) for v in calib.image_size)
+    except (TypeError, ValueError):
+        raise bad(f"image size must be (width, height), got {calib.image_size!r}") from None
+    if w <= 0 or h <= 0:
+        raise bad(f"image size must be positive, got {w}x{h}")
+    return w, h
+
+
 def validate_calibration(calib: StereoCalibration, where: str | Path | None = None) -> StereoCalibration:
     """Check a calibration's contract and return it with float64 arrays.
 
@@ -195,17 +212,8 @@ def validate_calibration(calib: StereoCalibration, where: str | Path | None = No
             :data:`MAX_FOCAL_PER_SIDE` x the image side, non-finite values, wrong
             shapes, or ``R`` not a rotation.
     """
-    where = where if where is not None else (calib.source if calib.source is not None else "calibration")
-
-    def bad(problem: str) -> CalibrationError:
-        return CalibrationError(f"{where}: {problem}")
-
-    try:
-        w, h = (int(v) for v in calib.image_size)
-    except (TypeError, ValueError):
-        raise bad(f"image size must be (width, height), got {calib.image_size!r}") from None
-    if w <= 0 or h <= 0:
-        raise bad(f"image size must be positive, got {w}x{h}")
+    bad = _complaint(calib, where)
+    w, h = _checked_size(calib, bad)
     arrays = _checked_arrays(calib, bad)
     for name in ("K_left", "K_right"):
         _check_intrinsics(name, arrays[name], max(w, h), bad)
@@ -343,17 +351,8 @@ def validate_mono_calibration(calib: MonoCalibration, where: str | Path | None =
     Raises:
         CalibrationError: non-positive size or focal length, non-finite values, wrong shapes.
     """
-    where = where if where is not None else (calib.source if calib.source is not None else "calibration")
-
-    def bad(problem: str) -> CalibrationError:
-        return CalibrationError(f"{where}: {problem}")
-
-    try:
-        w, h = (int(v) for v in calib.image_size)
-    except (TypeError, ValueError):
-        raise bad(f"image size must be (width, height), got {calib.image_size!r}") from None
-    if w <= 0 or h <= 0:
-        raise bad(f"image size must be positive, got {w}x{h}")
+    bad = _complaint(calib, where)
+    w, h = _checked_size(calib, bad)
     K = np.asarray(calib.K, dtype=np.float64)
     if K.shape != (3, 3) or not np.all(np.isfinite(K)):
         raise bad(f"K must be a finite 3x3 matrix, got shape {K.shape}")

@@ -41,7 +41,7 @@ import yaml
 from t2m.errors import CalibrationError, SequenceError
 from t2m.geometry.rig import Frame, MonoCalibration, validate_mono_calibration
 from t2m.io.sources import (IMAGE_EXTENSIONS, VIDEO_EXTENSIONS, FrameSource, _find_video, _mask_paths,
-                            _to_rgb_float, natural_key, read_image_rgb)
+                            _to_rgb_float, native_image_size, natural_key, read_image_rgb)
 
 __all__ = ["MONO_CALIBRATION_NAMES", "read_mono_calibration", "write_mono_calibration", "find_mono_calibration",
            "MonoImagesSource", "MonoVideoSource", "open_mono_sequence", "write_depth_fits", "read_depth_fits",
@@ -211,13 +211,8 @@ class MonoImagesSource(_MonoSource):
     layout = "mono-images"
 
     def __init__(self, path: Path, images: list[Path], calibration: MonoCalibration, **kwargs: Any):
-        if not images:
-            raise SequenceError(f"{path}: no frames found")
+        self._native = native_image_size(path, images[0] if images else None)
         self._images = images
-        first = cv2.imread(str(images[0]), cv2.IMREAD_UNCHANGED)
-        if first is None:
-            raise SequenceError(f"{images[0]}: unreadable or corrupt image")
-        self._native = (int(first.shape[1]), int(first.shape[0]))
         super().__init__(path, calibration, **kwargs)
 
     def __len__(self) -> int:

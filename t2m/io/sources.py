@@ -87,6 +87,16 @@ def read_image_rgb(path: str | Path) -> np.ndarray:
     return _to_rgb_float(cv2.imread(str(path), cv2.IMREAD_UNCHANGED), path)
 
 
+def native_image_size(path: Path, first: Path | None) -> tuple[int, int]:
+    """(width, height) of a sequence's first image file (its native size); SequenceError when there is none."""
+    if first is None:
+        raise SequenceError(f"{path}: no frames found")
+    img = cv2.imread(str(first), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise SequenceError(f"{first}: unreadable or corrupt image")
+    return int(img.shape[1]), int(img.shape[0])
+
+
 def read_mask(path: str | Path) -> np.ndarray:
     """Read a mask image as (H, W) bool, True where any channel is nonzero (tissue).
 
@@ -394,13 +404,8 @@ class _PairedFilesSource(FrameSource):
     """Shared reader for layouts with one image file per view and frame."""
 
     def __init__(self, path: Path, pairs: list[tuple[Path, Path]], calibration: StereoCalibration, **kwargs):
-        if not pairs:
-            raise SequenceError(f"{path}: no frames found")
+        self._native = native_image_size(path, pairs[0][0] if pairs else None)
         self._pairs = pairs
-        first = cv2.imread(str(pairs[0][0]), cv2.IMREAD_UNCHANGED)
-        if first is None:
-            raise SequenceError(f"{pairs[0][0]}: unreadable or corrupt image")
-        self._native = (int(first.shape[1]), int(first.shape[0]))
         super().__init__(path, calibration, **kwargs)
 
     def __len__(self) -> int:
