@@ -748,12 +748,35 @@ def update_from_dict(cfg: Config, data: dict[str, Any], where: str = "config",
     return cfg
 
 
+class _DuplicateKey(yaml.YAMLError):
+    def __init__(self, key: Any, line: int):
+        super().__init__(f"duplicate key {key!r}")
+        self.key, self.line = key, line
+
+
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """yaml.SafeLoader that refuses a key given twice in one mapping (PyYAML keeps the last one silently)."""
+
+    def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict:
+        seen: set = set()
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=True)
+            if not isinstance(key, str | int | float | bool):
+                continue  # unhashable keys: left to construct_mapping's own error
+            if key in seen:
+                raise _DuplicateKey(key, key_node.start_mark.line + 1)
+            seen.add(key)
+        return super().construct_mapping(node, deep=deep)
+
+
 def _read_yaml(p: Path) -> Any:
-    """The YAML document of a config file, or a ConfigError naming it."""
+    """The YAML document of a config file, or a ConfigError naming it (a key given twice is an error too)."""
     if not p.is_file():
         raise ConfigError(f"{p}: configuration file not found")
     try:
-        return yaml.safe_load(p.read_bytes().decode("utf-8-sig")) or {}
+        return yaml.load(p.read_bytes().decode("utf-8-sig"), Loader=_UniqueKeyLoader) or {}
+    except _DuplicateKey as exc:
+        raise ConfigError(f"{p}: key {exc.key!r} given twice (line {exc.line}); each key once") from None
     except UnicodeDecodeError as exc:
         raise ConfigError(f"{p}: not UTF-8 text (byte {exc.start}); a configuration is a YAML text file") from None
     except yaml.YAMLError as exc:

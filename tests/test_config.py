@@ -3,20 +3,34 @@
 from pathlib import Path
 
 import pytest
-import yaml
 
 import dataclasses
 import math
 import typing
 
-from t2m.config import DEFAULT_CONFIG, LIMITS, SECTIONS, Config, limit_of, load_config, save_config
+from t2m.config import DEFAULT_CONFIG, _read_yaml, LIMITS, SECTIONS, Config, limit_of, load_config, save_config
 from t2m.errors import ConfigError
 
 
 def test_default_yaml_matches_dataclass_defaults():
     # configs/default.yaml documents the defaults; it must not drift from the code.
-    data = yaml.safe_load(DEFAULT_CONFIG.read_text())
+    data = _read_yaml(DEFAULT_CONFIG)  # also: no key given twice (safe_load would keep the last silently)
     assert data == Config().to_dict()
+
+
+def test_a_key_given_twice_is_an_error_naming_file_key_and_line(tmp_path: Path):
+    # PyYAML keeps the last of two equal keys silently; a user editing one of them would see no effect.
+    f = tmp_path / "c.yaml"
+    f.write_text("synth:\n  frames: 12\n  seed: 1\n  frames: 14\n")
+    with pytest.raises(ConfigError) as err:
+        load_config(f)
+    assert str(err.value) == f"{f}: key 'frames' given twice (line 4); each key once"
+    f.write_text("synth:\n  frames: 12\nsynth:\n  seed: 1\n")
+    with pytest.raises(ConfigError, match="key 'synth' given twice \\(line 3\\)"):
+        load_config(f)
+    f.write_text("synth:\n  frames: 12\ngate:\n  frames: 3\n")  # the same key in two sections is fine
+    with pytest.raises(ConfigError, match="unknown key"):
+        load_config(f)
 
 
 def test_file_then_overrides(tmp_path: Path):

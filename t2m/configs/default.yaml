@@ -165,8 +165,6 @@ mapping:
   converge_rtol: 0.01       # relative loss decrease over converge_window that counts as converged
   converge_floor: 1.15      # > 0: also stop (after converge_min) at this x the first frame's photometric L1
   converge_min: 10          # iterations before converge_floor may stop a frame
-  converge_floor: 1.15      # > 0: also stop (after converge_min) at this x the first frame's photometric L1
-  converge_min: 10          # iterations before converge_floor may stop a frame
   exposure: false           # per-frame affine exposure (gain, bias per channel), optimised with the frame
   w_exposure: 1.0           # its regulariser |(log gain, bias)|^2
   lr_exposure: 0.01         # Adam lr of the exposure parameters
