@@ -299,6 +299,13 @@ class MappingConfig:
     lr_pose_trans: float = 2.5e-5  # Adam lr of the translation part rho of delta-xi, m
     lr_pose_rot: float = 2.5e-4  # Adam lr of the rotation part phi of delta-xi, rad
     lr_pose_joint: float = 1.0  # the same rates times this in the joint (scene + pose) iterations; 0 = pose fixed there
+    # the scene's rates (means, quats, scales, opacity, colour) start a frame's mapping at b x the rate and
+    # fall geometrically to 1 x at lr_boost_span x the frame's iteration cap; b = lr_boost on the first frame,
+    # (photometric term at the start / the first frame's final one) ** lr_boost_power within [1, lr_boost] on
+    # a later one (1 = constant rates)
+    lr_boost: float = 16.0
+    lr_boost_span: float = 1.5
+    lr_boost_power: float = 2.0
     freeze_visits: float = 100.0  # gradient weight 1 - sigmoid(freeze_slope (visits - freeze_visits)) (predecessor)
     freeze_slope: float = 0.1  # slope of that sigmoid, 1/iteration
     min_valid_pixels: int = 64  # fewer tissue pixels with valid depth: the frame adds and moves nothing
@@ -309,7 +316,7 @@ class MappingConfig:
     # > 0: a later frame's mapping also stops, after converge_min iterations, once its photometric L1 on tissue
     # is at most this x the first frame's final one (what the map achieves after iterations_first: the
     # sequence's attainable fit; frames already that well explained need no more steps); 0 = off
-    converge_floor: float = 1.15
+    converge_floor: float = 1.25
     converge_min: int = 10
     # per-frame affine exposure: the render times exp(gain) plus bias, per channel, optimised with the frame
     # (initialised from the previous frame's), w_exposure |(gain, bias)|^2; the first frame is the reference
@@ -568,6 +575,9 @@ LIMITS: dict[str, Limit] = {
     "mapping.*_stride": AT_LEAST_1,
     "mapping.anchor_subsample": AT_LEAST_1,
     "mapping.converge_window": Limit(0, MAX_ITERATIONS),
+    "mapping.lr_boost": Limit(1.0, 1000.0),
+    "mapping.lr_boost_span": Limit(0.01, 100.0),
+    "mapping.lr_boost_power": Limit(0.0, 10.0),
     "mapping.converge_rtol": UNIT,
     "mapping.converge_floor": NONNEG,
     "mapping.converge_min": Limit(1, MAX_ITERATIONS),

@@ -158,12 +158,15 @@ mapping:
   lr_pose_trans: 2.5e-05    # delta-xi rho, m (Adam moves ~lr per step)
   lr_pose_rot: 0.00025      # delta-xi phi, rad
   lr_pose_joint: 1.0        # pose rates times this in the joint (scene + pose) iterations; 0 = fixed there
+  lr_boost: 16.0            # first frame: scene rates start at this x, falling geometrically to 1x ...
+  lr_boost_span: 1.5        # ... at this x the frame's iteration cap
+  lr_boost_power: 2.0       # later frames start at (photometric L1 / the first frame's final) ^ this, <= lr_boost
   freeze_visits: 100.0      # gradient weighting centre, iterations
   freeze_slope: 0.1         # gradient weighting slope, 1/iteration
   min_valid_pixels: 64      # fewer valid tissue pixels: frame adds and moves nothing
   converge_window: 10       # > 0: stop a frame's mapping when the loss fell < converge_rtol over this many iterations
   converge_rtol: 0.01       # relative loss decrease over converge_window that counts as converged
-  converge_floor: 1.15      # > 0: also stop (after converge_min) at this x the first frame's photometric L1
+  converge_floor: 1.25      # > 0: also stop (after converge_min) at this x the first frame's photometric L1
   converge_min: 10          # iterations before converge_floor may stop a frame
   exposure: false           # per-frame affine exposure (gain, bias per channel), optimised with the frame
   w_exposure: 1.0           # its regulariser |(log gain, bias)|^2

@@ -681,10 +681,10 @@ class Mapper:
 
     def _iterate(self, tg: _Targets, opt: torch.optim.Optimizer, iterations: int, *,
                  delta_xi: torch.Tensor | None, track: tuple[torch.Tensor, torch.Tensor] | None,
-                 ref: _AnchorRef | None, mapping: bool) -> tuple[bool, dict[str, float], int]:
+                 ref: _AnchorRef | None, mapping: bool, seeding: bool = False) -> tuple[bool, dict[str, float], int]:
         """Up to ``iterations`` steps of ``opt`` on :meth:`_loss`; (finite, last terms, steps run).
 
-        Stops at a non-finite loss, and (``mapping`` with ``converge_window`` > 0) when the
+        Stops at a non-finite loss, and (``mapping``, not ``seeding``, ``converge_window`` > 0) when the
         loss fell by less than ``converge_rtol`` of itself over the last ``converge_window``
         steps (after at least two windows), and (``mapping``, a later frame, ``converge_floor``
         > 0) after ``converge_min`` steps once the photometric term is at most
@@ -697,10 +697,13 @@ class Mapper:
         if mapping:
             freeze = 1.0 - torch.sigmoid(cfg.freeze_slope * (g.visits.to(self.dtype) - cfg.freeze_visits))
         terms: dict[str, float] = {}
-        window = int(cfg.converge_window) if mapping else 0
+        # the seeding frame runs all its iterations_first: its fit is the map's base and the floor's reference
+        window = int(cfg.converge_window) if mapping and not seeding else 0
         floor = cfg.converge_floor * self._color_floor if (
             mapping and cfg.converge_floor > 0 and self._color_floor is not None) else None
         history: list[float] = []
+        boost = [gr for gr in opt.param_groups if gr.get("boost")] if mapping and cfg.lr_boost > 1.0 else []
+        top = 1.0
         for it in range(iterations):
             opt.zero_grad(set_to_none=True)
             T_c_w = self._pose(delta_xi, tg.T_c_w_init)
@@ -716,6 +719,12 @@ class Mapper:
             loss.backward()
             if freeze is not None:
                 self._freeze_gradients(freeze)
+            if boost:
+                if it == 0:
+                    top = self._frame_boost(parts, seeding)
+                f = lr_boost_factor(it, iterations, top, cfg.lr_boost_span)
+                for gr in boost:
+                    gr["lr"] = gr["base_lr"] * f
             opt.step()
             with torch.no_grad():
                 vis = out.radii > 0
@@ -731,6 +740,22 @@ class Mapper:
             if floor is not None and it + 1 >= cfg.converge_min and terms["color"] <= floor:
                 return True, terms, it + 1
         return True, terms, iterations
+
+    def _frame_boost(self, parts: dict[str, torch.Tensor], seeding: bool) -> float:
+        """The frame's starting multiplier of the scene rates (``mapping.lr_boost``).
+
+        The seeding frame: ``lr_boost``. A later frame: (its photometric term before the first
+        step / the first frame's final one) ** ``lr_boost_power``, within [1, ``lr_boost``]: a frame the
+        map already explains about as well as the first (consecutive video frames: 1.1-1.6x) keeps
+        about its rates; one far from it (real footage 2 s apart: 3.5-10x) takes large steps.
+        """
+        cfg = self.cfg
+        if seeding:
+            return float(cfg.lr_boost)
+        if not self._color_floor or "color" not in parts:
+            return 1.0
+        r = float(parts["color"].detach()) / self._color_floor
+        return float(min(cfg.lr_boost, max(1.0, r) ** cfg.lr_boost_power))
 
     def _freeze_gradients(self, freeze: torch.Tensor) -> None:
         """Gaussian gradients × (1 − sigmoid(freeze_slope (visits − freeze_visits))), per Gaussian."""
@@ -750,7 +775,8 @@ class Mapper:
                              mapping=False)
 
     def _map(self, tg: _Targets, iterations: int, *, deform: bool, delta_xi: torch.Tensor | None,
-             track: tuple[torch.Tensor, torch.Tensor] | None) -> tuple[bool, dict[str, float], int]:
+             track: tuple[torch.Tensor, torch.Tensor] | None, seeding: bool = False
+             ) -> tuple[bool, dict[str, float], int]:
         """Mapping (as MonoGS's back-end mapping): up to ``iterations`` Adam steps on the Gaussians.
 
         With ``deform`` also on the anchors' state, regularised (L_def) against its
@@ -765,10 +791,14 @@ class Mapper:
         if tg.exposure is not None:
             tg.exposure = tg.exposure.detach().clone().requires_grad_(True)
             groups.append({"params": [tg.exposure], "lr": self.cfg.lr_exposure, "name": "exposure"})
+            for gr in groups:  # a frame's colour change is the exposure's to explain: boosted colours would take it
+                if gr["name"] == "f_dc":
+                    gr["boost"] = False
         opt = torch.optim.Adam(groups, eps=1e-15)
         if tg.curve is not None:  # the PSNR after the initialisation, before any step
             tg.curve.append(self._psnr_now(self._current_T_c_w_t(delta_xi, tg.T_c_w_init), tg.image, tg.color_mask))
-        ok, terms, n_it = self._iterate(tg, opt, iterations, delta_xi=delta_xi, track=track, ref=ref, mapping=True)
+        ok, terms, n_it = self._iterate(tg, opt, iterations, delta_xi=delta_xi, track=track, ref=ref, mapping=True,
+                                        seeding=seeding)
         if tg.exposure is not None:
             tg.exposure = tg.exposure.detach()
             if ok:
@@ -794,7 +824,7 @@ class Mapper:
                          ("opacity_logits", cfg.lr_opacity), ("f_dc", cfg.lr_f_dc)):
             t = getattr(g, name).detach().requires_grad_(True)
             setattr(g, name, t)
-            groups.append({"params": [t], "lr": lr, "name": name})
+            groups.append({"params": [t], "lr": lr, "base_lr": lr, "name": name, "boost": True})
         return groups
 
     def _deformation_groups(self) -> list[dict[str, Any]]:
@@ -889,7 +919,7 @@ class Mapper:
                                                      scale_factor=cfg.scale_factor)
         n_added = self._add(params, fr.index)
         self._color_floor = None  # a seeding frame runs its iterations_first and sets the floor anew
-        ok, terms, n_it = self._map(tg, cfg.iterations_first, deform=False, delta_xi=None, track=None)
+        ok, terms, n_it = self._map(tg, cfg.iterations_first, deform=False, delta_xi=None, track=None, seeding=True)
         if not ok:
             self._restore(snap)
             # A failed seeding keeps the previous-frame record as it was (the next frame seeds again).
@@ -968,6 +998,17 @@ class Mapper:
         return MapResult(frame=fr.index, T_w_c=T_w_c, n_gaussians=len(self.gaussians),
                          n_anchors=self.deformation.n_anchors, seconds=time.perf_counter() - fr.t_start,
                          status=status, **kw)
+
+
+def lr_boost_factor(it: int, cap: int, boost: float, span: float) -> float:
+    """The scene rates' multiplier at step ``it`` of a frame capped at ``cap`` steps (``mapping.lr_boost``).
+
+    ``boost`` at the first step, falling geometrically to 1 at ``span`` x ``cap`` steps (so at the cap it is
+    ``boost ** (1 - 1 / span)``); 1 from there on, and always 1 for ``boost`` <= 1.
+    """
+    if boost <= 1.0:
+        return 1.0
+    return float(boost) ** max(0.0, 1.0 - it / max(1.0, span * cap))
 
 
 def _converged(history: list[float], loss: float, window: int, rtol: float) -> bool:

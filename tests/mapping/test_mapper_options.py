@@ -7,7 +7,7 @@ import torch
 
 from t2m.config import MappingConfig, SynthConfig
 from t2m.mapping import losses
-from t2m.mapping.mapper import Mapper, _converged
+from t2m.mapping.mapper import Mapper, _converged, lr_boost_factor
 from t2m.synthetic import SyntheticScene
 
 W, H = 160, 128
@@ -40,13 +40,68 @@ def test_converged_rule():
 
 def test_convergence_stop_bounds_the_iterations(scene):
     sc, frames = scene
-    f = frames[0]
-    _, capped = _first(sc, f, iterations_first=40, converge_window=0)
-    assert capped.iterations == 40
-    _, early = _first(sc, f, iterations_first=40, converge_window=5, converge_rtol=0.9)
-    assert early.iterations == 10  # two windows, then the (huge) tolerance says converged
-    _, loose = _first(sc, f, iterations_first=40, converge_window=5, converge_rtol=1e-4)
-    assert 10 <= loose.iterations <= 40
+    f = frames[1]
+    runs = {}
+    for name, kw in (("capped", dict(converge_window=0)), ("early", dict(converge_window=5, converge_rtol=0.9)),
+                     ("loose", dict(converge_window=5, converge_rtol=1e-4))):
+        m, r0 = _first(sc, frames[0], iterations_first=30, iterations=40, converge_floor=0, **kw)
+        assert r0.iterations == 30  # the seeding frame runs all its iterations_first whatever the window
+        runs[name] = m.process(1, f.left, f.depth_left, f.mask_left, f.T_w_c, False).iterations
+    assert runs["capped"] == 40
+    assert runs["early"] == 10  # two windows, then the (huge) tolerance says converged
+    assert 10 <= runs["loose"] <= 40
+
+
+def test_lr_boost_schedule():
+    assert lr_boost_factor(0, 100, 16.0, 1.5) == 16.0
+    assert lr_boost_factor(75, 100, 16.0, 1.5) == pytest.approx(4.0)  # halfway (in log) through 150 steps
+    assert lr_boost_factor(100, 100, 16.0, 1.5) == pytest.approx(16.0 ** (1 / 3))
+    assert lr_boost_factor(150, 100, 16.0, 1.5) == 1.0 and lr_boost_factor(400, 100, 16.0, 1.5) == 1.0
+    assert lr_boost_factor(0, 100, 1.0, 1.5) == 1.0 and lr_boost_factor(0, 100, 0.5, 1.5) == 1.0
+    assert lr_boost_factor(0, 0, 16.0, 1.5) == 16.0  # no division by a zero cap
+
+
+def test_lr_boost_speeds_up_the_fit_and_sets_the_rates(scene, monkeypatch):
+    """lr_boost: the scene's Adam rates follow lr_boost_factor from lr_boost on the first frame and from
+    (photometric term / the first frame's final one) ** lr_boost_power on a later one (the deformation's and
+    the pose's rates are not boosted), and a first frame mapped for few steps fits its view better with it."""
+    sc, frames = scene
+    seen: list[dict[str, float]] = []
+    step = torch.optim.Adam.step
+
+    def spy(self, *a, **k):
+        seen.append({gr["name"]: gr["lr"] for gr in self.param_groups})
+        return step(self, *a, **k)
+
+    monkeypatch.setattr(torch.optim.Adam, "step", spy)
+    m, boosted = _first(sc, frames[0], iterations_first=20, lr_boost=16.0, lr_boost_span=1.0, lr_boost_power=2.0)
+    cfg = m.cfg
+    assert len(seen) == 20
+    assert seen[0]["f_dc"] == pytest.approx(16 * cfg.lr_f_dc) and seen[0]["means"] == pytest.approx(16 * cfg.lr_means)
+    assert seen[10]["log_scales"] == pytest.approx(4 * cfg.lr_scales)
+    state = m.state_dict()
+
+    def later(image):
+        seen.clear()
+        m.load_state_dict(state)
+        f = frames[1]
+        m.process(1, image, f.depth_left, f.mask_left, f.T_w_c, True)
+        assert "opacity_logits" not in seen[0] and len(seen[0]) == 1  # pose-only steps: delta_xi alone, unboosted
+        joint = [s for s in seen if "opacity_logits" in s][0]
+        assert joint["translation"] == cfg.lr_translation and joint["delta_xi"] == cfg.lr_pose_joint
+        return joint["opacity_logits"] / cfg.lr_opacity
+
+    explained = later(frames[1].left)  # the next frame of a slow synthetic camera: close to the first's fit
+    far = later((frames[1].left * 0.4).astype(np.float32))  # a frame the map explains badly
+    assert 1.0 <= explained < 3.0 and far > 2 * explained and far <= 16.0
+    m, _ = _first(sc, frames[0], iterations_first=5, lr_boost=16.0, lr_boost_power=2.0, exposure=True)
+    seen.clear()
+    f = frames[1]
+    m.process(1, (f.left * 0.4).astype(np.float32), f.depth_left, f.mask_left, f.T_w_c, False)
+    assert seen[0]["f_dc"] == cfg.lr_f_dc and seen[0]["opacity_logits"] > 2 * cfg.lr_opacity  # exposure: colours unboosted
+    monkeypatch.setattr(torch.optim.Adam, "step", step)
+    _, plain = _first(sc, frames[0], iterations_first=20, lr_boost=1.0)
+    assert boosted.psnr > plain.psnr + 0.5
 
 
 def test_floor_stop_ends_a_frame_explained_as_well_as_the_first(scene):
