@@ -98,7 +98,8 @@ def test_lr_boost_speeds_up_the_fit_and_sets_the_rates(scene, monkeypatch):
     seen.clear()
     f = frames[1]
     m.process(1, (f.left * 0.4).astype(np.float32), f.depth_left, f.mask_left, f.T_w_c, False)
-    assert seen[0]["f_dc"] == cfg.lr_f_dc and seen[0]["opacity_logits"] > 2 * cfg.lr_opacity  # exposure: colours unboosted
+    # exposure on: the colours are not boosted (the exposure explains the darkening), the rest is
+    assert seen[0]["f_dc"] == cfg.lr_f_dc and seen[0]["opacity_logits"] > 2 * cfg.lr_opacity
     monkeypatch.setattr(torch.optim.Adam, "step", step)
     _, plain = _first(sc, frames[0], iterations_first=20, lr_boost=1.0)
     assert boosted.psnr > plain.psnr + 0.5
