@@ -71,4 +71,5 @@ def test_renders_stay_sharp(run):
         assert s["sharp"] > SHARP_MIN, (t, s["sharp"], s["status"])
 
 
-SHARP_MIN = 0.3
+# mapping.lr_boost (2026-12-15): 0.86 / 0.52 / 0.65 / 0.79 on frames 0-3 (0.68 / 0.38 / 0.41 / 0.49 before it)
+SHARP_MIN = 0.45
