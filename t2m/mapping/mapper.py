@@ -17,12 +17,15 @@ gate ``g_t`` from the front end, optionally the tracked correspondences):
    fixed, then jointly. With g_t = 0 the returned pose is ``T_t^init`` itself.
 5. **Grow** where the render at the current pose estimate is transparent on
    tissue; new anchors for 1 in ``anchor_subsample`` new Gaussians.
-6. **Joint optimisation** (``iterations`` Adam steps, fresh moments per frame):
+6. **Joint optimisation** (up to ``iterations`` Adam steps, fresh moments per
+   frame, stopped early by the plateau and floor rules):
    ``L = w_color L_photo + w_depth L_geo + w_rigid L_rigid + w_iso L_iso +
    w_rot L_rot [+ w_trk L_trk + w_pose_prior ‖δξ‖²]``; Gaussian gradients are
    weighted by ``1 − sigmoid(freeze_slope (visits − freeze_visits))`` (the
    predecessor's "grad weighing": well-observed Gaussians freeze, so later
-   motion goes into the deformation).
+   motion goes into the deformation). The scene's rates start boosted and
+   fall to their configured values (``lr_boost``, :func:`lr_boost_factor`;
+   steps 2 and 6), more so the worse the map explains the frame at the start.
 7. **Prune** transparent Gaussians and, above ``max_gaussians``, the longest
    unseen; anchors no Gaussian uses any more go too.
 
@@ -746,8 +749,9 @@ class Mapper:
 
         The seeding frame: ``lr_boost``. A later frame: (its photometric term before the first
         step / the first frame's final one) ** ``lr_boost_power``, within [1, ``lr_boost``]: a frame the
-        map already explains about as well as the first (consecutive video frames: 1.1-1.6x) keeps
-        about its rates; one far from it (real footage 2 s apart: 3.5-10x) takes large steps.
+        map already explains about as well as the first (consecutive synthetic frames: ratio 1.1-1.6, so
+        1.2-2.4x) keeps about its rates; one far from it (real footage 2 s apart: 3.5-10.6, so 12-16x)
+        takes large steps.
         """
         cfg = self.cfg
         if seeding:
