@@ -14,6 +14,7 @@ import _thread
 import json
 import os
 import shutil
+import signal
 import stat
 import sys
 import textwrap
@@ -155,6 +156,9 @@ def test_cancelled_cell_terminates_its_subprocess(tmp_path):
         print("started", flush=True)
         time.sleep(60)
     """
+    # interrupt_main does nothing while SIGINT is ignored, as it is in a process started in the background
+    # by a non-interactive shell (`.ci/run &`); a Ray worker has Python's handler, so the test installs it
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
     timer = threading.Timer(2.0, _thread.interrupt_main)  # what ray.cancel(force=False) does in the worker
     timer.start()
     t0 = time.perf_counter()
@@ -163,6 +167,7 @@ def test_cancelled_cell_terminates_its_subprocess(tmp_path):
             run_cell(_spec(tmp_path, tmp_path), "b1", _fake_python(code))
     finally:
         timer.cancel()
+        signal.signal(signal.SIGINT, previous)
     assert flag.read_text() == "SIGTERM" and time.perf_counter() - t0 < 30
     assert "attempt 1: cancelled after" in (tmp_path / "ws" / "batch.log").read_text()
 
