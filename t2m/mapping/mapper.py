@@ -789,15 +789,14 @@ class Mapper:
         frame's exposure. Fresh Adam moments, eps 1e-15. Returns (finite, last terms, iterations run).
         """
         ref = self._anchor_reference() if deform else None
-        groups = self._scene_groups() + (self._deformation_groups() if deform else [])
+        # with exposure, a frame's colour change is the exposure's to explain: boosted colours would take it
+        groups = self._scene_groups(boost_colour=tg.exposure is None) + (
+            self._deformation_groups() if deform else [])
         if delta_xi is not None:
             groups.append({"params": [delta_xi], "lr": self.cfg.lr_pose_joint, "name": "delta_xi"})
         if tg.exposure is not None:
             tg.exposure = tg.exposure.detach().clone().requires_grad_(True)
             groups.append({"params": [tg.exposure], "lr": self.cfg.lr_exposure, "name": "exposure"})
-            for gr in groups:  # a frame's colour change is the exposure's to explain: boosted colours would take it
-                if gr["name"] == "f_dc":
-                    gr["boost"] = False
         opt = torch.optim.Adam(groups, eps=1e-15)
         if tg.curve is not None:  # the PSNR after the initialisation, before any step
             tg.curve.append(self._psnr_now(self._current_T_c_w_t(delta_xi, tg.T_c_w_init), tg.image, tg.color_mask))
@@ -820,15 +819,17 @@ class Mapper:
             return _AnchorRef(p0=d.anchor_positions().detach().clone(),
                               R0=losses.anchor_rotation_matrices(d.anchor_quats()).detach().clone())
 
-    def _scene_groups(self) -> list[dict[str, Any]]:
-        """Adam groups of the Gaussian parameters (made leaves that require grad)."""
+    def _scene_groups(self, boost_colour: bool = True) -> list[dict[str, Any]]:
+        """Adam groups of the Gaussian parameters (made leaves that require grad), marked for ``lr_boost``
+        (the colours only with ``boost_colour``)."""
         cfg, g = self.cfg, self.gaussians
         groups = []
         for name, lr in (("means", cfg.lr_means), ("quats", cfg.lr_quats), ("log_scales", cfg.lr_scales),
                          ("opacity_logits", cfg.lr_opacity), ("f_dc", cfg.lr_f_dc)):
             t = getattr(g, name).detach().requires_grad_(True)
             setattr(g, name, t)
-            groups.append({"params": [t], "lr": lr, "base_lr": lr, "name": name, "boost": True})
+            groups.append({"params": [t], "lr": lr, "base_lr": lr, "name": name,
+                           "boost": boost_colour or name != "f_dc"})
         return groups
 
     def _deformation_groups(self) -> list[dict[str, Any]]:

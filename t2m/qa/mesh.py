@@ -309,7 +309,7 @@ def _vertex_normals(v: np.ndarray, tri: np.ndarray) -> np.ndarray:
     for k in range(3):
         np.add.at(n, tri[:, k], face)
     length = np.linalg.norm(n, axis=1, keepdims=True)
-    return np.where(length > 0, n / np.where(length > 0, length, 1.0), 0.0)
+    return n / np.where(length > 0, length, 1.0)  # a vertex of no (or only degenerate) triangles keeps 0
 
 
 def write_mesh(path: str | Path, mesh: Any) -> Path:
