@@ -318,6 +318,15 @@ class MappingConfig:
     # sequence's attainable fit; frames already that well explained need no more steps); 0 = off
     converge_floor: float = 1.25
     converge_min: int = 10
+    # coarse to fine: a frame's first coarse_iterations (the first frame: coarse_iterations_first) run on the
+    # image, depth and masks averaged 2x2 (a quarter of the pixels to composite); the convergence rules count
+    # the full-resolution iterations after them only; 0 = every iteration at full resolution (and so below
+    # 32 px a side). A later frame
+    # runs them only when its photometric L1 at the start is at least coarse_ratio x the first frame's final
+    # one (a large change: real frames far apart); consecutive synthetic frames start at 1.1-1.6 x
+    coarse_iterations: int = 10
+    coarse_iterations_first: int = 150
+    coarse_ratio: float = 2.0
     # per-frame affine exposure: the render times exp(gain) plus bias, per channel, optimised with the frame
     # (initialised from the previous frame's), w_exposure |(gain, bias)|^2; the first frame is the reference
     exposure: bool = False
@@ -560,6 +569,8 @@ LIMITS: dict[str, Limit] = {
     "mapping.iterations": ITERATIONS,
     "mapping.iterations_first": ITERATIONS,
     "mapping.pose_iterations": ITERATIONS,
+    "mapping.coarse_iterations": ITERATIONS,
+    "mapping.coarse_iterations_first": ITERATIONS,
     "mapping.pose_alpha": Limit(0.0, 1.0, hi_open=True),
     "mapping.add_alpha": Limit(0.0, 1.0, lo_open=True),
     "mapping.add_error": UNIT,

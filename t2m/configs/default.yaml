@@ -168,6 +168,9 @@ mapping:
   converge_rtol: 0.01       # relative loss decrease over converge_window that counts as converged
   converge_floor: 1.25      # > 0: also stop (after converge_min) at this x the first frame's photometric L1
   converge_min: 10          # iterations before converge_floor may stop a frame
+  coarse_iterations: 10     # a later frame's first iterations on the 2x2-averaged frame (0 = all at full size)
+  coarse_iterations_first: 150  # the same on the first frame (of its iterations_first)
+  coarse_ratio: 2.0         # a later frame's coarse iterations only when its photometric L1 >= this x the floor's
   exposure: false           # per-frame affine exposure (gain, bias per channel), optimised with the frame
   w_exposure: 1.0           # its regulariser |(log gain, bias)|^2
   lr_exposure: 0.01         # Adam lr of the exposure parameters

@@ -50,6 +50,7 @@ the boundary. Poses are float64 ``T_w_c`` (camera-to-world) at the boundary.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import logging
 import time
 from dataclasses import dataclass, field
@@ -77,6 +78,8 @@ log = logging.getLogger(__name__)
 
 # Pixels darker than this in every channel are no tissue to seed (the rectification's black border).
 _BLACK = 0.04
+# No coarse level (mapping.coarse_iterations) for images smaller than this a side, px.
+_COARSE_MIN_SIDE = 32
 
 
 class MapStatus(StrEnum):
@@ -187,6 +190,33 @@ class _Targets:
     T_c_w_init: torch.Tensor  # (4, 4)
     curve: list[float] | None  # PSNR after each iteration, with record_curve
     exposure: torch.Tensor | None = None  # (2, 3) [log gain; bias] per channel applied to the render, or None
+    # the resolution rendered for this comparison: None = the mapper's K and size; (K (3, 3), W, H) for a
+    # coarse level (_coarse_targets)
+    level: tuple[torch.Tensor, int, int] | None = None
+
+
+def _coarse_targets(tg: _Targets, K: torch.Tensor) -> _Targets:
+    """``tg`` averaged over 2x2 pixel blocks (an odd last row / column dropped), with the K of that grid.
+
+    The colour is the block mean; a block is in a mask only when all four pixels are (its depth is then
+    their mean). Block (i, j) covers pixels 2i, 2i + 1, whose centres average to 2i + 0.5, so
+    f' = f / 2 and c' = (c - 0.5) / 2 (pixel centres at integer coordinates). The exposure and the
+    PSNR curve are ``tg``'s own objects (the coarse iterations optimise the same exposure).
+    """
+    H, W = tg.depth.shape[0] // 2, tg.depth.shape[1] // 2
+
+    def blocks(x: torch.Tensor) -> torch.Tensor:
+        return x[:2 * H, :2 * W].reshape(H, 2, W, 2, *x.shape[2:])
+
+    color_mask = blocks(tg.color_mask).all(3).all(1)
+    depth_mask = blocks(tg.depth_mask).all(3).all(1)
+    depth = torch.where(depth_mask, blocks(tg.depth).mean((1, 3)), torch.zeros((), dtype=tg.depth.dtype,
+                                                                             device=tg.depth.device))
+    Kc = K.clone()
+    Kc[:2, :2] = K[:2, :2] / 2
+    Kc[:2, 2] = (K[:2, 2] - 0.5) / 2
+    return dataclasses.replace(tg, image=blocks(tg.image).mean((1, 3)), depth=depth, color_mask=color_mask,
+                               depth_mask=depth_mask, level=(Kc, W, H))
 
 
 @dataclass
@@ -303,12 +333,15 @@ class Mapper:
             return g.means, g.quats
         return self.deformation.deform(g.means, g.quats, translation, dquat)
 
-    def _render(self, T_c_w: torch.Tensor, means: torch.Tensor | None = None, quats: torch.Tensor | None = None):
+    def _render(self, T_c_w: torch.Tensor, means: torch.Tensor | None = None, quats: torch.Tensor | None = None,
+                level: tuple[torch.Tensor, int, int] | None = None):
+        """Render at ``T_c_w``; ``level`` (K, W, H) of a coarse level (:func:`_coarse_targets`), None = full size."""
         g = self.gaussians
         if means is None:
             means, quats = self._deformed()
-        return rasterize(means, quats, g.log_scales, g.opacity_logits, g.colors(), self._K_t, T_c_w,
-                         self.width, self.height, check_inputs=False)
+        K, W, H = level if level is not None else (self._K_t, self.width, self.height)
+        return rasterize(means, quats, g.log_scales, g.opacity_logits, g.colors(), K, T_c_w, W, H,
+                         check_inputs=False)
 
     def _deformed_at(self, frame: int | None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
         """(means, quats, selection) deformed as at ``frame`` (None: now; selection None = every Gaussian).
@@ -684,16 +717,18 @@ class Mapper:
 
     def _iterate(self, tg: _Targets, opt: torch.optim.Optimizer, iterations: int, *,
                  delta_xi: torch.Tensor | None, track: tuple[torch.Tensor, torch.Tensor] | None,
-                 ref: _AnchorRef | None, mapping: bool, seeding: bool = False) -> tuple[bool, dict[str, float], int]:
+                 ref: _AnchorRef | None, mapping: bool, seeding: bool = False, coarse: int = 0
+                 ) -> tuple[bool, dict[str, float], int]:
         """Up to ``iterations`` steps of ``opt`` on :meth:`_loss`; (finite, last terms, steps run).
 
-        Stops at a non-finite loss, and (``mapping``, not ``seeding``, ``converge_window`` > 0) when the
-        loss fell by less than ``converge_rtol`` of itself over the last ``converge_window``
-        steps (after at least two windows), and (``mapping``, a later frame, ``converge_floor``
-        > 0) after ``converge_min`` steps once the photometric term is at most
-        ``converge_floor`` × the first frame's final one. ``mapping``: the scene is optimised
-        (visits counted, Gaussian gradients weighted by the freeze factor); otherwise pose
-        tracking (silhouette masks).
+        The first ``coarse`` steps compare a render at half size with the 2x2-averaged frame
+        (:meth:`_coarse_plan`). Stops at a non-finite loss, and (``mapping``, not ``seeding``,
+        ``converge_window`` > 0) when the loss fell by less than ``converge_rtol`` of itself over
+        the last ``converge_window`` full-size steps (after at least two windows), and
+        (``mapping``, a later frame, ``converge_floor`` > 0) after ``converge_min`` full-size
+        steps once the photometric term is at most ``converge_floor`` × the first frame's
+        final one. ``mapping``: the scene is optimised (visits counted, Gaussian gradients
+        weighted by the freeze factor); otherwise pose tracking (silhouette masks).
         """
         cfg, g = self.cfg, self.gaussians
         freeze = None
@@ -707,12 +742,16 @@ class Mapper:
         history: list[float] = []
         boost = [gr for gr in opt.param_groups if gr.get("boost")] if mapping and cfg.lr_boost > 1.0 else []
         top = 1.0
+        coarse, start = self._coarse_plan(tg, delta_xi, iterations, coarse, seeding)
+        level = _coarse_targets(tg, self._K_t) if coarse > 0 else tg
         for it in range(iterations):
+            if it == coarse:
+                level = tg
             opt.zero_grad(set_to_none=True)
             T_c_w = self._pose(delta_xi, tg.T_c_w_init)
             means, quats = self._deformed()
-            out = self._render(T_c_w, means, quats)
-            parts = self._loss(tg, out, T_c_w, delta_xi=delta_xi, track=track, ref=ref, silhouette=not mapping)
+            out = self._render(T_c_w, means, quats, level.level)
+            parts = self._loss(level, out, T_c_w, delta_xi=delta_xi, track=track, ref=ref, silhouette=not mapping)
             loss = sum(parts.values())
             if not bool(torch.isfinite(loss)):
                 log.warning("mapper: frame %d: non-finite loss (%s); the frame's optimisation stops and the "
@@ -724,7 +763,7 @@ class Mapper:
                 self._freeze_gradients(freeze)
             if boost:
                 if it == 0:
-                    top = self._frame_boost(parts, seeding)
+                    top = self._frame_boost(start if start is not None else parts, seeding)
                 f = lr_boost_factor(it, iterations, top, cfg.lr_boost_span)
                 for gr in boost:
                     gr["lr"] = gr["base_lr"] * f
@@ -738,11 +777,37 @@ class Mapper:
                 tg.curve.append(self._psnr_now(T_c_w.detach(), tg.image, tg.color_mask))
             terms = {k: float(v.detach()) for k, v in parts.items()}
             terms["total"] = float(loss.detach())
-            if window and _converged(history, terms["total"], window, cfg.converge_rtol):
-                return True, terms, it + 1
-            if floor is not None and it + 1 >= cfg.converge_min and terms["color"] <= floor:
+            if it >= coarse and self._converged_now(terms, history, window, floor, it + 1 - coarse):
                 return True, terms, it + 1
         return True, terms, iterations
+
+    def _converged_now(self, terms: dict[str, float], history: list[float], window: int, floor: float | None,
+                       full_steps: int) -> bool:
+        """The plateau rule (``window`` > 0) or the floor rule (``floor``), after ``full_steps`` full-size steps."""
+        if window and _converged(history, terms["total"], window, self.cfg.converge_rtol):
+            return True
+        return floor is not None and full_steps >= self.cfg.converge_min and terms["color"] <= floor
+
+    def _coarse_plan(self, tg: _Targets, delta_xi: torch.Tensor | None, iterations: int, coarse: int,
+                     seeding: bool) -> tuple[int, dict[str, torch.Tensor] | None]:
+        """(coarse steps, a later frame's full-size terms before its first step or None) for one call.
+
+        At most ``iterations - 1`` (the last step, whose terms are reported, is a full-size one), none
+        below 32 px a side, and on a later frame none when its photometric term at the start is below
+        ``coarse_ratio`` × the first frame's final one (nearly explained already).
+        """
+        coarse = min(int(coarse), iterations - 1) if min(self.width, self.height) >= _COARSE_MIN_SIDE else 0
+        if coarse <= 0 or seeding:
+            return max(coarse, 0), None
+        start = self._full_size_terms(tg, self._pose(delta_xi, tg.T_c_w_init))
+        return (coarse if self._start_ratio(start) >= self.cfg.coarse_ratio else 0), start
+
+    def _full_size_terms(self, tg: _Targets, T_c_w: torch.Tensor) -> dict[str, torch.Tensor]:
+        """The photometric and depth terms of the scene as it is, at full size (no gradient)."""
+        with torch.no_grad():
+            T_c_w = T_c_w.detach()
+            return self._loss(tg, self._render(T_c_w), T_c_w, delta_xi=None, track=None, ref=None,
+                              silhouette=False)
 
     def _frame_boost(self, parts: dict[str, torch.Tensor], seeding: bool) -> float:
         """The frame's starting multiplier of the scene rates (``mapping.lr_boost``).
@@ -756,10 +821,14 @@ class Mapper:
         cfg = self.cfg
         if seeding:
             return float(cfg.lr_boost)
+        r = self._start_ratio(parts)
+        return float(min(cfg.lr_boost, max(1.0, r) ** cfg.lr_boost_power))
+
+    def _start_ratio(self, parts: dict[str, torch.Tensor]) -> float:
+        """A frame's photometric term / the first frame's final one (1 without a floor or a photometric term)."""
         if not self._color_floor or "color" not in parts:
             return 1.0
-        r = float(parts["color"].detach()) / self._color_floor
-        return float(min(cfg.lr_boost, max(1.0, r) ** cfg.lr_boost_power))
+        return float(parts["color"].detach()) / self._color_floor
 
     def _freeze_gradients(self, freeze: torch.Tensor) -> None:
         """Gaussian gradients × (1 − sigmoid(freeze_slope (visits − freeze_visits))), per Gaussian."""
@@ -800,8 +869,9 @@ class Mapper:
         opt = torch.optim.Adam(groups, eps=1e-15)
         if tg.curve is not None:  # the PSNR after the initialisation, before any step
             tg.curve.append(self._psnr_now(self._current_T_c_w_t(delta_xi, tg.T_c_w_init), tg.image, tg.color_mask))
+        coarse = self.cfg.coarse_iterations_first if seeding else self.cfg.coarse_iterations
         ok, terms, n_it = self._iterate(tg, opt, iterations, delta_xi=delta_xi, track=track, ref=ref, mapping=True,
-                                        seeding=seeding)
+                                        seeding=seeding, coarse=coarse)
         if tg.exposure is not None:
             tg.exposure = tg.exposure.detach()
             if ok:

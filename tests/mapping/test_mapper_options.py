@@ -7,7 +7,7 @@ import torch
 
 from t2m.config import MappingConfig, SynthConfig
 from t2m.mapping import losses
-from t2m.mapping.mapper import Mapper, _converged, lr_boost_factor
+from t2m.mapping.mapper import Mapper, _coarse_targets, _converged, lr_boost_factor
 from t2m.synthetic import SyntheticScene
 
 W, H = 160, 128
@@ -207,3 +207,80 @@ def test_error_driven_growth_adds_where_the_colour_is_off(scene):
         m, _ = _first(sc, f0, add_error=thr)
         added[thr] = m.process(1, changed, f1.depth_left, f1.mask_left, f1.T_w_c, False).n_added
     assert added[0.1] > added[0.0] + 50
+
+
+def test_coarse_targets_average_blocks_and_halve_the_camera(scene):
+    """_coarse_targets: colour = 2x2 block mean, masks = all four pixels, depth = their mean; and its K
+    (f / 2, (c - 0.5) / 2) renders the map as the block mean of the full-size render (a K with c / 2, off by a
+    quarter pixel, does visibly worse)."""
+    sc, frames = scene
+    m, _ = _first(sc, frames[0], iterations_first=30)
+    f = frames[1]
+    tg = m._targets(_frame(m, 1, f))
+    tg.color_mask[5, 7] = False  # one masked pixel takes its block out
+    c = _coarse_targets(tg, m._K_t)
+    Kc, w, h = c.level
+    assert (w, h) == (W // 2, H // 2) and c.image.shape == (H // 2, W // 2, 3)
+    assert torch.allclose(c.image[3, 10], tg.image[6:8, 20:22].reshape(4, 3).mean(0))
+    assert not c.color_mask[2, 3] and c.color_mask[2, 4] == tg.color_mask[4:6, 8:10].all()
+    ok = c.depth_mask
+    assert ok.any() and torch.allclose(c.depth[ok], tg.depth.reshape(H // 2, 2, W // 2, 2).mean((1, 3))[ok])
+    assert float(Kc[0, 0]) == pytest.approx(float(m._K_t[0, 0]) / 2)
+    assert float(Kc[0, 2]) == pytest.approx((float(m._K_t[0, 2]) - 0.5) / 2)
+    T = tg.T_c_w_init
+    with torch.no_grad():
+        full = m._render(T).rgb.reshape(H // 2, 2, W // 2, 2, 3).mean((1, 3))
+        err = (m._render(T, level=c.level).rgb - full).abs().mean()
+        K_bad = Kc.clone()
+        K_bad[:2, 2] = m._K_t[:2, 2] / 2
+        err_bad = (m._render(T, level=(K_bad, w, h)).rgb - full).abs().mean()
+    assert err < 0.75 * err_bad  # measured 0.0080 vs 0.0127
+
+
+def _frame(m, t, f):
+    from t2m.mapping.mapper import _Frame
+    valid = f.mask_left & (f.depth_left > 0)
+    return _Frame(t, f.left.astype(np.float32), f.depth_left.astype(np.float32), f.mask_left, valid, f.mask_left,
+                  f.T_w_c, 0.0)
+
+
+def test_coarse_iterations_come_first_and_the_convergence_rules_count_full_size_ones(scene, monkeypatch):
+    """coarse_iterations(_first): a frame's first steps render at half size; the plateau and floor rules
+    judge the full-size steps after them; the seeding frame ends on a full-size step; off = all full size."""
+    sc, frames = scene
+    sizes: list[tuple[int, int]] = []
+    render = Mapper._render
+
+    def spy(self, T_c_w, means=None, quats=None, level=None):
+        sizes.append((self.width, self.height) if level is None else level[1:])
+        return render(self, T_c_w, means, quats, level)
+
+    monkeypatch.setattr(Mapper, "_render", spy)
+    m, r0 = _first(sc, frames[0], iterations_first=8, coarse_iterations_first=100, coarse_iterations=4,
+                   iterations=40, converge_window=0, converge_floor=1e6, converge_min=3, coarse_ratio=0.0)
+    assert r0.iterations == 8 and sizes.count((W // 2, H // 2)) == 7  # 7 coarse steps, the last full size
+    assert m._color_floor == pytest.approx(r0.losses["color"])  # the floor is a full-size term
+    state = m.state_dict()
+    sizes.clear()
+    f = frames[1]
+    r1 = m.process(1, f.left, f.depth_left, f.mask_left, f.T_w_c, False)
+    assert r1.iterations == 4 + 3  # 4 coarse, then converge_min full-size ones on the (huge) floor
+    assert sizes.count((W // 2, H // 2)) == 4
+
+    def coarse_steps(image, ratio):
+        m2 = Mapper(sc.K, W, H, _cfg(coarse_iterations=4, iterations=40, converge_window=0, converge_floor=1e6,
+                                     converge_min=3, coarse_ratio=ratio))
+        m2.load_state_dict(state)
+        sizes.clear()
+        m2.process(1, image, f.depth_left, f.mask_left, f.T_w_c, False)
+        return sizes.count((W // 2, H // 2))
+
+    # coarse_ratio: the next frame of a slow camera starts nearly explained (no coarse steps at 2), a
+    # darkened one does not
+    assert coarse_steps(f.left, 2.0) == 0
+    assert coarse_steps((f.left * 0.4).astype(np.float32), 2.0) == 4
+    m2, r0 = _first(sc, frames[0], iterations_first=8, iterations=40, converge_window=0, converge_floor=1e6,
+                    converge_min=3)
+    sizes.clear()
+    assert m2.process(1, f.left, f.depth_left, f.mask_left, f.T_w_c, False).iterations == 3
+    assert (W // 2, H // 2) not in sizes
