@@ -6,7 +6,8 @@ gate ``g_t`` from the front end, optionally the tracked correspondences):
 1. **Skip** when fewer than ``min_valid_pixels`` tissue pixels have depth (no
    depth, all tool): nothing is added, nothing moves, the pose is ``T_t^init``.
 2. **First frame**: seed one Gaussian per ``seed_stride``-th tissue pixel,
-   sample the anchors, optimise the scene for ``iterations_first`` iterations.
+   sample the anchors, optimise the scene for ``iterations_first`` iterations
+   (the first ``coarse_iterations_first`` on the frame averaged 2×2, at half size).
 3. **Track-anchored deformation init** (eqs. 4–5): lift the correspondences
    with the depth and pose of t−1 and of t (``T_t^init``), attach each anchor
    to the tracked points near it and add their displacement ΔP_k to its
@@ -18,7 +19,9 @@ gate ``g_t`` from the front end, optionally the tracked correspondences):
 5. **Grow** where the render at the current pose estimate is transparent on
    tissue; new anchors for 1 in ``anchor_subsample`` new Gaussians.
 6. **Joint optimisation** (up to ``iterations`` Adam steps, fresh moments per
-   frame, stopped early by the plateau and floor rules):
+   frame, stopped early by the plateau and floor rules; the first
+   ``coarse_iterations`` at half size when the frame starts ≥ ``coarse_ratio`` × the
+   first frame's final photometric term):
    ``L = w_color L_photo + w_depth L_geo + w_rigid L_rigid + w_iso L_iso +
    w_rot L_rot [+ w_trk L_trk + w_pose_prior ‖δξ‖²]``; Gaussian gradients are
    weighted by ``1 − sigmoid(freeze_slope (visits − freeze_visits))`` (the
