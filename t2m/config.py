@@ -320,13 +320,15 @@ class MappingConfig:
     converge_min: int = 10
     # coarse to fine: a frame's first coarse_iterations (the first frame: coarse_iterations_first) run on the
     # image, depth and masks averaged 2x2 (a quarter of the pixels to composite); the convergence rules count
-    # the full-resolution iterations after them only; 0 = every iteration at full resolution (and so below
-    # 32 px a side). A later frame
+    # the full-resolution iterations after them only; 0 = every iteration at full resolution (and so for
+    # images with a side shorter than coarse_min_side: on 320x256 the first frame's 150 coarse steps cost the
+    # demo 0.38 dB for 1 s; on 640x480 / 640x512 they save 6 s, +0.5 dB on hamlyn6). A later frame
     # runs them only when its photometric L1 at the start is at least coarse_ratio x the first frame's final
     # one (a large change: real frames far apart); consecutive synthetic frames start at 1.1-1.6 x
     coarse_iterations: int = 10
     coarse_iterations_first: int = 150
     coarse_ratio: float = 2.0
+    coarse_min_side: int = 400
     # per-frame affine exposure: the render times exp(gain) plus bias, per channel, optimised with the frame
     # (initialised from the previous frame's), w_exposure |(gain, bias)|^2; the first frame is the reference
     exposure: bool = False
@@ -571,6 +573,7 @@ LIMITS: dict[str, Limit] = {
     "mapping.pose_iterations": ITERATIONS,
     "mapping.coarse_iterations": ITERATIONS,
     "mapping.coarse_iterations_first": ITERATIONS,
+    "mapping.coarse_min_side": Limit(32, MAX_IMAGE_SIDE),
     "mapping.pose_alpha": Limit(0.0, 1.0, hi_open=True),
     "mapping.add_alpha": Limit(0.0, 1.0, lo_open=True),
     "mapping.add_error": UNIT,

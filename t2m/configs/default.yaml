@@ -171,6 +171,7 @@ mapping:
   coarse_iterations: 10     # a later frame's first iterations on the 2x2-averaged frame (0 = all at full size)
   coarse_iterations_first: 150  # the same on the first frame (of its iterations_first)
   coarse_ratio: 2.0         # a later frame's coarse iterations only when its photometric L1 >= this x the floor's
+  coarse_min_side: 400      # no coarse iterations for images with a shorter side than this, px (320x256: none)
   exposure: false           # per-frame affine exposure (gain, bias per channel), optimised with the frame
   w_exposure: 1.0           # its regulariser |(log gain, bias)|^2
   lr_exposure: 0.01         # Adam lr of the exposure parameters

@@ -81,8 +81,6 @@ log = logging.getLogger(__name__)
 
 # Pixels darker than this in every channel are no tissue to seed (the rectification's black border).
 _BLACK = 0.04
-# No coarse level (mapping.coarse_iterations) for images smaller than this a side, px.
-_COARSE_MIN_SIDE = 32
 
 
 class MapStatus(StrEnum):
@@ -796,10 +794,12 @@ class Mapper:
         """(coarse steps, a later frame's full-size terms before its first step or None) for one call.
 
         At most ``iterations - 1`` (the last step, whose terms are reported, is a full-size one), none
-        below 32 px a side, and on a later frame none when its photometric term at the start is below
-        ``coarse_ratio`` × the first frame's final one (nearly explained already).
+        when a side of the image is shorter than ``coarse_min_side``, and on a later frame none when its
+        photometric term at the start is below ``coarse_ratio`` × the first frame's final one (nearly
+        explained already).
         """
-        coarse = min(int(coarse), iterations - 1) if min(self.width, self.height) >= _COARSE_MIN_SIDE else 0
+        small = min(self.width, self.height) < self.cfg.coarse_min_side
+        coarse = 0 if small else min(int(coarse), iterations - 1)
         if coarse <= 0 or seeding:
             return max(coarse, 0), None
         start = self._full_size_terms(tg, self._pose(delta_xi, tg.T_c_w_init))

@@ -257,7 +257,8 @@ def test_coarse_iterations_come_first_and_the_convergence_rules_count_full_size_
 
     monkeypatch.setattr(Mapper, "_render", spy)
     m, r0 = _first(sc, frames[0], iterations_first=8, coarse_iterations_first=100, coarse_iterations=4,
-                   iterations=40, converge_window=0, converge_floor=1e6, converge_min=3, coarse_ratio=0.0)
+                   iterations=40, converge_window=0, converge_floor=1e6, converge_min=3, coarse_ratio=0.0,
+                   coarse_min_side=32)
     assert r0.iterations == 8 and sizes.count((W // 2, H // 2)) == 7  # 7 coarse steps, the last full size
     assert m._color_floor == pytest.approx(r0.losses["color"])  # the floor is a full-size term
     state = m.state_dict()
@@ -267,9 +268,9 @@ def test_coarse_iterations_come_first_and_the_convergence_rules_count_full_size_
     assert r1.iterations == 4 + 3  # 4 coarse, then converge_min full-size ones on the (huge) floor
     assert sizes.count((W // 2, H // 2)) == 4
 
-    def coarse_steps(image, ratio):
+    def coarse_steps(image, ratio, side=32):
         m2 = Mapper(sc.K, W, H, _cfg(coarse_iterations=4, iterations=40, converge_window=0, converge_floor=1e6,
-                                     converge_min=3, coarse_ratio=ratio))
+                                     converge_min=3, coarse_ratio=ratio, coarse_min_side=side))
         m2.load_state_dict(state)
         sizes.clear()
         m2.process(1, image, f.depth_left, f.mask_left, f.T_w_c, False)
@@ -279,6 +280,7 @@ def test_coarse_iterations_come_first_and_the_convergence_rules_count_full_size_
     # darkened one does not
     assert coarse_steps(f.left, 2.0) == 0
     assert coarse_steps((f.left * 0.4).astype(np.float32), 2.0) == 4
+    assert coarse_steps((f.left * 0.4).astype(np.float32), 2.0, side=H + 1) == 0  # coarse_min_side
     m2, r0 = _first(sc, frames[0], iterations_first=8, iterations=40, converge_window=0, converge_floor=1e6,
                     converge_min=3)
     sizes.clear()
