@@ -273,7 +273,7 @@ def _profile_mapper(W: int, H: int, n: int, seed: int = 0):
         g.keep(keep)
         m.deformation.prune(keep)
     fr = _Frame(1, f1.left.astype(np.float32), f1.depth_left.astype(np.float32), f1.mask_left,
-                f1.mask_left & (f1.depth_left > 0), f1.T_w_c, time.perf_counter())
+                f1.mask_left & (f1.depth_left > 0), f1.mask_left, f1.T_w_c, time.perf_counter())
     return m, fr
 
 
@@ -354,9 +354,11 @@ def _profile_case(W: int, H: int, n: int, reps: int, warmup: int) -> dict:
     opt, delta_xi, ref, _ = setup()
     m._iterate(tg, opt, warmup, delta_xi=delta_xi, track=None, ref=ref, mapping=True)
     t0, c0 = time.perf_counter(), time.process_time()
-    m._iterate(tg, opt, reps, delta_xi=delta_xi, track=None, ref=ref, mapping=True)
-    res["iterate_ms"] = 1e3 * (time.perf_counter() - t0) / reps
-    res["iterate_cpu_ms"] = 1e3 * (time.process_time() - c0) / reps
+    _, _, ran = m._iterate(tg, opt, reps, delta_xi=delta_xi, track=None, ref=ref, mapping=True)
+    # per iteration run: the plateau and floor rules may stop the loop before `reps`
+    res["iterate_ms"] = 1e3 * (time.perf_counter() - t0) / ran
+    res["iterate_cpu_ms"] = 1e3 * (time.process_time() - c0) / ran
+    res["iterate_steps"] = ran
     m._restore(snap)
     # per frame, not per iteration: growth (a render, candidates, kNN, binding), pruning, the final render
     t0 = time.perf_counter()

@@ -253,12 +253,15 @@ def render(means: torch.Tensor, quats_wxyz: torch.Tensor, log_scales: torch.Tens
     T_c_w = _matrix(T_c_w, "T_c_w", (4, 4), means)
     width, height = _size(width, "width"), _size(height, "height")
     bg = _background(background, means)
+    check_bg = bg
+    if background is None:
+        bg = None  # black: _composite adds nothing
     if isinstance(near, bool) or not isinstance(near, numbers.Real) or not (0 < near < np.inf):
         raise InputError(f"{_FN}: near must be a positive finite float (metres), got {near!r}")
     if check_inputs:
         _check_values({"means": means, "quats_wxyz": quats_wxyz, "log_scales": log_scales,
                        "opacity_logits": opacity_logits, "colors": colors, "K": K,
-                       "T_c_w": T_c_w, "background": bg}, quats_wxyz, K, T_c_w)
+                       "T_c_w": T_c_w, "background": check_bg}, quats_wxyz, K, T_c_w)
 
     on_cpu = means.device.type == "cpu"
     if backend == "cpu" and not on_cpu:
@@ -287,7 +290,7 @@ def _bin(proj: Projection, width: int, height: int, use_cpu: bool) -> TileBins:
     return bin_gaussians(proj.depth, proj.radii, proj.rect, width, height)
 
 
-def _composite(proj: Projection, bins: TileBins, colors: torch.Tensor, bg: torch.Tensor, width: int, height: int,
+def _composite(proj: Projection, bins: TileBins, colors: torch.Tensor, bg: torch.Tensor | None, width: int, height: int,
                use_cpu: bool) -> RenderResult:
     features = torch.cat([colors, proj.depth[:, None]], 1)  # depth rides as a 4th channel
     if use_cpu:
@@ -296,9 +299,13 @@ def _composite(proj: Projection, bins: TileBins, colors: torch.Tensor, bg: torch
     else:
         image, t_final = composite_reference(proj.means2d, proj.conics, proj.opacity, features,
                                              bins, width, height)
-    rgb = image[..., :3] + t_final[..., None] * bg
+    # one split, not two slices: each slice's backward zero-fills an (H, W, 4) gradient (≈ 1 ms each at
+    # 640x480) and the two are added; the split's backward concatenates the two gradients
+    rgb, depth_sum = image.split([3, 1], dim=-1)
+    depth_sum = depth_sum[..., 0]
+    if bg is not None:  # None: black, nothing to add (the mapper's renders)
+        rgb = rgb + t_final[..., None] * bg
     alpha = 1.0 - t_final
-    depth_sum = image[..., 3]
     has_depth = alpha >= DEPTH_ALPHA_MIN
     depth = torch.where(has_depth, depth_sum / alpha.clamp_min(DEPTH_ALPHA_MIN),
                         torch.zeros_like(depth_sum))
