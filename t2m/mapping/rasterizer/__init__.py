@@ -303,8 +303,8 @@ def _composite(proj: Projection, bins: TileBins, colors: torch.Tensor, bg: torch
     # 640x480) and the two are added; the split's backward concatenates the two gradients
     rgb, depth_sum = image.split([3, 1], dim=-1)
     depth_sum = depth_sum[..., 0]
-    if bg is not None:  # None: black, nothing to add (the mapper's renders)
-        rgb = rgb + t_final[..., None] * bg
+    # None: black, nothing to add (the mapper's renders); contiguous like the sum (numpy / OpenCV callers)
+    rgb = rgb.contiguous() if bg is None else rgb + t_final[..., None] * bg
     alpha = 1.0 - t_final
     has_depth = alpha >= DEPTH_ALPHA_MIN
     depth = torch.where(has_depth, depth_sum / alpha.clamp_min(DEPTH_ALPHA_MIN),
