@@ -554,3 +554,26 @@ def test_fused_deformation_gradcheck_float64(cpu_ok):
     inputs = (state[0][sub].clone().requires_grad_(), state[1][sub].clone().requires_grad_(),
               state[2].clone().requires_grad_(), state[3].clone().requires_grad_())
     assert torch.autograd.gradcheck(lambda a, b, c, e: cpu_backend.deform_cpu(a, b, c, e, idx, w), inputs)
+
+
+@pytest.mark.parametrize("name", ["cpu", "reference"])
+def test_no_background_equals_a_black_one(request, name):
+    """background=None (black: nothing is added to the composite) renders and differentiates exactly as an
+    explicit black background, and the rgb comes back contiguous like the sum did."""
+    backend = _backend(request, name)
+    scene = random_scene(60, 40, 32, torch.float32, np.random.default_rng(SEED + 7))
+    results = []
+    for bg in (None, torch.zeros(3)):
+        params = {k: scene[k].clone().requires_grad_(True) for k in PARAM_NAMES[:-1]}
+        out = render(**params, K=scene["K"], T_c_w=scene["T_c_w"], width=40, height=32, background=bg,
+                     backend=backend)
+        g = torch.Generator().manual_seed(5)
+        ((out.rgb * torch.rand(32, 40, 3, generator=g)).sum() + (out.depth * torch.rand(32, 40, generator=g)).sum()
+         + (out.alpha * torch.rand(32, 40, generator=g)).sum()).backward()
+        results.append((out, {k: v.grad for k, v in params.items()}))
+    (a, ga), (b, gb) = results
+    assert a.rgb.is_contiguous() and a.rgb.shape == (32, 40, 3)
+    for field in ("rgb", "depth", "alpha", "depth_sum"):
+        assert torch.equal(getattr(a, field), getattr(b, field)), field
+    for k in ga:
+        assert torch.equal(ga[k], gb[k]), k
