@@ -211,8 +211,7 @@ def _coarse_targets(tg: _Targets, K: torch.Tensor) -> _Targets:
 
     color_mask = blocks(tg.color_mask).all(3).all(1)
     depth_mask = blocks(tg.depth_mask).all(3).all(1)
-    depth = torch.where(depth_mask, blocks(tg.depth).mean((1, 3)), torch.zeros((), dtype=tg.depth.dtype,
-                                                                             device=tg.depth.device))
+    depth = torch.where(depth_mask, blocks(tg.depth).mean((1, 3)), tg.depth.new_zeros(()))
     Kc = K.clone()
     Kc[:2, :2] = K[:2, :2] / 2
     Kc[:2, 2] = (K[:2, 2] - 0.5) / 2

@@ -253,15 +253,12 @@ def render(means: torch.Tensor, quats_wxyz: torch.Tensor, log_scales: torch.Tens
     T_c_w = _matrix(T_c_w, "T_c_w", (4, 4), means)
     width, height = _size(width, "width"), _size(height, "height")
     bg = _background(background, means)
-    check_bg = bg
-    if background is None:
-        bg = None  # black: _composite adds nothing
     if isinstance(near, bool) or not isinstance(near, numbers.Real) or not (0 < near < np.inf):
         raise InputError(f"{_FN}: near must be a positive finite float (metres), got {near!r}")
     if check_inputs:
         _check_values({"means": means, "quats_wxyz": quats_wxyz, "log_scales": log_scales,
                        "opacity_logits": opacity_logits, "colors": colors, "K": K,
-                       "T_c_w": T_c_w, "background": check_bg}, quats_wxyz, K, T_c_w)
+                       "T_c_w": T_c_w, "background": bg}, quats_wxyz, K, T_c_w)
 
     on_cpu = means.device.type == "cpu"
     if backend == "cpu" and not on_cpu:
@@ -270,7 +267,8 @@ def render(means: torch.Tensor, quats_wxyz: torch.Tensor, log_scales: torch.Tens
     use_cpu = backend in ("auto", "cpu") and on_cpu and _cpu.load_extension() is not None
     proj = _project(means, quats_wxyz, log_scales, opacity_logits, K, T_c_w, width, height, float(near), use_cpu)
     bins = _bin(proj, width, height, use_cpu)
-    return _composite(proj, bins, colors, bg, width, height, use_cpu)
+    # no background given: black, and _composite adds nothing
+    return _composite(proj, bins, colors, None if background is None else bg, width, height, use_cpu)
 
 
 # The three stages of render, separately callable (tools/bench_mapper.py --only profile times each).
