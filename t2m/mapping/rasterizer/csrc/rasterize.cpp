@@ -9,7 +9,11 @@
 //   C += f * alpha * T; T *= 1 - alpha
 // The forward keeps only the final transmittance and the number of list entries
 // up to the last contributor per pixel; the backward walks each tile's list back
-// from the largest of those, recovering T_i = T_{i+1} / (1 - alpha_i).
+// from the largest of those, recovering T_i = T_{i+1} / (1 - alpha_i). Per pixel it
+// carries one running sum, R = dL/dT_final T_final + sum_f dL/dC_f (colour behind),
+// so dL/dalpha_i = (dL/dC . f_i) T_i - R / (1 - alpha_i); per Gaussian it sums
+// dL/dsigma weighted by 1, ly and ly^2 per column (ly the row's offset from the tile
+// centre), from which the moments that give the mean and conic gradients follow.
 //
 // Inner loops run over the 16 pixels of a tile row so the compiler vectorises
 // them (AVX2/AVX-512 with -march=native); only the rows where the Gaussian's
@@ -37,6 +41,7 @@ constexpr int TILE = 16;             // tile side, pixels (binning.TILE_SIZE)
 constexpr int TILE_PX = TILE * TILE;
 constexpr int NF = 4;                // features per Gaussian: R, G, B, camera depth
 constexpr int ND = 2 + 3 + 1 + NF;   // gradient slots: mean2d, conic, opacity, features
+static_assert(NF == 4, "backward_tile lists the feature gradient slots one by one");
 constexpr int ABI_VERSION = 2;  // 2: csrc/project.cpp linked in
 
 // exp(-s) for s >= 0 (clamped to [0, 87]); Cephes expf range reduction and
@@ -216,10 +221,10 @@ void backward_tile(const Scene<S>& sc, int tile, const S* grad_out, const S* gra
                    const S* t_final, const int32_t* last_in, S* gbuf) {
   const int x0 = (tile % sc.tiles_x) * TILE, y0 = (tile / sc.tiles_x) * TILE;
   const int nrows = std::min(TILE, sc.height - y0), ncols = std::min(TILE, sc.width - x0);
-  alignas(64) S T[TILE_PX];      // transmittance after the entry being visited
-  alignas(64) S gTT[TILE_PX];    // dL/dT_final * T_final
+  alignas(64) S T[TILE_PX];       // transmittance after the entry being visited
   alignas(64) S gC[NF][TILE_PX];  // dL/dC
-  alignas(64) S acc[NF][TILE_PX];  // sum of f_j alpha_j T_j over entries behind
+  // dL/dT_final * T_final + sum_f dL/dC_f * (sum of f_j alpha_j T_j over the entries behind)
+  alignas(64) S R[TILE_PX];
   alignas(64) int32_t last[TILE_PX];
   int row_max[TILE];
   int max_last = 0;
@@ -231,11 +236,8 @@ void backward_tile(const Scene<S>& sc, int tile, const S* grad_out, const S* gra
       const int64_t q = static_cast<int64_t>(y0 + r) * sc.width + (x0 + l);
       T[p] = in ? t_final[q] : S(1);
       last[p] = in ? last_in[q] : 0;
-      gTT[p] = in ? grad_t[q] * t_final[q] : S(0);
-      for (int f = 0; f < NF; ++f) {
-        gC[f][p] = in ? grad_out[q * NF + f] : S(0);
-        acc[f][p] = S(0);
-      }
+      R[p] = in ? grad_t[q] * t_final[q] : S(0);
+      for (int f = 0; f < NF; ++f) gC[f][p] = in ? grad_out[q * NF + f] : S(0);
       row_max[r] = std::max(row_max[r], last[p]);
     }
     max_last = std::max(max_last, row_max[r]);
@@ -252,16 +254,18 @@ void backward_tile(const Scene<S>& sc, int tile, const S* grad_out, const S* gra
     S fv[NF];
     for (int f = 0; f < NF; ++f) fv[f] = sc.feats[NF * g + f];
     const S ha = S(0.5) * a;
-    // Per-lane partial sums, reduced once per (tile, Gaussian).
-    alignas(64) S s_u[TILE] = {}, s_v[TILE] = {}, s_a[TILE] = {}, s_b[TILE] = {},
-                  s_c[TILE] = {}, s_o[TILE] = {};
+    // Per-lane partial sums over the rows, reduced once per (tile, Gaussian):
+    // dL/dsigma times 1, ly, ly^2 (ly, lx: the pixel's offset from the tile's
+    // centre), from which the moments of dL/dsigma about the Gaussian's mean,
+    // and so the mean, conic and opacity gradients follow.
+    alignas(64) S m0[TILE] = {}, m1[TILE] = {}, m2[TILE] = {};
     alignas(64) S s_f[NF][TILE] = {};
     bool touched = false;
     for (int r = reach.r0; r <= reach.r1; ++r) {
       if (k >= row_max[r]) continue;
-      const S dy = S(y0 + r) - v;
+      const S dy = S(y0 + r) - v, ly = S(r) - S(0.5 * (TILE - 1));
       touched = true;
-      const S hb = b * dy, hc = S(0.5) * c * dy * dy;
+      const S hb = b * dy, hc = S(0.5) * c * dy * dy, ly2 = ly * ly;
       const int base = r * TILE;
 #pragma omp simd
       for (int l = 0; l < TILE; ++l) {
@@ -274,38 +278,43 @@ void backward_tile(const Scene<S>& sc, int tile, const S* grad_out, const S* gra
         const bool ok = (k < last[p]) & (sig >= S(0)) & (al >= sc.alpha_min);
         const S inv = S(1) / (S(1) - al);
         const S Ti = T[p] * inv;
-        const S w = al * Ti;
-        S dLda = -gTT[p] * inv;
-        for (int f = 0; f < NF; ++f) dLda += gC[f][p] * (fv[f] * Ti - acc[f][p] * inv);
+        S gf = S(0);  // dL/dC . f_g
+        for (int f = 0; f < NF; ++f) gf += gC[f][p] * fv[f];
+        const S dLda = gf * Ti - R[p] * inv;
         // Unconditional stores (see forward_tile): masks act on the addends.
-        const S w_ok = ok ? w : S(0);
-        for (int f = 0; f < NF; ++f) {
-          acc[f][p] += fv[f] * w_ok;
-          s_f[f][l] += w_ok * gC[f][p];
-        }
+        const S w_ok = ok ? al * Ti : S(0);
+        R[p] += w_ok * gf;
+        for (int f = 0; f < NF; ++f) s_f[f][l] += w_ok * gC[f][p];
         T[p] *= ok ? inv : S(1);  // = Ti exactly where ok
         const bool live = ok & (araw <= sc.alpha_max);  // clamped alpha has no gradient
-        const S dLda_live = live ? dLda : S(0);
-        const S dsig = -al * dLda_live;
-        s_o[l] += G * dLda_live;
-        s_a[l] += S(0.5) * dx * dx * dsig;
-        s_b[l] += dx * dy * dsig;
-        s_c[l] += S(0.5) * dy * dy * dsig;
-        s_u[l] -= (a * dx + b * dy) * dsig;
-        s_v[l] -= (b * dx + c * dy) * dsig;
+        // dL/dsigma; where live, alpha = o G, so dL/do = G dL/dalpha = -dsig / o
+        const S dsig = live ? -al * dLda : S(0);
+        m0[l] += dsig;
+        m1[l] += ly * dsig;
+        m2[l] += ly2 * dsig;
       }
     }
     if (!touched) continue;
-    S tot[ND] = {};
+    // Moments about the tile centre: n0 = sum dsig, nx = sum lx dsig, ...
+    S n0 = 0, nx = 0, nxx = 0, ny = 0, nxy = 0, nyy = 0, sf[NF] = {};
     for (int l = 0; l < TILE; ++l) {
-      tot[0] += s_u[l];
-      tot[1] += s_v[l];
-      tot[2] += s_a[l];
-      tot[3] += s_b[l];
-      tot[4] += s_c[l];
-      tot[5] += s_o[l];
-      for (int f = 0; f < NF; ++f) tot[6 + f] += s_f[f][l];
+      const S lx = S(l) - S(0.5 * (TILE - 1));
+      n0 += m0[l];
+      nx += lx * m0[l];
+      nxx += lx * lx * m0[l];
+      ny += m1[l];
+      nxy += lx * m1[l];
+      nyy += m2[l];
+      for (int f = 0; f < NF; ++f) sf[f] += s_f[f][l];
     }
+    // ... and about the mean (d = (ex + lx, ey + ly)); sigma = 1/2 (a dx^2 + 2 b dx dy + c dy^2)
+    const S ex = S(x0) + S(0.5 * (TILE - 1)) - u, ey = S(y0) + S(0.5 * (TILE - 1)) - v;
+    const S mx = ex * n0 + nx, my = ey * n0 + ny;
+    const S mxx = ex * (ex * n0 + S(2) * nx) + nxx;
+    const S mxy = ex * ey * n0 + ex * ny + ey * nx + nxy;
+    const S myy = ey * (ey * n0 + S(2) * ny) + nyy;
+    const S tot[ND] = {-(a * mx + b * my), -(b * mx + c * my), S(0.5) * mxx, mxy, S(0.5) * myy, -n0 / o,
+                       sf[0], sf[1], sf[2], sf[3]};
     S* dst = gbuf + ND * g;
     for (int d = 0; d < ND; ++d) dst[d] += tot[d];
   }
