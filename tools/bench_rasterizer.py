@@ -209,7 +209,8 @@ def main(argv: list[str] | None = None) -> int:
                    "mean_gaussians_per_tile": per_tile, "ref_padded_elements": elems}
             cpu_group = [be for be in backends if be in CPU_VARIANTS]
             if cpu_group:  # timed together, interleaved
-                row.update(run_case(args, "+".join(cpu_group), n, w, h, args.reps))
+                got = run_case(args, "+".join(cpu_group), n, w, h, args.reps)
+                row.update(got if len(cpu_group) > 1 else {cpu_group[0]: got})
             for be in backends:
                 if be in CPU_VARIANTS:
                     continue

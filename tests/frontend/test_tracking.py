@@ -131,6 +131,25 @@ def test_a_border_wider_than_the_image_is_an_error():
     LKTracker(TrackingConfig(border_px=31)).step(0, np.full((64, 80, 3), 0.5, np.float32))
 
 
+@pytest.mark.parametrize(("shape", "sigma", "tol"), [((480, 640), 128.0, 0.1), ((256, 320), 64.0, 0.1),
+                                                    ((120, 160), 12.0, 0.0), ((24, 640), 128.0, 0.0)])
+def test_wide_blur_equals_the_full_size_blur(shape, sigma, tol):
+    """The local-contrast blurs run on an area-reduced image; against cv2's full-size blur, same borders."""
+    import cv2
+
+    from t2m.frontend.tracking import wide_blur
+
+    rng = np.random.default_rng(4)
+    x = (rng.random(shape) * 255).astype(np.float32)
+    x[:, : shape[1] // 3] *= 0.3  # a dark third: the mirrored borders matter
+    full = cv2.GaussianBlur(x, (0, 0), sigma, borderType=cv2.BORDER_REFLECT)
+    got = wide_blur(x, sigma)
+    assert got.shape == x.shape and got.dtype == np.float32
+    assert np.abs(got - full).max() <= tol
+    # the reduction is not a no-op: a blur of the wrong width is far off
+    assert np.abs(cv2.GaussianBlur(x, (0, 0), 0.8 * sigma, borderType=cv2.BORDER_REFLECT) - full).max() > 10 * tol
+
+
 def test_local_contrast_is_invariant_to_exposure_and_lk_survives_it():
     """Issue 17: real footage changes exposure between frames; LK runs on the local-contrast image."""
     import cv2
