@@ -404,17 +404,25 @@ def test_good_input_renders():
     assert out.rgb.shape == (24, 32, 3) and torch.isfinite(out.rgb).all()
 
 
-def test_cpu_binning_equals_torch_binning(cpu_ok):
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_cpu_binning_equals_torch_binning(cpu_ok, dtype):
     rng = np.random.default_rng(SEED + 8)
-    s = random_scene(3000, 150, 101, torch.float32, rng)
+    s = random_scene(3000, 150, 101, dtype, rng)
     with torch.no_grad():
         p = project_gaussians(s["means"], s["quats_wxyz"], s["log_scales"], s["opacity_logits"],
                               s["K"], s["T_c_w"], 150, 101, 0.01)
         p.depth[:50] = p.depth[50:100]  # ties are broken by index in both
         a = bin_gaussians(p.depth, p.radii, p.rect, 150, 101)
         b = cpu_backend.bin_gaussians_cpu(p.depth, p.radii, p.rect, 150, 101)
+        # the C++ radix sort on keys of every sign and magnitude (every digit of the key varies)
+        wild = p.depth * torch.from_numpy(rng.choice([-1e6, -1.0, -1e-6, 1e-6, 1.0, 1e6], p.depth.shape)).to(dtype)
+        wild[100:140] = wild[140:180]
+        c = bin_gaussians(wild, p.radii, p.rect, 150, 101)
+        d = cpu_backend.bin_gaussians_cpu(wild, p.radii, p.rect, 150, 101)
     assert (a.tiles_x, a.tiles_y) == (b.tiles_x, b.tiles_y)
     assert torch.equal(a.offsets, b.offsets) and torch.equal(a.gauss_ids, b.gauss_ids)
+    assert not torch.equal(a.gauss_ids, c.gauss_ids)
+    assert torch.equal(c.offsets, d.offsets) and torch.equal(c.gauss_ids, d.gauss_ids)
 
 
 # ----------------------------------------------------------------------------

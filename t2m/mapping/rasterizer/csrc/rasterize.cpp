@@ -42,7 +42,7 @@ constexpr int TILE_PX = TILE * TILE;
 constexpr int NF = 4;                // features per Gaussian: R, G, B, camera depth
 constexpr int ND = 2 + 3 + 1 + NF;   // gradient slots: mean2d, conic, opacity, features
 static_assert(NF == 4, "backward_tile lists the feature gradient slots one by one");
-constexpr int ABI_VERSION = 2;  // 2: csrc/project.cpp linked in
+constexpr int ABI_VERSION = 3;  // 2: csrc/project.cpp linked in; 3: the binning sorts by depth itself
 
 // exp(-s) for s >= 0 (clamped to [0, 87]); Cephes expf range reduction and
 // polynomial, about 1 ulp, branch-free so that it vectorises.
@@ -363,23 +363,66 @@ int backward(const S* means2d, const S* conics, const S* opacity, const S* feats
   }
 }
 
-// Tile lists by a counting sort: Gaussians visited front to back (order),
-// each appended to every tile of its rectangle, so each list is in depth order.
-void bin_tiles(const int64_t* order, const int64_t* rect, const int32_t* radii, int64_t n,
-               int32_t tiles_x, int32_t n_tiles, int32_t* offsets, int32_t* ids) {
-  std::vector<int32_t> cursor(n_tiles + 1, 0);
+// Unsigned keys in the order of the floats (negative ones reversed below the
+// positive ones), for a radix sort.
+inline uint32_t sort_key(float x) {
+  const uint32_t u = std::bit_cast<uint32_t>(x);
+  return (u >> 31) ? ~u : (u | 0x80000000u);
+}
+inline uint64_t sort_key(double x) {
+  const uint64_t u = std::bit_cast<uint64_t>(x);
+  return (u >> 63) ? ~u : (u | 0x8000000000000000ull);
+}
+
+// The indices of the Gaussians with radius > 0, by depth ascending, ties by
+// index (as a stable sort): a least-significant-digit radix sort on 8-bit digits,
+// which keeps the order of equal keys; digits that all keys share are skipped.
+template <typename S>
+std::vector<int32_t> depth_order(const S* depth, const int32_t* radii, int64_t n) {
+  using K = decltype(sort_key(S()));
+  std::vector<int32_t> order, order2;
+  std::vector<K> keys, keys2;
+  order.reserve(n);
+  keys.reserve(n);
   for (int64_t i = 0; i < n; ++i) {
-    const int64_t g = order[i];
-    if (radii[g] <= 0) continue;
+    if (radii[i] <= 0) continue;
+    order.push_back(static_cast<int32_t>(i));
+    keys.push_back(sort_key(depth[i]));
+  }
+  const size_t m = order.size();
+  order2.resize(m);
+  keys2.resize(m);
+  for (unsigned shift = 0; shift < 8 * sizeof(K); shift += 8) {
+    size_t count[257] = {};
+    for (size_t i = 0; i < m; ++i) ++count[((keys[i] >> shift) & 255u) + 1];
+    if (std::any_of(count + 1, count + 257, [&](size_t c) { return c == m; })) continue;
+    for (int d = 0; d < 256; ++d) count[d + 1] += count[d];
+    for (size_t i = 0; i < m; ++i) {
+      const size_t dst = count[(keys[i] >> shift) & 255u]++;
+      keys2[dst] = keys[i];
+      order2[dst] = order[i];
+    }
+    keys.swap(keys2);
+    order.swap(order2);
+  }
+  return order;
+}
+
+// Tile lists by a counting sort: Gaussians visited front to back (depth_order),
+// each appended to every tile of its rectangle, so each list is in depth order.
+template <typename S>
+void bin_tiles(const S* depth, const int64_t* rect, const int32_t* radii, int64_t n,
+               int32_t tiles_x, int32_t n_tiles, int32_t* offsets, int32_t* ids) {
+  const std::vector<int32_t> order = depth_order(depth, radii, n);
+  std::vector<int32_t> cursor(n_tiles + 1, 0);
+  for (const int32_t g : order) {
     const int64_t* r = rect + 4 * g;
     for (int64_t ty = r[1] / TILE; ty <= r[3] / TILE; ++ty)
       for (int64_t tx = r[0] / TILE; tx <= r[2] / TILE; ++tx) ++cursor[ty * tiles_x + tx + 1];
   }
   for (int32_t t = 0; t < n_tiles; ++t) cursor[t + 1] += cursor[t];
   std::copy(cursor.begin(), cursor.end(), offsets);
-  for (int64_t i = 0; i < n; ++i) {
-    const int64_t g = order[i];
-    if (radii[g] <= 0) continue;
+  for (const int32_t g : order) {
     const int64_t* r = rect + 4 * g;
     for (int64_t ty = r[1] / TILE; ty <= r[3] / TILE; ++ty)
       for (int64_t tx = r[0] / TILE; tx <= r[2] / TILE; ++tx)
@@ -391,10 +434,20 @@ void bin_tiles(const int64_t* order, const int64_t* rect, const int32_t* radii, 
 
 extern "C" {
 
-int t2m_raster_bin(const int64_t* order, const int64_t* rect, const int32_t* radii, int64_t n,
-                   int32_t tiles_x, int32_t n_tiles, int32_t* offsets, int32_t* ids) {
+int t2m_raster_bin_f32(const float* depth, const int64_t* rect, const int32_t* radii, int64_t n,
+                       int32_t tiles_x, int32_t n_tiles, int32_t* offsets, int32_t* ids) {
   try {
-    bin_tiles(order, rect, radii, n, tiles_x, n_tiles, offsets, ids);
+    bin_tiles(depth, rect, radii, n, tiles_x, n_tiles, offsets, ids);
+    return 0;
+  } catch (const std::exception&) {
+    return 1;
+  }
+}
+
+int t2m_raster_bin_f64(const double* depth, const int64_t* rect, const int32_t* radii, int64_t n,
+                       int32_t tiles_x, int32_t n_tiles, int32_t* offsets, int32_t* ids) {
+  try {
+    bin_tiles(depth, rect, radii, n, tiles_x, n_tiles, offsets, ids);
     return 0;
   } catch (const std::exception&) {
     return 1;
