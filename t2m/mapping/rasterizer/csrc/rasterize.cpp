@@ -313,6 +313,7 @@ void backward_tile(const Scene<S>& sc, int tile, const S* grad_out, const S* gra
     const S mxx = ex * (ex * n0 + S(2) * nx) + nxx;
     const S mxy = ex * ey * n0 + ex * ny + ey * nx + nxy;
     const S myy = ey * (ey * n0 + S(2) * ny) + nyy;
+    // o > alpha_min here (Reach reaches no row otherwise), so -n0 / o is finite
     const S tot[ND] = {-(a * mx + b * my), -(b * mx + c * my), S(0.5) * mxx, mxy, S(0.5) * myy, -n0 / o,
                        sf[0], sf[1], sf[2], sf[3]};
     S* dst = gbuf + ND * g;
@@ -377,6 +378,7 @@ inline uint64_t sort_key(double x) {
 // The indices of the Gaussians with radius > 0, by depth ascending, ties by
 // index (as a stable sort): a least-significant-digit radix sort on 8-bit digits,
 // which keeps the order of equal keys; digits that all keys share are skipped.
+// (-0.0 sorts before +0.0, unlike torch.sort; both lie behind the near plane, radius 0.)
 template <typename S>
 std::vector<int32_t> depth_order(const S* depth, const int32_t* radii, int64_t n) {
   using K = decltype(sort_key(S()));
