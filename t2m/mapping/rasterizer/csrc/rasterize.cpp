@@ -436,32 +436,22 @@ void bin_tiles(const S* depth, const int64_t* rect, const int32_t* radii, int64_
 
 extern "C" {
 
-int t2m_raster_bin_f32(const float* depth, const int64_t* rect, const int32_t* radii, int64_t n,
-                       int32_t tiles_x, int32_t n_tiles, int32_t* offsets, int32_t* ids) {
-  try {
-    bin_tiles(depth, rect, radii, n, tiles_x, n_tiles, offsets, ids);
-    return 0;
-  } catch (const std::exception&) {
-    return 1;
-  }
-}
-
-int t2m_raster_bin_f64(const double* depth, const int64_t* rect, const int32_t* radii, int64_t n,
-                       int32_t tiles_x, int32_t n_tiles, int32_t* offsets, int32_t* ids) {
-  try {
-    bin_tiles(depth, rect, radii, n, tiles_x, n_tiles, offsets, ids);
-    return 0;
-  } catch (const std::exception&) {
-    return 1;
-  }
-}
-
 int t2m_raster_abi_version() { return ABI_VERSION; }
 int t2m_raster_tile_size() { return TILE; }
 int t2m_raster_num_features() { return NF; }
 int t2m_raster_grad_slots() { return ND; }
 
 #define T2M_RASTER_ENTRY(S, SUFFIX)                                                          \
+  int t2m_raster_bin_##SUFFIX(const S* depth, const int64_t* rect, const int32_t* radii,     \
+                              int64_t n, int32_t tiles_x, int32_t n_tiles, int32_t* offsets,  \
+                              int32_t* ids) {                                                 \
+    try {                                                                                      \
+      bin_tiles(depth, rect, radii, n, tiles_x, n_tiles, offsets, ids);                        \
+      return 0;                                                                                \
+    } catch (const std::exception&) {                                                          \
+      return 1;                                                                                \
+    }                                                                                          \
+  }                                                                                            \
   int t2m_raster_forward_##SUFFIX(const S* means2d, const S* conics, const S* opacity,       \
                                   const S* feats, const int32_t* offsets, const int32_t* ids, \
                                   int64_t n, int32_t width, int32_t height, double alpha_min,  \
