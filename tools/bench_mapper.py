@@ -14,7 +14,8 @@ Cases (320×256 unless --size):
   (random directions), gate open, GT tracks: pose error before/after.
 - ``long``: tool + intermittent over ``--long-frames`` frames with the gate
   from the camera motion: ms/frame per block of 20 frames, Gaussian count,
-  peak RSS.
+  mean PSNR, the largest error of the refined pose against the GT prior it
+  started from (the pose increment's drift), peak RSS.
 - ``profile`` (not in the default set): the cost of one mapping iteration by
   stage (deformation, projection, binning, compositing forward and backward,
   losses, Adam, bookkeeping) at ``--profile-sizes`` × ``--profile-gaussians``,
@@ -208,7 +209,10 @@ def _bench_long(args, W: int, H: int, base: MappingConfig, res: dict, md: list[s
         blocks.append({"frames": f"{b}-{b + len(blk) - 1}",
                        "ms_per_frame": 1e3 * float(np.mean([r["seconds"] for r in blk])),
                        "n_gaussians_end": blk[-1]["n"], "anchors_end": blk[-1]["anchors"],
-                       "mean_psnr": float(np.mean([r["psnr"] for r in blk]))})
+                       "mean_psnr": float(np.mean([r["psnr"] for r in blk])),
+                       # the refined pose against the GT prior it started from (0 on frozen frames)
+                       "max_pose_err_mm": float(max(r["err_t1_mm"] for r in blk)),
+                       "max_pose_err_deg": float(max(r["err_r1_deg"] for r in blk))})
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     res["long"] = {"blocks": blocks, "first_frame_s": rows[0]["seconds"], "peak_rss_mb": peak_mb,
                    "wall_s": wall, "median_ms": 1e3 * float(np.median([r["seconds"] for r in rows[1:]])),
@@ -217,11 +221,11 @@ def _bench_long(args, W: int, H: int, base: MappingConfig, res: dict, md: list[s
               f"{rows[0]['seconds']:.1f} s, median {res['long']['median_ms']:.0f} ms/frame, "
               f"peak RSS {peak_mb:.0f} MB "
               f"(whole process, scene generator included), max {res['long']['max_gaussians']} Gaussians")
-    md.append("  | frames | ms/frame | Gaussians | anchors | mean PSNR |")
-    md.append("  |---|---|---|---|---|")
+    md.append("  | frames | ms/frame | Gaussians | anchors | mean PSNR | max pose error mm / deg |")
+    md.append("  |---|---|---|---|---|---|")
     for b in blocks:
         md.append(f"  | {b['frames']} | {b['ms_per_frame']:.0f} | {b['n_gaussians_end']} | {b['anchors_end']} | "
-                  f"{b['mean_psnr']:.2f} |")
+                  f"{b['mean_psnr']:.2f} | {b['max_pose_err_mm']:.2f} / {b['max_pose_err_deg']:.2f} |")
 
 
 # ---------------------------------------------------------------------------- profile (issue 11)
