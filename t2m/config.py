@@ -309,8 +309,9 @@ class MappingConfig:
     freeze_visits: float = 100.0  # gradient weight 1 - sigmoid(freeze_slope (visits - freeze_visits)) (predecessor)
     freeze_slope: float = 0.1  # slope of that sigmoid, 1/iteration
     min_valid_pixels: int = 64  # fewer tissue pixels with valid depth: the frame adds and moves nothing
-    # per-frame convergence stop: a frame's mapping stops when its loss fell by less than converge_rtol (relative)
-    # over the last converge_window iterations; iterations stays the cap (0 = off: always the cap)
+    # per-frame convergence stop: a frame's mapping stops when its scene loss (the loss without the pose terms
+    # L_trk and ||dxi||^2) fell by less than converge_rtol (relative) over the last converge_window iterations;
+    # iterations stays the cap (0 = off: always the cap)
     converge_window: int = 10
     converge_rtol: float = 0.01
     # > 0: a later frame's mapping also stops, after converge_min iterations, once its photometric L1 on tissue

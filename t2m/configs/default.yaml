@@ -164,8 +164,8 @@ mapping:
   freeze_visits: 100.0      # gradient weighting centre, iterations
   freeze_slope: 0.1         # gradient weighting slope, 1/iteration
   min_valid_pixels: 64      # fewer valid tissue pixels: frame adds and moves nothing
-  converge_window: 10       # > 0: stop a frame's mapping when the loss fell < converge_rtol over this many iterations
-  converge_rtol: 0.01       # relative loss decrease over converge_window that counts as converged
+  converge_window: 10       # > 0: stop a frame's mapping when the scene loss fell < converge_rtol over this many iterations
+  converge_rtol: 0.01       # relative decrease of the scene loss (pose terms excluded) over converge_window: converged
   converge_floor: 1.25      # > 0: also stop (after converge_min) at this x the first frame's photometric L1
   converge_min: 10          # iterations before converge_floor may stop a frame
   coarse_iterations: 10     # a later frame's first iterations on the 2x2-averaged frame (0 = all at full size)

@@ -723,8 +723,9 @@ class Mapper:
 
         The first ``coarse`` steps compare a render at half size with the 2x2-averaged frame
         (:meth:`_coarse_plan`). Stops at a non-finite loss, and (``mapping``, not ``seeding``,
-        ``converge_window`` > 0) when the loss fell by less than ``converge_rtol`` of itself over
-        the last ``converge_window`` full-size steps (after at least two windows), and
+        ``converge_window`` > 0) when the scene's loss (:func:`_scene_loss`) fell by less than
+        ``converge_rtol`` of itself over the last ``converge_window`` full-size steps (after at
+        least two windows), and
         (``mapping``, a later frame, ``converge_floor`` > 0) after ``converge_min`` full-size
         steps once the photometric term is at most ``converge_floor`` × the first frame's
         final one. ``mapping``: the scene is optimised (visits counted, Gaussian gradients
@@ -783,8 +784,15 @@ class Mapper:
 
     def _converged_now(self, terms: dict[str, float], history: list[float], window: int, floor: float | None,
                        full_steps: int) -> bool:
-        """The plateau rule (``window`` > 0) or the floor rule (``floor``), after ``full_steps`` full-size steps."""
-        if window and _converged(history, terms["total"], window, self.cfg.converge_rtol):
+        """The plateau rule (``window`` > 0) or the floor rule (``floor``), after ``full_steps`` full-size steps.
+
+        The plateau rule watches the scene's loss (:func:`_scene_loss`: the total without the pose
+        terms): L_trk is nearly constant over a frame's steps (the pose moves ≤ 0.025 mm a step) and,
+        on real footage, 95–98 % of the total (hamlyn6: 2–7 px of residual tissue motion and track
+        noise), so on the total the rule stopped every moving frame at its minimum while the
+        photometric term still fell by 15 % per window (docs/mapper.md, "The plateau rule watches the scene").
+        """
+        if window and _converged(history, _scene_loss(terms), window, self.cfg.converge_rtol):
             return True
         return floor is not None and full_steps >= self.cfg.converge_min and terms["color"] <= floor
 
@@ -1086,6 +1094,15 @@ def lr_boost_factor(it: int, cap: int, boost: float, span: float) -> float:
     if boost <= 1.0:
         return 1.0
     return float(boost) ** max(0.0, 1.0 - it / max(1.0, span * cap))
+
+
+# Terms of the loss on the pose alone (they do not measure the frame's fit of the map).
+POSE_TERMS = ("trk", "pose_prior")
+
+
+def _scene_loss(terms: dict[str, float]) -> float:
+    """The weighted sum of a frame's loss terms without :data:`POSE_TERMS` (``total`` and the pose terms excluded)."""
+    return float(sum(v for k, v in terms.items() if k != "total" and k not in POSE_TERMS))
 
 
 def _converged(history: list[float], loss: float, window: int, rtol: float) -> bool:

@@ -7,7 +7,7 @@ import torch
 
 from t2m.config import MappingConfig, SynthConfig
 from t2m.mapping import losses
-from t2m.mapping.mapper import Mapper, _coarse_targets, _converged, lr_boost_factor
+from t2m.mapping.mapper import Mapper, _coarse_targets, _converged, _scene_loss, lr_boost_factor
 from t2m.synthetic import SyntheticScene
 
 W, H = 160, 128
@@ -36,6 +36,26 @@ def test_converged_rule():
     assert not any(_converged(h, 2.0 ** -i, 3, 0.1) for i in range(12))
     h = []
     assert [_converged(h, 1.0, 3, 0.1) for _ in range(6)] == [False] * 5 + [True]
+
+
+def test_plateau_rule_watches_the_scene_not_the_pose_terms(scene):
+    """The plateau rule judges the map's fit: a large, nearly constant L_trk (on real footage 95–98 % of
+    the total) must not stop a frame whose photometric term still falls, nor keep one going that has
+    converged while the pose term still moves."""
+    sc, _ = scene
+    m = Mapper(sc.K, W, H, _cfg(converge_window=3, converge_rtol=0.01))
+
+    def run(seq):
+        h: list[float] = []
+        return [m._converged_now({**t, "total": sum(t.values())}, h, 3, None, i + 1) for i, t in enumerate(seq)]
+
+    falling = [{"color": 2.0 ** -i, "depth": 0.1 * 2.0 ** -i, "rigid": 0.01, "trk": 100.0, "pose_prior": 0.0}
+               for i in range(12)]
+    assert not any(run(falling))  # on the total (100.x, flat to 1e-3) this stopped after two windows
+    flat = [{"color": 1.0, "iso": 0.5, "trk": 50.0 / (i + 1), "pose_prior": 1.0 / (i + 1)} for i in range(6)]
+    assert run(flat) == [False] * 5 + [True]
+    assert _scene_loss({"color": 1.0, "rigid": 0.5, "exposure": 0.25, "trk": 9.0, "pose_prior": 3.0,
+                        "total": 13.75}) == 1.75
 
 
 def test_convergence_stop_bounds_the_iterations(scene):
