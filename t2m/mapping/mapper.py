@@ -1101,7 +1101,7 @@ POSE_TERMS = ("trk", "pose_prior")
 
 
 def _scene_loss(terms: dict[str, float]) -> float:
-    """The weighted sum of a frame's loss terms without :data:`POSE_TERMS` (``total`` and the pose terms excluded)."""
+    """The weighted sum of a frame's loss terms, ``total`` and :data:`POSE_TERMS` left out."""
     return float(sum(v for k, v in terms.items() if k != "total" and k not in POSE_TERMS))
 
 
