@@ -1,6 +1,7 @@
 """Acceptance figures of the online mapper (issue 5) on synthetic scenes; writes JSON + markdown.
 
     python tools/bench_mapper.py --out DIR [--frames 40] [--long-frames 200] [--only rigid,tool,init,pose,long]
+    python tools/bench_mapper.py --out DIR --only maptrack [--set freeze_visits=-66]
 
 Cases (320×256 unless --size):
 
@@ -16,6 +17,13 @@ Cases (320×256 unless --size):
   from the camera motion: ms/frame per block of 20 frames, Gaussian count,
   mean PSNR, the largest error of the refined pose against the GT prior it
   started from (the pose increment's drift), peak RSS.
+- ``maptrack`` (not in the default set): 3D tracking through the map (the
+  predecessor's readout: GT track points bound to their 3 nearest Gaussians
+  after frame 0, later positions the median of their deformed centres; and the
+  anchors' deformation field at the point), breathing and tool deformation,
+  intermittent camera, GT poses: the error of the displacement since frame 0
+  against the GT motion (:func:`map_tracks`; docs/mapper.md, "Tracking through
+  the map").
 - ``profile`` (not in the default set): the cost of one mapping iteration by
   stage (deformation, projection, binning, compositing forward and backward,
   losses, Adam, bookkeeping) at ``--profile-sizes`` × ``--profile-gaussians``,
@@ -226,6 +234,113 @@ def _bench_long(args, W: int, H: int, base: MappingConfig, res: dict, md: list[s
     for b in blocks:
         md.append(f"  | {b['frames']} | {b['ms_per_frame']:.0f} | {b['n_gaussians_end']} | {b['anchors_end']} | "
                   f"{b['mean_psnr']:.2f} | {b['max_pose_err_mm']:.2f} / {b['max_pose_err_deg']:.2f} |")
+
+
+def map_tracks(sc, cfg, frames, *, gate=None, bind_k=3, bind_radius=2e-3):
+    """3D tracking through the map (the predecessor's point-tracking evaluation, on GT tracks).
+
+    After frame 0, every GT track point visible there is bound to its ``bind_k`` nearest Gaussians (deformed
+    centres, within ``bind_radius`` m); at frame t its position is the median of those Gaussians' deformed
+    centres (the ones still in the map), scored against the GT point where it is visible. Gaussians are
+    followed through pruning by an id that :class:`GaussianModel`'s ``append``/``keep`` carry (patched here).
+    Returns per-frame rows: ``err_mm`` (mean 3D error), ``disp_err_mm`` (mean error of the displacement since
+    frame 0: the binding's offset from the point cancels), ``field_err_mm`` (the same for the anchors'
+    deformation field read at the point's canonical position: what the deformation tracks, whatever the
+    Gaussians there do), ``motion_mm`` (mean GT displacement since frame 0:
+    the displacement error of a map that does not deform), ``lost`` (the share of points whose Gaussians all
+    went), ``n`` (points scored), ``psnr``.
+    """
+    from scipy.spatial import cKDTree
+
+    from t2m.mapping import gaussians as G
+
+    ids: dict[int, np.ndarray] = {}
+    append0, keep0 = G.GaussianModel.append, G.GaussianModel.keep
+
+    def append(self, params, frame=0):
+        n0 = len(self.means)
+        n = append0(self, params, frame)
+        cur = ids.get(id(self), np.zeros(0, np.int64))
+        nxt = int(cur.max()) + 1 if len(cur) else 0
+        ids[id(self)] = np.concatenate([cur[:n0], np.arange(nxt, nxt + n)])
+        return n
+
+    def keep(self, mask):
+        keep0(self, mask)
+        ids[id(self)] = ids[id(self)][mask.cpu().numpy()]
+
+    G.GaussianModel.append, G.GaussianModel.keep = append, keep
+
+    def field(P):
+        if m.deformation.n_anchors == 0:
+            return np.zeros_like(P)
+        return m.deformation.state_at(P)[0].double().cpu().numpy()
+
+    try:
+        m = Mapper(sc.K, sc.width, sc.height, cfg)
+        rows, prev, bound, P0 = [], None, None, None
+        for t in range(frames):
+            f = sc.render(t, tracks=True)
+            g = bool(gate[t]) if gate is not None else False
+            r = m.process(t, f.left, f.depth_left, f.mask_left, f.T_w_c, g, None if prev is None else _corr(prev, f))
+            prev = f
+            with torch.no_grad():
+                means = m._deformed()[0].double().cpu().numpy()
+            gid = ids[id(m.gaussians)]
+            if t == 0:
+                vis = f.tracks["visible"]
+                d, nn = cKDTree(means).query(f.tracks["points_3d"][vis], bind_k)
+                ok = (d <= bind_radius).all(1)
+                sel = np.nonzero(vis)[0][ok]
+                bound, P0 = gid[nn[ok]], f.tracks["points_3d"][sel]
+                pts, pos0 = sel, np.median(means[nn[ok]], 1)
+                xc = P0 - field(P0)  # the points' canonical positions (as Mapper._canonical)
+                f0 = field(xc)
+                continue
+            fdisp = field(xc) - f0
+            pos = np.full((len(pts), 3), np.nan)
+            where = {int(k): i for i, k in enumerate(gid)}
+            for j, b in enumerate(bound):
+                alive = [where[int(k)] for k in b if int(k) in where]
+                if alive:
+                    pos[j] = np.median(means[alive], 0)
+            gt = f.tracks["points_3d"][pts]
+            ok = f.tracks["visible"][pts] & np.isfinite(pos[:, 0])
+            rows.append({"t": t, "n": int(ok.sum()), "psnr": r.psnr,
+                         "err_mm": 1e3 * float(np.linalg.norm(pos[ok] - gt[ok], axis=1).mean()),
+                         "disp_err_mm": 1e3 * float(np.linalg.norm((pos[ok] - pos0[ok]) - (gt[ok] - P0[ok]),
+                                                                   axis=1).mean()),
+                         "field_err_mm": 1e3 * float(np.linalg.norm(fdisp[ok] - (gt[ok] - P0[ok]), axis=1).mean()),
+                         "motion_mm": 1e3 * float(np.linalg.norm(P0[ok] - gt[ok], axis=1).mean()),
+                         "lost": float(1.0 - np.isfinite(pos[:, 0]).mean())})
+        return rows
+    finally:
+        G.GaussianModel.append, G.GaussianModel.keep = append0, keep0
+
+
+def _bench_maptrack(args, W: int, H: int, base: MappingConfig, res: dict, md: list[str]) -> None:
+    """Case ``maptrack``: 3D tracking through the deformed map (:func:`map_tracks`), breathing and tool
+    deformation, intermittent camera, GT poses, the gate from the camera motion."""
+    res["maptrack"] = {}
+    md.append(f"- tracking through the map ({args.frames} frames, GT poses, GT tracks bound to the 3 nearest "
+              "Gaussians after frame 0): mean 3D error / mean GT motion since frame 0, mm, and PSNR")
+    md.append("  | deformation | displacement error mm (Gaussians) | (field) | motion mm | "
+              "displacement error, last 10 frames | position error mm | lost | mean PSNR |")
+    md.append("  |---|---|---|---|---|---|---|---|")
+    for deform in ("breathing", "tool"):
+        sc = SyntheticScene(SynthConfig(frames=args.frames, width=W, height=H, deform=deform,
+                                        motion="intermittent"))
+        rows = map_tracks(sc, _derived_config(base), args.frames, gate=sc.camera_moving())
+        de = float(np.mean([r["disp_err_mm"] for r in rows]))
+        fe = float(np.mean([r["field_err_mm"] for r in rows]))
+        e = float(np.mean([r["err_mm"] for r in rows]))
+        mo = float(np.mean([r["motion_mm"] for r in rows]))
+        last = float(np.mean([r["disp_err_mm"] for r in rows[-10:]]))
+        res["maptrack"][deform] = {"disp_err_mm": de, "field_err_mm": fe, "err_mm": e, "motion_mm": mo,
+                                   "disp_err_last10_mm": last, "lost": rows[-1]["lost"],
+                                   "mean_psnr": _mean_psnr(rows), "rows": rows}
+        md.append(f"  | {deform} | {de:.3f} | {fe:.3f} | {mo:.3f} | {last:.3f} | {e:.3f} | {rows[-1]['lost']:.2f} | "
+                  f"{_mean_psnr(rows):.2f} |")
 
 
 # ---------------------------------------------------------------------------- profile (issue 11)
@@ -440,6 +555,8 @@ def main() -> int:
         _bench_pose(args, W, H, base, res, md)
     if "long" in only:
         _bench_long(args, W, H, base, res, md)
+    if "maptrack" in only:
+        _bench_maptrack(args, W, H, base, res, md)
     if "profile" in only:
         _bench_profile(args, base, res, md)
     res["load_after"] = os.getloadavg()

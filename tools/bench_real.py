@@ -16,6 +16,11 @@ reports per frame, on tissue pixels:
 - ``sharp``: :func:`t2m.eval.image_metrics.gradient_energy_ratio` of the
   render to the input (1 = as sharp as the input; PSNR rewards blur on real
   tissue, this does not);
+- ``sharp_1px``: the same ratio after a Gaussian blur of σ 1 px of both
+  (structure at 1 px and coarser; sensor noise and interlacing drop out), and
+  ``sharp_input_05``: the ratio a blur of σ 0.5 px of the *input itself* scores
+  against the input (what ``sharp`` gives a render as sharp as the input up to
+  half a pixel: the scale of the ≥ 0.7 bar of issue 17);
 - ``holes``: the fraction of tissue pixels the render leaves transparent
   (alpha < 0.5: unseeded, newly seen area);
 - ``iters``: mapper iterations run; ``s``: wall seconds of the frame.
@@ -94,7 +99,10 @@ class Recorder:
             return
         alpha = stage.mapper.render(T_w_c)["alpha"]
         row.update(psnr=masked_psnr(rgb, frame.left, mask), ssim=masked_ssim(rgb, frame.left, mask),
-                   sharp=gradient_energy_ratio(rgb, frame.left, mask), holes=float((alpha[mask] < 0.5).mean()))
+                   sharp=gradient_energy_ratio(rgb, frame.left, mask),
+                   sharp_1px=gradient_energy_ratio(_blur(rgb, 1.0), _blur(frame.left, 1.0), mask),
+                   sharp_input_05=gradient_energy_ratio(_blur(frame.left, 0.5), frame.left, mask),
+                   holes=float((alpha[mask] < 0.5).mean()))
         self.rows.append(row)
         if rec.frame in self.strips:
             self._strip(rec.frame, frame.left, mask, rgb)
@@ -114,13 +122,20 @@ class Recorder:
         atomic_write_image(self.strip_dir / f"{t:06d}.png", strip)
 
 
+def _blur(image: np.ndarray, sigma: float) -> np.ndarray:
+    """A Gaussian blur of σ ``sigma`` px of a float image (``cv2.GaussianBlur``, reflected border)."""
+    import cv2
+
+    return cv2.GaussianBlur(np.asarray(image, np.float32), (0, 0), sigma)
+
+
 def summarise_rows(rows: list[dict]) -> dict:
     def pick(kind: tuple[str, ...], key: str) -> np.ndarray:
         return np.array([r[key] for r in rows if r.get("kind") in kind and np.isfinite(r.get(key, np.nan))])
 
     out: dict = {"frames": len(rows)}
     for name, kinds in (("train", ("first", "train")), ("later", ("train",)), ("heldout", ("heldout",))):
-        for key in ("psnr", "ssim", "sharp", "holes"):
+        for key in ("psnr", "ssim", "sharp", "sharp_1px", "sharp_input_05", "holes"):
             v = pick(kinds, key)
             if len(v):
                 out[f"{name}_{key}_mean"] = float(v.mean())
@@ -140,11 +155,12 @@ def _fmt(x, spec: str) -> str:
 
 def print_table(rows: list[dict], summary: dict, label: str) -> None:
     print(f"{label}: per frame (tissue pixels)")
-    print(f"{'frame':>5} {'kind':>7} {'gate':>4} {'psnr':>6} {'ssim':>6} {'sharp':>6} {'holes':>6} {'iters':>5} "
-          f"{'s':>6}  status")
+    print(f"{'frame':>5} {'kind':>7} {'gate':>4} {'psnr':>6} {'ssim':>6} {'sharp':>6} {'s1px':>6} {'in05':>6} "
+          f"{'holes':>6} {'iters':>5} {'s':>6}  status")
     for r in rows:
         print(f"{r['frame']:5d} {r.get('kind', '-'):>7} {r['gate']:4d} {_fmt(r.get('psnr'), '6.2f')} "
-              f"{_fmt(r.get('ssim'), '6.3f')} {_fmt(r.get('sharp'), '6.3f')} {_fmt(r.get('holes'), '6.3f')} "
+              f"{_fmt(r.get('ssim'), '6.3f')} {_fmt(r.get('sharp'), '6.3f')} {_fmt(r.get('sharp_1px'), '6.3f')} "
+              f"{_fmt(r.get('sharp_input_05'), '6.3f')} {_fmt(r.get('holes'), '6.3f')} "
               f"{r.get('iters', 0):5d} {_fmt(r['s'], '6.2f')}  {r['status']}")
     print(f"{label}: " + ", ".join(f"{k} {_fmt(v, '.3f') if isinstance(v, float) else v}"
                                    for k, v in summary.items()))
