@@ -31,6 +31,8 @@ from t2m.options import (
     DepthKind,
     DepthMode,
     Device,
+    FreezeOn,
+    FreezeParams,
     GateMode,
     GateWeighting,
     LRCheck,
@@ -306,8 +308,14 @@ class MappingConfig:
     lr_boost: float = 16.0
     lr_boost_span: float = 1.5
     lr_boost_power: float = 2.0
-    freeze_visits: float = 100.0  # gradient weight 1 - sigmoid(freeze_slope (visits - freeze_visits)) (predecessor)
+    # visit weighting (the predecessor's "grad weighing"): w = 1 - sigmoid(freeze_slope (visits - freeze_visits)),
+    # visits = the steps a Gaussian was visible in, w fixed at a frame's start. On the gradient (freeze_on
+    # gradient, the predecessor's) Adam's normalised step cancels w: it is an on/off switch at
+    # freeze_visits + 166 steps (float32: w = 0 there); on the update (freeze_on update) each step is scaled by w
+    freeze_visits: float = 100.0
     freeze_slope: float = 0.1  # slope of that sigmoid, 1/iteration
+    freeze_on: FreezeOn = "gradient"  # gradient (predecessor; an on/off switch under Adam) | update (a weight)
+    freeze_params: FreezeParams = "all"  # all Gaussian parameters | means (the centres; the appearance stays free)
     min_valid_pixels: int = 64  # fewer tissue pixels with valid depth: the frame adds and moves nothing
     # per-frame convergence stop: a frame's mapping stops when its scene loss (the loss without the pose terms
     # L_trk and ||dxi||^2) fell by less than converge_rtol (relative) over the last converge_window iterations;

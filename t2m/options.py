@@ -26,6 +26,8 @@ __all__ = [
     "DepthMode",
     "LRCheck",
     "DeformInit",
+    "FreezeParams",
+    "FreezeOn",
     "SynthDeform",
     "SynthMotion",
     "NoiseModel",
@@ -57,6 +59,11 @@ DepthMode = Literal["sgbm", "sgbm_3way", "hh", "hh4"]
 LRCheck = Literal["right", "internal", "off"]
 #: Initial anchor displacement of a frame: from the lifted tracks (paper eqs. 4-5) or zero.
 DeformInit = Literal["tracks", "zero"]
+#: The Gaussian parameters the visit weighting holds: all of them, or only the centres.
+FreezeParams = Literal["all", "means"]
+#: Where the visit weighting acts: on the gradient (the predecessor's hooks; under Adam an on/off
+#: switch) or on each optimiser update (a weight).
+FreezeOn = Literal["gradient", "update"]
 #: Tissue deformation of the synthetic scene.
 SynthDeform = Literal["none", "breathing", "tool"]
 #: Camera motion of the synthetic scene.

@@ -161,8 +161,10 @@ mapping:
   lr_boost: 16.0            # first frame: scene rates start at this x, falling geometrically to 1x ...
   lr_boost_span: 1.5        # ... at this x the frame's iteration cap
   lr_boost_power: 2.0       # later frames start at (photometric L1 / the first frame's final) ^ this, <= lr_boost
-  freeze_visits: 100.0      # gradient weighting centre, iterations
-  freeze_slope: 0.1         # gradient weighting slope, 1/iteration
+  freeze_visits: 100.0      # visit weighting centre, iterations (on the gradient: frozen from this + 166 on)
+  freeze_slope: 0.1         # visit weighting slope, 1/iteration
+  freeze_on: gradient       # gradient (predecessor; under Adam an on/off switch) | update (scales each step)
+  freeze_params: all        # all | means (only the centres held; colour, size, opacity, rotation free)
   min_valid_pixels: 64      # fewer valid tissue pixels: frame adds and moves nothing
   converge_window: 10       # > 0: stop a frame's mapping when the scene loss fell < converge_rtol over this many iterations
   converge_rtol: 0.01       # relative decrease of the scene loss (pose terms excluded) over converge_window: converged

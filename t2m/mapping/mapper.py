@@ -26,7 +26,9 @@ gate ``g_t`` from the front end, optionally the tracked correspondences):
    w_rot L_rot [+ w_trk L_trk + w_pose_prior ‖δξ‖²]``; Gaussian gradients are
    weighted by ``1 − sigmoid(freeze_slope (visits − freeze_visits))`` (the
    predecessor's "grad weighing": well-observed Gaussians freeze, so later
-   motion goes into the deformation). The scene's rates start boosted and
+   motion goes into the deformation; under Adam an on/off switch, or with
+   ``freeze_on: update`` a weight on each step, and ``freeze_params: means``
+   for the centres alone). The scene's rates start boosted and
    fall to their configured values (``lr_boost``, :func:`lr_boost_factor`;
    steps 2 and 6), more so the worse the map explains the frame at the start.
 7. **Prune** transparent Gaussians and, above ``max_gaussians``, the longest
@@ -760,8 +762,7 @@ class Mapper:
                             ", ".join(f"{k}={float(v.detach()):.3g}" for k, v in parts.items()))
                 return False, {k: float(v.detach()) for k, v in parts.items()}, it + 1
             loss.backward()
-            if freeze is not None:
-                self._freeze_gradients(freeze)
+            before = self._visit_weighting(freeze)
             if boost:
                 if it == 0:
                     top = self._frame_boost(start if start is not None else parts, seeding)
@@ -769,6 +770,8 @@ class Mapper:
                 for gr in boost:
                     gr["lr"] = gr["base_lr"] * f
             opt.step()
+            if before:
+                self._freeze_updates(freeze, before)
             with torch.no_grad():
                 vis = out.radii > 0
                 if mapping:
@@ -840,12 +843,39 @@ class Mapper:
             return 1.0
         return float(parts["color"].detach()) / self._color_floor
 
+    def _frozen_names(self) -> tuple[str, ...]:
+        """The Gaussian parameters the visit weighting holds (``freeze_params``)."""
+        return PARAM_NAMES if self.cfg.freeze_params == "all" else ("means",)
+
     def _freeze_gradients(self, freeze: torch.Tensor) -> None:
-        """Gaussian gradients × (1 − sigmoid(freeze_slope (visits − freeze_visits))), per Gaussian."""
-        for name in PARAM_NAMES:
+        """``freeze_on: gradient``: Gaussian gradients × the weight ``freeze`` (the predecessor's hooks).
+
+        Adam normalises its step per element, so a weight constant over the frame's steps cancels: this
+        holds a Gaussian only where float32 makes the weight exactly 0 (from ``freeze_visits`` + 166 visits
+        on; docs/mapper.md, "Tracking through the map").
+        """
+        for name in self._frozen_names():
             gr = getattr(self.gaussians, name).grad
             if gr is not None:
                 gr.mul_(freeze.view(-1, *([1] * (gr.ndim - 1))))
+
+    def _visit_weighting(self, freeze: torch.Tensor | None) -> dict[str, torch.Tensor]:
+        """Before an optimiser step: ``freeze_on: gradient`` weighs the gradients now (returns nothing);
+        ``update`` returns copies of the weighted parameters for :meth:`_freeze_updates` after the step."""
+        if freeze is None:
+            return {}
+        if self.cfg.freeze_on == "gradient":
+            self._freeze_gradients(freeze)
+            return {}
+        return {name: getattr(self.gaussians, name).detach().clone() for name in self._frozen_names()}
+
+    def _freeze_updates(self, freeze: torch.Tensor, before: dict[str, torch.Tensor]) -> None:
+        """``freeze_on: update``: each Gaussian's optimiser step × its weight ``freeze`` (a weight, not a switch)."""
+        with torch.no_grad():
+            for name, old in before.items():
+                p = getattr(self.gaussians, name)
+                w = freeze.view(-1, *([1] * (p.ndim - 1)))
+                p.copy_(old + w * (p - old))
 
     def _track_pose(self, tg: _Targets, delta_xi: torch.Tensor, track: tuple[torch.Tensor, torch.Tensor] | None
                     ) -> tuple[bool, dict[str, float], int]:

@@ -306,3 +306,34 @@ def test_coarse_iterations_come_first_and_the_convergence_rules_count_full_size_
     sizes.clear()
     assert m2.process(1, f.left, f.depth_left, f.mask_left, f.T_w_c, False).iterations == 3
     assert (W // 2, H // 2) not in sizes
+
+
+def test_visit_weighting_on_the_update_holds_well_seen_gaussians(scene):
+    """mapping.freeze_*: with freeze_on=update a Gaussian's step is scaled by its weight 1 − sigmoid(slope
+    (visits − centre)), so a well-seen one keeps its centre (freeze_params=means: its appearance stays free;
+    all: held too). With freeze_on=gradient (the predecessor's hooks) the same small weight does nothing:
+    Adam's per-element normalisation cancels a factor constant over the frame's steps."""
+    sc, frames = scene
+    f = frames[1]
+
+    def moved(**kw):
+        m, _ = _first(sc, frames[0], iterations_first=30, iterations=10, converge_window=0, converge_floor=0,
+                      freeze_slope=1.0, refine_coarse=0.0, prune_opacity=0.0, **kw)  # no row is removed
+        g = m.gaussians
+        seen = (g.visits == 30).clone()  # visible in every step of frame 0
+        means, colours = g.means.detach().clone(), g.f_dc.detach().clone()
+        m.process(1, f.left, f.depth_left, f.mask_left, f.T_w_c, False)
+        n = len(seen)
+        assert int(seen.sum()) > 100 and len(g) >= n
+        return (float((g.means[:n][seen] - means[seen]).abs().max()),
+                float((g.f_dc[:n][seen] - colours[seen]).abs().max()))
+
+    free_m, free_c = moved(freeze_visits=1e6)  # weight 1
+    # centre 20: weight 1 − sigmoid(10) = 4.5e-5 for 30 visits, not 0 in float32
+    held_m, held_c = moved(freeze_visits=20.0, freeze_on="update", freeze_params="means")
+    all_m, all_c = moved(freeze_visits=20.0, freeze_on="update", freeze_params="all")
+    grad_m, _ = moved(freeze_visits=20.0, freeze_on="gradient", freeze_params="all")
+    assert free_m > 1e-5 and free_c > 1e-3
+    assert held_m < 1e-3 * free_m and held_c > 0.3 * free_c
+    assert all_m < 1e-3 * free_m and all_c < 1e-3 * free_c
+    assert grad_m > 0.3 * free_m  # the weight cancelled: the predecessor's weighting is a switch, not a weight
