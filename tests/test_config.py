@@ -159,3 +159,19 @@ def test_section_validate_uses_the_table():
 
     with pytest.raises(ConfigError, match=r"^depth\.wls_lambda: must be a finite number, got nan$"):
         DepthConfig(wls_lambda=math.nan).validate()
+
+
+def test_real_footage_profile_is_the_measured_setting_at_every_size():
+    """configs/real.yaml (docs/real-data.md, "Settings for real footage"): the mapper setting measured on
+    hamlyn6 at 640x480 — stride 3, the 640x480 budget, the visit weighting's switch at 646 steps — and,
+    with run.mapping_scaling fixed, the same at any size."""
+    from t2m.config import scale_mapping_to_size
+
+    cfg = load_config(DEFAULT_CONFIG.parent / "real.yaml")
+    default = scale_mapping_to_size(load_config(), 640, 480).mapping
+    for w, h in ((320, 240), (640, 480), (1280, 1024)):
+        m = scale_mapping_to_size(cfg, w, h).mapping
+        assert (m.seed_stride, m.add_stride, m.max_gaussians, m.freeze_visits) == (3, 3, default.max_gaussians, 480.0)
+    assert (default.seed_stride, default.freeze_visits) == (4, 100.0)  # what the profile departs from
+    changed = {k for k, v in cfg.mapping.__dict__.items() if v != getattr(Config().mapping, k)}
+    assert changed == {"freeze_visits", "max_gaussians"}  # the strides as the defaults, but not scaled

@@ -55,7 +55,7 @@ def venv(wheel, tmp_path_factory) -> Path:
 
 def test_the_wheel_ships_the_configs_the_rasterizer_source_and_the_licence(wheel):
     names = set(zipfile.ZipFile(wheel).namelist())
-    for rel in ("t2m/configs/default.yaml", "t2m/configs/synthetic.yaml", "t2m/py.typed",
+    for rel in ("t2m/configs/default.yaml", "t2m/configs/synthetic.yaml", "t2m/configs/real.yaml", "t2m/py.typed",
                 "t2m/mapping/rasterizer/csrc/rasterize.cpp", "t2m/chain.py", "t2m/io/runlog.py"):
         assert rel in names, rel
     meta = next(n for n in names if n.endswith(".dist-info/METADATA"))

@@ -1,7 +1,8 @@
 """The mapper on real stereo footage (issue 17): sharpness, training-view and held-out PSNR/SSIM, s/frame.
 
     python tools/bench_real.py [DATA] --out DIR [--size 320x240] [--holdout 8] [--end N]
-                               [--no-gate] [--set mapping.iterations=60 ...] [--strips 1,5,9] [--label NAME]
+                               [--no-gate] [--config configs/real.yaml] [--set mapping.iterations=60 ...]
+                               [--strips 1,5,9] [--label NAME]
 
 Runs ``t2m run`` (the :class:`t2m.pipeline.Pipeline`, in-process) on DATA
 (default ``/work/shared/data/hamlyn6``) into ``DIR/ws`` with every
@@ -174,6 +175,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--holdout", type=int, default=8, help="hold every K-th frame out (0 = none)")
     ap.add_argument("--end", type=int, default=None, help="stop before this frame")
     ap.add_argument("--no-gate", action="store_true", help="refine the pose on every frame (mapping.no_gating)")
+    ap.add_argument("--config", default=None, help="a configuration overlay (e.g. configs/real.yaml)")
     ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     ap.add_argument("--strips", default="1,5,8,9,16", help="frames to save input|depth|render strips of")
     ap.add_argument("--label", default="bench_real")
@@ -184,7 +186,7 @@ def main(argv: list[str] | None = None) -> int:
     from t2m.pipeline import Pipeline
 
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
-    cfg = load_config(None, args.overrides)
+    cfg = load_config(args.config, args.overrides)
     cfg.run.holdout_every = int(args.holdout)
     cfg.run.checkpoint_every = 0
     if args.no_gate:
@@ -205,7 +207,7 @@ def main(argv: list[str] | None = None) -> int:
     summary["load"] = os.getloadavg()[0]
     print_table(rec.rows, summary, args.label)
     doc = {"label": args.label, "data": str(args.data), "size": args.size, "holdout": args.holdout,
-           "no_gate": bool(args.no_gate), "overrides": args.overrides, "summary": summary,
+           "no_gate": bool(args.no_gate), "config": args.config, "overrides": args.overrides, "summary": summary,
            "run_summary": run_summary, "frames": rec.rows}
     (out / "bench_real.json").write_text(json.dumps(doc, indent=1, default=float))
     return 0
