@@ -13,20 +13,18 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from t2m.config import load_config
+from t2m.config import DEFAULT_CONFIG, load_config
 from t2m.eval.image_metrics import gradient_energy_ratio, masked_psnr
 from t2m.pipeline import Pipeline
 
 DATA = Path(__file__).parent / "data" / "hamlyn6_small"
 
 
-@pytest.fixture(scope="module")
-def run(tmp_path_factory):
+def _run(ws: Path, config: Path | None = None):
     from t2m.io.depth import read_workspace_depth
     from t2m.io.trajectory import read_tum
 
-    ws = tmp_path_factory.mktemp("hamlyn6_small")
-    cfg = load_config(None, ["run.checkpoint_every=0", "logging.progress=false"])
+    cfg = load_config(config, ["run.checkpoint_every=0", "logging.progress=false"])
     pipe = Pipeline(DATA, ws, cfg)
     seen = {}
 
@@ -41,6 +39,16 @@ def run(tmp_path_factory):
     traj = read_tum(ws / "trajectory.tum")
     depth = {t: read_workspace_depth(ws, t) for t in seen}
     return summary, seen, traj, depth
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    return _run(tmp_path_factory.mktemp("hamlyn6_small"))
+
+
+@pytest.fixture(scope="module")
+def run_real(tmp_path_factory):
+    return _run(tmp_path_factory.mktemp("hamlyn6_small_real"), DEFAULT_CONFIG.parent / "real.yaml")
 
 
 def test_runs_every_frame(run):
@@ -69,6 +77,20 @@ def test_renders_stay_sharp(run):
     _, seen, _, _ = run
     for t, s in seen.items():
         assert s["sharp"] > SHARP_MIN, (t, s["sharp"], s["status"])
+
+
+def test_the_real_footage_profile_maps_sharper_and_closer(run, run_real):
+    """configs/real.yaml (docs/real-data.md, "Settings for real footage"): every frame above the bound, and
+    the later frames sharper and closer to their input than with the defaults (measured 2026-12-23, one
+    thread: sharpness 0.71 / 0.68 / 0.80 against 0.70 / 0.48 / 0.60, PSNR 40.5 / 38.4 / 41.7 against
+    40.1 / 27.9 / 27.9)."""
+    _, seen, _, _ = run
+    summary, real, _, _ = run_real
+    assert summary["frames"] == 4 and sorted(real) == [0, 1, 2, 3]
+    assert all(s["sharp"] > SHARP_MIN for s in real.values()), {t: s["sharp"] for t, s in real.items()}
+    later = (1, 2, 3)
+    assert np.mean([real[t]["sharp"] for t in later]) > np.mean([seen[t]["sharp"] for t in later])
+    assert np.mean([real[t]["psnr"] for t in later]) > np.mean([seen[t]["psnr"] for t in later]) + 1.0
 
 
 # mapping.lr_boost (2026-12-15): 0.86 / 0.52 / 0.65 / 0.79 on frames 0-3 (0.68 / 0.38 / 0.41 / 0.49 before it)
