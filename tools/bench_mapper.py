@@ -287,6 +287,8 @@ def map_tracks(sc, cfg, frames, *, gate=None, bind_k=3, bind_radius=2e-3):
             with torch.no_grad():
                 means = m._deformed()[0].double().cpu().numpy()
             gid = ids[id(m.gaussians)]
+            if len(gid) != len(m.gaussians):  # a frame restored after a non-finite loss bypasses append/keep
+                raise RuntimeError(f"map_tracks: frame {t}: the Gaussian ids went out of step ({r.status})")
             if t == 0:
                 vis = f.tracks["visible"]
                 d, nn = cKDTree(means).query(f.tracks["points_3d"][vis], bind_k)
