@@ -42,6 +42,7 @@ from t2m.mapping.rasterizer.binning import TILE_SIZE, TileBins, bin_gaussians
 from t2m.mapping.rasterizer.projection import (
     ALPHA_MAX,
     ALPHA_MIN,
+    DEPTH_ALPHA_MIN,
     T_MIN,
     Projection,
     project_gaussians,
@@ -57,9 +58,6 @@ logger = logging.getLogger(__name__)
 BACKENDS = ("auto", "cpu", "reference")
 # Near plane, metres: Gaussians whose centre is closer (or behind) are culled.
 DEFAULT_NEAR = 0.01
-# Normalised depth is 0 (invalid, as in DESIGN.md) where alpha is below this;
-# any pixel that a Gaussian reaches has alpha >= ALPHA_MIN = 1/255 > 1e-3.
-DEPTH_ALPHA_MIN = 1e-3
 # T_c_w's rotation block may differ from orthonormal by this much (max |RᵀR − I|):
 # float32 poses updated by exp(δξ^) drift by ~1e-6 per update.
 POSE_ORTHO_TOL = 1e-3
@@ -291,12 +289,13 @@ def _bin(proj: Projection, width: int, height: int, use_cpu: bool) -> TileBins:
 def _composite(proj: Projection, bins: TileBins, colors: torch.Tensor, bg: torch.Tensor | None, width: int, height: int,
                use_cpu: bool) -> RenderResult:
     features = torch.cat([colors, proj.depth[:, None]], 1)  # depth rides as a 4th channel
-    if use_cpu:
-        image, t_final = _cpu.composite_cpu(proj.means2d, proj.conics, proj.opacity, features,
-                                            bins, width, height)
-    else:
-        image, t_final = composite_reference(proj.means2d, proj.conics, proj.opacity, features,
-                                             bins, width, height)
+    if use_cpu:  # the background and the depth normalisation inside the kernels, forward and backward
+        rgb, depth, alpha, depth_sum = _cpu.composite_cpu(proj.means2d, proj.conics, proj.opacity, features,
+                                                          bg, bins, width, height)
+        return RenderResult(rgb=rgb, depth=depth, alpha=alpha, depth_sum=depth_sum, radii=proj.radii,
+                            means2d=proj.means2d, backend="cpu", n_pairs=bins.n_pairs)
+    image, t_final = composite_reference(proj.means2d, proj.conics, proj.opacity, features,
+                                         bins, width, height)
     # one split, not two slices: each slice's backward zero-fills an (H, W, 4) gradient (≈ 1 ms each at
     # 640x480) and the two are added; the split's backward concatenates the two gradients
     rgb, depth_sum = image.split([3, 1], dim=-1)
@@ -308,8 +307,7 @@ def _composite(proj: Projection, bins: TileBins, colors: torch.Tensor, bg: torch
     depth = torch.where(has_depth, depth_sum / alpha.clamp_min(DEPTH_ALPHA_MIN),
                         torch.zeros_like(depth_sum))
     return RenderResult(rgb=rgb, depth=depth, alpha=alpha, depth_sum=depth_sum,
-                        radii=proj.radii, means2d=proj.means2d,
-                        backend="cpu" if use_cpu else "reference", n_pairs=bins.n_pairs)
+                        radii=proj.radii, means2d=proj.means2d, backend="reference", n_pairs=bins.n_pairs)
 
 
 # The cpu backend projects with the fused C++ kernel; off, it uses the torch projection (the

@@ -45,6 +45,7 @@ from t2m.mapping.rasterizer.binning import TILE_SIZE, TileBins
 from t2m.mapping.rasterizer.projection import (
     ALPHA_MAX,
     ALPHA_MIN,
+    DEPTH_ALPHA_MIN,
     FRUSTUM_MARGIN,
     LOWPASS_PX2,
     SIGMA_RADIUS,
@@ -58,7 +59,7 @@ __all__ = ["NUM_FEATURES", "load_extension", "extension_error", "composite_cpu",
 logger = logging.getLogger(__name__)
 
 _SOURCES = tuple(Path(__file__).with_name("csrc") / f for f in ("rasterize.cpp", "project.cpp", "deform.cpp"))
-_ABI_VERSION = 3
+_ABI_VERSION = 4
 # Features composited per Gaussian: R, G, B and camera depth (fixed in the C++ code).
 NUM_FEATURES = 4
 _CFLAGS = ["-O3", "-march=native", "-mprefer-vector-width=512", "-ffast-math", "-fopenmp", "-DNDEBUG"]
@@ -127,12 +128,12 @@ def build_directory() -> Path:
 
 def _bind(lib: ctypes.CDLL) -> ctypes.CDLL:
     ptr, i64, i32, f64 = ctypes.c_void_p, ctypes.c_int64, ctypes.c_int32, ctypes.c_double
-    scene = [ptr] * 6 + [i64, i32, i32, f64, f64, f64, i32]
+    scene = [ptr] * 6 + [i64, i32, i32, f64, f64, f64, f64, ptr, i32]
     for suffix in ("f32", "f64"):
         fwd = getattr(lib, f"t2m_raster_forward_{suffix}")
-        fwd.argtypes, fwd.restype = scene + [ptr] * 3, ctypes.c_int
+        fwd.argtypes, fwd.restype = scene + [ptr] * 6, ctypes.c_int
         bwd = getattr(lib, f"t2m_raster_backward_{suffix}")
-        bwd.argtypes, bwd.restype = scene + [ptr] * 5, ctypes.c_int
+        bwd.argtypes, bwd.restype = scene + [ptr] * 9, ctypes.c_int
         pfwd = getattr(lib, f"t2m_project_forward_{suffix}")
         pfwd.argtypes, pfwd.restype = [ptr] * 6 + [i64, i32, i32] + [f64] * 5 + [ptr] * 6, ctypes.c_int
         pbwd = getattr(lib, f"t2m_project_backward_{suffix}")
@@ -185,57 +186,73 @@ def extension_error() -> str | None:
     return _state["error"]
 
 
-def _p(t: torch.Tensor) -> ctypes.c_void_p:
-    return ctypes.c_void_p(t.data_ptr())
+def _p(t: torch.Tensor | None) -> ctypes.c_void_p | None:
+    return None if t is None else ctypes.c_void_p(t.data_ptr())
 
 
 class _CompositeCPU(torch.autograd.Function):
-    """Forward and backward compositing by the C++ kernels (CPU tensors only)."""
+    """Forward and backward compositing by the C++ kernels (CPU tensors only).
+
+    Returns rgb (with the background), depth (normalised by alpha), alpha and the
+    depth sum, as :func:`~t2m.mapping.rasterizer.render` does; the background and
+    the normalisation run inside the kernels, forward and backward, so the
+    autograd graph holds no per-pixel ops after the compositing (at 640×480
+    those took ≈ 1 ms each way per op).
+    """
 
     @staticmethod
     def forward(ctx: Any, means2d: torch.Tensor, conics: torch.Tensor, opacity: torch.Tensor,
-                features: torch.Tensor, offsets: torch.Tensor, gauss_ids: torch.Tensor,
-                width: int, height: int) -> tuple[torch.Tensor, torch.Tensor]:
+                features: torch.Tensor, background: torch.Tensor | None, offsets: torch.Tensor,
+                gauss_ids: torch.Tensor, width: int, height: int) -> tuple[torch.Tensor, ...]:
+        ctx.set_materialize_grads(False)  # unused outputs: null gradients, not zero images
         lib = _state["lib"]
         dt = means2d.dtype
         means2d, conics, opacity, features = (x.detach().contiguous()
                                               for x in (means2d, conics, opacity, features))
+        bg = None if background is None else background.detach().to(dt).contiguous()
         offsets, gauss_ids = offsets.contiguous(), gauss_ids.contiguous()
-        out = torch.empty(height, width, NUM_FEATURES, dtype=dt)
-        t_final = torch.empty(height, width, dtype=dt)
+        rgb = torch.empty(height, width, 3, dtype=dt)
+        depth, alpha, depth_sum, t_final = (torch.empty(height, width, dtype=dt) for _ in range(4))
         last = torch.empty(height, width, dtype=torch.int32)
         fn = lib.t2m_raster_forward_f32 if dt == torch.float32 else lib.t2m_raster_forward_f64
         rc = fn(_p(means2d), _p(conics), _p(opacity), _p(features), _p(offsets), _p(gauss_ids),
-                means2d.shape[0], width, height, ALPHA_MIN, ALPHA_MAX, T_MIN,
-                torch.get_num_threads(), _p(out), _p(t_final), _p(last))
+                means2d.shape[0], width, height, ALPHA_MIN, ALPHA_MAX, T_MIN, DEPTH_ALPHA_MIN, _p(bg),
+                torch.get_num_threads(), _p(rgb), _p(depth), _p(alpha), _p(depth_sum), _p(t_final), _p(last))
         if rc != 0:
             raise RuntimeError("t2m rasterizer: C++ forward failed")
-        ctx.save_for_backward(means2d, conics, opacity, features, offsets, gauss_ids, t_final, last)
+        ctx.save_for_backward(means2d, conics, opacity, features, bg, offsets, gauss_ids, t_final, depth_sum, last)
         ctx.size = (width, height)
-        return out, t_final
+        return rgb, depth, alpha, depth_sum
 
     @staticmethod
     @once_differentiable
-    def backward(ctx: Any, grad_out: torch.Tensor | None, grad_t: torch.Tensor | None) -> tuple:
-        means2d, conics, opacity, features, offsets, gauss_ids, t_final, last = ctx.saved_tensors
+    def backward(ctx: Any, g_rgb: torch.Tensor | None, g_depth: torch.Tensor | None,
+                 g_alpha: torch.Tensor | None, g_depth_sum: torch.Tensor | None) -> tuple:
+        means2d, conics, opacity, features, bg, offsets, gauss_ids, t_final, depth_sum, last = ctx.saved_tensors
         lib = _state["lib"]
         width, height = ctx.size
         dt, n = means2d.dtype, means2d.shape[0]
-        grad_out = (torch.zeros(height, width, NUM_FEATURES, dtype=dt) if grad_out is None
-                    else grad_out.to(dt).contiguous())
-        grad_t = (torch.zeros(height, width, dtype=dt) if grad_t is None
-                  else grad_t.to(dt).contiguous())
+        # contiguous copies where needed (e.g. the expanded gradient of a .sum()), kept alive over the call
+        g_rgb, g_depth, g_alpha, g_depth_sum = (None if g is None else g.to(dt).contiguous()
+                                                for g in (g_rgb, g_depth, g_alpha, g_depth_sum))
         n_chunks = torch.get_num_threads()
         slots = lib.t2m_raster_grad_slots()
         gbuf = torch.zeros(n_chunks, n, slots, dtype=dt)
+        g_bg = torch.zeros(n_chunks, 3, dtype=torch.float64) if bg is not None and ctx.needs_input_grad[4] else None
         fn = lib.t2m_raster_backward_f32 if dt == torch.float32 else lib.t2m_raster_backward_f64
         rc = fn(_p(means2d), _p(conics), _p(opacity), _p(features), _p(offsets), _p(gauss_ids),
-                n, width, height, ALPHA_MIN, ALPHA_MAX, T_MIN, n_chunks,
-                _p(grad_out), _p(grad_t), _p(t_final), _p(last), _p(gbuf))
+                n, width, height, ALPHA_MIN, ALPHA_MAX, T_MIN, DEPTH_ALPHA_MIN, _p(bg), n_chunks,
+                _p(g_rgb), _p(g_depth), _p(g_alpha), _p(g_depth_sum), _p(t_final), _p(depth_sum), _p(last),
+                _p(gbuf), _p(g_bg))
         if rc != 0:
             raise RuntimeError("t2m rasterizer: C++ backward failed")
         g = gbuf.sum(0) if n_chunks > 1 else gbuf[0]
-        return g[:, 0:2], g[:, 2:5], g[:, 5], g[:, 6:], None, None, None, None
+        if g_bg is not None:
+            total = g_bg[0].clone()
+            for c in range(1, n_chunks):  # fixed order: reproducible for a given thread count
+                total += g_bg[c]
+            g_bg = total.to(dt)
+        return g[:, 0:2], g[:, 2:5], g[:, 5], g[:, 6:], g_bg, None, None, None, None
 
 
 @torch.no_grad()
@@ -269,16 +286,17 @@ def bin_gaussians_cpu(depth: torch.Tensor, radii: torch.Tensor, rect: torch.Tens
 
 
 def composite_cpu(means2d: torch.Tensor, conics: torch.Tensor, opacity: torch.Tensor,
-                  features: torch.Tensor, bins: TileBins, width: int, height: int,
-                  ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Composite with the C++ kernels; same contract as ``composite_reference``.
+                  features: torch.Tensor, background: torch.Tensor | None, bins: TileBins, width: int,
+                  height: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Composite with the C++ kernels: ``(rgb, depth, alpha, depth_sum)`` as in ``RenderResult``.
 
-    Needs :func:`load_extension` to have succeeded, CPU tensors and
-    ``features.shape[1] == NUM_FEATURES``.
+    ``features`` is (N, 4): RGB and camera depth; ``background`` (3,) or None
+    (black). The compositing itself is that of ``composite_reference``. Needs
+    :func:`load_extension` to have succeeded and CPU tensors.
     """
     if _state["lib"] is None:
         raise RuntimeError("t2m rasterizer: the C++ extension is not loaded")
-    return _CompositeCPU.apply(means2d, conics, opacity, features, bins.offsets,
+    return _CompositeCPU.apply(means2d, conics, opacity, features, background, bins.offsets,
                                bins.gauss_ids, width, height)
 
 

@@ -43,6 +43,9 @@ __all__ = ["ALPHA_MIN", "ALPHA_MAX", "T_MIN", "LOWPASS_PX2", "SIGMA_RADIUS", "FR
 ALPHA_MIN = 1.0 / 255.0
 ALPHA_MAX = 0.99
 T_MIN = 1e-4
+# Normalised depth is 0 (invalid, as in DESIGN.md) where alpha is below this;
+# any pixel that a Gaussian reaches has alpha >= ALPHA_MIN = 1/255 > 1e-3.
+DEPTH_ALPHA_MIN = 1e-3
 
 # Low-pass filter added to every 2D covariance, px² (3DGS, EWA splatting).
 LOWPASS_PX2 = 0.3

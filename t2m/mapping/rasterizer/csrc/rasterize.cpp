@@ -7,8 +7,12 @@
 //   alpha = min(alpha_max, opacity * exp(-sigma)); skipped when sigma < 0 or alpha < alpha_min
 //   stop (without this Gaussian) once T * (1 - alpha) < t_min
 //   C += f * alpha * T; T *= 1 - alpha
-// The forward keeps only the final transmittance and the number of list entries
-// up to the last contributor per pixel; the backward walks each tile's list back
+// The forward writes what render returns: rgb = C_rgb + T_final bg, alpha =
+// 1 - T_final, the alpha-weighted depth sum D = C_depth and the depth D / alpha
+// (0 where alpha < depth_alpha_min); and keeps the final transmittance and the
+// number of list entries up to the last contributor per pixel. The backward
+// takes the gradients of those four images (any may be absent), turns them into
+// dL/dC and dL/dT_final per pixel as it loads the tile, and walks each tile's list back
 // from the largest of those, recovering T_i = T_{i+1} / (1 - alpha_i). Per pixel it
 // carries one running sum, R = dL/dT_final T_final + sum_f dL/dC_f (colour behind),
 // so dL/dalpha_i = (dL/dC . f_i) T_i - R / (1 - alpha_i); per Gaussian it sums
@@ -42,7 +46,9 @@ constexpr int TILE_PX = TILE * TILE;
 constexpr int NF = 4;                // features per Gaussian: R, G, B, camera depth
 constexpr int ND = 2 + 3 + 1 + NF;   // gradient slots: mean2d, conic, opacity, features
 static_assert(NF == 4, "backward_tile lists the feature gradient slots one by one");
-constexpr int ABI_VERSION = 3;  // 2: csrc/project.cpp linked in; 3: the binning sorts by depth itself
+// 2: csrc/project.cpp linked in; 3: the binning sorts by depth itself; 4: compositing writes and
+// takes the gradients of rgb, depth, alpha and the depth sum (background and depth normalisation inside)
+constexpr int ABI_VERSION = 4;
 
 // exp(-s) for s >= 0 (clamped to [0, 87]); Cephes expf range reduction and
 // polynomial, about 1 ulp, branch-free so that it vectorises.
@@ -75,6 +81,28 @@ struct Scene {
   int64_t n;
   int width, height, tiles_x, tiles_y;
   S alpha_min, alpha_max, t_min;
+  S depth_alpha_min;  // depth = D / alpha where alpha >= this, else 0
+  S bg[3];            // background colour (0 when none)
+};
+
+// What the forward writes and the backward reads, (H, W) images unless said.
+template <typename S>
+struct Images {
+  S* rgb;           // (H, W, 3)
+  S* depth;
+  S* alpha;
+  S* depth_sum;
+  S* t_final;
+  int32_t* last;    // list entries up to the last contributor
+};
+
+// The gradients of rgb (H, W, 3), depth, alpha and depth_sum; null = zero.
+template <typename S>
+struct ImageGrads {
+  const S* rgb;
+  const S* depth;
+  const S* alpha;
+  const S* depth_sum;
 };
 
 // The tile rows [r0, r1] that Gaussian g can reach with alpha >= alpha_min,
@@ -138,7 +166,7 @@ void for_each_tile(const Scene<S>& sc, int n_chunks, Fn&& fn) {
 }
 
 template <typename S>
-void forward_tile(const Scene<S>& sc, int tile, S* out, S* t_final, int32_t* last_out) {
+void forward_tile(const Scene<S>& sc, int tile, const Images<S>& im) {
   const int x0 = (tile % sc.tiles_x) * TILE, y0 = (tile / sc.tiles_x) * TILE;
   const int nrows = std::min(TILE, sc.height - y0), ncols = std::min(TILE, sc.width - x0);
   alignas(64) S T[TILE_PX];
@@ -209,16 +237,20 @@ void forward_tile(const Scene<S>& sc, int tile, S* out, S* t_final, int32_t* las
     for (int l = 0; l < ncols; ++l) {
       const int p = r * TILE + l;
       const int64_t q = static_cast<int64_t>(y0 + r) * sc.width + (x0 + l);
-      for (int f = 0; f < NF; ++f) out[q * NF + f] = C[f][p];
-      t_final[q] = T[p];
-      last_out[q] = last[p];
+      const S t = T[p], al = S(1) - t, d = C[NF - 1][p];
+      for (int f = 0; f < 3; ++f) im.rgb[q * 3 + f] = C[f][p] + t * sc.bg[f];
+      im.alpha[q] = al;
+      im.depth_sum[q] = d;
+      im.depth[q] = al >= sc.depth_alpha_min ? d / std::max(al, sc.depth_alpha_min) : S(0);
+      im.t_final[q] = t;
+      im.last[q] = last[p];
     }
   }
 }
 
 template <typename S>
-void backward_tile(const Scene<S>& sc, int tile, const S* grad_out, const S* grad_t,
-                   const S* t_final, const int32_t* last_in, S* gbuf) {
+void backward_tile(const Scene<S>& sc, int tile, const ImageGrads<S>& gi, const S* t_final,
+                   const S* depth_sum, const int32_t* last_in, S* gbuf, double* g_bg) {
   const int x0 = (tile % sc.tiles_x) * TILE, y0 = (tile / sc.tiles_x) * TILE;
   const int nrows = std::min(TILE, sc.height - y0), ncols = std::min(TILE, sc.width - x0);
   alignas(64) S T[TILE_PX];       // transmittance after the entry being visited
@@ -228,20 +260,42 @@ void backward_tile(const Scene<S>& sc, int tile, const S* grad_out, const S* gra
   alignas(64) int32_t last[TILE_PX];
   int row_max[TILE];
   int max_last = 0;
+  double bg_acc[3] = {0, 0, 0};
   for (int r = 0; r < TILE; ++r) {
     row_max[r] = 0;
     for (int l = 0; l < TILE; ++l) {
       const int p = r * TILE + l;
-      const bool in = r < nrows && l < ncols;
+      last[p] = 0;
+      T[p] = S(1);
+      R[p] = S(0);
+      for (int f = 0; f < NF; ++f) gC[f][p] = S(0);
+      if (r >= nrows || l >= ncols) continue;
       const int64_t q = static_cast<int64_t>(y0 + r) * sc.width + (x0 + l);
-      T[p] = in ? t_final[q] : S(1);
-      last[p] = in ? last_in[q] : 0;
-      R[p] = in ? grad_t[q] * t_final[q] : S(0);
-      for (int f = 0; f < NF; ++f) gC[f][p] = in ? grad_out[q * NF + f] : S(0);
+      // the chain rule through rgb = C_rgb + t bg, alpha = 1 - t, depth = D / alpha
+      const S t = t_final[q], al = S(1) - t;
+      S g_t = gi.alpha ? -gi.alpha[q] : S(0);
+      for (int f = 0; f < 3; ++f) {
+        const S g = gi.rgb ? gi.rgb[q * 3 + f] : S(0);
+        gC[f][p] = g;
+        g_t += g * sc.bg[f];
+        bg_acc[f] += static_cast<double>(g) * static_cast<double>(t);
+      }
+      S g_d = gi.depth_sum ? gi.depth_sum[q] : S(0);
+      if (gi.depth && al >= sc.depth_alpha_min) {
+        const S inv = S(1) / std::max(al, sc.depth_alpha_min), gd = gi.depth[q];
+        g_d += gd * inv;
+        g_t += gd * depth_sum[q] * inv * inv;  // -dL/dalpha of D / alpha
+      }
+      gC[NF - 1][p] = g_d;
+      T[p] = t;
+      last[p] = last_in[q];
+      R[p] = g_t * t;
       row_max[r] = std::max(row_max[r], last[p]);
     }
     max_last = std::max(max_last, row_max[r]);
   }
+  if (g_bg)
+    for (int f = 0; f < 3; ++f) g_bg[f] += bg_acc[f];
 
   const int start = sc.offsets[tile];
   for (int k = max_last - 1; k >= 0; --k) {
@@ -324,39 +378,35 @@ void backward_tile(const Scene<S>& sc, int tile, const S* grad_out, const S* gra
 template <typename S>
 Scene<S> make_scene(const S* means2d, const S* conics, const S* opacity, const S* feats,
                     const int32_t* offsets, const int32_t* ids, int64_t n, int32_t width,
-                    int32_t height, double alpha_min, double alpha_max, double t_min) {
+                    int32_t height, double alpha_min, double alpha_max, double t_min,
+                    double depth_alpha_min, const S* bg) {
   Scene<S> sc{means2d, conics, opacity, feats, offsets, ids, n, width, height,
               (width + TILE - 1) / TILE, (height + TILE - 1) / TILE,
-              static_cast<S>(alpha_min), static_cast<S>(alpha_max), static_cast<S>(t_min)};
+              static_cast<S>(alpha_min), static_cast<S>(alpha_max), static_cast<S>(t_min),
+              static_cast<S>(depth_alpha_min), {S(0), S(0), S(0)}};
+  if (bg)
+    for (int f = 0; f < 3; ++f) sc.bg[f] = bg[f];
   return sc;
 }
 
 template <typename S>
-int forward(const S* means2d, const S* conics, const S* opacity, const S* feats,
-            const int32_t* offsets, const int32_t* ids, int64_t n, int32_t width, int32_t height,
-            double alpha_min, double alpha_max, double t_min, int32_t n_chunks, S* out,
-            S* t_final, int32_t* last) {
+int forward(const Scene<S>& sc, int32_t n_chunks, const Images<S>& im) {
   try {
-    const Scene<S> sc = make_scene(means2d, conics, opacity, feats, offsets, ids, n, width,
-                                   height, alpha_min, alpha_max, t_min);
-    for_each_tile(sc, n_chunks, [&](int tile, int) { forward_tile(sc, tile, out, t_final, last); });
+    for_each_tile(sc, n_chunks, [&](int tile, int) { forward_tile(sc, tile, im); });
     return 0;
   } catch (const std::exception&) {
     return 1;
   }
 }
 
+// gbuf: (n_chunks, N, ND) zeroed; g_bg: (n_chunks, 3) zeroed, or null
 template <typename S>
-int backward(const S* means2d, const S* conics, const S* opacity, const S* feats,
-             const int32_t* offsets, const int32_t* ids, int64_t n, int32_t width, int32_t height,
-             double alpha_min, double alpha_max, double t_min, int32_t n_chunks,
-             const S* grad_out, const S* grad_t, const S* t_final, const int32_t* last,
-             S* gbuf) {
+int backward(const Scene<S>& sc, int32_t n_chunks, const ImageGrads<S>& gi, const S* t_final,
+             const S* depth_sum, const int32_t* last, S* gbuf, double* g_bg) {
   try {
-    const Scene<S> sc = make_scene(means2d, conics, opacity, feats, offsets, ids, n, width,
-                                   height, alpha_min, alpha_max, t_min);
     for_each_tile(sc, n_chunks, [&](int tile, int chunk) {
-      backward_tile(sc, tile, grad_out, grad_t, t_final, last, gbuf + chunk * n * ND);
+      backward_tile(sc, tile, gi, t_final, depth_sum, last, gbuf + chunk * sc.n * ND,
+                    g_bg ? g_bg + 3 * chunk : nullptr);
     });
     return 0;
   } catch (const std::exception&) {
@@ -455,21 +505,26 @@ int t2m_raster_grad_slots() { return ND; }
   int t2m_raster_forward_##SUFFIX(const S* means2d, const S* conics, const S* opacity,       \
                                   const S* feats, const int32_t* offsets, const int32_t* ids, \
                                   int64_t n, int32_t width, int32_t height, double alpha_min,  \
-                                  double alpha_max, double t_min, int32_t n_chunks, S* out,    \
-                                  S* t_final, int32_t* last) {                                 \
-    return forward<S>(means2d, conics, opacity, feats, offsets, ids, n, width, height,         \
-                      alpha_min, alpha_max, t_min, n_chunks, out, t_final, last);              \
+                                  double alpha_max, double t_min, double depth_alpha_min,      \
+                                  const S* bg, int32_t n_chunks, S* rgb, S* depth, S* alpha,   \
+                                  S* depth_sum, S* t_final, int32_t* last) {                   \
+    const Scene<S> sc = make_scene(means2d, conics, opacity, feats, offsets, ids, n, width,    \
+                                   height, alpha_min, alpha_max, t_min, depth_alpha_min, bg);  \
+    return forward<S>(sc, n_chunks, Images<S>{rgb, depth, alpha, depth_sum, t_final, last});   \
   }                                                                                            \
   int t2m_raster_backward_##SUFFIX(const S* means2d, const S* conics, const S* opacity,      \
                                    const S* feats, const int32_t* offsets,                    \
                                    const int32_t* ids, int64_t n, int32_t width,              \
                                    int32_t height, double alpha_min, double alpha_max,        \
-                                   double t_min, int32_t n_chunks, const S* grad_out,         \
-                                   const S* grad_t, const S* t_final, const int32_t* last,    \
-                                   S* gbuf) {                                                  \
-    return backward<S>(means2d, conics, opacity, feats, offsets, ids, n, width, height,        \
-                       alpha_min, alpha_max, t_min, n_chunks, grad_out, grad_t, t_final, last, \
-                       gbuf);                                                                  \
+                                   double t_min, double depth_alpha_min, const S* bg,         \
+                                   int32_t n_chunks, const S* g_rgb, const S* g_depth,        \
+                                   const S* g_alpha, const S* g_depth_sum, const S* t_final,  \
+                                   const S* depth_sum, const int32_t* last, S* gbuf,          \
+                                   double* g_bg) {                                             \
+    const Scene<S> sc = make_scene(means2d, conics, opacity, feats, offsets, ids, n, width,    \
+                                   height, alpha_min, alpha_max, t_min, depth_alpha_min, bg);  \
+    return backward<S>(sc, n_chunks, ImageGrads<S>{g_rgb, g_depth, g_alpha, g_depth_sum},      \
+                       t_final, depth_sum, last, gbuf, g_bg);                                  \
   }
 
 T2M_RASTER_ENTRY(float, f32)
