@@ -57,13 +57,13 @@ inline float exp_neg(float s) {
   const float n = std::floor(x * 1.44269504088896341f + 0.5f);
   float r = std::fma(n, -0.693359375f, x);
   r = std::fma(n, 2.12194440e-4f, r);
-  float p = 1.9875691500e-4f;
-  p = std::fma(p, r, 1.3981999507e-3f);
-  p = std::fma(p, r, 8.3334519073e-3f);
-  p = std::fma(p, r, 4.1665795894e-2f);
-  p = std::fma(p, r, 1.6666665459e-1f);
-  p = std::fma(p, r, 5.0000001201e-1f);
-  const float y = std::fma(p * r, r, r) + 1.0f;
+  // the polynomial by Estrin's scheme (three levels instead of six)
+  const float r2 = r * r, r4 = r2 * r2;
+  const float q0 = std::fma(1.6666665459e-1f, r, 5.0000001201e-1f);
+  const float q1 = std::fma(8.3334519073e-3f, r, 4.1665795894e-2f);
+  const float q2 = std::fma(1.9875691500e-4f, r, 1.3981999507e-3f);
+  const float p = std::fma(r4, q2, std::fma(r2, q1, q0));
+  const float y = std::fma(p, r2, r) + 1.0f;
   const float scale = std::bit_cast<float>((static_cast<int32_t>(n) + 127) << 23);
   return y * scale;
 }
@@ -119,6 +119,7 @@ template <typename S>
 struct Reach {
   int r0 = 0, r1 = -1;  // inclusive; r0 > r1 when nothing is reached
 
+  Reach() = default;
   Reach(const Scene<S>& sc, S u, S v, S a, S b, S c, S o, int x0, int y0, int ncols,
         int nrows) {
     const S q = S(2) * std::log(o / sc.alpha_min);
@@ -139,6 +140,20 @@ struct Reach {
     r0 = std::max(0, static_cast<int>(std::ceil(lo)));
     r1 = std::min(nrows - 1, static_cast<int>(std::floor(hi)));
   }
+};
+
+// A (Gaussian, tile) pair: the Gaussian's 2D parameters and the rows it reaches.
+template <typename S>
+struct Pair {
+  int64_t g = 0;
+  S u = 0, v = 0, a = 0, b = 0, c = 0, o = 0;
+  Reach<S> reach;
+
+  Pair() = default;
+  Pair(const Scene<S>& sc, int64_t g_, int x0, int y0, int ncols, int nrows)
+      : g(g_), u(sc.means2d[2 * g_]), v(sc.means2d[2 * g_ + 1]), a(sc.conics[3 * g_]),
+        b(sc.conics[3 * g_ + 1]), c(sc.conics[3 * g_ + 2]), o(sc.opacity[g_]),
+        reach(sc, u, v, a, b, c, o, x0, y0, ncols, nrows) {}
 };
 
 // Runs fn(tile, chunk) for every tile. Tiles are sorted heaviest first (their
@@ -184,12 +199,15 @@ void forward_tile(const Scene<S>& sc, int tile, const Images<S>& im) {
   int rows_live = nrows;
 
   const int start = sc.offsets[tile], end = sc.offsets[tile + 1];
+  // The next pair's loads and rows (a chain of a log, square roots and divisions)
+  // are computed before this pair's pixels, so that the core overlaps the two.
+  Pair<S> next = start < end ? Pair<S>(sc, sc.ids[start], x0, y0, ncols, nrows) : Pair<S>();
   for (int j = start; j < end && rows_live > 0; ++j) {
-    const int64_t g = sc.ids[j];
-    const S u = sc.means2d[2 * g], v = sc.means2d[2 * g + 1];
-    const S a = sc.conics[3 * g], b = sc.conics[3 * g + 1], c = sc.conics[3 * g + 2];
-    const S o = sc.opacity[g];
-    const Reach<S> reach(sc, u, v, a, b, c, o, x0, y0, ncols, nrows);
+    const Pair<S> cur = next;
+    if (j + 1 < end) next = Pair<S>(sc, sc.ids[j + 1], x0, y0, ncols, nrows);
+    const int64_t g = cur.g;
+    const S u = cur.u, v = cur.v, a = cur.a, b = cur.b, c = cur.c, o = cur.o;
+    const Reach<S>& reach = cur.reach;
     if (reach.r0 > reach.r1) continue;
     const S* f_g = sc.feats + NF * g;
     const int32_t count = j - start + 1;
@@ -298,12 +316,14 @@ void backward_tile(const Scene<S>& sc, int tile, const ImageGrads<S>& gi, const 
     for (int f = 0; f < 3; ++f) g_bg[f] += bg_acc[f];
 
   const int start = sc.offsets[tile];
+  // the next pair prepared before this one's pixels (see forward_tile)
+  Pair<S> next = max_last > 0 ? Pair<S>(sc, sc.ids[start + max_last - 1], x0, y0, ncols, nrows) : Pair<S>();
   for (int k = max_last - 1; k >= 0; --k) {
-    const int64_t g = sc.ids[start + k];
-    const S u = sc.means2d[2 * g], v = sc.means2d[2 * g + 1];
-    const S a = sc.conics[3 * g], b = sc.conics[3 * g + 1], c = sc.conics[3 * g + 2];
-    const S o = sc.opacity[g];
-    const Reach<S> reach(sc, u, v, a, b, c, o, x0, y0, ncols, nrows);
+    const Pair<S> cur = next;
+    if (k > 0) next = Pair<S>(sc, sc.ids[start + k - 1], x0, y0, ncols, nrows);
+    const int64_t g = cur.g;
+    const S u = cur.u, v = cur.v, a = cur.a, b = cur.b, c = cur.c, o = cur.o;
+    const Reach<S>& reach = cur.reach;
     if (reach.r0 > reach.r1) continue;
     S fv[NF];
     for (int f = 0; f < NF; ++f) fv[f] = sc.feats[NF * g + f];
