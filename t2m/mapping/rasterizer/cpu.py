@@ -144,6 +144,7 @@ def _bind(lib: ctypes.CDLL) -> ctypes.CDLL:
         dbwd.argtypes, dbwd.restype = [ptr] * 4 + [i64, i32, i64, i32] + [ptr] * 4, ctypes.c_int
         bins = getattr(lib, f"t2m_raster_bin_{suffix}")
         bins.argtypes, bins.restype = [ptr] * 3 + [i64, i32, i32, ptr, ptr], ctypes.c_int
+    lib.t2m_raster_count_pairs.argtypes, lib.t2m_raster_count_pairs.restype = [ptr, ptr, i64], i64
     for fn in ("abi_version", "tile_size", "num_features", "grad_slots"):
         getattr(lib, f"t2m_raster_{fn}").restype = ctypes.c_int
     got = (lib.t2m_raster_abi_version(), lib.t2m_raster_tile_size(), lib.t2m_raster_num_features())
@@ -272,9 +273,7 @@ def bin_gaussians_cpu(depth: torch.Tensor, radii: torch.Tensor, rect: torch.Tens
     tiles_y = (height + TILE_SIZE - 1) // TILE_SIZE
     rect = rect.contiguous()
     radii = radii.to(torch.int32).contiguous()
-    tx = rect[:, 2] // TILE_SIZE - rect[:, 0] // TILE_SIZE + 1
-    ty = rect[:, 3] // TILE_SIZE - rect[:, 1] // TILE_SIZE + 1
-    n_pairs = int(torch.where(radii > 0, tx * ty, torch.zeros_like(tx)).sum())
+    n_pairs = lib.t2m_raster_count_pairs(_p(rect), _p(radii), radii.shape[0])
     depth = depth.detach().to(torch.float64 if depth.dtype == torch.float64 else torch.float32).contiguous()
     offsets = torch.empty(tiles_x * tiles_y + 1, dtype=torch.int32)
     ids = torch.empty(n_pairs, dtype=torch.int32)

@@ -511,6 +511,18 @@ int t2m_raster_tile_size() { return TILE; }
 int t2m_raster_num_features() { return NF; }
 int t2m_raster_grad_slots() { return ND; }
 
+// The number of (tile, Gaussian) pairs the binning will list: the tiles of each
+// rectangle of a Gaussian with radius > 0 (the size of t2m_raster_bin's ids).
+int64_t t2m_raster_count_pairs(const int64_t* rect, const int32_t* radii, int64_t n) {
+  int64_t total = 0;
+  for (int64_t i = 0; i < n; ++i) {
+    if (radii[i] <= 0) continue;
+    const int64_t* r = rect + 4 * i;
+    total += (r[2] / TILE - r[0] / TILE + 1) * (r[3] / TILE - r[1] / TILE + 1);
+  }
+  return total;
+}
+
 #define T2M_RASTER_ENTRY(S, SUFFIX)                                                          \
   int t2m_raster_bin_##SUFFIX(const S* depth, const int64_t* rect, const int32_t* radii,     \
                               int64_t n, int32_t tiles_x, int32_t n_tiles, int32_t* offsets,  \
