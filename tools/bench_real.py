@@ -2,7 +2,7 @@
 
     python tools/bench_real.py [DATA] --out DIR [--size 320x240] [--holdout 8] [--end N]
                                [--no-gate] [--config configs/real.yaml] [--set mapping.iterations=60 ...]
-                               [--strips 1,5,9] [--label NAME]
+                               [--strips 1,5,9] [--label NAME] [--probe [--probe-steps 100]]
 
 Runs ``t2m run`` (the :class:`t2m.pipeline.Pipeline`, in-process) on DATA
 (default ``/work/shared/data/hamlyn6``) into ``DIR/ws`` with every
@@ -25,6 +25,14 @@ reports per frame, on tissue pixels:
 - ``holes``: the fraction of tissue pixels the render leaves transparent
   (alpha < 0.5: unseeded, newly seen area);
 - ``iters``: mapper iterations run; ``s``: wall seconds of the frame.
+
+With ``--probe``, each held-out frame also gets what its PSNR is made of:
+``psnr_aligned`` after :meth:`~t2m.mapping.mapper.Mapper.align_pose` (``--probe-steps``
+Adam steps on the pose alone against the frozen map; ``align_mm`` / ``align_deg`` how far
+it moved), ``psnr_dz`` the best over poses moved ±4 … ±40 mm (steps of 4) along the camera axis
+(``dz_mm`` where), ``psnr_affine`` after a per-channel gain and offset fitted to the
+input (exposure), and ``psnr_centre`` / ``psnr_edge`` on the middle half of the image (in x
+and y) and the rest, with ``edge_share`` the edge's share of the squared error.
 
 Writes ``DIR/bench_real.json`` (per frame + summary; ``DIR/bench_real.partial.json``
 holds the rows so far while it runs) and, for the ``--strips``
@@ -68,8 +76,10 @@ def _depth_colour(depth: np.ndarray, mask: np.ndarray) -> np.ndarray:
 class Recorder:
     """The per-frame figures of a run, from ``Pipeline.stage.last`` after each frame."""
 
-    def __init__(self, pipe, strips: set[int], strip_dir: Path, partial: Path | None = None):
+    def __init__(self, pipe, strips: set[int], strip_dir: Path, partial: Path | None = None,
+                 probe_steps: int | None = None):
         self.pipe, self.strips, self.strip_dir, self.partial = pipe, strips, strip_dir, partial
+        self.probe_steps = probe_steps
         self.rows: list[dict] = []
 
     def __call__(self, rec) -> None:
@@ -104,6 +114,8 @@ class Recorder:
                    sharp_1px=gradient_energy_ratio(_blur(rgb, 1.0), _blur(frame.left, 1.0), mask),
                    sharp_input_05=gradient_energy_ratio(_blur(frame.left, 0.5), frame.left, mask),
                    holes=float((alpha[mask] < 0.5).mean()))
+        if held and self.probe_steps is not None:
+            row.update(probe_holdout(stage.mapper, frame.left, mask, T_w_c, rgb, self.probe_steps))
         self.rows.append(row)
         if rec.frame in self.strips:
             self._strip(rec.frame, frame.left, mask, rgb)
@@ -123,11 +135,47 @@ class Recorder:
         atomic_write_image(self.strip_dir / f"{t:06d}.png", strip)
 
 
+def probe_holdout(mapper, image: np.ndarray, mask: np.ndarray, T_w_c: np.ndarray, rgb: np.ndarray,
+                  steps: int) -> dict:
+    """What a held-out frame's PSNR is made of: pose (aligned, moved along the axis), exposure, the image's edge."""
+    from t2m.eval.image_metrics import masked_psnr
+    from t2m.geometry.se3 import pose_distance, se3_exp
+
+    image = np.asarray(image, np.float32)
+    out: dict = {}
+    T = mapper.align_pose(image, mask, T_w_c, steps)
+    out["psnr_aligned"] = masked_psnr(mapper.render(T)["rgb"], image, mask)
+    d_t, d_r = pose_distance(T, T_w_c)
+    out["align_mm"], out["align_deg"] = float(d_t * 1e3), float(np.degrees(d_r))
+    best = (-np.inf, 0.0)
+    for dz in [d for d in range(-40, 41, 4) if d]:
+        p = masked_psnr(mapper.render(T_w_c @ se3_exp(np.r_[0, 0, dz * 1e-3, 0, 0, 0]))["rgb"], image, mask)
+        best = max(best, (p, float(dz)))
+    out["psnr_dz"], out["dz_mm"] = best
+    fit = np.empty_like(rgb, dtype=np.float64)
+    for c in range(3):
+        A = np.c_[rgb[..., c][mask], np.ones(int(mask.sum()))]
+        gain, offset = np.linalg.lstsq(A, image[..., c][mask].astype(np.float64), rcond=None)[0]
+        fit[..., c] = gain * rgb[..., c] + offset
+    out["psnr_affine"] = masked_psnr(np.clip(fit, 0, 1).astype(np.float32), image, mask)
+    H, W = mask.shape
+    centre = np.zeros_like(mask)
+    centre[H // 4:H - H // 4, W // 4:W - W // 4] = True
+    err = ((np.asarray(rgb, np.float64) - image) ** 2).mean(axis=2)
+    out["psnr_centre"] = masked_psnr(rgb, image, mask & centre) if (mask & centre).any() else float("nan")
+    out["psnr_edge"] = masked_psnr(rgb, image, mask & ~centre) if (mask & ~centre).any() else float("nan")
+    out["edge_share"] = float(err[mask & ~centre].sum() / max(err[mask].sum(), 1e-30))
+    return out
+
+
 def _blur(image: np.ndarray, sigma: float) -> np.ndarray:
     """A Gaussian blur of σ ``sigma`` px of a float image (``cv2.GaussianBlur``, reflected border)."""
     import cv2
 
     return cv2.GaussianBlur(np.asarray(image, np.float32), (0, 0), sigma)
+
+
+PROBE_KEYS = ("psnr_aligned", "psnr_dz", "psnr_affine", "psnr_centre", "psnr_edge", "edge_share")
 
 
 def summarise_rows(rows: list[dict]) -> dict:
@@ -136,7 +184,7 @@ def summarise_rows(rows: list[dict]) -> dict:
 
     out: dict = {"frames": len(rows)}
     for name, kinds in (("train", ("first", "train")), ("later", ("train",)), ("heldout", ("heldout",))):
-        for key in ("psnr", "ssim", "sharp", "sharp_1px", "sharp_input_05", "holes"):
+        for key in ("psnr", "ssim", "sharp", "sharp_1px", "sharp_input_05", "holes", *PROBE_KEYS):
             v = pick(kinds, key)
             if len(v):
                 out[f"{name}_{key}_mean"] = float(v.mean())
@@ -163,6 +211,15 @@ def print_table(rows: list[dict], summary: dict, label: str) -> None:
               f"{_fmt(r.get('ssim'), '6.3f')} {_fmt(r.get('sharp'), '6.3f')} {_fmt(r.get('sharp_1px'), '6.3f')} "
               f"{_fmt(r.get('sharp_input_05'), '6.3f')} {_fmt(r.get('holes'), '6.3f')} "
               f"{r.get('iters', 0):5d} {_fmt(r['s'], '6.2f')}  {r['status']}")
+    probed = [r for r in rows if "psnr_aligned" in r]
+    if probed:
+        print(f"{label}: held-out frames probed (PSNR dB at the front end's pose, aligned, best along the axis, "
+              "exposure-fitted, centre half, edge)")
+        for r in probed:
+            print(f"{r['frame']:5d}  {r['psnr']:6.2f}  aligned {r['psnr_aligned']:6.2f} ({r['align_mm']:.2f} mm, "
+                  f"{r['align_deg']:.2f} deg)  axis {r['psnr_dz']:6.2f} ({r['dz_mm']:+.0f} mm)  "
+                  f"exposure {r['psnr_affine']:6.2f}  centre {r['psnr_centre']:6.2f}  edge {r['psnr_edge']:6.2f} "
+                  f"({100 * r['edge_share']:.0f} % of the error)")
     print(f"{label}: " + ", ".join(f"{k} {_fmt(v, '.3f') if isinstance(v, float) else v}"
                                    for k, v in summary.items()))
 
@@ -179,6 +236,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     ap.add_argument("--strips", default="1,5,8,9,16", help="frames to save input|depth|render strips of")
     ap.add_argument("--label", default="bench_real")
+    ap.add_argument("--probe", action="store_true",
+                    help="held-out frames: PSNR after pose alignment, along the axis, exposure-fitted, centre/edge")
+    ap.add_argument("--probe-steps", type=int, default=100, help="pose-alignment steps of --probe")
     args = ap.parse_args(argv)
 
     from t2m.cli.common import parse_size
@@ -198,7 +258,8 @@ def main(argv: list[str] | None = None) -> int:
     size = parse_size(args.size) if args.size else None
     pipe = Pipeline(args.data, out / "ws", cfg, size=size, end=args.end, overwrite=True)
     strips = {int(s) for s in args.strips.split(",") if s.strip()}
-    rec = Recorder(pipe, strips, out / "strips", partial=out / "bench_real.partial.json")
+    rec = Recorder(pipe, strips, out / "strips", partial=out / "bench_real.partial.json",
+                   probe_steps=args.probe_steps if args.probe else None)
     t0 = time.perf_counter()
     run_summary = pipe.run(on_frame=rec)
     wall = time.perf_counter() - t0

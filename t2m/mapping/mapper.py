@@ -387,6 +387,48 @@ class Mapper:
                                 self._tensor(se3_inverse(T)), W, H, check_inputs=False)
         return {"rgb": out.rgb.cpu().numpy(), "depth": out.depth.cpu().numpy(), "alpha": out.alpha.cpu().numpy()}
 
+    def align_pose(self, image: Any, mask: Any, T_w_c_init: Any, steps: int) -> np.ndarray:
+        """Test-time pose alignment of a view against the map as it stands; the map is not changed.
+
+        ``steps`` Adam steps on a pose increment δξ alone (the pose-tracking optimiser of
+        :meth:`_track_pose`): L_photo on the tissue pixels the map covers and ‖δξ‖², no
+        depth, no tracks, no exposure. For scoring views held out of the mapping as SLAM
+        evaluations do (a view's pose refined against the frozen map), beside the score at
+        the pose the front end gave (``tools/bench_real.py --probe``).
+
+        Args:
+            image: (H, W, 3) float RGB in [0, 1], rectified left view.
+            mask: (H, W) bool, True = tissue; None = all tissue.
+            T_w_c_init: (4, 4) camera-to-world pose to start from.
+            steps: Adam steps (0 = ``T_w_c_init`` unchanged).
+
+        Returns:
+            the aligned (4, 4) T_w_c (float64); ``T_w_c_init`` on an empty map or a non-finite loss.
+        """
+        H, W = self.height, self.width
+        image = as_image(image, "image", "Mapper.align_pose", (H, W), finite=True).astype(np.float32)
+        mask = np.ones((H, W), bool) if mask is None else as_mask(mask, "mask", "Mapper.align_pose", (H, W))
+        T = as_pose(T_w_c_init, "T_w_c_init", "Mapper.align_pose")
+        if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 0:
+            raise InputError(f"Mapper.align_pose: steps must be an int >= 0, got {steps!r}")
+        if steps == 0 or len(self.gaussians) == 0:
+            return T.copy()
+        no_depth = np.zeros((H, W), bool)
+        fr = _Frame(-1, image, np.zeros((H, W), np.float32), mask, no_depth, mask, T, time.perf_counter())
+        tg = dataclasses.replace(self._targets(fr), exposure=None, curve=None)
+        last_seen = self.gaussians.last_seen.clone()  # the one piece of state pose tracking writes
+        delta_xi = torch.zeros(6, dtype=self.dtype, device=self.device, requires_grad=True)
+        opt = torch.optim.Adam([{"params": [delta_xi], "lr": 1.0, "name": "delta_xi"}], eps=1e-15)
+        try:
+            ok, _, _ = self._iterate(tg, opt, int(steps), delta_xi=delta_xi, track=None, ref=None, mapping=False)
+        finally:
+            self.gaussians.last_seen.copy_(last_seen)
+        if not ok:
+            return T.copy()
+        with torch.no_grad():
+            T_c_w = self._pose(delta_xi, tg.T_c_w_init)
+        return se3_inverse(T_c_w.detach().cpu().double().numpy())
+
     # ------------------------------------------------------------------ state
     def _snapshot(self) -> dict[str, Any]:
         """The state a frame may change, for :meth:`_restore` after a non-finite loss."""

@@ -287,3 +287,20 @@ def test_cli_map_stage(tmp_path, capsys):
     (ws / "odometry.tum").unlink()
     assert main(["map", str(ws), "-q"]) == 2
     assert "odometry.tum" in capsys.readouterr().err
+
+
+def test_align_pose_refines_a_held_out_view_and_leaves_the_map(rigid):
+    sc, frames, state, _ = rigid
+    m = _mapper(sc, state)
+    g = m.gaussians
+    before, seen, visits = _scene_tensors(m), g.last_seen.clone(), g.visits.clone()
+    f = frames[1]  # not mapped: a held-out view of the frame-0 map
+    T_init = _perturb(f.T_w_c)
+    T = m.align_pose(f.left, f.mask_left, T_init, 60)
+    e0, e1 = pose_distance(T_init, f.T_w_c), pose_distance(T, f.T_w_c)
+    assert e1[0] < 0.5 * e0[0] and e1[1] < 0.5 * e0[1]
+    assert _same(before, _scene_tensors(m)) and torch.equal(g.last_seen, seen) and torch.equal(g.visits, visits)
+    assert np.array_equal(m.align_pose(f.left, None, T_init, 0), T_init)
+    for bad, what in (((f.left, f.mask_left, T_init, -1), "steps"), ((f.left[:10], f.mask_left, T_init, 5), "image")):
+        with pytest.raises(InputError, match=f"Mapper.align_pose: {what}"):
+            m.align_pose(*bad)
