@@ -57,12 +57,11 @@ inline float exp_neg(float s) {
   const float n = std::floor(x * 1.44269504088896341f + 0.5f);
   float r = std::fma(n, -0.693359375f, x);
   r = std::fma(n, 2.12194440e-4f, r);
-  // the polynomial by Estrin's scheme (three levels instead of six)
-  const float r2 = r * r, r4 = r2 * r2;
-  const float q0 = std::fma(1.6666665459e-1f, r, 5.0000001201e-1f);
-  const float q1 = std::fma(8.3334519073e-3f, r, 4.1665795894e-2f);
-  const float q2 = std::fma(1.9875691500e-4f, r, 1.3981999507e-3f);
-  const float p = std::fma(r4, q2, std::fma(r2, q1, q0));
+  // exp(r) = 1 + r + r^2 p(r), p of degree 3 fitted for the relative error on |r| <= ln2/2
+  // (1.2e-7 before rounding), by Estrin's scheme: two levels
+  const float r2 = r * r;
+  const float p = std::fma(r2, std::fma(8.3338379503e-3f, r, 4.1898577938e-2f),
+                           std::fma(1.6666886383e-1f, r, 4.9999142573e-01f));
   const float y = std::fma(p, r2, r) + 1.0f;
   const float scale = std::bit_cast<float>((static_cast<int32_t>(n) + 127) << 23);
   return y * scale;
