@@ -50,8 +50,8 @@ static_assert(NF == 4, "backward_tile lists the feature gradient slots one by on
 // takes the gradients of rgb, depth, alpha and the depth sum (background and depth normalisation inside)
 constexpr int ABI_VERSION = 4;
 
-// exp(-s) for s >= 0 (clamped to [0, 87]); Cephes expf range reduction and
-// polynomial, about 1 ulp, branch-free so that it vectorises.
+// exp(-s) for s >= 0 (clamped to [0, 87]); Cephes expf range reduction and a
+// short polynomial, within 3 ulp (1.8e-7 relative), branch-free so that it vectorises.
 inline float exp_neg(float s) {
   const float x = -std::min(std::max(s, 0.0f), 87.0f);
   const float n = std::floor(x * 1.44269504088896341f + 0.5f);
