@@ -390,11 +390,10 @@ class Mapper:
     def align_pose(self, image: Any, mask: Any, T_w_c_init: Any, steps: int) -> np.ndarray:
         """Test-time pose alignment of a view against the map as it stands; the map is not changed.
 
-        ``steps`` Adam steps on a pose increment δξ alone (the pose-tracking optimiser of
-        :meth:`_track_pose`): L_photo on the tissue pixels the map covers and ‖δξ‖², no
-        depth, no tracks, no exposure. For scoring views held out of the mapping as SLAM
-        evaluations do (a view's pose refined against the frozen map), beside the score at
-        the pose the front end gave (``tools/bench_real.py --probe``).
+        ``steps`` of :meth:`_track_pose` (Adam on a pose increment δξ alone): L_photo on the
+        tissue pixels the map covers and ‖δξ‖², no depth, no tracks, no exposure. For scoring
+        views held out of the mapping as SLAM evaluations do (a view's pose refined against the
+        frozen map), beside the score at the pose the front end gave (``tools/bench_real.py --probe``).
 
         Args:
             image: (H, W, 3) float RGB in [0, 1], rectified left view.
@@ -418,9 +417,8 @@ class Mapper:
         tg = dataclasses.replace(self._targets(fr), exposure=None, curve=None)
         last_seen = self.gaussians.last_seen.clone()  # the one piece of state pose tracking writes
         delta_xi = torch.zeros(6, dtype=self.dtype, device=self.device, requires_grad=True)
-        opt = torch.optim.Adam([{"params": [delta_xi], "lr": 1.0, "name": "delta_xi"}], eps=1e-15)
         try:
-            ok, _, _ = self._iterate(tg, opt, int(steps), delta_xi=delta_xi, track=None, ref=None, mapping=False)
+            ok, _, _ = self._track_pose(tg, delta_xi, None, steps)
         finally:
             self.gaussians.last_seen.copy_(last_seen)
         if not ok:
@@ -919,15 +917,16 @@ class Mapper:
                 w = freeze.view(-1, *([1] * (p.ndim - 1)))
                 p.copy_(old + w * (p - old))
 
-    def _track_pose(self, tg: _Targets, delta_xi: torch.Tensor, track: tuple[torch.Tensor, torch.Tensor] | None
-                    ) -> tuple[bool, dict[str, float], int]:
-        """Pose tracking (as MonoGS's front-end tracking): ``pose_iterations`` Adam steps on δξ alone.
+    def _track_pose(self, tg: _Targets, delta_xi: torch.Tensor, track: tuple[torch.Tensor, torch.Tensor] | None,
+                    steps: int | None = None) -> tuple[bool, dict[str, float], int]:
+        """Pose tracking (as MonoGS's front-end tracking): ``steps`` (default ``pose_iterations``) Adam steps
+        on δξ alone.
 
         The scene is fixed; L_photo + L_geo on the rendered silhouette, L_trk, ‖δξ‖².
         """
         opt = torch.optim.Adam([{"params": [delta_xi], "lr": 1.0, "name": "delta_xi"}], eps=1e-15)
-        return self._iterate(tg, opt, self.cfg.pose_iterations, delta_xi=delta_xi, track=track, ref=None,
-                             mapping=False)
+        n = self.cfg.pose_iterations if steps is None else int(steps)
+        return self._iterate(tg, opt, n, delta_xi=delta_xi, track=track, ref=None, mapping=False)
 
     def _map(self, tg: _Targets, iterations: int, *, deform: bool, delta_xi: torch.Tensor | None,
              track: tuple[torch.Tensor, torch.Tensor] | None, seeding: bool = False

@@ -191,6 +191,15 @@ def _p(t: torch.Tensor | None) -> ctypes.c_void_p | None:
     return None if t is None else ctypes.c_void_p(t.data_ptr())
 
 
+def _sum_chunks(per_chunk: torch.Tensor) -> torch.Tensor:
+    """The sum over dim 0 of per-thread-chunk partial sums, in chunk order (bitwise reproducible for a
+    given thread count, unlike ``sum(0)``'s reduction order)."""
+    total = per_chunk[0].clone()
+    for c in range(1, per_chunk.shape[0]):
+        total += per_chunk[c]
+    return total
+
+
 class _CompositeCPU(torch.autograd.Function):
     """Forward and backward compositing by the C++ kernels (CPU tensors only).
 
@@ -249,10 +258,7 @@ class _CompositeCPU(torch.autograd.Function):
             raise RuntimeError("t2m rasterizer: C++ backward failed")
         g = gbuf.sum(0) if n_chunks > 1 else gbuf[0]
         if g_bg is not None:
-            total = g_bg[0].clone()
-            for c in range(1, n_chunks):  # fixed order: reproducible for a given thread count
-                total += g_bg[c]
-            g_bg = total.to(dt)
+            g_bg = _sum_chunks(g_bg).to(dt)
         return g[:, 0:2], g[:, 2:5], g[:, 5], g[:, 6:], g_bg, None, None, None, None
 
 
@@ -358,9 +364,7 @@ class _ProjectCPU(torch.autograd.Function):
             raise RuntimeError("t2m rasterizer: C++ projection backward failed")
         g_T = None
         if ctx.needs_input_grad[4]:
-            total = pose[0].clone()
-            for c in range(1, n_chunks):  # fixed order: reproducible for a given thread count
-                total += pose[c]
+            total = _sum_chunks(pose)
             g_T = torch.zeros(4, 4, dtype=dt)
             g_T[:3, :3] = total[:9].view(3, 3).to(dt)
             g_T[:3, 3] = total[9:].to(dt)
@@ -420,10 +424,7 @@ class _DeformCPU(torch.autograd.Function):
                 _p(g_q), _p(acc))
         if rc != 0:
             raise RuntimeError("t2m rasterizer: C++ deformation backward failed")
-        total = acc[0].clone()
-        for c in range(1, n_chunks):  # fixed order: reproducible for a given thread count
-            total += acc[c]
-        total = total.to(dt)
+        total = _sum_chunks(acc).to(dt)
         return g_means, g_q, total[:, :3].contiguous(), total[:, 3:].contiguous(), None, None
 
 
