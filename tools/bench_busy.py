@@ -92,7 +92,7 @@ def micro_worker(width: int, height: int, blocks: int, block_iters: int) -> dict
     import torch
     from bench_rasterizer import make_scene
 
-    from t2m.geometry.se3 import se3_exp_torch
+    from t2m.geometry.se3 import se3_perturb_torch
     from t2m.mapping.rasterizer import render
     params, K, T0 = make_scene(10000, width, height)
     g = torch.Generator().manual_seed(1)
@@ -103,7 +103,7 @@ def micro_worker(width: int, height: int, blocks: int, block_iters: int) -> dict
             p.grad = None
         t0 = time.perf_counter()
         xi = torch.zeros(6, requires_grad=True)
-        out = render(*params, K, se3_exp_torch(xi, check_finite=False) @ T0, width, height, 0.5, check_inputs=False)
+        out = render(*params, K, se3_perturb_torch(xi, T0), width, height, 0.5, check_inputs=False)
         ((out.rgb * w_rgb).sum() + (out.depth * w_d).sum() + out.alpha.sum()).backward()
         return time.perf_counter() - t0
 

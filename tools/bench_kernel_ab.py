@@ -18,7 +18,7 @@ frustum) projected and binned by this checkout, or ``--scene FILE.pt``: a dict o
 ``m2`` (N, 2), ``co`` (N, 3), ``op`` (N,), ``feats`` (N, 4), ``offsets``, ``ids`` and ints
 ``W``, ``H`` (e.g. saved from the arguments of ``cpu.composite_cpu`` during a ``t2m run``).
 The variants must keep the C ABI of this checkout (``t2m_raster_forward_f32`` /
-``t2m_raster_backward_f32``, ABI 4). Prints medians and minima of the forward and the
+``t2m_raster_backward_f32``, ABI 5). Prints medians and minima of the forward and the
 backward per variant and each output's largest relative difference from the first variant
 (the images and the summed Gaussian gradients); ``--out`` writes ``kernel_ab.json``. No
 timing is asserted anywhere.
@@ -123,22 +123,24 @@ def _compare(libs: dict, variants: dict, sc: dict, args) -> int:
         H, W, generator=g)
     consts = [ctypes.c_int64(n), W, H, ctypes.c_double(cpu.ALPHA_MIN), ctypes.c_double(cpu.ALPHA_MAX),
               ctypes.c_double(cpu.T_MIN), ctypes.c_double(cpu.DEPTH_ALPHA_MIN), None, nt]
-    scene = [P(sc[k]) for k in ("m2", "co", "op", "feats", "offsets", "ids")]
+    colors, depths = sc["feats"][:, :3].contiguous(), sc["feats"][:, 3].contiguous()
+    scene = [P(sc[k]) for k in ("m2", "co", "op")] + [P(colors), P(depths)] + [P(sc[k]) for k in ("offsets", "ids")]
 
     def once(lib):
         rgb = torch.empty(H, W, 3)
         depth, alpha, dsum, t_final = (torch.empty(H, W) for _ in range(4))
         last = torch.empty(H, W, dtype=torch.int32)
-        gbuf = torch.zeros(nt, n, lib.t2m_raster_grad_slots())
+        scratch = torch.empty(nt, n, lib.t2m_raster_grad_slots())
+        grads = [torch.empty(n, 2), torch.empty(n, 3), torch.empty(n), torch.empty(n, 3), torch.empty(n)]
         t0 = time.perf_counter()
         rc = lib.t2m_raster_forward_f32(*scene, *consts, P(rgb), P(depth), P(alpha), P(dsum), P(t_final), P(last))
         t1 = time.perf_counter()
         rc |= lib.t2m_raster_backward_f32(*scene, *consts, P(g_rgb), P(g_depth), P(g_alpha), None, P(t_final),
-                                          P(dsum), P(last), P(gbuf), None)
+                                          P(dsum), P(last), P(scratch), *(P(x) for x in grads), None)
         t2 = time.perf_counter()
         if rc:
             raise SystemExit("bench_kernel_ab: a kernel failed")
-        return (t1 - t0, t2 - t1), (rgb, depth, alpha, gbuf.sum(0))
+        return (t1 - t0, t2 - t1), (rgb, depth, alpha, *grads)
 
     times = {k: [] for k in libs}
     outs = {}

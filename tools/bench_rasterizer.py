@@ -101,7 +101,7 @@ CPU_VARIANTS = ("cpu", "cpu_torchproj")
 def worker(backend: str, n: int, width: int, height: int, reps: int, warmup: int) -> dict:
     """Time ``backend`` ("reference", or a "+"-joined list of CPU_VARIANTS timed interleaved)."""
     import torch
-    from t2m.geometry.se3 import se3_exp_torch
+    from t2m.geometry.se3 import se3_perturb_torch
     from t2m.mapping import rasterizer as rz
     from t2m.mapping.rasterizer import cpu_backend_available, render
     variants = backend.split("+")
@@ -125,7 +125,7 @@ def worker(backend: str, n: int, width: int, height: int, reps: int, warmup: int
                 p.grad = None
             xi = torch.zeros(6, requires_grad=True)
             t_start, c_start = time.perf_counter(), time.process_time()
-            T_c_w = se3_exp_torch(xi, check_finite=False) @ T0
+            T_c_w = se3_perturb_torch(xi, T0)  # as the mapper's pose (Mapper._perturb)
             out = render(*params, K, T_c_w, width, height, 0.5, backend="cpu" if v in CPU_VARIANTS else v,
                          check_inputs=False)
             loss = (out.rgb * w_rgb).sum() + (out.depth * w_d).sum() + out.alpha.sum()

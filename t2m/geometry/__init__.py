@@ -34,6 +34,7 @@ from t2m.geometry.se3 import (
     se3_inverse_torch,
     se3_log,
     se3_log_torch,
+    se3_perturb_torch,
     so3_exp,
     so3_exp_torch,
     so3_log,
@@ -49,6 +50,6 @@ __all__ = [
     "hat", "hat_torch", "make_pose", "matrix_to_quat_wxyz", "matrix_to_quat_wxyz_torch",
     "pose_distance", "project_to_so3", "quat_wxyz_to_matrix", "quat_wxyz_to_matrix_torch",
     "se3_adjoint", "se3_compose", "se3_compose_torch", "se3_exp", "se3_exp_torch",
-    "se3_inverse", "se3_inverse_torch", "se3_log", "se3_log_torch", "so3_exp", "so3_exp_torch",
+    "se3_inverse", "se3_inverse_torch", "se3_log", "se3_log_torch", "se3_perturb_torch", "so3_exp", "so3_exp_torch",
     "so3_log", "so3_log_torch", "vee", "vee_torch",
 ]

@@ -28,6 +28,7 @@ estimation in robotics" (2018), eqs. 77 (SO(3) exp), 79 (log), 174 (V), 175
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -620,6 +621,93 @@ def se3_exp_torch(xi: torch.Tensor, *, check_finite: bool = True) -> torch.Tenso
         check_finite: check for NaN/inf (a host-device sync; off in hot loops).
     """
     return _se3_exp(check_tensor(xi, "xi", "se3_exp_torch", (6,), check_finite))
+
+
+def se3_perturb_torch(xi: torch.Tensor, T: torch.Tensor) -> torch.Tensor:
+    """``exp(ξ^) T`` for one twist ξ (6,) and one pose T (4, 4), as one autograd node.
+
+    The same value as ``se3_exp_torch(xi) @ T``, computed in float64 and returned
+    in T's dtype, with a hand-written backward: dL/dT = exp(ξ^)ᵀ G and dL/dξ from
+    the adjoint of the exponential's Fréchet derivative, ``L(X^T, G Tᵀ)`` with
+    X = ξ^, read off the top-right block of ``expm([[Xᵀ, G Tᵀ], [0, Xᵀ]])`` (an
+    8×8 exponential) — exact at ξ = 0 and everywhere else. A pose optimiser's
+    hot path (the mapper's δξ, once per iteration): ≈ 0.2 ms forward and backward
+    where ``se3_exp_torch(xi) @ T`` builds about 40 small autograd ops (≈ 1 ms on
+    two CPU cores). CPU tensors (other devices, or a batch: ``se3_exp_torch``);
+    first-order gradients only. Values are not checked (hot path).
+
+    Args:
+        xi: (6,) float32/float64 twist [ρ, φ], CPU.
+        T: (4, 4) pose of the same dtype, CPU; either may require grad.
+    """
+    if (xi.shape != (6,) or T.shape != (4, 4) or xi.device.type != "cpu" or T.device.type != "cpu"
+            or xi.dtype != T.dtype or xi.dtype not in (torch.float32, torch.float64)):
+        raise InputError(f"se3_perturb_torch: needs xi (6,) and T (4, 4) CPU tensors of one float dtype, got "
+                         f"{tuple(xi.shape)} {xi.dtype} {xi.device} and {tuple(T.shape)} {T.dtype} {T.device}")
+    return _Perturb.apply(xi, T)
+
+
+def _expm_series(A: torch.Tensor, x: float) -> torch.Tensor:
+    """exp(A) of a small float64 matrix by its Taylor series, scaled and squared.
+
+    ``x`` bounds the Frobenius norm of A, or, for a block matrix ``[[X, E], [0, X]]``
+    (a Fréchet derivative), that of X: the top-right block of ``A^k / k!`` is at most
+    ``x^(k-1) / (k-1)! |E|``, so the series stops where that falls below 1e-17 (six terms
+    for the mapper's |ξ| ≈ 1e-3). A is first divided by ``2^s`` so that x <= 1/2.
+    """
+    s = max(0, math.ceil(math.log2(x / 0.5))) if x > 0.5 else 0
+    if s:
+        A, x = A / 2.0 ** s, x / 2.0 ** s
+    k, bound = 1, 1.0
+    while bound > 1e-17:  # bound = x^(k-1) / (k-1)!
+        bound *= x / k
+        k += 1
+    term = A
+    out = torch.eye(A.shape[0], dtype=A.dtype) + A
+    for j in range(2, k + 1):
+        term = (term @ A) / j
+        out += term
+    for _ in range(s):
+        out = out @ out
+    return out
+
+
+class _Perturb(torch.autograd.Function):
+    """Forward and backward of :func:`se3_perturb_torch`: float64 torch ops on 4×4 and 8×8 matrices.
+
+    Not numpy/scipy: their OpenBLAS/LAPACK calls wake OpenBLAS's own thread pool, whose
+    threads then spin on the cores that torch's OpenMP threads need (measured with
+    ``scipy.linalg.expm``: the rasterizer bench's iteration 1.6× slower, its CPU time twice
+    its wall time); nor ``torch.linalg.matrix_exp`` (≈ 0.1–0.2 ms for these sizes).
+    """
+
+    @staticmethod
+    def forward(ctx: Any, xi: torch.Tensor, T: torch.Tensor) -> torch.Tensor:
+        rx, ry, rz, px, py, pz = xi.detach().tolist()
+        X = torch.tensor([[0.0, -pz, py, rx], [pz, 0.0, -px, ry], [-py, px, 0.0, rz], [0.0, 0.0, 0.0, 0.0]],
+                         dtype=torch.float64)
+        x = math.sqrt(2.0 * (px * px + py * py + pz * pz) + rx * rx + ry * ry + rz * rz)  # |ξ^|_F
+        E = _expm_series(X, x)
+        Td = T.detach().to(torch.float64)
+        ctx.saved = (X, x, E, Td)
+        return (E @ Td).to(T.dtype)
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx: Any, g: torch.Tensor) -> tuple[torch.Tensor | None, torch.Tensor | None]:
+        X, x, E, Td = ctx.saved
+        G = g.to(torch.float64)
+        g_xi = g_T = None
+        if ctx.needs_input_grad[0]:
+            block = torch.zeros(8, 8, dtype=torch.float64)
+            block[:4, :4] = block[4:, 4:] = X.T
+            block[:4, 4:] = G @ Td.T  # dL/d exp(ξ^)
+            M = _expm_series(block, x)[:4, 4:].tolist()  # ⟨M, dX⟩ = dL for a change dX of ξ^
+            g_xi = torch.tensor([M[0][3], M[1][3], M[2][3], M[2][1] - M[1][2], M[0][2] - M[2][0],
+                                 M[1][0] - M[0][1]], dtype=g.dtype)
+        if ctx.needs_input_grad[1]:
+            g_T = (E.T @ G).to(g.dtype)
+        return g_xi, g_T
 
 
 def se3_log_torch(T: torch.Tensor, *, check_finite: bool = True) -> torch.Tensor:

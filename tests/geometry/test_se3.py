@@ -30,6 +30,7 @@ from t2m.geometry.se3 import (
     se3_inverse_torch,
     se3_log,
     se3_log_torch,
+    se3_perturb_torch,
     so3_exp,
     so3_exp_torch,
     so3_log,
@@ -324,6 +325,36 @@ def test_gradcheck_se3_exp_torch():
         assert torch.autograd.gradcheck(lambda v: se3_exp_torch(v), (x,), eps=1e-6, atol=1e-7)
     batch = torch.tensor(random_xi(rng, 4), dtype=torch.float64, requires_grad=True)
     assert torch.autograd.gradcheck(lambda v: se3_exp_torch(v), (batch,), eps=1e-6, atol=1e-7)
+
+
+def test_se3_perturb_torch_matches_exp_times_pose_and_its_gradients():
+    """One autograd node for exp(ξ^) T: the value and both gradients of se3_exp_torch(ξ) @ T."""
+    rng = np.random.default_rng(SEED)
+    T = torch.tensor(se3_exp(rng.normal(size=6) * 0.5), dtype=torch.float64, requires_grad=True)
+    cases = [np.zeros(6), np.r_[1e-4, -2e-4, 3e-4, 1e-3, -2e-3, 5e-4], np.r_[0.0, 0.0, 0.0, 9e-3, 0.0, 0.0],
+             np.r_[0.1, -0.2, 0.3, 0.4, 1.2, -0.7], np.r_[0.5, 0.0, 0.2, 0.0, 0.0, 3.1], *random_xi(rng, 3)]
+    G = torch.tensor(rng.normal(size=(4, 4)))
+    for xi in cases:
+        x = torch.tensor(xi, dtype=torch.float64, requires_grad=True)
+        assert torch.autograd.gradcheck(se3_perturb_torch, (x, T), eps=1e-6, atol=1e-8)
+        a = se3_perturb_torch(x, T)
+        b = se3_exp_torch(x) @ T
+        np.testing.assert_allclose(a.detach().numpy(), b.detach().numpy(), atol=1e-14)
+        for ga, gb in zip(torch.autograd.grad((a * G).sum(), (x, T)), torch.autograd.grad((b * G).sum(), (x, T))):
+            np.testing.assert_allclose(ga.numpy(), gb.numpy(), atol=1e-13)
+    # float32 in, float32 out; the pose may be a constant
+    x32 = torch.zeros(6, requires_grad=True)
+    out = se3_perturb_torch(x32, torch.eye(4))
+    assert out.dtype == torch.float32
+    (g,) = torch.autograd.grad(out[0, 3] + out[2, 1], (x32,))
+    np.testing.assert_allclose(g.numpy(), [1, 0, 0, 1, 0, 0], atol=1e-7)  # ∂/∂ρx of t_x, ∂/∂φx of R_21
+
+
+def test_se3_perturb_torch_rejects_what_it_cannot_take():
+    with pytest.raises(InputError, match="se3_perturb_torch"):
+        se3_perturb_torch(torch.zeros(2, 6), torch.eye(4))
+    with pytest.raises(InputError, match="se3_perturb_torch"):
+        se3_perturb_torch(torch.zeros(6, dtype=torch.float64), torch.eye(4))
 
 
 def test_gradcheck_se3_log_torch():

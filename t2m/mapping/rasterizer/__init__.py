@@ -288,12 +288,12 @@ def _bin(proj: Projection, width: int, height: int, use_cpu: bool) -> TileBins:
 
 def _composite(proj: Projection, bins: TileBins, colors: torch.Tensor, bg: torch.Tensor | None, width: int, height: int,
                use_cpu: bool) -> RenderResult:
-    features = torch.cat([colors, proj.depth[:, None]], 1)  # depth rides as a 4th channel
     if use_cpu:  # the background and the depth normalisation inside the kernels, forward and backward
-        rgb, depth, alpha, depth_sum = _cpu.composite_cpu(proj.means2d, proj.conics, proj.opacity, features,
-                                                          bg, bins, width, height)
+        rgb, depth, alpha, depth_sum = _cpu.composite_cpu(proj.means2d, proj.conics, proj.opacity, colors,
+                                                          proj.depth, bg, bins, width, height)
         return RenderResult(rgb=rgb, depth=depth, alpha=alpha, depth_sum=depth_sum, radii=proj.radii,
                             means2d=proj.means2d, backend="cpu", n_pairs=bins.n_pairs)
+    features = torch.cat([colors, proj.depth[:, None]], 1)  # depth rides as a 4th channel
     image, t_final = composite_reference(proj.means2d, proj.conics, proj.opacity, features,
                                          bins, width, height)
     # one split, not two slices: each slice's backward zero-fills an (H, W, 4) gradient (≈ 1 ms each at

@@ -59,7 +59,7 @@ __all__ = ["NUM_FEATURES", "load_extension", "extension_error", "composite_cpu",
 logger = logging.getLogger(__name__)
 
 _SOURCES = tuple(Path(__file__).with_name("csrc") / f for f in ("rasterize.cpp", "project.cpp", "deform.cpp"))
-_ABI_VERSION = 4
+_ABI_VERSION = 5
 # Features composited per Gaussian: R, G, B and camera depth (fixed in the C++ code).
 NUM_FEATURES = 4
 _CFLAGS = ["-O3", "-march=native", "-mprefer-vector-width=512", "-ffast-math", "-fopenmp", "-DNDEBUG"]
@@ -128,12 +128,12 @@ def build_directory() -> Path:
 
 def _bind(lib: ctypes.CDLL) -> ctypes.CDLL:
     ptr, i64, i32, f64 = ctypes.c_void_p, ctypes.c_int64, ctypes.c_int32, ctypes.c_double
-    scene = [ptr] * 6 + [i64, i32, i32, f64, f64, f64, f64, ptr, i32]
+    scene = [ptr] * 7 + [i64, i32, i32, f64, f64, f64, f64, ptr, i32]
     for suffix in ("f32", "f64"):
         fwd = getattr(lib, f"t2m_raster_forward_{suffix}")
         fwd.argtypes, fwd.restype = scene + [ptr] * 6, ctypes.c_int
         bwd = getattr(lib, f"t2m_raster_backward_{suffix}")
-        bwd.argtypes, bwd.restype = scene + [ptr] * 9, ctypes.c_int
+        bwd.argtypes, bwd.restype = scene + [ptr] * 14, ctypes.c_int
         pfwd = getattr(lib, f"t2m_project_forward_{suffix}")
         pfwd.argtypes, pfwd.restype = [ptr] * 6 + [i64, i32, i32] + [f64] * 5 + [ptr] * 6, ctypes.c_int
         pbwd = getattr(lib, f"t2m_project_backward_{suffix}")
@@ -207,30 +207,33 @@ class _CompositeCPU(torch.autograd.Function):
     depth sum, as :func:`~t2m.mapping.rasterizer.render` does; the background and
     the normalisation run inside the kernels, forward and backward, so the
     autograd graph holds no per-pixel ops after the compositing (at 640×480
-    those took ≈ 1 ms each way per op).
+    those took ≈ 1 ms each way per op). Colours and depths enter as two arrays
+    and their gradients leave as two (no concatenation in the graph), and the
+    kernel sums its per-thread scratch into one contiguous gradient per input.
     """
 
     @staticmethod
     def forward(ctx: Any, means2d: torch.Tensor, conics: torch.Tensor, opacity: torch.Tensor,
-                features: torch.Tensor, background: torch.Tensor | None, offsets: torch.Tensor,
-                gauss_ids: torch.Tensor, width: int, height: int) -> tuple[torch.Tensor, ...]:
+                colors: torch.Tensor, depths: torch.Tensor, background: torch.Tensor | None,
+                offsets: torch.Tensor, gauss_ids: torch.Tensor, width: int, height: int) -> tuple[torch.Tensor, ...]:
         ctx.set_materialize_grads(False)  # unused outputs: null gradients, not zero images
         lib = _state["lib"]
         dt = means2d.dtype
-        means2d, conics, opacity, features = (x.detach().contiguous()
-                                              for x in (means2d, conics, opacity, features))
+        means2d, conics, opacity, colors, depths = (x.detach().to(dt).contiguous()
+                                                    for x in (means2d, conics, opacity, colors, depths))
         bg = None if background is None else background.detach().to(dt).contiguous()
         offsets, gauss_ids = offsets.contiguous(), gauss_ids.contiguous()
         rgb = torch.empty(height, width, 3, dtype=dt)
         depth, alpha, depth_sum, t_final = (torch.empty(height, width, dtype=dt) for _ in range(4))
         last = torch.empty(height, width, dtype=torch.int32)
         fn = lib.t2m_raster_forward_f32 if dt == torch.float32 else lib.t2m_raster_forward_f64
-        rc = fn(_p(means2d), _p(conics), _p(opacity), _p(features), _p(offsets), _p(gauss_ids),
+        rc = fn(_p(means2d), _p(conics), _p(opacity), _p(colors), _p(depths), _p(offsets), _p(gauss_ids),
                 means2d.shape[0], width, height, ALPHA_MIN, ALPHA_MAX, T_MIN, DEPTH_ALPHA_MIN, _p(bg),
                 torch.get_num_threads(), _p(rgb), _p(depth), _p(alpha), _p(depth_sum), _p(t_final), _p(last))
         if rc != 0:
             raise RuntimeError("t2m rasterizer: C++ forward failed")
-        ctx.save_for_backward(means2d, conics, opacity, features, bg, offsets, gauss_ids, t_final, depth_sum, last)
+        ctx.save_for_backward(means2d, conics, opacity, colors, depths, bg, offsets, gauss_ids, t_final,
+                              depth_sum, last)
         ctx.size = (width, height)
         return rgb, depth, alpha, depth_sum
 
@@ -238,7 +241,7 @@ class _CompositeCPU(torch.autograd.Function):
     @once_differentiable
     def backward(ctx: Any, g_rgb: torch.Tensor | None, g_depth: torch.Tensor | None,
                  g_alpha: torch.Tensor | None, g_depth_sum: torch.Tensor | None) -> tuple:
-        means2d, conics, opacity, features, bg, offsets, gauss_ids, t_final, depth_sum, last = ctx.saved_tensors
+        means2d, conics, opacity, colors, depths, bg, offsets, gauss_ids, t_final, depth_sum, last = ctx.saved_tensors
         lib = _state["lib"]
         width, height = ctx.size
         dt, n = means2d.dtype, means2d.shape[0]
@@ -246,20 +249,20 @@ class _CompositeCPU(torch.autograd.Function):
         g_rgb, g_depth, g_alpha, g_depth_sum = (None if g is None else g.to(dt).contiguous()
                                                 for g in (g_rgb, g_depth, g_alpha, g_depth_sum))
         n_chunks = torch.get_num_threads()
-        slots = lib.t2m_raster_grad_slots()
-        gbuf = torch.zeros(n_chunks, n, slots, dtype=dt)
-        g_bg = torch.zeros(n_chunks, 3, dtype=torch.float64) if bg is not None and ctx.needs_input_grad[4] else None
+        scratch = torch.empty(n_chunks, n, lib.t2m_raster_grad_slots(), dtype=dt)  # zeroed by the kernel
+        g_m2, g_con, g_col = torch.empty(n, 2, dtype=dt), torch.empty(n, 3, dtype=dt), torch.empty(n, 3, dtype=dt)
+        g_op, g_dep = torch.empty(n, dtype=dt), torch.empty(n, dtype=dt)
+        g_bg = torch.zeros(n_chunks, 3, dtype=torch.float64) if bg is not None and ctx.needs_input_grad[5] else None
         fn = lib.t2m_raster_backward_f32 if dt == torch.float32 else lib.t2m_raster_backward_f64
-        rc = fn(_p(means2d), _p(conics), _p(opacity), _p(features), _p(offsets), _p(gauss_ids),
+        rc = fn(_p(means2d), _p(conics), _p(opacity), _p(colors), _p(depths), _p(offsets), _p(gauss_ids),
                 n, width, height, ALPHA_MIN, ALPHA_MAX, T_MIN, DEPTH_ALPHA_MIN, _p(bg), n_chunks,
                 _p(g_rgb), _p(g_depth), _p(g_alpha), _p(g_depth_sum), _p(t_final), _p(depth_sum), _p(last),
-                _p(gbuf), _p(g_bg))
+                _p(scratch), _p(g_m2), _p(g_con), _p(g_op), _p(g_col), _p(g_dep), _p(g_bg))
         if rc != 0:
             raise RuntimeError("t2m rasterizer: C++ backward failed")
-        g = gbuf.sum(0) if n_chunks > 1 else gbuf[0]
         if g_bg is not None:
             g_bg = _sum_chunks(g_bg).to(dt)
-        return g[:, 0:2], g[:, 2:5], g[:, 5], g[:, 6:], g_bg, None, None, None, None
+        return g_m2, g_con, g_op, g_col, g_dep, g_bg, None, None, None, None
 
 
 @torch.no_grad()
@@ -291,17 +294,18 @@ def bin_gaussians_cpu(depth: torch.Tensor, radii: torch.Tensor, rect: torch.Tens
 
 
 def composite_cpu(means2d: torch.Tensor, conics: torch.Tensor, opacity: torch.Tensor,
-                  features: torch.Tensor, background: torch.Tensor | None, bins: TileBins, width: int,
-                  height: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+                  colors: torch.Tensor, depths: torch.Tensor, background: torch.Tensor | None, bins: TileBins,
+                  width: int, height: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """Composite with the C++ kernels: ``(rgb, depth, alpha, depth_sum)`` as in ``RenderResult``.
 
-    ``features`` is (N, 4): RGB and camera depth; ``background`` (3,) or None
-    (black). The compositing itself is that of ``composite_reference``. Needs
-    :func:`load_extension` to have succeeded and CPU tensors.
+    ``colors`` (N, 3) RGB and ``depths`` (N,) camera depth are the composited
+    features; ``background`` (3,) or None (black). The compositing itself is
+    that of ``composite_reference`` on ``cat([colors, depths[:, None]], 1)``.
+    Needs :func:`load_extension` to have succeeded and CPU tensors.
     """
     if _state["lib"] is None:
         raise RuntimeError("t2m rasterizer: the C++ extension is not loaded")
-    return _CompositeCPU.apply(means2d, conics, opacity, features, background, bins.offsets,
+    return _CompositeCPU.apply(means2d, conics, opacity, colors, depths, background, bins.offsets,
                                bins.gauss_ids, width, height)
 
 

@@ -47,8 +47,9 @@ constexpr int NF = 4;                // features per Gaussian: R, G, B, camera d
 constexpr int ND = 2 + 3 + 1 + NF;   // gradient slots: mean2d, conic, opacity, features
 static_assert(NF == 4, "backward_tile lists the feature gradient slots one by one");
 // 2: csrc/project.cpp linked in; 3: the binning sorts by depth itself; 4: compositing writes and
-// takes the gradients of rgb, depth, alpha and the depth sum (background and depth normalisation inside)
-constexpr int ABI_VERSION = 4;
+// takes the gradients of rgb, depth, alpha and the depth sum (background and depth normalisation inside);
+// 5: colours and depths as two arrays, the backward sums its per-thread scratch into one array per input
+constexpr int ABI_VERSION = 5;
 
 // exp(-s) for s >= 0 (clamped to [0, 87]); Cephes expf range reduction and a
 // short polynomial, within 3 ulp (1.8e-7 relative), branch-free so that it vectorises.
@@ -74,7 +75,8 @@ struct Scene {
   const S* means2d;     // (N, 2) pixels
   const S* conics;      // (N, 3) a, b, c of the inverse 2D covariance
   const S* opacity;     // (N,)
-  const S* feats;       // (N, NF)
+  const S* colors;      // (N, 3) RGB
+  const S* depths;      // (N,) camera depth, the 4th feature
   const int32_t* offsets;  // (tiles + 1,) start of each tile's list in ids
   const int32_t* ids;      // (pairs,) Gaussian index, depth order within a tile
   int64_t n;
@@ -114,28 +116,63 @@ struct ImageGrads {
 // the upper end at that point clamped into the strip (likewise the lowest).
 // The bounds are widened a little so that rounding never drops a row that the
 // per-pixel test would keep.
+// The tile-independent part of a Gaussian's reach (see Reach), computed once per
+// Gaussian before the tiles: q, the ellipse's half extents and its top point.
+template <typename S>
+struct Shape {
+  S q = 0, det = 0, rx = 0, ry = 0, inv_c = 0, top = 0, pad = 0, pad_y = 0;
+  bool ok = false;
+
+  Shape() = default;
+  Shape(const Scene<S>& sc, S a, S b, S c, S o) {
+    q = S(2) * std::log(o / sc.alpha_min);
+    det = a * c - b * b;
+    if (!(q > 0) || !(det > 0) || !(a > 0) || !(c > 0)) return;
+    ok = true;
+    rx = std::sqrt(q * c / det);
+    ry = std::sqrt(q * a / det);
+    pad = S(1e-3) * (S(1) + rx);
+    inv_c = S(1) / c;
+    top = b * ry / a;
+    pad_y = S(1e-3) * (S(1) + ry);
+  }
+};
+
+template <typename S>
+std::vector<Shape<S>> shapes(const Scene<S>& sc) {
+  std::vector<Shape<S>> out(sc.n);
+  at::parallel_for(0, sc.n, 4096, [&](int64_t begin, int64_t end) {
+    for (int64_t g = begin; g < end; ++g)
+      out[g] = Shape<S>(sc, sc.conics[3 * g], sc.conics[3 * g + 1], sc.conics[3 * g + 2], sc.opacity[g]);
+  });
+  return out;
+}
+
+// The tile rows [r0, r1] that Gaussian g can reach with alpha >= alpha_min,
+// i.e. where its ellipse E = {d : d^T conic d <= q}, q = 2 ln(opacity / alpha_min),
+// meets the tile's column strip [x_lo, x_hi]. E ∩ strip is convex, so the rows
+// it spans form one interval, and every row in it has a reachable column.
+// On the column at offset dx, E spans dy in (-b dx ± sqrt(c q - det dx^2)) / c;
+// the upper end is concave in dx with its maximum at E's top point
+// dx = -b ry / a (ry = sqrt(q a / det)), so the highest row of E ∩ strip is
+// the upper end at that point clamped into the strip (likewise the lowest).
+// The bounds are widened a little so that rounding never drops a row that the
+// per-pixel test would keep.
 template <typename S>
 struct Reach {
   int r0 = 0, r1 = -1;  // inclusive; r0 > r1 when nothing is reached
 
   Reach() = default;
-  Reach(const Scene<S>& sc, S u, S v, S a, S b, S c, S o, int x0, int y0, int ncols,
-        int nrows) {
-    const S q = S(2) * std::log(o / sc.alpha_min);
-    const S det = a * c - b * b;
-    if (!(q > 0) || !(det > 0) || !(a > 0) || !(c > 0)) return;
-    const S rx = std::sqrt(q * c / det), ry = std::sqrt(q * a / det);
-    const S X0 = std::max(S(x0) - u, -rx), X1 = std::min(S(x0 + ncols - 1) - u, rx);
-    const S pad = S(1e-3) * (S(1) + rx);
-    if (X0 > X1 + pad) return;
-    const S inv_c = S(1) / c, top = b * ry / a;
-    const S dx_hi = std::clamp(-top, X0, std::max(X0, X1));
-    const S dx_lo = std::clamp(top, X0, std::max(X0, X1));
-    const S y_hi = (-b * dx_hi + std::sqrt(std::max(c * q - det * dx_hi * dx_hi, S(0)))) * inv_c;
-    const S y_lo = (-b * dx_lo - std::sqrt(std::max(c * q - det * dx_lo * dx_lo, S(0)))) * inv_c;
-    const S pad_y = S(1e-3) * (S(1) + ry);
-    const S lo = std::clamp(v + y_lo - pad_y - S(y0), S(-1), S(TILE + 1));
-    const S hi = std::clamp(v + y_hi + pad_y - S(y0), S(-1), S(TILE + 1));
+  Reach(const Shape<S>& sh, S u, S v, S b, S c, int x0, int y0, int ncols, int nrows) {
+    if (!sh.ok) return;
+    const S X0 = std::max(S(x0) - u, -sh.rx), X1 = std::min(S(x0 + ncols - 1) - u, sh.rx);
+    if (X0 > X1 + sh.pad) return;
+    const S dx_hi = std::clamp(-sh.top, X0, std::max(X0, X1));
+    const S dx_lo = std::clamp(sh.top, X0, std::max(X0, X1));
+    const S y_hi = (-b * dx_hi + std::sqrt(std::max(c * sh.q - sh.det * dx_hi * dx_hi, S(0)))) * sh.inv_c;
+    const S y_lo = (-b * dx_lo - std::sqrt(std::max(c * sh.q - sh.det * dx_lo * dx_lo, S(0)))) * sh.inv_c;
+    const S lo = std::clamp(v + y_lo - sh.pad_y - S(y0), S(-1), S(TILE + 1));
+    const S hi = std::clamp(v + y_hi + sh.pad_y - S(y0), S(-1), S(TILE + 1));
     r0 = std::max(0, static_cast<int>(std::ceil(lo)));
     r1 = std::min(nrows - 1, static_cast<int>(std::floor(hi)));
   }
@@ -149,10 +186,10 @@ struct Pair {
   Reach<S> reach;
 
   Pair() = default;
-  Pair(const Scene<S>& sc, int64_t g_, int x0, int y0, int ncols, int nrows)
+  Pair(const Scene<S>& sc, const Shape<S>* sh, int64_t g_, int x0, int y0, int ncols, int nrows)
       : g(g_), u(sc.means2d[2 * g_]), v(sc.means2d[2 * g_ + 1]), a(sc.conics[3 * g_]),
         b(sc.conics[3 * g_ + 1]), c(sc.conics[3 * g_ + 2]), o(sc.opacity[g_]),
-        reach(sc, u, v, a, b, c, o, x0, y0, ncols, nrows) {}
+        reach(sh[g_], u, v, b, c, x0, y0, ncols, nrows) {}
 };
 
 // Runs fn(tile, chunk) for every tile. Tiles are sorted heaviest first (their
@@ -162,8 +199,8 @@ struct Pair {
 // scratch in a fixed order, so the backward is bitwise reproducible for a given
 // thread count (a dynamic work queue makes runs differ in the last bits, which
 // the mapper's optimisation amplifies; resumed runs must equal uninterrupted ones).
-template <typename S, typename Fn>
-void for_each_tile(const Scene<S>& sc, int n_chunks, Fn&& fn) {
+template <typename S, typename Fn, typename Start>
+void for_each_tile(const Scene<S>& sc, int n_chunks, Fn&& fn, Start&& start) {
   const int n_tiles = sc.tiles_x * sc.tiles_y;
   std::vector<int32_t> order(n_tiles);
   std::iota(order.begin(), order.end(), 0);
@@ -172,6 +209,7 @@ void for_each_tile(const Scene<S>& sc, int n_chunks, Fn&& fn) {
   });
   at::parallel_for(0, n_chunks, 1, [&](int64_t begin, int64_t end) {
     for (int64_t chunk = begin; chunk < end; ++chunk) {
+      start(static_cast<int>(chunk));
       for (int i = static_cast<int>(chunk); i < n_tiles; i += n_chunks) {
         fn(order[i], static_cast<int>(chunk));
       }
@@ -180,7 +218,7 @@ void for_each_tile(const Scene<S>& sc, int n_chunks, Fn&& fn) {
 }
 
 template <typename S>
-void forward_tile(const Scene<S>& sc, int tile, const Images<S>& im) {
+void forward_tile(const Scene<S>& sc, const Shape<S>* sh, int tile, const Images<S>& im) {
   const int x0 = (tile % sc.tiles_x) * TILE, y0 = (tile / sc.tiles_x) * TILE;
   const int nrows = std::min(TILE, sc.height - y0), ncols = std::min(TILE, sc.width - x0);
   alignas(64) S T[TILE_PX];
@@ -200,15 +238,15 @@ void forward_tile(const Scene<S>& sc, int tile, const Images<S>& im) {
   const int start = sc.offsets[tile], end = sc.offsets[tile + 1];
   // The next pair's loads and rows (a chain of a log, square roots and divisions)
   // are computed before this pair's pixels, so that the core overlaps the two.
-  Pair<S> next = start < end ? Pair<S>(sc, sc.ids[start], x0, y0, ncols, nrows) : Pair<S>();
+  Pair<S> next = start < end ? Pair<S>(sc, sh, sc.ids[start], x0, y0, ncols, nrows) : Pair<S>();
   for (int j = start; j < end && rows_live > 0; ++j) {
     const Pair<S> cur = next;
-    if (j + 1 < end) next = Pair<S>(sc, sc.ids[j + 1], x0, y0, ncols, nrows);
+    if (j + 1 < end) next = Pair<S>(sc, sh, sc.ids[j + 1], x0, y0, ncols, nrows);
     const int64_t g = cur.g;
     const S u = cur.u, v = cur.v, a = cur.a, b = cur.b, c = cur.c, o = cur.o;
     const Reach<S>& reach = cur.reach;
     if (reach.r0 > reach.r1) continue;
-    const S* f_g = sc.feats + NF * g;
+    const S f_g[NF] = {sc.colors[3 * g], sc.colors[3 * g + 1], sc.colors[3 * g + 2], sc.depths[g]};
     const int32_t count = j - start + 1;
     const S ha = S(0.5) * a;
     for (int r = reach.r0; r <= reach.r1; ++r) {
@@ -266,7 +304,7 @@ void forward_tile(const Scene<S>& sc, int tile, const Images<S>& im) {
 }
 
 template <typename S>
-void backward_tile(const Scene<S>& sc, int tile, const ImageGrads<S>& gi, const S* t_final,
+void backward_tile(const Scene<S>& sc, const Shape<S>* sh, int tile, const ImageGrads<S>& gi, const S* t_final,
                    const S* depth_sum, const int32_t* last_in, S* gbuf, double* g_bg) {
   const int x0 = (tile % sc.tiles_x) * TILE, y0 = (tile / sc.tiles_x) * TILE;
   const int nrows = std::min(TILE, sc.height - y0), ncols = std::min(TILE, sc.width - x0);
@@ -316,16 +354,17 @@ void backward_tile(const Scene<S>& sc, int tile, const ImageGrads<S>& gi, const 
 
   const int start = sc.offsets[tile];
   // the next pair prepared before this one's pixels (see forward_tile)
-  Pair<S> next = max_last > 0 ? Pair<S>(sc, sc.ids[start + max_last - 1], x0, y0, ncols, nrows) : Pair<S>();
+  Pair<S> next = max_last > 0 ? Pair<S>(sc, sh, sc.ids[start + max_last - 1], x0, y0, ncols, nrows) : Pair<S>();
   for (int k = max_last - 1; k >= 0; --k) {
     const Pair<S> cur = next;
-    if (k > 0) next = Pair<S>(sc, sc.ids[start + k - 1], x0, y0, ncols, nrows);
+    if (k > 0) next = Pair<S>(sc, sh, sc.ids[start + k - 1], x0, y0, ncols, nrows);
     const int64_t g = cur.g;
     const S u = cur.u, v = cur.v, a = cur.a, b = cur.b, c = cur.c, o = cur.o;
     const Reach<S>& reach = cur.reach;
     if (reach.r0 > reach.r1) continue;
     S fv[NF];
-    for (int f = 0; f < NF; ++f) fv[f] = sc.feats[NF * g + f];
+    for (int f = 0; f < 3; ++f) fv[f] = sc.colors[3 * g + f];
+    fv[3] = sc.depths[g];
     const S ha = S(0.5) * a;
     // Per-lane partial sums over the rows, reduced once per (tile, Gaussian):
     // dL/dsigma times 1, ly, ly^2 (ly, lx: the pixel's offset from the tile's
@@ -395,11 +434,11 @@ void backward_tile(const Scene<S>& sc, int tile, const ImageGrads<S>& gi, const 
 }
 
 template <typename S>
-Scene<S> make_scene(const S* means2d, const S* conics, const S* opacity, const S* feats,
+Scene<S> make_scene(const S* means2d, const S* conics, const S* opacity, const S* colors, const S* depths,
                     const int32_t* offsets, const int32_t* ids, int64_t n, int32_t width,
                     int32_t height, double alpha_min, double alpha_max, double t_min,
                     double depth_alpha_min, const S* bg) {
-  Scene<S> sc{means2d, conics, opacity, feats, offsets, ids, n, width, height,
+  Scene<S> sc{means2d, conics, opacity, colors, depths, offsets, ids, n, width, height,
               (width + TILE - 1) / TILE, (height + TILE - 1) / TILE,
               static_cast<S>(alpha_min), static_cast<S>(alpha_max), static_cast<S>(t_min),
               static_cast<S>(depth_alpha_min), {S(0), S(0), S(0)}};
@@ -411,21 +450,53 @@ Scene<S> make_scene(const S* means2d, const S* conics, const S* opacity, const S
 template <typename S>
 int forward(const Scene<S>& sc, int32_t n_chunks, const Images<S>& im) {
   try {
-    for_each_tile(sc, n_chunks, [&](int tile, int) { forward_tile(sc, tile, im); });
+    const std::vector<Shape<S>> sh = shapes(sc);
+    for_each_tile(sc, n_chunks, [&](int tile, int) { forward_tile(sc, sh.data(), tile, im); }, [](int) {});
     return 0;
   } catch (const std::exception&) {
     return 1;
   }
 }
 
-// gbuf: (n_chunks, N, ND) zeroed; g_bg: (n_chunks, 3) zeroed, or null
+// Per-Gaussian gradients, one array per input of the forward.
+template <typename S>
+struct Grads {
+  S* means2d;   // (N, 2)
+  S* conics;    // (N, 3)
+  S* opacity;   // (N,)
+  S* colors;    // (N, 3)
+  S* depths;    // (N,)
+};
+
+// scratch: (n_chunks, N, ND), any content: each chunk zeroes its own and accumulates its tiles
+// there; then the chunks are summed per Gaussian in chunk order (bitwise reproducible for a given
+// thread count) into g. g_bg: (n_chunks, 3) zeroed, or null.
 template <typename S>
 int backward(const Scene<S>& sc, int32_t n_chunks, const ImageGrads<S>& gi, const S* t_final,
-             const S* depth_sum, const int32_t* last, S* gbuf, double* g_bg) {
+             const S* depth_sum, const int32_t* last, S* scratch, const Grads<S>& g, double* g_bg) {
   try {
-    for_each_tile(sc, n_chunks, [&](int tile, int chunk) {
-      backward_tile(sc, tile, gi, t_final, depth_sum, last, gbuf + chunk * sc.n * ND,
-                    g_bg ? g_bg + 3 * chunk : nullptr);
+    const int64_t per_chunk = sc.n * ND;
+    const std::vector<Shape<S>> sh = shapes(sc);
+    for_each_tile(
+        sc, n_chunks,
+        [&](int tile, int chunk) {
+          backward_tile(sc, sh.data(), tile, gi, t_final, depth_sum, last, scratch + chunk * per_chunk,
+                        g_bg ? g_bg + 3 * chunk : nullptr);
+        },
+        [&](int chunk) { std::fill_n(scratch + chunk * per_chunk, per_chunk, S(0)); });
+    at::parallel_for(0, sc.n, 2048, [&](int64_t begin, int64_t end) {
+      for (int64_t i = begin; i < end; ++i) {
+        S t[ND];
+        for (int d = 0; d < ND; ++d) t[d] = scratch[ND * i + d];
+        for (int c = 1; c < n_chunks; ++c)
+          for (int d = 0; d < ND; ++d) t[d] += scratch[c * per_chunk + ND * i + d];
+        g.means2d[2 * i] = t[0];
+        g.means2d[2 * i + 1] = t[1];
+        for (int d = 0; d < 3; ++d) g.conics[3 * i + d] = t[2 + d];
+        g.opacity[i] = t[5];
+        for (int d = 0; d < 3; ++d) g.colors[3 * i + d] = t[6 + d];
+        g.depths[i] = t[9];
+      }
     });
     return 0;
   } catch (const std::exception&) {
@@ -534,28 +605,33 @@ int64_t t2m_raster_count_pairs(const int64_t* rect, const int32_t* radii, int64_
     }                                                                                          \
   }                                                                                            \
   int t2m_raster_forward_##SUFFIX(const S* means2d, const S* conics, const S* opacity,       \
-                                  const S* feats, const int32_t* offsets, const int32_t* ids, \
+                                  const S* colors, const S* depths, const int32_t* offsets,   \
+                                  const int32_t* ids,                                          \
                                   int64_t n, int32_t width, int32_t height, double alpha_min,  \
                                   double alpha_max, double t_min, double depth_alpha_min,      \
                                   const S* bg, int32_t n_chunks, S* rgb, S* depth, S* alpha,   \
                                   S* depth_sum, S* t_final, int32_t* last) {                   \
-    const Scene<S> sc = make_scene(means2d, conics, opacity, feats, offsets, ids, n, width,    \
-                                   height, alpha_min, alpha_max, t_min, depth_alpha_min, bg);  \
+    const Scene<S> sc = make_scene(means2d, conics, opacity, colors, depths, offsets, ids, n,  \
+                                   width, height, alpha_min, alpha_max, t_min,                 \
+                                   depth_alpha_min, bg);                                       \
     return forward<S>(sc, n_chunks, Images<S>{rgb, depth, alpha, depth_sum, t_final, last});   \
   }                                                                                            \
   int t2m_raster_backward_##SUFFIX(const S* means2d, const S* conics, const S* opacity,      \
-                                   const S* feats, const int32_t* offsets,                    \
+                                   const S* colors, const S* depths, const int32_t* offsets,  \
                                    const int32_t* ids, int64_t n, int32_t width,              \
                                    int32_t height, double alpha_min, double alpha_max,        \
                                    double t_min, double depth_alpha_min, const S* bg,         \
                                    int32_t n_chunks, const S* g_rgb, const S* g_depth,        \
                                    const S* g_alpha, const S* g_depth_sum, const S* t_final,  \
-                                   const S* depth_sum, const int32_t* last, S* gbuf,          \
-                                   double* g_bg) {                                             \
-    const Scene<S> sc = make_scene(means2d, conics, opacity, feats, offsets, ids, n, width,    \
-                                   height, alpha_min, alpha_max, t_min, depth_alpha_min, bg);  \
+                                   const S* depth_sum, const int32_t* last, S* scratch,       \
+                                   S* g_means2d, S* g_conics, S* g_opacity, S* g_colors,       \
+                                   S* g_depths, double* g_bg) {                                \
+    const Scene<S> sc = make_scene(means2d, conics, opacity, colors, depths, offsets, ids, n,  \
+                                   width, height, alpha_min, alpha_max, t_min,                 \
+                                   depth_alpha_min, bg);                                       \
     return backward<S>(sc, n_chunks, ImageGrads<S>{g_rgb, g_depth, g_alpha, g_depth_sum},      \
-                       t_final, depth_sum, last, gbuf, g_bg);                                  \
+                       t_final, depth_sum, last, scratch,                                     \
+                       Grads<S>{g_means2d, g_conics, g_opacity, g_colors, g_depths}, g_bg);    \
   }
 
 T2M_RASTER_ENTRY(float, f32)
