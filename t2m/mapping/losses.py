@@ -31,6 +31,11 @@ _ROT_EPS = 1e-20
 def masked_l1(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     """Mean ``|pred − target|`` over the pixels where ``mask`` is True (paper §2.3, Ω_t).
 
+    One autograd node (when ``target`` needs no gradient, as in the mapper): the forward keeps
+    ``sign(pred − target) · mask`` and the backward is one multiply by it — the value and the
+    gradient bitwise those of ``(|pred − target| · mask).sum() / n`` under autograd, which takes
+    about ten image-sized ops forward and backward (≈ 1 ms per call at 640×480 on two cores).
+
     Args:
         pred, target: (H, W) or (H, W, C).
         mask: (H, W) bool; an all-False mask gives 0 (no pixel, no loss).
@@ -44,7 +49,28 @@ def masked_l1(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> t
         denom = m.sum() * pred.shape[-1]
     else:
         denom = m.sum()
-    return ((pred - target).abs() * m).sum() / denom.clamp_min(1.0)
+    denom = denom.clamp_min(1.0)
+    if target.requires_grad:
+        return ((pred - target).abs() * m).sum() / denom
+    return _MaskedL1.apply(pred, target.detach(), m, denom)
+
+
+class _MaskedL1(torch.autograd.Function):
+    """:func:`masked_l1` with a gradient to ``pred`` only."""
+
+    @staticmethod
+    def forward(ctx, pred: torch.Tensor, target: torch.Tensor, m: torch.Tensor,
+                denom: torch.Tensor) -> torch.Tensor:
+        d = pred - target
+        s = torch.sign(d).mul_(m)  # d/dpred of |d| m
+        ctx.save_for_backward(s, denom)
+        return d.mul_(s).sum() / denom  # d · sign(d) m = |d| m exactly
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, g: torch.Tensor) -> tuple[torch.Tensor, None, None, None]:
+        s, denom = ctx.saved_tensors
+        return s * (g / denom), None, None, None
 
 
 def rigidity_loss(p: torch.Tensor, p0: torch.Tensor, R: torch.Tensor, R0: torch.Tensor,

@@ -22,6 +22,28 @@ def test_masked_l1_value_and_empty_mask():
     assert float(losses.masked_l1(a, b, torch.zeros_like(m))) == 0.0
 
 
+
+def test_masked_l1_is_the_autograd_formula_bitwise_value_and_gradient():
+    """The one-node masked L1 gives exactly what (|pred - target| * mask).sum() / n gives under autograd."""
+    g = torch.Generator().manual_seed(3)
+    mask = torch.rand(24, 32, generator=g) > 0.4
+    for shape in [(24, 32, 3), (24, 32)]:
+        for dtype in (torch.float32, torch.float64):
+            pred = torch.rand(*shape, generator=g, dtype=dtype).requires_grad_()
+            target = torch.rand(*shape, generator=g, dtype=dtype)
+            m = mask.to(dtype)[..., None] if len(shape) == 3 else mask.to(dtype)
+            n = (m.sum() * (shape[-1] if len(shape) == 3 else 1)).clamp_min(1.0)
+            ref = ((pred - target).abs() * m).sum() / n
+            got = losses.masked_l1(pred, target, mask)
+            assert got.item() == ref.item()
+            (g_ref,) = torch.autograd.grad(7.0 * ref, pred)
+            (g_got,) = torch.autograd.grad(7.0 * got, pred)
+            assert torch.equal(g_got, g_ref)
+    # a target that needs its gradient gets it (the plain autograd formula)
+    pred, target = torch.zeros(4, 5, requires_grad=True), torch.full((4, 5), 0.5, requires_grad=True)
+    losses.masked_l1(pred, target, torch.ones(4, 5, dtype=torch.bool)).backward()
+    assert torch.allclose(target.grad, torch.full((4, 5), 1 / 20)) and torch.allclose(pred.grad, -target.grad)
+
 def _graph(seed=0):
     rng = np.random.default_rng(seed)
     P = rng.uniform(-0.01, 0.01, (20, 3))
