@@ -20,6 +20,7 @@ from __future__ import annotations
 import torch
 
 from t2m.geometry.se3 import quat_wxyz_to_matrix_torch
+from t2m.mapping.rasterizer import cpu as _cpu
 
 __all__ = ["masked_l1", "rigidity_loss", "isometry_loss", "rotation_loss", "track_loss",
            "pose_prior", "psnr", "apply_exposure"]
@@ -31,10 +32,12 @@ _ROT_EPS = 1e-20
 def masked_l1(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     """Mean ``|pred − target|`` over the pixels where ``mask`` is True (paper §2.3, Ω_t).
 
-    One autograd node (when ``target`` needs no gradient, as in the mapper): the forward keeps
-    ``sign(pred − target) · mask`` and the backward is one multiply by it — the value and the
-    gradient bitwise those of ``(|pred − target| · mask).sum() / n`` under autograd, which takes
-    about ten image-sized ops forward and backward (≈ 1 ms per call at 640×480 on two cores).
+    One autograd node when ``target`` needs no gradient (as in the mapper): the forward keeps
+    ``sign(pred − target) · mask`` and the backward is one multiply by it — the gradient bitwise
+    that of ``(|pred − target| · mask).sum() / n`` under autograd, which takes about ten
+    image-sized ops forward and backward. On the CPU with the C++ extension the forward is one
+    pass (``csrc/losses.cpp``; its sum in double, so the value may differ from torch's float32
+    sum in the last bits); elsewhere it is five torch ops (the same value bitwise).
 
     Args:
         pred, target: (H, W) or (H, W, C).
@@ -43,6 +46,8 @@ def masked_l1(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> t
     Returns:
         scalar; for (H, W, C) the mean over pixels and channels.
     """
+    if not target.requires_grad and _fused_l1_ok(pred, target, mask):
+        return _MaskedL1CPU.apply(pred, target, mask)
     m = mask.to(pred.dtype)
     if pred.ndim == 3:
         m = m[..., None]
@@ -55,8 +60,16 @@ def masked_l1(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> t
     return _MaskedL1.apply(pred, target.detach(), m, denom)
 
 
+def _fused_l1_ok(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> bool:
+    return (pred.device.type == "cpu" and target.device.type == "cpu" and mask.device.type == "cpu"
+            and pred.dtype in (torch.float32, torch.float64) and target.dtype == pred.dtype
+            and mask.dtype == torch.bool and target.shape == pred.shape and pred.ndim in (2, 3)
+            and tuple(mask.shape) == tuple(pred.shape[:2]) and (pred.ndim == 2 or pred.shape[2] in (1, 3))
+            and _cpu.load_extension() is not None)
+
+
 class _MaskedL1(torch.autograd.Function):
-    """:func:`masked_l1` with a gradient to ``pred`` only."""
+    """:func:`masked_l1` with a gradient to ``pred`` only (torch ops, any device)."""
 
     @staticmethod
     def forward(ctx, pred: torch.Tensor, target: torch.Tensor, m: torch.Tensor,
@@ -71,6 +84,24 @@ class _MaskedL1(torch.autograd.Function):
     def backward(ctx, g: torch.Tensor) -> tuple[torch.Tensor, None, None, None]:
         s, denom = ctx.saved_tensors
         return s * (g / denom), None, None, None
+
+
+class _MaskedL1CPU(torch.autograd.Function):
+    """:func:`masked_l1` by the C++ extension (CPU), with a gradient to ``pred`` only."""
+
+    @staticmethod
+    def forward(ctx, pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        total, count, s = _cpu.masked_l1_cpu(pred, target, mask)
+        n = max(count * (pred.shape[2] if pred.ndim == 3 else 1), 1)
+        denom = torch.tensor(float(n), dtype=pred.dtype)
+        ctx.save_for_backward(s, denom)
+        return torch.tensor(total / n, dtype=pred.dtype)
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, g: torch.Tensor) -> tuple[torch.Tensor, None, None]:
+        s, denom = ctx.saved_tensors
+        return s * (g / denom), None, None
 
 
 def rigidity_loss(p: torch.Tensor, p0: torch.Tensor, R: torch.Tensor, R0: torch.Tensor,

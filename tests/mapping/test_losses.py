@@ -7,6 +7,7 @@ import torch
 
 from t2m.geometry.se3 import so3_exp_torch
 from t2m.mapping import losses
+from t2m.mapping.rasterizer import cpu
 from t2m.mapping.deformation import AnchorDeformation
 
 
@@ -23,26 +24,39 @@ def test_masked_l1_value_and_empty_mask():
 
 
 
-def test_masked_l1_is_the_autograd_formula_bitwise_value_and_gradient():
-    """The one-node masked L1 gives exactly what (|pred - target| * mask).sum() / n gives under autograd."""
+def test_masked_l1_is_the_autograd_formula_value_and_gradient(monkeypatch):
+    """The one-node masked L1 gives what (|pred - target| * mask).sum() / n gives under autograd.
+
+    The gradient bitwise on both paths; the value bitwise on the torch path and to float32
+    rounding on the C++ one (its sum in double).
+    """
     g = torch.Generator().manual_seed(3)
     mask = torch.rand(24, 32, generator=g) > 0.4
-    for shape in [(24, 32, 3), (24, 32)]:
-        for dtype in (torch.float32, torch.float64):
-            pred = torch.rand(*shape, generator=g, dtype=dtype).requires_grad_()
-            target = torch.rand(*shape, generator=g, dtype=dtype)
-            m = mask.to(dtype)[..., None] if len(shape) == 3 else mask.to(dtype)
-            n = (m.sum() * (shape[-1] if len(shape) == 3 else 1)).clamp_min(1.0)
-            ref = ((pred - target).abs() * m).sum() / n
-            got = losses.masked_l1(pred, target, mask)
-            assert got.item() == ref.item()
-            (g_ref,) = torch.autograd.grad(7.0 * ref, pred)
-            (g_got,) = torch.autograd.grad(7.0 * got, pred)
-            assert torch.equal(g_got, g_ref)
+    for fused in (True, False):
+        if not fused:
+            monkeypatch.setattr(losses, "_fused_l1_ok", lambda *a: False)
+        for shape in [(24, 32, 3), (24, 32)]:
+            for dtype in (torch.float32, torch.float64):
+                pred = torch.rand(*shape, generator=g, dtype=dtype).requires_grad_()
+                target = torch.rand(*shape, generator=g, dtype=dtype)
+                m = mask.to(dtype)[..., None] if len(shape) == 3 else mask.to(dtype)
+                n = (m.sum() * (shape[-1] if len(shape) == 3 else 1)).clamp_min(1.0)
+                ref = ((pred - target).abs() * m).sum() / n
+                got = losses.masked_l1(pred, target, mask)
+                if fused and cpu.load_extension() is not None:
+                    assert type(got.grad_fn).__name__ == "_MaskedL1CPUBackward"
+                    assert abs(got.item() - ref.item()) <= 2e-7 * ref.item()
+                else:
+                    assert got.item() == ref.item()
+                (g_ref,) = torch.autograd.grad(7.0 * ref, pred)
+                (g_got,) = torch.autograd.grad(7.0 * got, pred)
+                assert torch.equal(g_got, g_ref)
+                assert losses.masked_l1(pred, target, torch.zeros_like(mask)).item() == 0.0
     # a target that needs its gradient gets it (the plain autograd formula)
     pred, target = torch.zeros(4, 5, requires_grad=True), torch.full((4, 5), 0.5, requires_grad=True)
     losses.masked_l1(pred, target, torch.ones(4, 5, dtype=torch.bool)).backward()
     assert torch.allclose(target.grad, torch.full((4, 5), 1 / 20)) and torch.allclose(pred.grad, -target.grad)
+
 
 def _graph(seed=0):
     rng = np.random.default_rng(seed)

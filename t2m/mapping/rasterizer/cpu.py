@@ -54,11 +54,12 @@ from t2m.mapping.rasterizer.projection import (
 )
 
 __all__ = ["NUM_FEATURES", "load_extension", "extension_error", "composite_cpu", "bin_gaussians_cpu",
-           "project_cpu", "deform_cpu"]
+           "project_cpu", "deform_cpu", "masked_l1_cpu"]
 
 logger = logging.getLogger(__name__)
 
-_SOURCES = tuple(Path(__file__).with_name("csrc") / f for f in ("rasterize.cpp", "project.cpp", "deform.cpp"))
+_SOURCES = tuple(Path(__file__).with_name("csrc") / f
+                 for f in ("rasterize.cpp", "project.cpp", "deform.cpp", "losses.cpp"))
 _ABI_VERSION = 5
 # Features composited per Gaussian: R, G, B and camera depth (fixed in the C++ code).
 NUM_FEATURES = 4
@@ -144,6 +145,8 @@ def _bind(lib: ctypes.CDLL) -> ctypes.CDLL:
         dbwd.argtypes, dbwd.restype = [ptr] * 4 + [i64, i32, i64, i32] + [ptr] * 4, ctypes.c_int
         bins = getattr(lib, f"t2m_raster_bin_{suffix}")
         bins.argtypes, bins.restype = [ptr] * 3 + [i64, i32, i32, ptr, ptr], ctypes.c_int
+        l1 = getattr(lib, f"t2m_masked_l1_{suffix}")
+        l1.argtypes, l1.restype = [ptr] * 3 + [i64, i32, i32] + [ptr] * 3, ctypes.c_int
     lib.t2m_raster_count_pairs.argtypes, lib.t2m_raster_count_pairs.restype = [ptr, ptr, i64], i64
     for fn in ("abi_version", "tile_size", "num_features", "grad_slots"):
         getattr(lib, f"t2m_raster_{fn}").restype = ctypes.c_int
@@ -457,3 +460,33 @@ def deform_cpu(means: torch.Tensor, quats: torch.Tensor, translation: torch.Tens
     if _state["lib"] is None:
         raise RuntimeError("t2m rasterizer: the C++ extension is not loaded")
     return _DeformCPU.apply(means, quats, translation, dquat, idx, w)
+
+
+def masked_l1_cpu(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> tuple[float, int, torch.Tensor]:
+    """``csrc/losses.cpp``: the masked L1's sum, its pixel count and ``sign(pred − target) · mask``.
+
+    ``pred`` and ``target`` (H, W) or (H, W, C) with C in (1, 3), one float dtype, CPU; ``mask``
+    (H, W) bool. The sum over the masked pixels of ``|pred − target|`` over the channels, in
+    double (fixed chunks and blocks: bitwise reproducible for a given thread count). Needs
+    :func:`load_extension` to have succeeded.
+    """
+    lib = _state["lib"]
+    if lib is None:
+        raise RuntimeError("t2m rasterizer: the C++ extension is not loaded")
+    dt = pred.dtype
+    p, t = pred.detach().contiguous(), target.detach().to(dt).contiguous()
+    m = mask.contiguous().view(torch.uint8)
+    channels = 1 if pred.ndim == 2 else pred.shape[-1]
+    n_pixels = m.numel()
+    n_chunks = max(1, min(torch.get_num_threads(), n_pixels))
+    sign_mask = torch.empty_like(p)
+    sums = torch.empty(n_chunks, dtype=torch.float64)
+    counts = torch.empty(n_chunks, dtype=torch.int64)
+    fn = lib.t2m_masked_l1_f32 if dt == torch.float32 else lib.t2m_masked_l1_f64
+    rc = fn(_p(p), _p(t), _p(m), n_pixels, channels, n_chunks, _p(sign_mask), _p(sums), _p(counts))
+    if rc != 0:
+        raise RuntimeError("t2m rasterizer: C++ masked L1 failed")
+    total = 0.0
+    for x in sums.tolist():  # in chunk order
+        total += x
+    return total, int(counts.sum()), sign_mask
