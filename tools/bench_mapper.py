@@ -457,7 +457,7 @@ def _profile_case(W: int, H: int, n: int, reps: int, warmup: int) -> dict:
         ref = m._anchor_reference()
         groups = m._scene_groups() + m._deformation_groups()
         groups.append({"params": [delta_xi], "lr": m.cfg.lr_pose_joint, "name": "delta_xi"})
-        opt = torch.optim.Adam(groups, eps=1e-15)
+        opt = m._adam(groups)
         freeze = 1.0 - torch.sigmoid(m.cfg.freeze_slope * (m.gaussians.visits.to(m.dtype) - m.cfg.freeze_visits))
         return opt, delta_xi, ref, freeze
 

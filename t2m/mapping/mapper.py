@@ -715,6 +715,13 @@ class Mapper:
         return self._perturb(delta_xi * self._xi_scale, T_c_w_init)
 
     @staticmethod
+    def _adam(groups: list[dict]) -> torch.optim.Adam:
+        """The scene optimiser: Adam, fused (one kernel over all the groups' elements: 10k Gaussians
+        1.08 -> 0.54 ms a step, 60k 2.6-4.9 -> 0.93 ms on 2 cores; float32 within an ulp of the
+        for-loop step)."""
+        return torch.optim.Adam(groups, eps=1e-15, fused=True)
+
+    @staticmethod
     def _perturb(xi: torch.Tensor, T: torch.Tensor) -> torch.Tensor:
         """``exp(ξ^) T``: one autograd node on the CPU (≈ 0.8 ms less per iteration), else torch ops."""
         if xi.device.type == "cpu" and T.device.type == "cpu" and xi.dtype == T.dtype:
@@ -954,9 +961,7 @@ class Mapper:
         if tg.exposure is not None:
             tg.exposure = tg.exposure.detach().clone().requires_grad_(True)
             groups.append({"params": [tg.exposure], "lr": self.cfg.lr_exposure, "name": "exposure"})
-        # fused: one kernel over all the groups' elements (10k Gaussians: 1.08 -> 0.54 ms a step, 60k:
-        # 2.6-4.9 -> 0.93 ms on 2 cores); float32 results within an ulp of the for-loop step
-        opt = torch.optim.Adam(groups, eps=1e-15, fused=True)
+        opt = self._adam(groups)
         if tg.curve is not None:  # the PSNR after the initialisation, before any step
             tg.curve.append(self._psnr_now(self._current_T_c_w_t(delta_xi, tg.T_c_w_init), tg.image, tg.color_mask))
         coarse = self.cfg.coarse_iterations_first if seeding else self.cfg.coarse_iterations
