@@ -631,8 +631,8 @@ def se3_perturb_torch(xi: torch.Tensor, T: torch.Tensor) -> torch.Tensor:
     the adjoint of the exponential's Fréchet derivative, ``L(X^T, G Tᵀ)`` with
     X = ξ^, read off the top-right block of ``expm([[Xᵀ, G Tᵀ], [0, Xᵀ]])`` (an
     8×8 exponential) — exact at ξ = 0 and everywhere else. A pose optimiser's
-    hot path (the mapper's δξ, once per iteration): ≈ 0.2 ms forward and backward
-    where ``se3_exp_torch(xi) @ T`` builds about 40 small autograd ops (≈ 1 ms on
+    hot path (the mapper's δξ, once per iteration): ≈ 0.4 ms forward and backward
+    where ``se3_exp_torch(xi) @ T`` builds about 40 small autograd ops (≈ 1.1 ms on
     two CPU cores). CPU tensors (other devices, or a batch: ``se3_exp_torch``);
     first-order gradients only. Values are not checked (hot path).
 
@@ -655,6 +655,8 @@ def _expm_series(A: torch.Tensor, x: float) -> torch.Tensor:
     ``x^(k-1) / (k-1)! |E|``, so the series stops where that falls below 1e-17 (six terms
     for the mapper's |ξ| ≈ 1e-3). A is first divided by ``2^s`` so that x <= 1/2.
     """
+    if not math.isfinite(x):  # a non-finite twist: a NaN pose, for the caller's finiteness check
+        return torch.full_like(A, float("nan"))
     s = max(0, math.ceil(math.log2(x / 0.5))) if x > 0.5 else 0
     if s:
         A, x = A / 2.0 ** s, x / 2.0 ** s

@@ -723,7 +723,7 @@ class Mapper:
 
     @staticmethod
     def _perturb(xi: torch.Tensor, T: torch.Tensor) -> torch.Tensor:
-        """``exp(ξ^) T``: one autograd node on the CPU (≈ 0.8 ms less per iteration), else torch ops."""
+        """``exp(ξ^) T``: one autograd node on the CPU (≈ 0.7 ms less per iteration), else torch ops."""
         if xi.device.type == "cpu" and T.device.type == "cpu" and xi.dtype == T.dtype:
             return se3_perturb_torch(xi, T)
         return se3_exp_torch(xi, check_finite=False) @ T

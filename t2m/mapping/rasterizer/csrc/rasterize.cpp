@@ -106,16 +106,6 @@ struct ImageGrads {
   const S* depth_sum;
 };
 
-// The tile rows [r0, r1] that Gaussian g can reach with alpha >= alpha_min,
-// i.e. where its ellipse E = {d : d^T conic d <= q}, q = 2 ln(opacity / alpha_min),
-// meets the tile's column strip [x_lo, x_hi]. E ∩ strip is convex, so the rows
-// it spans form one interval, and every row in it has a reachable column.
-// On the column at offset dx, E spans dy in (-b dx ± sqrt(c q - det dx^2)) / c;
-// the upper end is concave in dx with its maximum at E's top point
-// dx = -b ry / a (ry = sqrt(q a / det)), so the highest row of E ∩ strip is
-// the upper end at that point clamped into the strip (likewise the lowest).
-// The bounds are widened a little so that rounding never drops a row that the
-// per-pixel test would keep.
 // The tile-independent part of a Gaussian's reach (see Reach), computed once per
 // Gaussian before the tiles: q, the ellipse's half extents and its top point.
 template <typename S>
