@@ -355,6 +355,11 @@ def test_se3_perturb_torch_rejects_what_it_cannot_take():
         se3_perturb_torch(torch.zeros(2, 6), torch.eye(4))
     with pytest.raises(InputError, match="se3_perturb_torch"):
         se3_perturb_torch(torch.zeros(6, dtype=torch.float64), torch.eye(4))
+    # a non-finite twist gives a NaN pose (the mapper's finiteness check stops there), not an exception
+    x = torch.tensor([float("inf"), 0, 0, 0, 0, 0], requires_grad=True)
+    out = se3_perturb_torch(x, torch.eye(4))
+    out.sum().backward()
+    assert torch.isnan(out).all() and torch.isnan(x.grad).all()
 
 
 def test_gradcheck_se3_log_torch():
