@@ -37,6 +37,7 @@
 #include <cstdint>
 #include <exception>
 #include <numeric>
+#include <utility>
 #include <vector>
 
 namespace {
@@ -542,24 +543,53 @@ std::vector<int32_t> depth_order(const S* depth, const int32_t* radii, int64_t n
 
 // Tile lists by a counting sort: Gaussians visited front to back (depth_order),
 // each appended to every tile of its rectangle, so each list is in depth order.
+// Both passes run on contiguous chunks of that order, one per thread, with a count
+// per (chunk, tile): chunk c's entries of a tile go after those of chunks < c, so
+// the lists are the same as a single pass's, whatever the thread count.
 template <typename S>
 void bin_tiles(const S* depth, const int64_t* rect, const int32_t* radii, int64_t n,
                int32_t tiles_x, int32_t n_tiles, int32_t* offsets, int32_t* ids) {
   const std::vector<int32_t> order = depth_order(depth, radii, n);
-  std::vector<int32_t> cursor(n_tiles + 1, 0);
-  for (const int32_t g : order) {
-    const int64_t* r = rect + 4 * g;
-    for (int64_t ty = r[1] / TILE; ty <= r[3] / TILE; ++ty)
-      for (int64_t tx = r[0] / TILE; tx <= r[2] / TILE; ++tx) ++cursor[ty * tiles_x + tx + 1];
+  const int64_t m = static_cast<int64_t>(order.size());
+  const int n_chunks = static_cast<int>(std::max<int64_t>(1, std::min<int64_t>(at::get_num_threads(), m / 4096)));
+  // cursor[c * (n_tiles + 1) + t + 1]: chunk c's entries in tile t, then where chunk c writes in it
+  std::vector<int32_t> cursor(static_cast<size_t>(n_chunks) * (n_tiles + 1), 0);
+  auto chunk_range = [&](int c) { return std::pair<int64_t, int64_t>(m * c / n_chunks, m * (c + 1) / n_chunks); };
+  at::parallel_for(0, n_chunks, 1, [&](int64_t cb, int64_t ce) {
+    for (int64_t c = cb; c < ce; ++c) {
+      int32_t* cur = cursor.data() + c * (n_tiles + 1);
+      const auto [begin, end] = chunk_range(static_cast<int>(c));
+      for (int64_t i = begin; i < end; ++i) {
+        const int64_t* r = rect + 4 * order[i];
+        for (int64_t ty = r[1] / TILE; ty <= r[3] / TILE; ++ty)
+          for (int64_t tx = r[0] / TILE; tx <= r[2] / TILE; ++tx) ++cur[ty * tiles_x + tx + 1];
+      }
+    }
+  });
+  // offsets: the tiles' starts; each chunk's cursor: its start within each tile
+  int32_t total = 0;
+  for (int32_t t = 0; t < n_tiles; ++t) {
+    offsets[t] = total;
+    for (int c = 0; c < n_chunks; ++c) {
+      int32_t* cell = cursor.data() + c * (n_tiles + 1) + t + 1;
+      const int32_t count = *cell;
+      *cell = total;
+      total += count;
+    }
   }
-  for (int32_t t = 0; t < n_tiles; ++t) cursor[t + 1] += cursor[t];
-  std::copy(cursor.begin(), cursor.end(), offsets);
-  for (const int32_t g : order) {
-    const int64_t* r = rect + 4 * g;
-    for (int64_t ty = r[1] / TILE; ty <= r[3] / TILE; ++ty)
-      for (int64_t tx = r[0] / TILE; tx <= r[2] / TILE; ++tx)
-        ids[cursor[ty * tiles_x + tx]++] = static_cast<int32_t>(g);
-  }
+  offsets[n_tiles] = total;
+  at::parallel_for(0, n_chunks, 1, [&](int64_t cb, int64_t ce) {
+    for (int64_t c = cb; c < ce; ++c) {
+      int32_t* cur = cursor.data() + c * (n_tiles + 1) + 1;
+      const auto [begin, end] = chunk_range(static_cast<int>(c));
+      for (int64_t i = begin; i < end; ++i) {
+        const int32_t g = order[i];
+        const int64_t* r = rect + 4 * g;
+        for (int64_t ty = r[1] / TILE; ty <= r[3] / TILE; ++ty)
+          for (int64_t tx = r[0] / TILE; tx <= r[2] / TILE; ++tx) ids[cur[ty * tiles_x + tx]++] = g;
+      }
+    }
+  });
 }
 
 }  // namespace
