@@ -125,7 +125,7 @@ def worker(backend: str, n: int, width: int, height: int, reps: int, warmup: int
                 p.grad = None
             xi = torch.zeros(6, requires_grad=True)
             t_start, c_start = time.perf_counter(), time.process_time()
-            T_c_w = se3_perturb_torch(xi, T0)  # as the mapper's pose (Mapper._perturb)
+            T_c_w = se3_perturb_torch(xi, T0)  # as the mapper's pose (Mapper._pose)
             out = render(*params, K, T_c_w, width, height, 0.5, backend="cpu" if v in CPU_VARIANTS else v,
                          check_inputs=False)
             loss = (out.rgb * w_rgb).sum() + (out.depth * w_d).sum() + out.alpha.sum()

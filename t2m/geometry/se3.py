@@ -633,17 +633,19 @@ def se3_perturb_torch(xi: torch.Tensor, T: torch.Tensor) -> torch.Tensor:
     8×8 exponential) — exact at ξ = 0 and everywhere else. A pose optimiser's
     hot path (the mapper's δξ, once per iteration): ≈ 0.4 ms forward and backward
     where ``se3_exp_torch(xi) @ T`` builds about 40 small autograd ops (≈ 1.1 ms on
-    two CPU cores). CPU tensors (other devices, or a batch: ``se3_exp_torch``);
-    first-order gradients only. Values are not checked (hot path).
+    two CPU cores). On other devices it is ``se3_exp_torch(xi) @ T`` (torch ops, no
+    host round trip); first-order gradients only on the CPU. Values are not checked (hot path).
 
     Args:
-        xi: (6,) float32/float64 twist [ρ, φ], CPU.
-        T: (4, 4) pose of the same dtype, CPU; either may require grad.
+        xi: (6,) float32/float64 twist [ρ, φ].
+        T: (4, 4) pose of the same dtype and device; either may require grad.
     """
-    if (xi.shape != (6,) or T.shape != (4, 4) or xi.device.type != "cpu" or T.device.type != "cpu"
+    if (xi.shape != (6,) or T.shape != (4, 4) or xi.device != T.device
             or xi.dtype != T.dtype or xi.dtype not in (torch.float32, torch.float64)):
-        raise InputError(f"se3_perturb_torch: needs xi (6,) and T (4, 4) CPU tensors of one float dtype, got "
-                         f"{tuple(xi.shape)} {xi.dtype} {xi.device} and {tuple(T.shape)} {T.dtype} {T.device}")
+        raise InputError(f"se3_perturb_torch: needs xi (6,) and T (4, 4) tensors of one float dtype and device, "
+                         f"got {tuple(xi.shape)} {xi.dtype} {xi.device} and {tuple(T.shape)} {T.dtype} {T.device}")
+    if xi.device.type != "cpu":
+        return _se3_exp(xi) @ T
     return _Perturb.apply(xi, T)
 
 

@@ -46,18 +46,18 @@ def masked_l1(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> t
     Returns:
         scalar; for (H, W, C) the mean over pixels and channels.
     """
-    if not target.requires_grad and _fused_l1_ok(pred, target, mask):
-        return _MaskedL1CPU.apply(pred, target, mask)
+    if target.requires_grad:
+        m, denom = _weights(pred, mask)
+        return ((pred - target).abs() * m).sum() / denom
+    return _MaskedL1.apply(pred, target, mask)
+
+
+def _weights(pred: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The mask as ``pred``'s dtype, broadcastable to it, and the number of values it selects (>= 1)."""
     m = mask.to(pred.dtype)
     if pred.ndim == 3:
-        m = m[..., None]
-        denom = m.sum() * pred.shape[-1]
-    else:
-        denom = m.sum()
-    denom = denom.clamp_min(1.0)
-    if target.requires_grad:
-        return ((pred - target).abs() * m).sum() / denom
-    return _MaskedL1.apply(pred, target.detach(), m, denom)
+        return m[..., None], (m.sum() * pred.shape[-1]).clamp_min(1.0)
+    return m, m.sum().clamp_min(1.0)
 
 
 def _fused_l1_ok(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> bool:
@@ -69,33 +69,22 @@ def _fused_l1_ok(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -
 
 
 class _MaskedL1(torch.autograd.Function):
-    """:func:`masked_l1` with a gradient to ``pred`` only (torch ops, any device)."""
-
-    @staticmethod
-    def forward(ctx, pred: torch.Tensor, target: torch.Tensor, m: torch.Tensor,
-                denom: torch.Tensor) -> torch.Tensor:
-        d = pred - target
-        s = torch.sign(d).mul_(m)  # d/dpred of |d| m
-        ctx.save_for_backward(s, denom)
-        return d.mul_(s).sum() / denom  # d · sign(d) m = |d| m exactly
-
-    @staticmethod
-    @torch.autograd.function.once_differentiable
-    def backward(ctx, g: torch.Tensor) -> tuple[torch.Tensor, None, None, None]:
-        s, denom = ctx.saved_tensors
-        return s * (g / denom), None, None, None
-
-
-class _MaskedL1CPU(torch.autograd.Function):
-    """:func:`masked_l1` by the C++ extension (CPU), with a gradient to ``pred`` only."""
+    """:func:`masked_l1` with a gradient to ``pred`` only: the C++ pass on the CPU, else torch ops."""
 
     @staticmethod
     def forward(ctx, pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-        total, count, s = _cpu.masked_l1_cpu(pred, target, mask)
-        n = max(count * (pred.shape[2] if pred.ndim == 3 else 1), 1)
-        denom = torch.tensor(float(n), dtype=pred.dtype)
+        if _fused_l1_ok(pred, target, mask):
+            total, count, s = _cpu.masked_l1_cpu(pred, target, mask)
+            n = max(count * (pred.shape[2] if pred.ndim == 3 else 1), 1)
+            denom = torch.tensor(float(n), dtype=pred.dtype)
+            value = torch.tensor(total / n, dtype=pred.dtype)
+        else:
+            m, denom = _weights(pred, mask)
+            d = pred - target
+            s = torch.sign(d).mul_(m)  # d/dpred of |d| m
+            value = d.mul_(s).sum() / denom  # d · sign(d) m = |d| m exactly
         ctx.save_for_backward(s, denom)
-        return torch.tensor(total / n, dtype=pred.dtype)
+        return value
 
     @staticmethod
     @torch.autograd.function.once_differentiable

@@ -69,7 +69,7 @@ from t2m.checks import as_image, as_intrinsics, as_mask, as_pose
 from t2m.config import Config, MappingConfig
 from t2m.errors import InputError
 from t2m.geometry.align import MAPPER_LIFT_LIMITS, lift_correspondences
-from t2m.geometry.se3 import se3_exp, se3_exp_torch, se3_inverse, se3_perturb_torch
+from t2m.geometry.se3 import se3_exp, se3_inverse, se3_perturb_torch
 from t2m.imageops import specular_mask
 from t2m.mapping import losses
 from t2m.mapping.deformation import AnchorDeformation, DeformationHistory, anchor_weights
@@ -712,7 +712,7 @@ class Mapper:
         """``T_c_w = exp(δξ^) T_c_w^init`` (paper eq. 3, δξ in its scaled parametrisation), in the graph."""
         if delta_xi is None:
             return T_c_w_init
-        return self._perturb(delta_xi * self._xi_scale, T_c_w_init)
+        return se3_perturb_torch(delta_xi * self._xi_scale, T_c_w_init)
 
     @staticmethod
     def _adam(groups: list[dict]) -> torch.optim.Adam:
@@ -721,12 +721,6 @@ class Mapper:
         for-loop step)."""
         return torch.optim.Adam(groups, eps=1e-15, fused=True)
 
-    @staticmethod
-    def _perturb(xi: torch.Tensor, T: torch.Tensor) -> torch.Tensor:
-        """``exp(ξ^) T``: one autograd node on the CPU (≈ 0.7 ms less per iteration), else torch ops."""
-        if xi.device.type == "cpu" and T.device.type == "cpu" and xi.dtype == T.dtype:
-            return se3_perturb_torch(xi, T)
-        return se3_exp_torch(xi, check_finite=False) @ T
 
     def _loss(self, tg: _Targets, out: Any, T_c_w: torch.Tensor, *, delta_xi: torch.Tensor | None,
               track: tuple[torch.Tensor, torch.Tensor] | None, ref: _AnchorRef | None,
@@ -1009,7 +1003,7 @@ class Mapper:
         if delta_xi is None:
             return T_c_w_init
         with torch.no_grad():
-            return self._perturb(delta_xi.detach() * self._xi_scale, T_c_w_init)
+            return se3_perturb_torch(delta_xi.detach() * self._xi_scale, T_c_w_init)
 
     def _current_T_c_w(self, delta_xi: torch.Tensor | None, T_c_w_init: np.ndarray) -> np.ndarray:
         """float64 ``exp(δξ^) T_c_w_init`` (δξ in its scaled parametrisation)."""

@@ -32,6 +32,9 @@ def test_masked_l1_is_the_autograd_formula_value_and_gradient(monkeypatch):
     """
     g = torch.Generator().manual_seed(3)
     mask = torch.rand(24, 32, generator=g) > 0.4
+    calls = []
+    c_pass = cpu.masked_l1_cpu
+    monkeypatch.setattr(cpu, "masked_l1_cpu", lambda *a: calls.append(1) or c_pass(*a))
     for fused in (True, False):
         if not fused:
             monkeypatch.setattr(losses, "_fused_l1_ok", lambda *a: False)
@@ -42,12 +45,14 @@ def test_masked_l1_is_the_autograd_formula_value_and_gradient(monkeypatch):
                 m = mask.to(dtype)[..., None] if len(shape) == 3 else mask.to(dtype)
                 n = (m.sum() * (shape[-1] if len(shape) == 3 else 1)).clamp_min(1.0)
                 ref = ((pred - target).abs() * m).sum() / n
+                n_calls = len(calls)
                 got = losses.masked_l1(pred, target, mask)
+                assert type(got.grad_fn).__name__ == "_MaskedL1Backward"
                 if fused and cpu.load_extension() is not None:
-                    assert type(got.grad_fn).__name__ == "_MaskedL1CPUBackward"
+                    assert len(calls) == n_calls + 1  # the C++ pass ran
                     assert abs(got.item() - ref.item()) <= 2e-7 * ref.item()
                 else:
-                    assert got.item() == ref.item()
+                    assert len(calls) == n_calls and got.item() == ref.item()
                 (g_ref,) = torch.autograd.grad(7.0 * ref, pred)
                 (g_got,) = torch.autograd.grad(7.0 * got, pred)
                 assert torch.equal(g_got, g_ref)

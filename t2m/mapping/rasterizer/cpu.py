@@ -486,7 +486,4 @@ def masked_l1_cpu(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) 
     rc = fn(_p(p), _p(t), _p(m), n_pixels, channels, n_chunks, _p(sign_mask), _p(sums), _p(counts))
     if rc != 0:
         raise RuntimeError("t2m rasterizer: C++ masked L1 failed")
-    total = 0.0
-    for x in sums.tolist():  # in chunk order
-        total += x
-    return total, int(counts.sum()), sign_mask
+    return float(_sum_chunks(sums)), int(counts.sum()), sign_mask
