@@ -20,6 +20,14 @@ Only the command line applies this (``t2m.cli`` imports it first, and
 library or a notebook changes no environment variable. Programs that import
 t2m can call :func:`configure_openmp` themselves before ``import torch``.
 
+The entry point also sets glibc's allocator thresholds (:func:`configure_malloc`): each
+mapper iteration allocates and frees a dozen image-sized buffers (a 640×480 RGB float
+image is 3.7 MB), and with glibc's defaults such blocks go back to the kernel when freed
+(``mmap`` above the threshold, ``brk`` trimming of the heap's top) and come back as
+zeroed pages on the next write: 130–1900 page faults and 0.6–7.5 ms of system time per
+iteration, measured (``docs/rasterizer.md``, "Page faults"). Keeping freed blocks up to
+32 MB in the heap removes them.
+
 This module must not import torch (or anything that does); a test pins it.
 """
 
@@ -28,7 +36,7 @@ from __future__ import annotations
 import math
 import os
 
-__all__ = ["configure_openmp", "usable_cpus", "WAIT_POLICY", "THREADS_VAR"]
+__all__ = ["configure_openmp", "configure_malloc", "usable_cpus", "WAIT_POLICY", "THREADS_VAR"]
 
 # The policy set when the user has not chosen one.
 WAIT_POLICY = "PASSIVE"
@@ -36,6 +44,12 @@ WAIT_POLICY = "PASSIVE"
 THREADS_VAR = "T2M_THREADS"
 
 _CGROUP_CPU_MAX = "/sys/fs/cgroup/cpu.max"
+
+# glibc mallopt parameters (malloc.h) and the values the entry point sets
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
+MMAP_THRESHOLD = 32 * 1024 * 1024  # glibc's largest allowed value on 64-bit (HEAP_MAX_SIZE / 2)
+TRIM_THRESHOLD = 256 * 1024 * 1024  # free memory kept at the heap's top before it is returned
+_MALLOC_VARS = ("MALLOC_MMAP_THRESHOLD_", "MALLOC_TRIM_THRESHOLD_", "GLIBC_TUNABLES")
 
 
 def _cgroup_quota(path: str = _CGROUP_CPU_MAX) -> int | None:
@@ -97,3 +111,35 @@ def configure_openmp(environ: dict[str, str] | None = None) -> dict[str, str]:
         source = "auto"
     return {"OMP_WAIT_POLICY": env["OMP_WAIT_POLICY"], "OMP_NUM_THREADS": env["OMP_NUM_THREADS"],
             "source": source}
+
+
+def configure_malloc(environ: dict[str, str] | None = None, libc: object | None = None) -> dict[str, object]:
+    """Keep freed image-sized blocks in glibc's heap: ``mallopt`` of the mmap and trim thresholds.
+
+    Takes effect at once, for later allocations (unlike the environment variables, which
+    glibc reads at start-up). Skipped when the user tuned the allocator
+    (``MALLOC_MMAP_THRESHOLD_``, ``MALLOC_TRIM_THRESHOLD_`` or ``GLIBC_TUNABLES`` set),
+    when ``T2M_MALLOC=0``, and where the C library is not glibc (``mallopt`` missing).
+
+    Returns:
+        ``{"applied": bool, "why": str}``, what was done and why.
+    """
+    env = os.environ if environ is None else environ
+    if env.get("T2M_MALLOC", "").strip() == "0":
+        return {"applied": False, "why": "T2M_MALLOC=0"}
+    user = [v for v in _MALLOC_VARS if env.get(v)]
+    if user:
+        return {"applied": False, "why": f"set by the user ({', '.join(user)})"}
+    if libc is None:
+        import ctypes
+        try:
+            libc = ctypes.CDLL(None)
+            libc.gnu_get_libc_version  # noqa: B018 - glibc only
+        except (OSError, AttributeError):
+            return {"applied": False, "why": "not glibc"}
+    try:
+        ok = libc.mallopt(_M_MMAP_THRESHOLD, MMAP_THRESHOLD) == 1 and libc.mallopt(
+            _M_TRIM_THRESHOLD, TRIM_THRESHOLD) == 1
+    except AttributeError:
+        return {"applied": False, "why": "no mallopt"}
+    return {"applied": bool(ok), "why": "mallopt" if ok else "mallopt refused the values"}

@@ -114,3 +114,61 @@ def test_cgroup_quota_caps_the_count(tmp_path, text, want):
     assert _env._cgroup_quota(str(f)) == want
     n = _env.usable_cpus(str(f))
     assert n >= 1 and (want is None or n <= want)
+
+
+class _FakeLibc:
+    """mallopt recorder: returns 1 (success) like glibc for accepted values."""
+
+    def __init__(self, result: int = 1):
+        self.calls, self.result = [], result
+
+    def mallopt(self, param: int, value: int) -> int:
+        self.calls.append((param, value))
+        return self.result
+
+
+def test_configure_malloc_rules():
+    libc = _FakeLibc()
+    assert _env.configure_malloc({}, libc) == {"applied": True, "why": "mallopt"}
+    assert libc.calls == [(-3, _env.MMAP_THRESHOLD), (-1, _env.TRIM_THRESHOLD)]
+    for var in ("MALLOC_MMAP_THRESHOLD_", "MALLOC_TRIM_THRESHOLD_", "GLIBC_TUNABLES"):
+        libc = _FakeLibc()
+        got = _env.configure_malloc({var: "1"}, libc)
+        assert got["applied"] is False and var in got["why"] and libc.calls == []
+    libc = _FakeLibc()
+    assert _env.configure_malloc({"T2M_MALLOC": "0"}, libc)["applied"] is False and libc.calls == []
+    assert _env.configure_malloc({}, _FakeLibc(result=0))["applied"] is False
+    assert _env.configure_malloc({}, object()) == {"applied": False, "why": "no mallopt"}
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's allocator")
+def test_entry_point_keeps_freed_image_buffers_in_the_heap():
+    """Through the entry point, freeing and reallocating eight 4 MB buffers costs no page faults (glibc's
+    defaults trim the freed heap top and fault the pages in again on the next write); T2M_MALLOC=0 keeps
+    the faults."""
+    code = r"""
+import resource, json
+import t2m.cli
+import numpy as np
+def step():  # a mapper iteration's pattern: several image-sized buffers live at once, then freed
+    bufs = [np.ones(1 << 20, np.float32) for _ in range(8)]
+    del bufs
+for _ in range(3):
+    step()
+f0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+for _ in range(20):
+    step()
+print(json.dumps({"faults": resource.getrusage(resource.RUSAGE_SELF).ru_minflt - f0, "malloc": t2m.cli.MALLOC}))
+"""
+    out = {}
+    for tag, extra in (("tuned", {}), ("off", {"T2M_MALLOC": "0"})):
+        env = {k: v for k, v in os.environ.items() if k not in _env._MALLOC_VARS + ("T2M_MALLOC",)}
+        env.update(extra, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+        proc = subprocess.run([sys.executable, "-c", code], env=env, cwd=ROOT, capture_output=True, text=True,
+                              timeout=120)
+        assert proc.returncode == 0, proc.stderr
+        out[tag] = json.loads(proc.stdout.strip().splitlines()[-1])
+    if not out["tuned"]["malloc"]["applied"]:
+        pytest.skip(f"allocator not tuned here: {out['tuned']['malloc']['why']}")
+    assert out["tuned"]["faults"] < 100
+    assert out["off"]["faults"] > 20 * 1000  # 20 steps x 8 buffers x 1024 pages, most of them

@@ -16,9 +16,10 @@ there.
 The scene: the rasterizer bench's (``tools/bench_rasterizer.py``: N Gaussians uniform in the
 frustum) projected and binned by this checkout, or ``--scene FILE.pt``: a dict of tensors
 ``m2`` (N, 2), ``co`` (N, 3), ``op`` (N,), ``feats`` (N, 4), ``offsets``, ``ids`` and ints
-``W``, ``H`` (e.g. saved from the arguments of ``cpu.composite_cpu`` during a ``t2m run``).
+``W``, ``H``, optionally ``mask`` (H, W) bool, the pixel mask (e.g. saved from the arguments of
+``cpu.composite_cpu`` during a ``t2m run``).
 The variants must keep the C ABI of this checkout (``t2m_raster_forward_f32`` /
-``t2m_raster_backward_f32``, ABI 5). Prints medians and minima of the forward and the
+``t2m_raster_backward_f32``, ABI 6). Prints medians and minima of the forward and the
 backward per variant and each output's largest relative difference from the first variant
 (the images and the summed Gaussian gradients); ``--out`` writes ``kernel_ab.json``. No
 timing is asserted anywhere.
@@ -123,6 +124,10 @@ def _compare(libs: dict, variants: dict, sc: dict, args) -> int:
         H, W, generator=g)
     consts = [ctypes.c_int64(n), W, H, ctypes.c_double(cpu.ALPHA_MIN), ctypes.c_double(cpu.ALPHA_MAX),
               ctypes.c_double(cpu.T_MIN), ctypes.c_double(cpu.DEPTH_ALPHA_MIN), None, nt]
+    # the forward takes the pixel mask (a saved scene's "mask", (H, W) bool, else none) after the background
+    mask = sc.get("mask")
+    mask = None if mask is None else mask.contiguous().view(torch.uint8)
+    consts_fwd = consts[:-1] + [P(mask), nt]
     colors, depths = sc["feats"][:, :3].contiguous(), sc["feats"][:, 3].contiguous()
     scene = [P(sc[k]) for k in ("m2", "co", "op")] + [P(colors), P(depths)] + [P(sc[k]) for k in ("offsets", "ids")]
 
@@ -133,7 +138,7 @@ def _compare(libs: dict, variants: dict, sc: dict, args) -> int:
         scratch = torch.empty(nt, n, lib.t2m_raster_grad_slots())
         grads = [torch.empty(n, 2), torch.empty(n, 3), torch.empty(n), torch.empty(n, 3), torch.empty(n)]
         t0 = time.perf_counter()
-        rc = lib.t2m_raster_forward_f32(*scene, *consts, P(rgb), P(depth), P(alpha), P(dsum), P(t_final), P(last))
+        rc = lib.t2m_raster_forward_f32(*scene, *consts_fwd, P(rgb), P(depth), P(alpha), P(dsum), P(t_final), P(last))
         t1 = time.perf_counter()
         rc |= lib.t2m_raster_backward_f32(*scene, *consts, P(g_rgb), P(g_depth), P(g_alpha), None, P(t_final),
                                           P(dsum), P(last), P(scratch), *(P(x) for x in grads), None)

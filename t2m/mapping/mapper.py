@@ -196,6 +196,12 @@ class _Targets:
     # the resolution rendered for this comparison: None = the mapper's K and size; (K (3, 3), W, H) for a
     # coarse level (_coarse_targets)
     level: tuple[torch.Tensor, int, int] | None = None
+    # (H, W) bool: the pixels some loss term sees (colour or depth mask); the optimisation renders only
+    # these (rasterizer pixel_mask: the same loss and gradients, without compositing the rest)
+    loss_pixels: torch.Tensor = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.loss_pixels = self.color_mask | self.depth_mask
 
 
 def _coarse_targets(tg: _Targets, K: torch.Tensor) -> _Targets:
@@ -336,14 +342,15 @@ class Mapper:
         return self.deformation.deform(g.means, g.quats, translation, dquat)
 
     def _render(self, T_c_w: torch.Tensor, means: torch.Tensor | None = None, quats: torch.Tensor | None = None,
-                level: tuple[torch.Tensor, int, int] | None = None):
-        """Render at ``T_c_w``; ``level`` (K, W, H) of a coarse level (:func:`_coarse_targets`), None = full size."""
+                level: tuple[torch.Tensor, int, int] | None = None, pixels: torch.Tensor | None = None):
+        """Render at ``T_c_w``; ``level`` (K, W, H) of a coarse level (:func:`_coarse_targets`), None = full size;
+        ``pixels`` (H, W) bool: composite only these (a loss's pixels), None = all."""
         g = self.gaussians
         if means is None:
             means, quats = self._deformed()
         K, W, H = level if level is not None else (self._K_t, self.width, self.height)
         return rasterize(means, quats, g.log_scales, g.opacity_logits, g.colors(), K, T_c_w, W, H,
-                         check_inputs=False)
+                         check_inputs=False, pixel_mask=pixels)
 
     def _deformed_at(self, frame: int | None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
         """(means, quats, selection) deformed as at ``frame`` (None: now; selection None = every Gaussian).
@@ -801,7 +808,7 @@ class Mapper:
             opt.zero_grad(set_to_none=True)
             T_c_w = self._pose(delta_xi, tg.T_c_w_init)
             means, quats = self._deformed()
-            out = self._render(T_c_w, means, quats, level.level)
+            out = self._render(T_c_w, means, quats, level.level, level.loss_pixels)
             parts = self._loss(level, out, T_c_w, delta_xi=delta_xi, track=track, ref=ref, silhouette=not mapping)
             loss = sum(parts.values())
             if not bool(torch.isfinite(loss)):
@@ -867,8 +874,8 @@ class Mapper:
         """The photometric and depth terms of the scene as it is, at full size (no gradient)."""
         with torch.no_grad():
             T_c_w = T_c_w.detach()
-            return self._loss(tg, self._render(T_c_w), T_c_w, delta_xi=None, track=None, ref=None,
-                              silhouette=False)
+            return self._loss(tg, self._render(T_c_w, pixels=tg.loss_pixels), T_c_w, delta_xi=None, track=None,
+                              ref=None, silhouette=False)
 
     def _frame_boost(self, parts: dict[str, torch.Tensor], seeding: bool) -> float:
         """The frame's starting multiplier of the scene rates (``mapping.lr_boost``).

@@ -304,3 +304,37 @@ def test_align_pose_refines_a_held_out_view_and_leaves_the_map(rigid):
     for bad, what in (((f.left, f.mask_left, T_init, -1), "steps"), ((f.left[:10], f.mask_left, T_init, 5), "image")):
         with pytest.raises(InputError, match=f"Mapper.align_pose: {what}"):
             m.align_pose(*bad)
+
+
+def test_rendering_only_the_loss_pixels_changes_nothing(monkeypatch):
+    """The optimisation renders only the pixels a loss sees (rasterizer ``pixel_mask``): on a scene with a
+    tool (its pixels outside the masks), three frames with the pose optimised give bit for bit the map,
+    the poses and the PSNR of renders of the whole image."""
+    import t2m.mapping.mapper as mapper_mod
+    sc = SyntheticScene(SynthConfig(frames=3, width=W, height=H, deform="tool", motion="moving", seed=2))
+    frames = [sc.render(t, tracks=True) for t in range(3)]
+    assert not frames[1].mask_left.all()
+
+    def run():
+        m = Mapper(sc.K, W, H, _cfg(iterations_first=30))
+        out = [m.process(0, frames[0].left, frames[0].depth_left, frames[0].mask_left, frames[0].T_w_c, False)]
+        for t in (1, 2):
+            out.append(m.process(t, frames[t].left, frames[t].depth_left, frames[t].mask_left,
+                                 _perturb(frames[t].T_w_c, seed=t), True, _corr(frames[t - 1], frames[t])))
+        return out, _scene_tensors(m)
+
+    masked_calls = []
+    real = mapper_mod.rasterize
+
+    def spy(*a, pixel_mask=None, **kw):
+        masked_calls.append(pixel_mask is not None and not bool(pixel_mask.all()))
+        return real(*a, pixel_mask=pixel_mask, **kw)
+
+    monkeypatch.setattr(mapper_mod, "rasterize", spy)
+    with_mask, scene_a = run()
+    assert sum(masked_calls) > 30  # the optimisation's renders did skip pixels
+    monkeypatch.setattr(mapper_mod, "rasterize", lambda *a, pixel_mask=None, **kw: real(*a, **kw))
+    whole, scene_b = run()
+    assert _same(scene_a, scene_b)
+    for a, b in zip(with_mask, whole):
+        assert np.array_equal(a.T_w_c, b.T_w_c) and a.psnr == b.psnr and a.iterations == b.iterations

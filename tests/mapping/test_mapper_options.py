@@ -271,9 +271,9 @@ def test_coarse_iterations_come_first_and_the_convergence_rules_count_full_size_
     sizes: list[tuple[int, int]] = []
     render = Mapper._render
 
-    def spy(self, T_c_w, means=None, quats=None, level=None):
+    def spy(self, T_c_w, means=None, quats=None, level=None, pixels=None):
         sizes.append((self.width, self.height) if level is None else level[1:])
-        return render(self, T_c_w, means, quats, level)
+        return render(self, T_c_w, means, quats, level, pixels)
 
     monkeypatch.setattr(Mapper, "_render", spy)
     m, r0 = _first(sc, frames[0], iterations_first=8, coarse_iterations_first=100, coarse_iterations=4,

@@ -386,6 +386,9 @@ BAD = {
     "background NaN": (lambda s: {"background": float("nan")}, "background must be finite"),
     "backend": (lambda s: {"backend": "cuda"}, "backend must be one of"),
     "near": (lambda s: {"near": 0.0}, "near must be a positive"),
+    "pixel mask dtype": (lambda s: {"pixel_mask": torch.ones(24, 32)}, "pixel_mask must be None or a bool"),
+    "pixel mask shape": (lambda s: {"pixel_mask": torch.ones(32, 24, dtype=torch.bool)},
+                         r"pixel_mask must be None or a bool array of shape \(24, 32\)"),
 }
 
 
@@ -585,3 +588,64 @@ def test_no_background_equals_a_black_one(request, name):
         assert torch.equal(getattr(a, field), getattr(b, field)), field
     for k in ga:
         assert torch.equal(ga[k], gb[k]), k
+
+
+def _mask(height: int, width: int) -> torch.Tensor:
+    """A loss mask with a fully masked-out band of tiles, a block and scattered pixels."""
+    g = torch.Generator().manual_seed(11)
+    m = torch.rand(height, width, generator=g) > 0.3
+    m[:, 16:32] = False  # a column of whole tiles
+    m[5:9, 40:] = True
+    return m
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+@pytest.mark.parametrize("name", ["cpu", "reference"])
+def test_pixel_mask_keeps_a_masked_loss_and_its_gradients_bitwise(request, name, dtype):
+    """render(pixel_mask=m) with a loss that sees only m: the same loss and the same gradients, bit for bit,
+    as the whole render; inside m the same images; outside background, alpha 0, depth 0."""
+    from t2m.mapping import losses
+    backend = _backend(request, name)
+    W, H = 64, 40
+    scene = random_scene(300, W, H, dtype, np.random.default_rng(SEED + 21))
+    m = _mask(H, W)
+    g = torch.Generator().manual_seed(12)
+    target, target_d = torch.rand(H, W, 3, generator=g, dtype=dtype), 3 * torch.rand(H, W, generator=g, dtype=dtype)
+    bg = torch.tensor([0.2, 0.3, 0.4], dtype=dtype)
+    results = []
+    for pm in (None, m):
+        params = {k: scene[k].clone().requires_grad_(True) for k in PARAM_NAMES[:-1]}
+        out = render(**params, K=scene["K"], T_c_w=scene["T_c_w"], width=W, height=H, background=bg,
+                     backend=backend, pixel_mask=pm)
+        loss = losses.masked_l1(out.rgb, target, m) + losses.masked_l1(out.depth, target_d, m & (out.depth > 0))
+        loss.backward()
+        results.append((out, loss.detach(), {k: v.grad for k, v in params.items()}))
+    (a, la, ga), (b, lb, gb) = results
+    assert torch.equal(la, lb)
+    for k in ga:
+        assert torch.equal(ga[k], gb[k]), k
+    for field in ("rgb", "depth", "alpha", "depth_sum"):
+        assert torch.equal(getattr(a, field)[m], getattr(b, field)[m]), field
+    assert bool((b.alpha[~m] == 0).all() and (b.depth[~m] == 0).all() and (b.depth_sum[~m] == 0).all())
+    assert torch.equal(b.rgb[~m], bg.expand(int((~m).sum()), 3))
+    assert float(a.alpha.detach()[~m].max()) > 0.5  # the scene does cover the masked-out pixels
+
+
+def test_pixel_mask_cpu_matches_reference(cpu_ok):
+    W, H = 64, 40
+    scene = random_scene(300, W, H, torch.float64, np.random.default_rng(SEED + 22))
+    m = _mask(H, W)
+    outs = {}
+    for backend in ("cpu", "reference"):
+        params = {k: scene[k].clone().requires_grad_(True) for k in PARAM_NAMES[:-1]}
+        out = render(**params, K=scene["K"], T_c_w=scene["T_c_w"], width=W, height=H, background=0.5,
+                     backend=backend, pixel_mask=m)
+        g = torch.Generator().manual_seed(13)
+        ((out.rgb * torch.rand(H, W, 3, generator=g, dtype=torch.float64)).sum()
+         + (out.alpha * torch.rand(H, W, generator=g, dtype=torch.float64)).sum()).backward()
+        outs[backend] = (out, {k: v.grad for k, v in params.items()})
+    (c, gc), (r, gr) = outs["cpu"], outs["reference"]
+    for field in ("rgb", "depth", "alpha"):
+        assert _rel(getattr(c, field), getattr(r, field)) < VALUE_RTOL[torch.float64], field
+    for k in gc:
+        assert _rel(gc[k], gr[k]) < GRAD_RTOL[torch.float64], k

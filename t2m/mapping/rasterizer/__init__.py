@@ -165,6 +165,17 @@ def _background(x: Any, ref: torch.Tensor) -> torch.Tensor:
     return x.to(dtype=ref.dtype, device=ref.device)
 
 
+def _pixel_mask(x: Any, width: int, height: int, ref: torch.Tensor) -> torch.Tensor | None:
+    if x is None:
+        return None
+    if isinstance(x, np.ndarray):
+        x = torch.from_numpy(np.ascontiguousarray(x))
+    if not isinstance(x, torch.Tensor) or x.dtype != torch.bool or tuple(x.shape) != (height, width):
+        raise InputError(f"{_FN}: pixel_mask must be None or a bool array of shape ({height}, {width}), "
+                         f"got {type(x).__name__} {getattr(x, 'dtype', '')} {tuple(getattr(x, 'shape', ()))}")
+    return x.to(device=ref.device)
+
+
 def _check_values(named: dict[str, torch.Tensor], quats: torch.Tensor, K: torch.Tensor,
                   T_c_w: torch.Tensor) -> None:
     """NaN/inf, zero quaternions, intrinsics layout and a rigid pose, with one sync."""
@@ -207,7 +218,7 @@ def _check_values(named: dict[str, torch.Tensor], quats: torch.Tensor, K: torch.
 def render(means: torch.Tensor, quats_wxyz: torch.Tensor, log_scales: torch.Tensor,
            opacity_logits: torch.Tensor, colors: torch.Tensor, K: Any, T_c_w: Any,
            width: int, height: int, background: Any = None, *, backend: str = "auto",
-           near: float = DEFAULT_NEAR, check_inputs: bool = True) -> RenderResult:
+           near: float = DEFAULT_NEAR, check_inputs: bool = True, pixel_mask: Any = None) -> RenderResult:
     """Render colour, depth and alpha of 3D Gaussians seen from one pinhole camera.
 
     Args:
@@ -232,6 +243,12 @@ def render(means: torch.Tensor, quats_wxyz: torch.Tensor, log_scales: torch.Tens
         check_inputs: check values too (NaN/inf, zero quaternions, the layout
             of K, a rigid T_c_w); costs one host sync. Shapes, dtypes and
             devices are always checked.
+        pixel_mask: None, or an (H, W) bool array: only the pixels where it is
+            True are composited; the others read background, alpha 0 and depth
+            0 and pass no gradient. For an optimisation step whose loss sees
+            only those pixels (the mapper's masked losses): the loss and its
+            gradients are those of the whole render, and tiles or tile rows
+            without a pixel in the mask cost nothing (cpu backend).
 
     Returns:
         A :class:`RenderResult`; its tensors have the dtype/device of ``means``.
@@ -251,6 +268,7 @@ def render(means: torch.Tensor, quats_wxyz: torch.Tensor, log_scales: torch.Tens
     T_c_w = _matrix(T_c_w, "T_c_w", (4, 4), means)
     width, height = _size(width, "width"), _size(height, "height")
     bg = _background(background, means)
+    mask = _pixel_mask(pixel_mask, width, height, means)
     if isinstance(near, bool) or not isinstance(near, numbers.Real) or not (0 < near < np.inf):
         raise InputError(f"{_FN}: near must be a positive finite float (metres), got {near!r}")
     if check_inputs:
@@ -266,7 +284,7 @@ def render(means: torch.Tensor, quats_wxyz: torch.Tensor, log_scales: torch.Tens
     proj = _project(means, quats_wxyz, log_scales, opacity_logits, K, T_c_w, width, height, float(near), use_cpu)
     bins = _bin(proj, width, height, use_cpu)
     # no background given: black, and _composite adds nothing
-    return _composite(proj, bins, colors, None if background is None else bg, width, height, use_cpu)
+    return _composite(proj, bins, colors, None if background is None else bg, width, height, use_cpu, mask)
 
 
 # The three stages of render, separately callable (tools/bench_mapper.py --only profile times each).
@@ -287,10 +305,10 @@ def _bin(proj: Projection, width: int, height: int, use_cpu: bool) -> TileBins:
 
 
 def _composite(proj: Projection, bins: TileBins, colors: torch.Tensor, bg: torch.Tensor | None, width: int, height: int,
-               use_cpu: bool) -> RenderResult:
+               use_cpu: bool, mask: torch.Tensor | None = None) -> RenderResult:
     if use_cpu:  # the background and the depth normalisation inside the kernels, forward and backward
         rgb, depth, alpha, depth_sum = _cpu.composite_cpu(proj.means2d, proj.conics, proj.opacity, colors,
-                                                          proj.depth, bg, bins, width, height)
+                                                          proj.depth, bg, bins, width, height, mask)
         return RenderResult(rgb=rgb, depth=depth, alpha=alpha, depth_sum=depth_sum, radii=proj.radii,
                             means2d=proj.means2d, backend="cpu", n_pairs=bins.n_pairs)
     features = torch.cat([colors, proj.depth[:, None]], 1)  # depth rides as a 4th channel
@@ -306,6 +324,10 @@ def _composite(proj: Projection, bins: TileBins, colors: torch.Tensor, bg: torch
     has_depth = alpha >= DEPTH_ALPHA_MIN
     depth = torch.where(has_depth, depth_sum / alpha.clamp_min(DEPTH_ALPHA_MIN),
                         torch.zeros_like(depth_sum))
+    if mask is not None:  # as the cpu kernels: outside the mask nothing is composited
+        zero = torch.zeros((), dtype=alpha.dtype, device=alpha.device)
+        rgb = torch.where(mask[..., None], rgb, zero if bg is None else bg)
+        alpha, depth, depth_sum = (torch.where(mask, x, zero) for x in (alpha, depth, depth_sum))
     return RenderResult(rgb=rgb, depth=depth, alpha=alpha, depth_sum=depth_sum,
                         radii=proj.radii, means2d=proj.means2d, backend="reference", n_pairs=bins.n_pairs)
 

@@ -60,7 +60,7 @@ logger = logging.getLogger(__name__)
 
 _SOURCES = tuple(Path(__file__).with_name("csrc") / f
                  for f in ("rasterize.cpp", "project.cpp", "deform.cpp", "losses.cpp"))
-_ABI_VERSION = 5
+_ABI_VERSION = 6
 # Features composited per Gaussian: R, G, B and camera depth (fixed in the C++ code).
 NUM_FEATURES = 4
 _CFLAGS = ["-O3", "-march=native", "-mprefer-vector-width=512", "-ffast-math", "-fopenmp", "-DNDEBUG"]
@@ -131,8 +131,8 @@ def _bind(lib: ctypes.CDLL) -> ctypes.CDLL:
     ptr, i64, i32, f64 = ctypes.c_void_p, ctypes.c_int64, ctypes.c_int32, ctypes.c_double
     scene = [ptr] * 7 + [i64, i32, i32, f64, f64, f64, f64, ptr, i32]
     for suffix in ("f32", "f64"):
-        fwd = getattr(lib, f"t2m_raster_forward_{suffix}")
-        fwd.argtypes, fwd.restype = scene + [ptr] * 6, ctypes.c_int
+        fwd = getattr(lib, f"t2m_raster_forward_{suffix}")  # the pixel mask after the background
+        fwd.argtypes, fwd.restype = scene[:-1] + [ptr, i32] + [ptr] * 6, ctypes.c_int
         bwd = getattr(lib, f"t2m_raster_backward_{suffix}")
         bwd.argtypes, bwd.restype = scene + [ptr] * 14, ctypes.c_int
         pfwd = getattr(lib, f"t2m_project_forward_{suffix}")
@@ -218,7 +218,8 @@ class _CompositeCPU(torch.autograd.Function):
     @staticmethod
     def forward(ctx: Any, means2d: torch.Tensor, conics: torch.Tensor, opacity: torch.Tensor,
                 colors: torch.Tensor, depths: torch.Tensor, background: torch.Tensor | None,
-                offsets: torch.Tensor, gauss_ids: torch.Tensor, width: int, height: int) -> tuple[torch.Tensor, ...]:
+                offsets: torch.Tensor, gauss_ids: torch.Tensor, width: int, height: int,
+                pixel_mask: torch.Tensor | None) -> tuple[torch.Tensor, ...]:
         ctx.set_materialize_grads(False)  # unused outputs: null gradients, not zero images
         lib = _state["lib"]
         dt = means2d.dtype
@@ -226,12 +227,13 @@ class _CompositeCPU(torch.autograd.Function):
                                                     for x in (means2d, conics, opacity, colors, depths))
         bg = None if background is None else background.detach().to(dt).contiguous()
         offsets, gauss_ids = offsets.contiguous(), gauss_ids.contiguous()
+        mask = None if pixel_mask is None else pixel_mask.contiguous().view(torch.uint8)
         rgb = torch.empty(height, width, 3, dtype=dt)
         depth, alpha, depth_sum, t_final = (torch.empty(height, width, dtype=dt) for _ in range(4))
         last = torch.empty(height, width, dtype=torch.int32)
         fn = lib.t2m_raster_forward_f32 if dt == torch.float32 else lib.t2m_raster_forward_f64
         rc = fn(_p(means2d), _p(conics), _p(opacity), _p(colors), _p(depths), _p(offsets), _p(gauss_ids),
-                means2d.shape[0], width, height, ALPHA_MIN, ALPHA_MAX, T_MIN, DEPTH_ALPHA_MIN, _p(bg),
+                means2d.shape[0], width, height, ALPHA_MIN, ALPHA_MAX, T_MIN, DEPTH_ALPHA_MIN, _p(bg), _p(mask),
                 torch.get_num_threads(), _p(rgb), _p(depth), _p(alpha), _p(depth_sum), _p(t_final), _p(last))
         if rc != 0:
             raise RuntimeError("t2m rasterizer: C++ forward failed")
@@ -265,7 +267,7 @@ class _CompositeCPU(torch.autograd.Function):
             raise RuntimeError("t2m rasterizer: C++ backward failed")
         if g_bg is not None:
             g_bg = _sum_chunks(g_bg).to(dt)
-        return g_m2, g_con, g_op, g_col, g_dep, g_bg, None, None, None, None
+        return g_m2, g_con, g_op, g_col, g_dep, g_bg, None, None, None, None, None
 
 
 @torch.no_grad()
@@ -298,18 +300,22 @@ def bin_gaussians_cpu(depth: torch.Tensor, radii: torch.Tensor, rect: torch.Tens
 
 def composite_cpu(means2d: torch.Tensor, conics: torch.Tensor, opacity: torch.Tensor,
                   colors: torch.Tensor, depths: torch.Tensor, background: torch.Tensor | None, bins: TileBins,
-                  width: int, height: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+                  width: int, height: int, pixel_mask: torch.Tensor | None = None
+                  ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """Composite with the C++ kernels: ``(rgb, depth, alpha, depth_sum)`` as in ``RenderResult``.
 
     ``colors`` (N, 3) RGB and ``depths`` (N,) camera depth are the composited
     features; ``background`` (3,) or None (black). The compositing itself is
     that of ``composite_reference`` on ``cat([colors, depths[:, None]], 1)``.
+    ``pixel_mask`` (H, W) bool or None: pixels outside it are not composited
+    (background, alpha 0, depth 0; no gradient), and tiles and tile rows without
+    a pixel in it cost nothing, forward and backward.
     Needs :func:`load_extension` to have succeeded and CPU tensors.
     """
     if _state["lib"] is None:
         raise RuntimeError("t2m rasterizer: the C++ extension is not loaded")
     return _CompositeCPU.apply(means2d, conics, opacity, colors, depths, background, bins.offsets,
-                               bins.gauss_ids, width, height)
+                               bins.gauss_ids, width, height, pixel_mask)
 
 
 class _ProjectCPU(torch.autograd.Function):

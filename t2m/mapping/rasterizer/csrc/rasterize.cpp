@@ -49,8 +49,9 @@ constexpr int ND = 2 + 3 + 1 + NF;   // gradient slots: mean2d, conic, opacity, 
 static_assert(NF == 4, "backward_tile lists the feature gradient slots one by one");
 // 2: csrc/project.cpp linked in; 3: the binning sorts by depth itself; 4: compositing writes and
 // takes the gradients of rgb, depth, alpha and the depth sum (background and depth normalisation inside);
-// 5: colours and depths as two arrays, the backward sums its per-thread scratch into one array per input
-constexpr int ABI_VERSION = 5;
+// 5: colours and depths as two arrays, the backward sums its per-thread scratch into one array per input;
+// 6: an optional pixel mask (pixels outside it are not composited)
+constexpr int ABI_VERSION = 6;
 
 // exp(-s) for s >= 0 (clamped to [0, 87]); Cephes expf range reduction and a
 // short polynomial, within 3 ulp (1.8e-7 relative), branch-free so that it vectorises.
@@ -85,6 +86,7 @@ struct Scene {
   S alpha_min, alpha_max, t_min;
   S depth_alpha_min;  // depth = D / alpha where alpha >= this, else 0
   S bg[3];            // background colour (0 when none)
+  const uint8_t* pixel_mask;  // (H, W), nonzero = composite this pixel; null = every pixel
 };
 
 // What the forward writes and the backward reads, (H, W) images unless said.
@@ -223,8 +225,23 @@ void forward_tile(const Scene<S>& sc, const Shape<S>* sh, int tile, const Images
     done[p] = (p % TILE) >= ncols;  // columns past the image edge
     for (int f = 0; f < NF; ++f) C[f][p] = S(0);
   }
-  for (int r = 0; r < TILE; ++r) row_live[r] = r < nrows;
-  int rows_live = nrows;
+  // Pixels outside the mask start done: they keep T = 1, C = 0 (background, alpha 0, depth 0) and
+  // last = 0, so the backward skips them too; a row (a tile) without a masked-in pixel is never visited.
+  int rows_live = 0;
+  for (int r = 0; r < TILE; ++r) {
+    bool any = false;
+    if (r < nrows && sc.pixel_mask) {
+      const uint8_t* mr = sc.pixel_mask + static_cast<int64_t>(y0 + r) * sc.width + x0;
+      for (int l = 0; l < ncols; ++l) {
+        done[r * TILE + l] = mr[l] == 0;
+        any |= mr[l] != 0;
+      }
+    } else {
+      any = r < nrows;
+    }
+    row_live[r] = any;
+    rows_live += any;
+  }
 
   const int start = sc.offsets[tile], end = sc.offsets[tile + 1];
   // The next pair's loads and rows (a chain of a log, square roots and divisions)
@@ -428,11 +445,11 @@ template <typename S>
 Scene<S> make_scene(const S* means2d, const S* conics, const S* opacity, const S* colors, const S* depths,
                     const int32_t* offsets, const int32_t* ids, int64_t n, int32_t width,
                     int32_t height, double alpha_min, double alpha_max, double t_min,
-                    double depth_alpha_min, const S* bg) {
+                    double depth_alpha_min, const S* bg, const uint8_t* pixel_mask) {
   Scene<S> sc{means2d, conics, opacity, colors, depths, offsets, ids, n, width, height,
               (width + TILE - 1) / TILE, (height + TILE - 1) / TILE,
               static_cast<S>(alpha_min), static_cast<S>(alpha_max), static_cast<S>(t_min),
-              static_cast<S>(depth_alpha_min), {S(0), S(0), S(0)}};
+              static_cast<S>(depth_alpha_min), {S(0), S(0), S(0)}, pixel_mask};
   if (bg)
     for (int f = 0; f < 3; ++f) sc.bg[f] = bg[f];
   return sc;
@@ -629,11 +646,12 @@ int64_t t2m_raster_count_pairs(const int64_t* rect, const int32_t* radii, int64_
                                   const int32_t* ids,                                          \
                                   int64_t n, int32_t width, int32_t height, double alpha_min,  \
                                   double alpha_max, double t_min, double depth_alpha_min,      \
-                                  const S* bg, int32_t n_chunks, S* rgb, S* depth, S* alpha,   \
-                                  S* depth_sum, S* t_final, int32_t* last) {                   \
+                                  const S* bg, const uint8_t* pixel_mask, int32_t n_chunks,    \
+                                  S* rgb, S* depth, S* alpha, S* depth_sum, S* t_final,        \
+                                  int32_t* last) {                                             \
     const Scene<S> sc = make_scene(means2d, conics, opacity, colors, depths, offsets, ids, n,  \
                                    width, height, alpha_min, alpha_max, t_min,                 \
-                                   depth_alpha_min, bg);                                       \
+                                   depth_alpha_min, bg, pixel_mask);                           \
     return forward<S>(sc, n_chunks, Images<S>{rgb, depth, alpha, depth_sum, t_final, last});   \
   }                                                                                            \
   int t2m_raster_backward_##SUFFIX(const S* means2d, const S* conics, const S* opacity,      \
@@ -648,7 +666,7 @@ int64_t t2m_raster_count_pairs(const int64_t* rect, const int32_t* radii, int64_
                                    S* g_depths, double* g_bg) {                                \
     const Scene<S> sc = make_scene(means2d, conics, opacity, colors, depths, offsets, ids, n,  \
                                    width, height, alpha_min, alpha_max, t_min,                 \
-                                   depth_alpha_min, bg);                                       \
+                                   depth_alpha_min, bg, nullptr);                              \
     return backward<S>(sc, n_chunks, ImageGrads<S>{g_rgb, g_depth, g_alpha, g_depth_sum},      \
                        t_final, depth_sum, last, scratch,                                     \
                        Grads<S>{g_means2d, g_conics, g_opacity, g_colors, g_depths}, g_bg);    \
