@@ -16,7 +16,9 @@ memory exceeds --ref-max-gb or its projected time exceeds --ref-max-s.
 The two CPU variants, ``cpu`` (fused C++ projection) and ``cpu_torchproj``
 (the torch projection the cpu backend used before issue 11), run in one
 process with their iterations interleaved, so that a changing load on a shared
-machine hits both alike; their peak memory is that process's.
+machine hits both alike; their peak memory is that process's. Each timed process
+sets glibc's allocator thresholds as the ``t2m`` entry point does
+(``t2m._env.configure_malloc``; ``T2M_MALLOC=0`` in the environment: glibc's defaults).
 
 The scene: Gaussians uniform in the camera frustum at depth 2–6 m, scales
 log-uniform in [0.01, 0.06] m (about 1–8 px at 320×256), random rotations,
@@ -100,6 +102,8 @@ CPU_VARIANTS = ("cpu", "cpu_torchproj")
 
 def worker(backend: str, n: int, width: int, height: int, reps: int, warmup: int) -> dict:
     """Time ``backend`` ("reference", or a "+"-joined list of CPU_VARIANTS timed interleaved)."""
+    from t2m._env import configure_malloc
+    malloc = configure_malloc()  # as the t2m entry point (docs/rasterizer.md, "Page faults"); T2M_MALLOC=0: off
     import torch
     from t2m.geometry.se3 import se3_perturb_torch
     from t2m.mapping import rasterizer as rz
@@ -146,7 +150,7 @@ def worker(backend: str, n: int, width: int, height: int, reps: int, warmup: int
                 "bwd_median_ms": 1e3 * (statistics.median(times[v]) - statistics.median(fwd_times[v])),
                 "cpu_time_median_ms": 1e3 * statistics.median(cpu_times[v]),
                 "reps": reps, "peak_rss_mb": peak_mb, "base_rss_mb": base_mb, "ext_load_s": load_s,
-                "threads": torch.get_num_threads(), **stats} for v in variants}
+                "threads": torch.get_num_threads(), "malloc_tuned": malloc["applied"], **stats} for v in variants}
 
 
 def run_case(args, backend: str, n: int, width: int, height: int, reps: int) -> dict:
