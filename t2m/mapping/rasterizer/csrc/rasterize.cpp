@@ -19,9 +19,11 @@
 // dL/dsigma weighted by 1, ly and ly^2 per column (ly the row's offset from the tile
 // centre), from which the moments that give the mean and conic gradients follow.
 //
-// Inner loops run over the 16 pixels of a tile row so the compiler vectorises
-// them (AVX2/AVX-512 with -march=native); only the rows where the Gaussian's
-// alpha_min ellipse meets the tile are visited (struct Reach).
+// The forward's inner loops run over the 16 pixels of a tile row so the compiler
+// vectorises them (AVX2/AVX-512 with -march=native); the backward's per-pair loop is
+// written with 32-byte vectors, a vector of lanes at a time over the rows, so that its
+// per-lane sums stay in registers. Only the rows where the Gaussian's alpha_min ellipse
+// meets the tile are visited (struct Reach).
 //
 // The interface is a plain C ABI called through ctypes, so the build needs only
 // <ATen/Parallel.h> (a few seconds) instead of <torch/extension.h> (about 30 s).
@@ -35,6 +37,7 @@
 #include <bit>
 #include <cmath>
 #include <cstdint>
+#include <cstring>
 #include <exception>
 #include <numeric>
 #include <utility>
@@ -71,6 +74,51 @@ inline float exp_neg(float s) {
 }
 
 inline double exp_neg(double s) { return std::exp(-std::max(s, 0.0)); }
+
+// 32-byte vectors (GCC/Clang vector extensions) for the backward's per-pair loop, written out by hand
+// so that its seven per-lane sums stay in registers over the rows (the auto-vectorised loop over a
+// row's 16 pixels loads and stores them on every row).
+template <typename S> struct VecOf { typedef S type __attribute__((vector_size(32))); };
+template <typename S> using Vec = typename VecOf<S>::type;
+template <typename S> struct IntOf;  // the integer vector of Vec<S>'s lane count and width
+template <> struct IntOf<float> { typedef int32_t type __attribute__((vector_size(32))); };
+template <> struct IntOf<double> { typedef int64_t type __attribute__((vector_size(32))); };
+template <typename S> using IVec = typename IntOf<S>::type;
+template <typename S> constexpr int VLANES = 32 / sizeof(S);
+
+template <typename T> inline T load_vec(const void* p) {
+  T v;
+  std::memcpy(&v, p, sizeof(T));
+  return v;
+}
+template <typename T> inline void store_vec(void* p, const T& v) { std::memcpy(p, &v, sizeof(T)); }
+
+// exp_neg of every lane: the same operations as the scalar float version (the floor by a
+// truncating conversion corrected downwards; the lanes are within +-2^23).
+inline Vec<float> exp_neg_vec(Vec<float> s) {
+  using V = Vec<float>;
+  using I = IVec<float>;
+  s = s < 0.0f ? V{} : s;
+  s = s > 87.0f ? V{} + 87.0f : s;
+  const V x = -s;
+  const V t = x * 1.44269504088896341f + 0.5f;
+  V n = __builtin_convertvector(__builtin_convertvector(t, I), V);
+  n = n > t ? n - 1.0f : n;
+  V r = n * -0.693359375f + x;
+  r = n * 2.12194440e-4f + r;
+  const V r2 = r * r;
+  const V p = r2 * (8.3338379503e-3f * r + 4.1898577938e-2f) + (1.6666886383e-1f * r + 4.9999142573e-01f);
+  const V y = (p * r2 + r) + 1.0f;
+  const I bits = (__builtin_convertvector(n, I) + 127) << 23;
+  V scale;
+  std::memcpy(&scale, &bits, sizeof(V));
+  return y * scale;
+}
+
+inline Vec<double> exp_neg_vec(Vec<double> s) {
+  for (int l = 0; l < VLANES<double>; ++l) s[l] = exp_neg(s[l]);
+  return s;
+}
 
 template <typename S>
 struct Scene {
@@ -378,43 +426,72 @@ void backward_tile(const Scene<S>& sc, const Shape<S>* sh, int tile, const Image
     // dL/dsigma times 1, ly, ly^2 (ly, lx: the pixel's offset from the tile's
     // centre), from which the moments of dL/dsigma about the Gaussian's mean,
     // and so the mean, conic and opacity gradients follow.
-    alignas(64) S m0[TILE] = {}, m1[TILE] = {}, m2[TILE] = {};
-    alignas(64) S s_f[NF][TILE] = {};
     bool touched = false;
-    for (int r = reach.r0; r <= reach.r1; ++r) {
-      if (k >= row_max[r]) continue;
-      const S dy = S(y0 + r) - v, ly = S(r) - S(0.5 * (TILE - 1));
-      touched = true;
-      const S hb = b * dy, hc = S(0.5) * c * dy * dy, ly2 = ly * ly;
-      const int base = r * TILE;
-#pragma omp simd
-      for (int l = 0; l < TILE; ++l) {
-        const int p = base + l;
-        const S dx = S(x0 + l) - u;
-        const S sig = (ha * dx + hb) * dx + hc;
-        const S G = exp_neg(sig);
-        const S araw = o * G;
-        const S al = std::min(sc.alpha_max, araw);
-        const bool ok = (k < last[p]) & (sig >= S(0)) & (al >= sc.alpha_min);
-        const S inv = S(1) / (S(1) - al);
-        const S Ti = T[p] * inv;
-        S gf = S(0);  // dL/dC . f_g
-        for (int f = 0; f < NF; ++f) gf += gC[f][p] * fv[f];
-        const S dLda = gf * Ti - R[p] * inv;
-        // Unconditional stores (see forward_tile): masks act on the addends.
-        const S w_ok = ok ? al * Ti : S(0);
-        R[p] += w_ok * gf;
-        for (int f = 0; f < NF; ++f) s_f[f][l] += w_ok * gC[f][p];
-        T[p] *= ok ? inv : S(1);  // = Ti exactly where ok
-        const bool live = ok & (araw <= sc.alpha_max);  // clamped alpha has no gradient
-        // dL/dsigma; where live, alpha = o G, so dL/do = G dL/dalpha = -dsig / o
-        const S dsig = live ? -al * dLda : S(0);
-        m0[l] += dsig;
-        m1[l] += ly * dsig;
-        m2[l] += ly2 * dsig;
+    for (int r = reach.r0; r <= reach.r1; ++r) touched |= k < row_max[r];
+    if (!touched) continue;
+    // Per-lane partial sums over the rows, reduced once per (tile, Gaussian): dL/dsigma times 1, ly,
+    // ly^2 (ly, lx: the pixel's offset from the tile's centre) and the feature weights, from which
+    // the moments of dL/dsigma about the Gaussian's mean, and so the mean, conic and opacity
+    // gradients follow. One vector of lanes at a time over all the rows, the sums in registers.
+    alignas(64) S m0[TILE], m1[TILE], m2[TILE];
+    alignas(64) S s_f[NF][TILE];
+    {
+      using V = Vec<S>;
+      using I = IVec<S>;
+      constexpr int VL = VLANES<S>;
+      V iota;
+      for (int l = 0; l < VL; ++l) iota[l] = S(l);
+      for (int l0 = 0; l0 < TILE; l0 += VL) {
+        const V dx = (iota + S(x0 + l0)) - u;
+        const V hadx = ha * dx;
+        V a0{}, a1{}, a2{}, f0{}, f1{}, f2{}, f3{};
+        for (int r = reach.r0; r <= reach.r1; ++r) {
+          if (k >= row_max[r]) continue;
+          const S dy = S(y0 + r) - v, ly = S(r) - S(0.5 * (TILE - 1));
+          const S hb = b * dy, hc = S(0.5) * c * dy * dy, ly2 = ly * ly;
+          const int p = r * TILE + l0;
+          const V sig = (hadx + hb) * dx + hc;
+          const V G = exp_neg_vec(sig);
+          const V araw = o * G;
+          const V al = araw < sc.alpha_max ? araw : V{} + sc.alpha_max;
+          I lastp;
+          if constexpr (sizeof(S) == 4) {
+            lastp = load_vec<I>(last + p);
+          } else {
+            typedef int32_t I4 __attribute__((vector_size(16)));
+            lastp = __builtin_convertvector(load_vec<I4>(last + p), I);
+          }
+          const I ok = (lastp > k) & (sig >= S(0)) & (al >= sc.alpha_min);
+          const V inv = S(1) / (S(1) - al);
+          const V Tp = load_vec<V>(T + p), Rp = load_vec<V>(R + p);
+          const V Ti = Tp * inv;
+          const V g0 = load_vec<V>(gC[0] + p), g1 = load_vec<V>(gC[1] + p);
+          const V g2 = load_vec<V>(gC[2] + p), g3 = load_vec<V>(gC[3] + p);
+          const V gf = (((S(0) + g0 * fv[0]) + g1 * fv[1]) + g2 * fv[2]) + g3 * fv[3];  // dL/dC . f_g
+          const V dLda = gf * Ti - Rp * inv;
+          const V w_ok = ok ? al * Ti : V{};
+          store_vec(R + p, V(Rp + w_ok * gf));
+          f0 += w_ok * g0;
+          f1 += w_ok * g1;
+          f2 += w_ok * g2;
+          f3 += w_ok * g3;
+          store_vec(T + p, V(ok ? Ti : Tp));  // T_i where this Gaussian contributed
+          const I live = ok & (araw <= sc.alpha_max);  // clamped alpha has no gradient
+          // dL/dsigma; where live, alpha = o G, so dL/do = G dL/dalpha = -dsig / o
+          const V dsig = live ? -al * dLda : V{};
+          a0 += dsig;
+          a1 += ly * dsig;
+          a2 += ly2 * dsig;
+        }
+        store_vec(m0 + l0, a0);
+        store_vec(m1 + l0, a1);
+        store_vec(m2 + l0, a2);
+        store_vec(s_f[0] + l0, f0);
+        store_vec(s_f[1] + l0, f1);
+        store_vec(s_f[2] + l0, f2);
+        store_vec(s_f[3] + l0, f3);
       }
     }
-    if (!touched) continue;
     // Moments about the tile centre: n0 = sum dsig, nx = sum lx dsig, ...
     S n0 = 0, nx = 0, nxx = 0, ny = 0, nxy = 0, nyy = 0, sf[NF] = {};
     for (int l = 0; l < TILE; ++l) {
