@@ -93,26 +93,13 @@ template <typename T> inline T load_vec(const void* p) {
 }
 template <typename T> inline void store_vec(void* p, const T& v) { std::memcpy(p, &v, sizeof(T)); }
 
-// exp_neg of every lane: the same operations as the scalar float version (the floor by a
-// truncating conversion corrected downwards; the lanes are within +-2^23).
+// exp_neg of every lane, by the scalar function (the loop vectorises: the same operations, the same bits).
 inline Vec<float> exp_neg_vec(Vec<float> s) {
-  using V = Vec<float>;
-  using I = IVec<float>;
-  s = s < 0.0f ? V{} : s;
-  s = s > 87.0f ? V{} + 87.0f : s;
-  const V x = -s;
-  const V t = x * 1.44269504088896341f + 0.5f;
-  V n = __builtin_convertvector(__builtin_convertvector(t, I), V);
-  n = n > t ? n - 1.0f : n;
-  V r = n * -0.693359375f + x;
-  r = n * 2.12194440e-4f + r;
-  const V r2 = r * r;
-  const V p = r2 * (8.3338379503e-3f * r + 4.1898577938e-2f) + (1.6666886383e-1f * r + 4.9999142573e-01f);
-  const V y = (p * r2 + r) + 1.0f;
-  const I bits = (__builtin_convertvector(n, I) + 127) << 23;
-  V scale;
-  std::memcpy(&scale, &bits, sizeof(V));
-  return y * scale;
+  float in[VLANES<float>], out[VLANES<float>];
+  std::memcpy(in, &s, sizeof(s));
+#pragma omp simd
+  for (int l = 0; l < VLANES<float>; ++l) out[l] = exp_neg(in[l]);
+  return load_vec<Vec<float>>(out);
 }
 
 inline Vec<double> exp_neg_vec(Vec<double> s) {
@@ -443,14 +430,13 @@ void backward_tile(const Scene<S>& sc, const Shape<S>* sh, int tile, const Image
       for (int l = 0; l < VL; ++l) iota[l] = S(l);
       for (int l0 = 0; l0 < TILE; l0 += VL) {
         const V dx = (iota + S(x0 + l0)) - u;
-        const V hadx = ha * dx;
         V a0{}, a1{}, a2{}, f0{}, f1{}, f2{}, f3{};
         for (int r = reach.r0; r <= reach.r1; ++r) {
           if (k >= row_max[r]) continue;
           const S dy = S(y0 + r) - v, ly = S(r) - S(0.5 * (TILE - 1));
           const S hb = b * dy, hc = S(0.5) * c * dy * dy, ly2 = ly * ly;
           const int p = r * TILE + l0;
-          const V sig = (hadx + hb) * dx + hc;
+          const V sig = (ha * dx + hb) * dx + hc;
           const V G = exp_neg_vec(sig);
           const V araw = o * G;
           const V al = araw < sc.alpha_max ? araw : V{} + sc.alpha_max;
