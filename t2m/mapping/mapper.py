@@ -74,6 +74,7 @@ from t2m.imageops import specular_mask
 from t2m.mapping import losses
 from t2m.mapping.deformation import AnchorDeformation, DeformationHistory, anchor_weights
 from t2m.mapping.gaussians import PARAM_NAMES, GaussianModel
+from t2m.mapping.rasterizer import cpu as _cpu
 from t2m.mapping.rasterizer import render as rasterize
 from t2m.options import StrEnum
 
@@ -764,8 +765,16 @@ class Mapper:
         return parts
 
     def _deformation_terms(self, ref: _AnchorRef) -> dict[str, torch.Tensor]:
-        """w_rigid L_rigid, w_iso L_iso, w_rot L_rot between neighbouring anchors (paper §2.3, L_def)."""
+        """w_rigid L_rigid, w_iso L_iso, w_rot L_rot between neighbouring anchors (paper §2.3, L_def).
+
+        On the CPU one C++ pass each way (:func:`~t2m.mapping.rasterizer.cpu.deform_terms_cpu`, ≈ 60 torch
+        ops before: ≈ 2 ms an iteration), else the torch functions of :mod:`t2m.mapping.losses`.
+        """
         cfg, d = self.cfg, self.deformation
+        if _cpu.fused_terms_ok(d.translation, d.dquat, ref.p0, ref.R0, d.anc_w, d.anc_d0):
+            rigid, iso, rot = _cpu.deform_terms_cpu(d.translation, d.dquat, d._t(d.anchors), ref.p0, ref.R0,
+                                                     d.anc_idx, d.anc_w, d.anc_d0).unbind()
+            return {"rigid": cfg.w_rigid * rigid, "iso": cfg.w_iso * iso, "rot": cfg.w_rot * rot}
         p = d.anchor_positions()
         R = losses.anchor_rotation_matrices(d.anchor_quats())
         return {"rigid": cfg.w_rigid * losses.rigidity_loss(p, ref.p0, R, ref.R0, d.anc_idx, d.anc_w),

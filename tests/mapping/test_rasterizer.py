@@ -567,6 +567,59 @@ def test_fused_deformation_gradcheck_float64(cpu_ok):
     assert torch.autograd.gradcheck(lambda a, b, c, e: cpu_backend.deform_cpu(a, b, c, e, idx, w), inputs)
 
 
+def _terms_case(dtype):
+    """The anchor graph of _deformation, a moved state and a frame-start state (p0, R0) elsewhere."""
+    from t2m.mapping import losses
+    d, state = _deformation(dtype)
+    rng = np.random.default_rng(SEED + 12)
+    t = lambda a: torch.tensor(a, dtype=dtype)  # noqa: E731
+    anchors = t(d.anchors)
+    p0 = anchors + t(rng.normal(0, 2e-3, anchors.shape))
+    R0 = losses.anchor_rotation_matrices(t(np.c_[np.ones(d.n_anchors), rng.normal(0, 0.1, (d.n_anchors, 3))]))
+    return d, anchors, state[2], state[3], p0, R0
+
+
+def _terms_torch(d, anchors, tr, dq, p0, R0):
+    from t2m.mapping import losses
+    p = anchors + tr
+    R = losses.anchor_rotation_matrices(d.anchor_quats(dq))
+    return torch.stack([losses.rigidity_loss(p, p0, R, R0, d.anc_idx, d.anc_w),
+                        losses.isometry_loss(p, d.anc_idx, d.anc_w, d.anc_d0),
+                        losses.rotation_loss(R, R0, d.anc_idx, d.anc_w)])
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_fused_deformation_terms_match_the_torch_losses(cpu_ok, dtype):
+    """L_rigid, L_iso, L_rot and their gradients by one C++ pass equal the torch functions of losses.py."""
+    d, anchors, tr, dq, p0, R0 = _terms_case(dtype)
+    gw = torch.tensor([0.7, 1.3, 0.4], dtype=dtype)
+    out = {}
+    for name, fn in (("torch", lambda a, b: _terms_torch(d, anchors, a, b, p0, R0)),
+                     ("cpu", lambda a, b: cpu_backend.deform_terms_cpu(a, b, anchors, p0, R0, d.anc_idx, d.anc_w,
+                                                                       d.anc_d0))):
+        leaves = [tr.clone().requires_grad_(), dq.clone().requires_grad_()]
+        v = fn(*leaves)
+        out[name] = (v.detach(), torch.autograd.grad((v * gw).sum(), leaves))
+    (v_ref, g_ref), (v, g) = out["torch"], out["cpu"]
+    assert float(((v - v_ref).abs() / v_ref.abs()).max()) <= VALUE_RTOL[dtype]
+    for a, b in zip(g, g_ref):
+        assert _rel(a, b) <= GRAD_RTOL[dtype]
+
+
+def test_fused_deformation_terms_gradcheck_and_rest(cpu_ok):
+    d, anchors, tr, dq, p0, R0 = _terms_case(torch.float64)
+    args = (anchors, p0, R0, d.anc_idx, d.anc_w, d.anc_d0)
+    assert torch.autograd.gradcheck(lambda a, b: cpu_backend.deform_terms_cpu(a, b, *args),
+                                    (tr.clone().requires_grad_(), dq.clone().requires_grad_()))
+    # at the frame-start state (p = p0, R = R0) the rigidity residuals are exactly 0: gradient 0, not NaN
+    zero_t = torch.zeros_like(tr, requires_grad=True)
+    zero_q = torch.zeros_like(dq, requires_grad=True)
+    R_id = torch.eye(3, dtype=torch.float64).expand(d.n_anchors, 3, 3).contiguous()
+    v = cpu_backend.deform_terms_cpu(zero_t, zero_q, anchors, anchors.clone(), R_id, d.anc_idx, d.anc_w, d.anc_d0)
+    g = torch.autograd.grad(v[0], (zero_t, zero_q))
+    assert float(v[0]) == 0.0 and all(bool(torch.isfinite(x).all()) and float(x.abs().max()) == 0.0 for x in g)
+
+
 @pytest.mark.parametrize("name", ["cpu", "reference"])
 def test_no_background_equals_a_black_one(request, name):
     """background=None (black: nothing is added to the composite) renders and differentiates exactly as an

@@ -54,12 +54,14 @@ from t2m.mapping.rasterizer.projection import (
 )
 
 __all__ = ["NUM_FEATURES", "load_extension", "extension_error", "composite_cpu", "bin_gaussians_cpu",
-           "project_cpu", "deform_cpu", "masked_l1_cpu"]
+           "project_cpu", "deform_cpu", "deform_terms_cpu", "masked_l1_cpu"]
 
 logger = logging.getLogger(__name__)
 
 _SOURCES = tuple(Path(__file__).with_name("csrc") / f
-                 for f in ("rasterize.cpp", "project.cpp", "deform.cpp", "losses.cpp"))
+                 for f in ("rasterize.cpp", "project.cpp", "deform.cpp", "losses.cpp", "regularise.cpp"))
+# included by the sources (hashed with them, so a changed header builds afresh)
+_HEADERS = (Path(__file__).with_name("csrc") / "quat.h",)
 _ABI_VERSION = 6
 # Features composited per Gaussian: R, G, B and camera depth (fixed in the C++ code).
 NUM_FEATURES = 4
@@ -88,7 +90,7 @@ def _cpu_signature() -> str:
 
 def _extension_name() -> str:
     h = hashlib.sha1()
-    for part in (*(src.read_bytes() for src in _SOURCES), " ".join(_CFLAGS + _LDFLAGS).encode(),
+    for part in (*(src.read_bytes() for src in _SOURCES + _HEADERS), " ".join(_CFLAGS + _LDFLAGS).encode(),
                  torch.__version__.encode(), _cpu_signature().encode()):
         h.update(part)
         h.update(b"\0")
@@ -147,6 +149,10 @@ def _bind(lib: ctypes.CDLL) -> ctypes.CDLL:
         bins.argtypes, bins.restype = [ptr] * 3 + [i64, i32, i32, ptr, ptr], ctypes.c_int
         l1 = getattr(lib, f"t2m_masked_l1_{suffix}")
         l1.argtypes, l1.restype = [ptr] * 3 + [i64, i32, i32] + [ptr] * 3, ctypes.c_int
+        tf = getattr(lib, f"t2m_deform_terms_forward_{suffix}")
+        tf.argtypes, tf.restype = [ptr] * 8 + [i64, i32, ptr], ctypes.c_int
+        tb = getattr(lib, f"t2m_deform_terms_backward_{suffix}")
+        tb.argtypes, tb.restype = [ptr] * 8 + [i64, i32] + [ptr] * 3, ctypes.c_int
     lib.t2m_raster_count_pairs.argtypes, lib.t2m_raster_count_pairs.restype = [ptr, ptr, i64], i64
     for fn in ("abi_version", "tile_size", "num_features", "grad_slots"):
         getattr(lib, f"t2m_raster_{fn}").restype = ctypes.c_int
@@ -466,6 +472,64 @@ def deform_cpu(means: torch.Tensor, quats: torch.Tensor, translation: torch.Tens
     if _state["lib"] is None:
         raise RuntimeError("t2m rasterizer: the C++ extension is not loaded")
     return _DeformCPU.apply(means, quats, translation, dquat, idx, w)
+
+
+class _DeformTermsCPU(torch.autograd.Function):
+    """The deformation terms (``csrc/regularise.cpp``): (rigid, iso, rot) from the anchors' translation and
+    Δq; anchors, the frame-start state, the graph and its weights are constants."""
+
+    @staticmethod
+    def forward(ctx: Any, translation: torch.Tensor, dquat: torch.Tensor, anchors: torch.Tensor, p0: torch.Tensor,
+                R0: torch.Tensor, idx: torch.Tensor, w: torch.Tensor, d_rest: torch.Tensor) -> torch.Tensor:
+        lib = _state["lib"]
+        dt = translation.dtype
+        args = [x.detach().to(dt).contiguous() for x in (anchors, translation, dquat, p0, R0)]
+        idx = idx.to(torch.int64).contiguous()
+        w, d_rest = (x.detach().to(dt).contiguous() for x in (w, d_rest))
+        out = torch.empty(3, dtype=torch.float64)
+        fn = lib.t2m_deform_terms_forward_f32 if dt == torch.float32 else lib.t2m_deform_terms_forward_f64
+        rc = fn(*(_p(x) for x in args), _p(idx), _p(w), _p(d_rest), idx.shape[0], idx.shape[1], _p(out))
+        if rc != 0:
+            raise RuntimeError("t2m rasterizer: C++ deformation terms failed")
+        ctx.save_for_backward(*args, idx, w, d_rest)
+        return out.to(dt)
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx: Any, g: torch.Tensor) -> tuple:
+        anchors, translation, dquat, p0, R0, idx, w, d_rest = ctx.saved_tensors
+        lib = _state["lib"]
+        dt = translation.dtype
+        g = g.detach().to(torch.float64).contiguous()
+        g_t, g_dq = torch.empty_like(translation), torch.empty_like(dquat)
+        fn = lib.t2m_deform_terms_backward_f32 if dt == torch.float32 else lib.t2m_deform_terms_backward_f64
+        rc = fn(_p(anchors), _p(translation), _p(dquat), _p(p0), _p(R0), _p(idx), _p(w), _p(d_rest),
+                idx.shape[0], idx.shape[1], _p(g), _p(g_t), _p(g_dq))
+        if rc != 0:
+            raise RuntimeError("t2m rasterizer: C++ deformation terms backward failed")
+        return g_t, g_dq, None, None, None, None, None, None
+
+
+def fused_terms_ok(translation: torch.Tensor, dquat: torch.Tensor, *constants: torch.Tensor) -> bool:
+    """Whether :func:`deform_terms_cpu` can compute these terms: CPU tensors of one float dtype, constants
+    without grad, at least two anchors."""
+    ts = (translation, dquat, *constants)
+    return (FUSED_DEFORM["on"] and translation.shape[0] >= 2
+            and all(t.device.type == "cpu" for t in ts) and dquat.dtype == translation.dtype
+            and translation.dtype in (torch.float32, torch.float64)
+            and not any(t.requires_grad for t in constants) and load_extension() is not None)
+
+
+def deform_terms_cpu(translation: torch.Tensor, dquat: torch.Tensor, anchors: torch.Tensor, p0: torch.Tensor,
+                     R0: torch.Tensor, idx: torch.Tensor, w: torch.Tensor, d_rest: torch.Tensor) -> torch.Tensor:
+    """(3,) ``[rigid, iso, rot]`` of :func:`~t2m.mapping.losses.rigidity_loss`, ``isometry_loss`` and
+    ``rotation_loss`` of the anchors at ``anchors + translation`` with rotations
+    ``normalize((1, 0, 0, 0) + dquat)``, relative to ``p0`` (M, 3) and ``R0`` (M, 3, 3); one C++ pass
+    each way instead of ~60 small torch ops (≈ 2 ms per mapper iteration, nearly all per-op overhead).
+    Differentiable in ``translation`` (M, 3) and ``dquat`` (M, 4); ``idx``, ``w``, ``d_rest`` (M, k)."""
+    if _state["lib"] is None:
+        raise RuntimeError("t2m rasterizer: the C++ extension is not loaded")
+    return _DeformTermsCPU.apply(translation, dquat, anchors, p0, R0, idx, w, d_rest)
 
 
 def masked_l1_cpu(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> tuple[float, int, torch.Tensor]:

@@ -26,6 +26,8 @@
 #include <cstdint>
 #include <exception>
 
+#include "quat.h"
+
 namespace {
 
 inline bool finite_bits(float v) {
@@ -104,16 +106,7 @@ struct Gauss {
     const S qn = std::sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]);
     qinv = S(1) / qn;
     for (int k = 0; k < 4; ++k) qh[k] = q[k] * qinv;
-    const S w = qh[0], x = qh[1], y = qh[2], z = qh[3];
-    Rq[0] = 1 - 2 * (y * y + z * z);
-    Rq[1] = 2 * (x * y - w * z);
-    Rq[2] = 2 * (x * z + w * y);
-    Rq[3] = 2 * (x * y + w * z);
-    Rq[4] = 1 - 2 * (x * x + z * z);
-    Rq[5] = 2 * (y * z - w * x);
-    Rq[6] = 2 * (x * z - w * y);
-    Rq[7] = 2 * (y * z + w * x);
-    Rq[8] = 1 - 2 * (x * x + y * y);
+    t2m_quat::matrix(qh, Rq);
     for (int k = 0; k < 3; ++k) s[k] = std::exp(ls[k]);
     for (int r = 0; r < 3; ++r)
       for (int k = 0; k < 3; ++k) M[3 * r + k] = Rq[3 * r + k] * s[k];
@@ -238,14 +231,7 @@ void backward_one(const Cam<S>& c, const S* mu, const S* q, const S* ls, S logit
     g_ls[k] = gs * g.s[k];
   }
   // R_q of the unit quaternion (w, x, y, z), then through q / |q|
-  const S w = g.qh[0], x = g.qh[1], y = g.qh[2], z = g.qh[3];
-  S gh[4];
-  gh[0] = 2 * (-z * G[1] + y * G[2] + z * G[3] - x * G[5] - y * G[6] + x * G[7]);
-  gh[1] = 2 * (y * G[1] + z * G[2] + y * G[3] - 2 * x * G[4] - w * G[5] + z * G[6] + w * G[7] - 2 * x * G[8]);
-  gh[2] = 2 * (-2 * y * G[0] + x * G[1] + w * G[2] + x * G[3] + z * G[5] - w * G[6] + z * G[7] - 2 * y * G[8]);
-  gh[3] = 2 * (-2 * z * G[0] - w * G[1] + x * G[2] + w * G[3] - 2 * z * G[4] + y * G[5] + x * G[6] + y * G[7]);
-  const S dot = gh[0] * w + gh[1] * x + gh[2] * y + gh[3] * z;
-  for (int k = 0; k < 4; ++k) g_q[k] = (gh[k] - g.qh[k] * dot) * g.qinv;
+  t2m_quat::matrix_grad(g.qh, g.qinv, G, g_q);
 }
 
 template <typename S>
