@@ -431,7 +431,9 @@ void backward_tile(const Scene<S>& sc, const Shape<S>* sh, int tile, const Image
       for (int l0 = 0; l0 < TILE; l0 += VL) {
         const V dx = (iota + S(x0 + l0)) - u;
         V a0{}, a1{}, a2{}, f0{}, f1{}, f2{}, f3{};
-        for (int r = reach.r0; r <= reach.r1; ++r) {
+        // the rows the ellipse reaches within these VL columns (none: the sums stay 0)
+        const Reach<S> part(sh[g], u, v, b, c, x0 + l0, y0, std::min(VL, std::max(ncols - l0, 0)), nrows);
+        for (int r = std::max(part.r0, reach.r0); r <= std::min(part.r1, reach.r1); ++r) {
           if (k >= row_max[r]) continue;
           const S dy = S(y0 + r) - v, ly = S(r) - S(0.5 * (TILE - 1));
           const S hb = b * dy, hc = S(0.5) * c * dy * dy, ly2 = ly * ly;
