@@ -21,6 +21,8 @@ what to read, not the seconds. Asserts nothing.
 
 from __future__ import annotations
 
+import _here  # noqa: F401, E402  (this checkout's t2m, also in subprocesses: tools/_here.py)
+
 import argparse
 import json
 import logging

@@ -33,6 +33,8 @@ the hog, so a drifting machine load hits both halves of the ratio alike:
 
 from __future__ import annotations
 
+import _here  # noqa: F401, E402  (this checkout's t2m, also in subprocesses: tools/_here.py)
+
 import argparse
 import json
 import os

@@ -16,6 +16,8 @@ Prints a markdown table and writes ``DIR/bench_depth.json`` + ``DIR/bench_depth.
 
 from __future__ import annotations
 
+import _here  # noqa: F401, E402  (this checkout's t2m, also in subprocesses: tools/_here.py)
+
 import argparse
 import dataclasses
 import json

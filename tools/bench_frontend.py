@@ -12,6 +12,8 @@ and noisy, so compare the two methods within one run only. Never asserts.
 
 from __future__ import annotations
 
+import _here  # noqa: F401, E402  (this checkout's t2m, also in subprocesses: tools/_here.py)
+
 import argparse
 import json
 import platform

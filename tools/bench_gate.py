@@ -18,6 +18,8 @@ JSON. Asserts nothing.
 
 from __future__ import annotations
 
+import _here  # noqa: F401, E402  (this checkout's t2m, also in subprocesses: tools/_here.py)
+
 import argparse
 import itertools
 import json

@@ -13,6 +13,8 @@ right, static frames opened, moving frames closed; writes JSON. Asserts nothing.
 
 from __future__ import annotations
 
+import _here  # noqa: F401, E402  (this checkout's t2m, also in subprocesses: tools/_here.py)
+
 import argparse
 import json
 import logging

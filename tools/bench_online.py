@@ -22,6 +22,8 @@ that `tools/reproduce.py --online` puts into docs/benchmarks.md. Asserts nothing
 
 from __future__ import annotations
 
+import _here  # noqa: F401, E402  (this checkout's t2m, also in subprocesses: tools/_here.py)
+
 import argparse
 import json
 import os

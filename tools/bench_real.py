@@ -42,6 +42,8 @@ Timings are wall clock on whatever machine runs it: report the load with them.
 
 from __future__ import annotations
 
+import _here  # noqa: F401, E402  (this checkout's t2m, also in subprocesses: tools/_here.py)
+
 import os
 
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # before torch: idle OpenMP threads must not spin

@@ -17,6 +17,8 @@ motions over the pairs the gate opened; writes JSON. Asserts nothing.
 
 from __future__ import annotations
 
+import _here  # noqa: F401, E402  (this checkout's t2m, also in subprocesses: tools/_here.py)
+
 import argparse
 import json
 import logging

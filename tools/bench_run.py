@@ -20,6 +20,8 @@ shared machine are noisy: compare variants of one run, and read the load
 
 from __future__ import annotations
 
+import _here  # noqa: F401, E402  (this checkout's t2m, also in subprocesses: tools/_here.py)
+
 import argparse
 import json
 import logging

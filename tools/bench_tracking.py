@@ -11,6 +11,8 @@ median time of ``LKTracker.step``. Never asserts timings.
 
 from __future__ import annotations
 
+import _here  # noqa: F401, E402  (this checkout's t2m, also in subprocesses: tools/_here.py)
+
 import argparse
 import json
 import sys

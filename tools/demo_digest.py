@@ -14,6 +14,8 @@ order), so compare runs made on the same machine with the same ``--threads``.
 
 from __future__ import annotations
 
+import _here  # noqa: F401, E402  (this checkout's t2m, also in subprocesses: tools/_here.py)
+
 import argparse
 import hashlib
 import json
