@@ -18,12 +18,14 @@ or illegal binary. If the build or the load fails, one warning is logged and
 The kernels are called through ctypes with raw pointers (a plain C ABI), which
 keeps the build fast; the arguments are checked and made contiguous here.
 
-Three sources: ``csrc/rasterize.cpp`` (tile binning, compositing forward and
+Five sources: ``csrc/rasterize.cpp`` (tile binning, compositing forward and
 backward), ``csrc/project.cpp`` (the fused EWA projection of
-:mod:`.projection` and its hand-written backward, :func:`project_cpu`) and
+:mod:`.projection` and its hand-written backward, :func:`project_cpu`),
 ``csrc/deform.cpp`` (the anchor deformation of
 :meth:`t2m.mapping.deformation.AnchorDeformation.deform` and its backward,
-:func:`deform_cpu`).
+:func:`deform_cpu`), ``csrc/losses.cpp`` (the masked L1, :func:`masked_l1_cpu`) and
+``csrc/regularise.cpp`` (the deformation terms, :func:`deform_terms_cpu`); ``csrc/quat.h``
+is shared by the projection and the deformation terms.
 """
 
 from __future__ import annotations
