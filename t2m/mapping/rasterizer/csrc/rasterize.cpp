@@ -409,10 +409,7 @@ void backward_tile(const Scene<S>& sc, const Shape<S>* sh, int tile, const Image
     for (int f = 0; f < 3; ++f) fv[f] = sc.colors[3 * g + f];
     fv[3] = sc.depths[g];
     const S ha = S(0.5) * a;
-    // Per-lane partial sums over the rows, reduced once per (tile, Gaussian):
-    // dL/dsigma times 1, ly, ly^2 (ly, lx: the pixel's offset from the tile's
-    // centre), from which the moments of dL/dsigma about the Gaussian's mean,
-    // and so the mean, conic and opacity gradients follow.
+    // a pair whose rows all lie past every pixel's last contributor adds nothing
     bool touched = false;
     for (int r = reach.r0; r <= reach.r1; ++r) touched |= k < row_max[r];
     if (!touched) continue;
