@@ -300,8 +300,7 @@ void forward_tile(const Scene<S>& sc, const Shape<S>* sh, int tile, const Images
       int32_t* lr = last + r * TILE;
       int32_t* dr = done + r * TILE;
       alignas(64) S w[TILE];
-      int alive = 0;
-#pragma omp simd reduction(+ : alive)
+#pragma omp simd
       for (int l = 0; l < TILE; ++l) {
         // Every store below is unconditional (selects act on factors, not on
         // the stored value), so GCC emits no masked stores: a masked store
@@ -317,7 +316,6 @@ void forward_tile(const Scene<S>& sc, const Shape<S>* sh, int tile, const Images
         Tr[l] *= use ? S(1) - al : S(1);         // = tn exactly where used
         lr[l] = use ? count : lr[l];
         dr[l] |= static_cast<int32_t>(term);
-        alive += dr[l] == 0;
       }
       for (int f = 0; f < NF; ++f) {
         const S fv = f_g[f];
@@ -325,9 +323,14 @@ void forward_tile(const Scene<S>& sc, const Shape<S>* sh, int tile, const Images
 #pragma omp simd
         for (int l = 0; l < TILE; ++l) Cr[l] += w[l] * fv;
       }
-      if (alive == 0) {
-        row_live[r] = false;
-        --rows_live;
+      if (((j - start) & 3) == 3) {  // every 4th entry: has the row finished?
+        int alive = 0;
+#pragma omp simd reduction(+ : alive)
+        for (int l = 0; l < TILE; ++l) alive += dr[l] == 0;
+        if (alive == 0) {
+          row_live[r] = false;
+          --rows_live;
+        }
       }
     }
   }
