@@ -27,7 +27,7 @@ timing is asserted anywhere.
 
 from __future__ import annotations
 
-import _here  # noqa: F401, E402  (this checkout's t2m, also in subprocesses: tools/_here.py)
+import _here  # noqa: E402  (this checkout's t2m, also in subprocesses: tools/_here.py)
 
 import os
 
@@ -38,14 +38,11 @@ import ctypes  # noqa: E402
 import hashlib  # noqa: E402
 import json  # noqa: E402
 import statistics  # noqa: E402
-import sys  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "tools"))
+ROOT = _here.ROOT  # this checkout (first on sys.path); tools/ is sys.path[0] as for every script here
 
 
 def _scene(args) -> dict:

@@ -234,6 +234,7 @@ class _AnchorRef:
 
     p0: torch.Tensor  # (M, 3) deformed positions
     R0: torch.Tensor  # (M, 3, 3) rotations
+    anchors: torch.Tensor  # (M, 3) canonical positions (the deformation's numpy array, converted once a frame)
 
 
 def _as_mapping_config(config: Any) -> MappingConfig:
@@ -729,7 +730,6 @@ class Mapper:
         for-loop step)."""
         return torch.optim.Adam(groups, eps=1e-15, fused=True)
 
-
     def _loss(self, tg: _Targets, out: Any, T_c_w: torch.Tensor, *, delta_xi: torch.Tensor | None,
               track: tuple[torch.Tensor, torch.Tensor] | None, ref: _AnchorRef | None,
               silhouette: bool) -> dict[str, torch.Tensor]:
@@ -771,8 +771,8 @@ class Mapper:
         ops before: ≈ 2 ms an iteration), else the torch functions of :mod:`t2m.mapping.losses`.
         """
         cfg, d = self.cfg, self.deformation
-        if _cpu.fused_terms_ok(d.translation, d.dquat, ref.p0, ref.R0, d.anc_w, d.anc_d0):
-            rigid, iso, rot = _cpu.deform_terms_cpu(d.translation, d.dquat, d._t(d.anchors), ref.p0, ref.R0,
+        if _cpu.fused_terms_ok(d.translation, d.dquat, ref.anchors, ref.p0, ref.R0, d.anc_w, d.anc_d0):
+            rigid, iso, rot = _cpu.deform_terms_cpu(d.translation, d.dquat, ref.anchors, ref.p0, ref.R0,
                                                      d.anc_idx, d.anc_w, d.anc_d0).unbind()
             return {"rigid": cfg.w_rigid * rigid, "iso": cfg.w_iso * iso, "rot": cfg.w_rot * rot}
         p = d.anchor_positions()
@@ -992,7 +992,8 @@ class Mapper:
         d = self.deformation
         with torch.no_grad():
             return _AnchorRef(p0=d.anchor_positions().detach().clone(),
-                              R0=losses.anchor_rotation_matrices(d.anchor_quats()).detach().clone())
+                              R0=losses.anchor_rotation_matrices(d.anchor_quats()).detach().clone(),
+                              anchors=d._t(d.anchors))
 
     def _scene_groups(self, boost_colour: bool = True) -> list[dict[str, Any]]:
         """Adam groups of the Gaussian parameters (made leaves that require grad), marked for ``lr_boost``

@@ -454,13 +454,20 @@ class _DeformCPU(torch.autograd.Function):
 FUSED_DEFORM = {"on": True}
 
 
+def _fused_ok(variables: tuple[torch.Tensor, ...], constants: tuple[torch.Tensor, ...]) -> bool:
+    """The fused deformation kernels apply: switched on, CPU tensors, the variables of one float dtype,
+    the constants without grad, the extension loaded."""
+    dt = variables[0].dtype
+    return (FUSED_DEFORM["on"] and dt in (torch.float32, torch.float64)
+            and all(t.device.type == "cpu" for t in variables + constants)
+            and all(t.dtype == dt for t in variables) and not any(t.requires_grad for t in constants)
+            and load_extension() is not None)
+
+
 def fused_deform_ok(means: torch.Tensor, quats: torch.Tensor, translation: torch.Tensor, dquat: torch.Tensor,
                     w: torch.Tensor) -> bool:
     """Whether :func:`deform_cpu` can do this deformation: CPU tensors of one float dtype, constant weights."""
-    ts = (means, quats, translation, dquat, w)
-    return (FUSED_DEFORM["on"] and all(t.device.type == "cpu" and t.dtype == means.dtype for t in ts)
-            and means.dtype in (torch.float32, torch.float64) and not w.requires_grad
-            and load_extension() is not None)
+    return w.dtype == means.dtype and _fused_ok((means, quats, translation, dquat), (w,))
 
 
 def deform_cpu(means: torch.Tensor, quats: torch.Tensor, translation: torch.Tensor, dquat: torch.Tensor,
@@ -515,11 +522,7 @@ class _DeformTermsCPU(torch.autograd.Function):
 def fused_terms_ok(translation: torch.Tensor, dquat: torch.Tensor, *constants: torch.Tensor) -> bool:
     """Whether :func:`deform_terms_cpu` can compute these terms: CPU tensors of one float dtype, constants
     without grad, at least two anchors."""
-    ts = (translation, dquat, *constants)
-    return (FUSED_DEFORM["on"] and translation.shape[0] >= 2
-            and all(t.device.type == "cpu" for t in ts) and dquat.dtype == translation.dtype
-            and translation.dtype in (torch.float32, torch.float64)
-            and not any(t.requires_grad for t in constants) and load_extension() is not None)
+    return translation.shape[0] >= 2 and _fused_ok((translation, dquat), constants)
 
 
 def deform_terms_cpu(translation: torch.Tensor, dquat: torch.Tensor, anchors: torch.Tensor, p0: torch.Tensor,

@@ -64,11 +64,11 @@ struct Graph {
 // The per-edge quantities both passes need.
 template <typename S>
 struct Edge {
-  double d[3], e[3], ne, s, D[9], Dn2;
+  double d[3], d0[3], e[3], ne, s, D[9], Dn2;
 
   Edge(const Anchor<S>& ac, const Anchor<S>& aj, const S* A_c, const S* B_c, const S* B_j, const S* p0, int64_t c,
        int64_t j) {
-    double d0[3], n2 = 0;
+    double n2 = 0;
     for (int r = 0; r < 3; ++r) {
       d[r] = static_cast<double>(aj.p[r]) - ac.p[r];
       d0[r] = static_cast<double>(p0[3 * j + r]) - p0[3 * c + r];
@@ -155,9 +155,8 @@ int terms_backward(const S* anchors, const S* translation, const S* dquat, const
           const double gd = fr * ed.e[r] + fi * ed.d[r];
           gp[3 * j + r] += gd;
           gp[3 * c + r] -= gd;
-          // d e / d A_c = -d0^T (d0 = p0_j - p0_c)
-          for (int b = 0; b < 3; ++b)
-            gA[9 * c + 3 * r + b] -= fr * ed.e[r] * (static_cast<double>(p0[3 * j + b]) - p0[3 * c + b]);
+          // d e / d A_c = -d0^T
+          for (int b = 0; b < 3; ++b) gA[9 * c + 3 * r + b] -= fr * ed.e[r] * ed.d0[b];
         }
         // rot: sqrt(w |B_c - B_j|^2 + eps)
         const double fo = g_rot * wt / std::sqrt(wt * ed.Dn2 + EPS);
