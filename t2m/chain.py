@@ -29,15 +29,42 @@ import numpy as np
 
 from t2m.config import Config
 from t2m.frontend.borders import BorderMask, detect_image_mask
-from t2m.frontend.depth import DepthEstimator, make_estimator
+from t2m.frontend.depth import DepthEstimator, disparity_range, make_estimator
 from t2m.frontend.odometry import FrameResult, StereoOdometry
 from t2m.frontend.rectify import RectifiedSource, StereoRectifier
-from t2m.geometry.scale import ScaleInfo, concrete, needs_observation, resolve_scale, wide_disparity_range
+from t2m.geometry.scale import (ScaleInfo, concrete, resolve_scale, search_mismatch,
+                                wide_disparity_range)
 from t2m.geometry.trajectory import Camera, Trajectory
 
 __all__ = ["FrontEnd", "FrontEndStep", "MonoFrontEnd", "auto_image_mask", "resolve_config"]
 
 log = logging.getLogger(__name__)
+
+#: A sequence whose depth is valid on less than this fraction of the tissue (median over its frames) is warned
+#: about: its tracks are mostly not lifted, so the odometry holds poses for want of points.
+LOW_DEPTH_COVERAGE = 0.3
+
+
+def depth_coverage(depth: np.ndarray, mask: np.ndarray | None) -> float:
+    """The fraction of the tissue pixels (``mask``; all pixels when None) with a valid depth (> 0)."""
+    valid = np.asarray(depth) > 0
+    if mask is None:
+        return float(valid.mean()) if valid.size else 0.0
+    m = np.asarray(mask, bool)
+    n = int(m.sum())
+    return float(valid[m].sum() / n) if n else 0.0
+
+
+def coverage_warning(coverage: list[float]) -> str | None:
+    """A one-line warning when the median depth coverage of a run is below :data:`LOW_DEPTH_COVERAGE`."""
+    if not coverage:
+        return None
+    med = float(np.median(coverage))
+    if med >= LOW_DEPTH_COVERAGE:
+        return None
+    return (f"depth is valid on only {100 * med:.0f} % of the tissue (median over {len(coverage)} frames): "
+            "most tracks get no 3D point; check the depth range (`t2m info` shows what is searched against what "
+            "the first frame holds) or the stereo pair")
 
 
 def auto_image_mask(source: RectifiedSource, config: Config) -> BorderMask | None:
@@ -67,7 +94,7 @@ def resolve_config(source: RectifiedSource, config: Config) -> tuple[Config, Sca
     """
     fB, width = source.fB, source.size[0]
     disparity = None
-    if needs_observation(config) and len(source):
+    if len(source):  # observed even when nothing is `auto`: an explicit range that misses the tissue is reported
         lo, hi = wide_disparity_range(fB, width)
         wide = make_estimator(dataclasses.replace(config.depth, min_depth=lo, max_depth=hi), fB, width=width)
         depth = wide.estimate_frame(source.frame(0)).depth
@@ -79,6 +106,10 @@ def resolve_config(source: RectifiedSource, config: Config) -> tuple[Config, Sca
                  "none" if info.disparity_median_px is None else
                  f"{info.disparity_far_px:.1f}..{info.disparity_median_px:.1f} (far..median)",
                  ", ".join(f"{k} {v:.4g}" for k, v in info.resolved.items()))
+    d_min, n = disparity_range(fB, resolved.depth.min_depth, resolved.depth.max_depth, width)
+    problem = search_mismatch(info, d_min, d_min + n - 1)
+    if problem:
+        log.warning("depth: %s", problem)
     return resolved, info
 
 
@@ -119,6 +150,8 @@ class FrontEnd:
         self.raw, self.rectifier, self.cfg = raw, rectifier, config
         self.source = RectifiedSource(raw, rectifier)
         self._use_image_mask(image_mask, config)
+        #: per stepped frame, the fraction of its tissue pixels with a valid depth (:func:`depth_coverage`)
+        self.coverage: list[float] = []
         if estimator is not None and not isinstance(estimator, DepthEstimator) and callable(estimator):
             estimator = estimator(rectifier)
         # the auto depth range / thresholds, derived once for this rig (t2m/geometry/scale.py)
@@ -221,7 +254,14 @@ class FrontEnd:
         prior = None if prior_T_w_craw is None else self.rectifier.to_rect(prior_T_w_craw)
         result = self.odometry.step(t, frame.left, depth, frame.mask, prior)
         t3 = time.perf_counter()
+        self.coverage.append(depth_coverage(depth, frame.mask))
         return FrontEndStep(frame, depth, result, {"read": t1 - t0, "depth": t2 - t1, "frontend": t3 - t2})
+
+    def coverage_summary(self) -> tuple[float | None, str | None]:
+        """``(median depth coverage, warning or None)`` over the frames stepped so far (:func:`coverage_warning`)."""
+        if not self.coverage:
+            return None, None
+        return float(np.median(self.coverage)), coverage_warning(self.coverage)
 
     def trajectory(self, camera: Camera = "rect") -> Trajectory:
         """The odometry's current estimates for ``camera`` (``"raw"``: as the files hold them)."""
@@ -270,6 +310,7 @@ class MonoFrontEnd(FrontEnd):
         self.scale = None
         self.source = MonoRectifiedSource(raw, rectifier)
         self._use_image_mask(image_mask, config)  # black borders / vignette, as in stereo
+        self.coverage: list[float] = []
         if estimator is None:
             estimator = _depth_folder(config)
         metric = mc.depth_kind == "metric"
@@ -324,6 +365,7 @@ class MonoFrontEnd(FrontEnd):
         result = self.odometry.step(t, frame.left, raw, frame.mask, prior, aligned=given)
         t3 = time.perf_counter()
         depth = self.odometry.last_depth
+        self.coverage.append(depth_coverage(depth, frame.mask))
         if on_depth is not None:
             on_depth(t, depth)
         align = result.seconds.get("depth_align", 0.0)

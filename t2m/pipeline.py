@@ -436,6 +436,9 @@ class Pipeline:
     def summary(self) -> dict[str, Any]:
         """Figures over the processed frames: PSNR, gate, Gaussians, seconds per frame by stage."""
         s = summarise(self.records)
+        coverage, _ = self.front.coverage_summary() if getattr(self, "front", None) is not None else (None, None)
+        if coverage is not None:
+            s["depth_coverage"] = coverage
         if self.async_stats is not None:
             s["async"] = dict(self.async_stats)
         return s
@@ -596,6 +599,9 @@ class Pipeline:
                 self.save_checkpoint(self.records[-1].frame)  # the final state, for `t2m export`
             exports = self.export()
             log.debug("exports: %s", exports)
+            low = self.front.coverage_summary()[1]
+            if low:
+                log.warning("%s", low)
             summary = self.summary()
             # what was derived for this sequence: the auto scale (docs/scale.md) and the border mask
             front = {"scale": self.front.scale.summary() if self.front.scale is not None else None,

@@ -206,6 +206,9 @@ def run_odometry(data: str | Path, ws: str | Path, config: Config, prior: str | 
                 bar.set_postfix_str(f"σθ={g.sigma_theta:.2f} gate={int(g.gate)} {step.result.status}")
         bar.close()
         save_trajectory(ws.path("odometry.tum"), fe.trajectory("raw"))
+        coverage, low = fe.coverage_summary()
+        if low:
+            log.warning("%s", low)
     odo = fe.odometry
     write_gate_csv(ws.path("gate.csv"), [r.gate for r in odo.results if r.gate is not None])
     write_tracks(ws.path("tracks.npz"), odo.tracks.arrays(), fe.K)
@@ -222,7 +225,7 @@ def run_odometry(data: str | Path, ws: str | Path, config: Config, prior: str | 
     ms.update({k: 1e3 * float(np.median([r.seconds[k] for r in odo.results if k in r.seconds] or [0.0]))
                for k in ("track", "gate", "align", "graph")})
     return {"frames": len(odo.results), "statuses": {s: statuses.count(s) for s in dict.fromkeys(statuses)},
-            "use_gate": odo.use_gate, "prior": bool(priors), "ms_median": ms,
+            "use_gate": odo.use_gate, "prior": bool(priors), "ms_median": ms, "depth_coverage": coverage,
             **({"depth_fits": fits} if fits is not None else {})}
 
 

@@ -10,7 +10,7 @@ import pytest
 from t2m.config import AUTO, Config, load_config
 from t2m.errors import InputError
 from t2m.frontend.depth import disparity_range
-from t2m.geometry.scale import mesh_scale, resolve_scale
+from t2m.geometry.scale import mesh_scale, resolve_scale, search_mismatch
 from t2m.qa.mesh import TSDFFusion
 
 K = np.array([[100.0, 0, 32], [0, 100.0, 24], [0, 0, 1]])
@@ -45,12 +45,51 @@ def test_room_scale_rig():
     fB = 458 * 0.11
     d = _disparity(5.0, 100.0)
     out, _ = resolve_scale(Config(), fB, 752, d)
-    assert out.depth.min_depth == pytest.approx(fB / 125, rel=1e-6)  # 0.40 m
+    assert out.depth.min_depth == pytest.approx(fB / np.ceil(2 * np.percentile(d, 98)), rel=1e-6)  # 0.26 m
     assert out.depth.max_depth == pytest.approx(3 * fB / np.percentile(d, 2))  # 3x the farthest wall: 22 m
     d0 = np.median(_disparity(5.0, 100.0))
     assert out.align.threshold == pytest.approx(0.7 * (fB / d0) ** 2 / fB, rel=1e-3)  # 13 mm at 0.96 m
     d_min, n = disparity_range(fB, out.depth.min_depth, out.depth.max_depth, 752)
-    assert d_min <= 2 and d_min + n - 1 >= 125
+    assert d_min <= 2 and d_min + n - 1 >= 196
+
+
+def test_tissue_close_to_the_lens_is_searched():
+    # a beating heart 4.3 cm in front of a 5.5 mm rig at 360 px (hamlyn_heart): disparities 73..93 px, beyond the
+    # width-based bound of a sixth of the width (60 px) that applies only when nothing is observed
+    fB, width = 649.8 * 0.00549, 360
+    d = _disparity(73.0, 93.0)
+    out, info = resolve_scale(Config(), fB, width, d)
+    d_min, n = disparity_range(fB, out.depth.min_depth, out.depth.max_depth, width)
+    # both ends from the observation, with margins (the near end capped at half the width)
+    assert d_min <= 73 / 3 + 1 and d_min + n - 1 >= min(2 * np.percentile(d, 98), width / 2)
+    assert info.disparity_near_px == pytest.approx(np.percentile(d, 98))
+    assert search_mismatch(info, d_min, d_min + n - 1) is None
+    # an explicit range that misses the near tissue is reported, naming both figures
+    cfg = load_config(overrides=["depth.min_depth=0.05", "depth.max_depth=0.2"])
+    out, info = resolve_scale(cfg, fB, width, d)
+    d_min, n = disparity_range(fB, out.depth.min_depth, out.depth.max_depth, width)
+    msg = search_mismatch(info, d_min, d_min + n - 1)
+    assert msg is not None and "nearer than searched" in msg and f"{d_min}..{d_min + n - 1} px" in msg
+    # the nearest depth never asks for more than half the width; without an observation, a sixth of it
+    out, _ = resolve_scale(Config(), fB, width, _disparity(150.0, 170.0))
+    assert disparity_range(fB, out.depth.min_depth, out.depth.max_depth, width)[0] + 1 <= 181
+    assert fB / out.depth.min_depth == pytest.approx(180, abs=0.01)
+    out, _ = resolve_scale(Config(), fB, width, None)
+    assert fB / out.depth.min_depth == pytest.approx(60, abs=0.01)
+
+
+def test_depth_coverage_warning():
+    from t2m.chain import coverage_warning, depth_coverage
+
+    depth = np.zeros((10, 10), np.float32)
+    depth[:2] = 0.05
+    mask = np.ones((10, 10), bool)
+    mask[5:] = False
+    assert depth_coverage(depth, None) == pytest.approx(0.2)
+    assert depth_coverage(depth, mask) == pytest.approx(0.4)
+    assert coverage_warning([0.9, 0.8]) is None and coverage_warning([]) is None
+    msg = coverage_warning([0.05, 0.06, 0.9])
+    assert msg is not None and "6 %" in msg and "3 frames" in msg
 
 
 def test_no_observation_and_contradictions():

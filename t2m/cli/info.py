@@ -52,9 +52,12 @@ def describe(source: FrameSource, config: Config | None = None) -> dict[str, Any
     from t2m.chain import resolve_config
     from t2m.frontend.rectify import RectifiedSource
 
+    from t2m.geometry.scale import search_mismatch
+
     rect = StereoRectifier(source.calibration)
     # an `auto` depth range is derived from the rig and the first frame (t2m/geometry/scale.py)
-    depth = resolve_config(RectifiedSource(source, rect), config or Config())[0].depth
+    resolved, scale = resolve_config(RectifiedSource(source, rect), config or Config())
+    depth = resolved.depth
     d_min, n = disparity_range(rect.fB, depth.min_depth, depth.max_depth, rect.size[0])
     calib = source.calibration.summary()
     calib["baseline_mm"] = calib["baseline_m"] * 1e3
@@ -67,7 +70,9 @@ def describe(source: FrameSource, config: Config | None = None) -> dict[str, Any
         "height": int(source.size[1]),
         "calibration": calib,
         "disparity": {"min_px": d_min, "max_px": d_min + n - 1, "min_depth": depth.min_depth,
-                      "max_depth": depth.max_depth},
+                      "max_depth": depth.max_depth, "observed_far_px": scale.disparity_far_px,
+                      "observed_near_px": scale.disparity_near_px,
+                      "warning": search_mismatch(scale, d_min, d_min + n - 1)},
         "poses": None if poses is None else int(len(poses)),
         "masks": bool(source.has_masks),
     }
@@ -94,9 +99,13 @@ def format_table(info: dict[str, Any]) -> str:
          "looks rectified (R = I, no distortion)" if c["rectified_like"] else "no (needs rectification)"),
         ("disparity", f"{d['min_px']}..{d['max_px']} px searched for {d['min_depth']:g}..{d['max_depth']:g} m "
                       "(depth.min_depth..max_depth)"),
+        ("  first frame", "no disparity observed" if d.get("observed_far_px") is None else
+         f"{d['observed_far_px']:.1f}..{d['observed_near_px']:.1f} px (far..near, 2nd..98th percentile)"),
         ("poses", f"yes ({info['poses']})" if info["poses"] is not None else "no"),
         ("masks", "yes" if info["masks"] else "no"),
     ]
+    if d.get("warning"):
+        rows.append(("  WARNING", d["warning"]))
     if "checked" in info:
         what = "frames decoded" if info["checked"] == "decoded" else "image headers checked"
         rows.append(("checked", f"{info['checked_files']} {what}"))

@@ -9,9 +9,11 @@ from the rectified rig (``fB`` = f·B, px·m; the image width) and the
 disparities of the first frame (SGBM over a wide search), in disparity pixels —
 the unit in which stereo error is the same at every scale:
 
-- ``depth.min_depth`` = fB / (width / 6): the largest disparity searched is a
-  sixth of the image width (a nearer point is seen by both views in less than
-  5/6 of the image, and SGBM's invalid left band grows with the search);
+- ``depth.min_depth`` = fB / (2 d_near): twice the first frame's nearest
+  disparity (``d_near``: its 98th percentile), i.e. half the depth of its
+  nearest point, at most half the image width (a nearer point is seen by both
+  views in less than half of the image); a sixth of the width where nothing
+  was observed (SGBM's invalid left band grows with the search);
 - ``depth.max_depth`` = fB / max(d_far / 3, 1 px): three times farther than the
   farthest point of the first frame (``d_far``: its 2nd-percentile disparity),
   never beyond 1 px of disparity;
@@ -42,10 +44,11 @@ from t2m.config import AUTO, Config
 from t2m.errors import InputError
 
 __all__ = ["ScaleInfo", "resolve_scale", "mesh_scale", "concrete", "ENDOSCOPE_FALLBACK", "wide_disparity_range",
-           "needs_observation",
+           "needs_observation", "search_mismatch", "NEAR_MARGIN", "MAX_NEAR_FRACTION",
            "NEAR_FRACTION", "FAR_FACTOR", "MIN_DISPARITY_PX", "THRESHOLD_PX", "VOXEL_DEPTH_RATIO", "TRUNC_VOXELS"]
 
-#: The rule's constants (module docstring): the largest disparity searched as a fraction of the width; how much
+#: The rule's constants (module docstring): the largest disparity searched as a fraction of the width when
+#: nothing was observed; how much
 #: farther than the first frame's farthest point the range reaches; the smallest disparity kept, px; the inlier
 #: threshold in disparity px at the median depth; the mesh voxel as a fraction of the depth; truncation, voxels.
 NEAR_FRACTION, FAR_FACTOR, MIN_DISPARITY_PX, THRESHOLD_PX, VOXEL_DEPTH_RATIO, TRUNC_VOXELS = (
@@ -53,6 +56,9 @@ NEAR_FRACTION, FAR_FACTOR, MIN_DISPARITY_PX, THRESHOLD_PX, VOXEL_DEPTH_RATIO, TR
 #: Percentiles of the first frame's disparities taken as its farthest point and its median; the least fraction
 #: of pixels with a disparity for the observation to count.
 FAR_PERCENTILE, MIN_VALID_FRACTION = 2.0, 0.01
+#: The percentile taken as the first frame's nearest point; how much larger than its disparity the search
+#: reaches; the largest disparity searched as a fraction of the width; the wide observation's reach (fraction).
+NEAR_PERCENTILE, NEAR_MARGIN, MAX_NEAR_FRACTION, WIDE_FRACTION = 98.0, 2.0, 0.5, 1 / 3
 #: An auto nearest depth beyond this, m, is a calibration in the wrong unit (a baseline in metres read as mm).
 MAX_NEAREST_M = 100.0
 
@@ -94,6 +100,7 @@ class ScaleInfo:
         width: image width, px.
         disparity_far_px, disparity_median_px: the first frame's 2nd-percentile and median disparity (None
             without an observation).
+        disparity_near_px: its 98th-percentile disparity (None without an observation).
         resolved: ``"section.key" -> value`` of every field that was ``auto``.
     """
 
@@ -102,10 +109,12 @@ class ScaleInfo:
     disparity_far_px: float | None
     disparity_median_px: float | None
     resolved: dict[str, float]
+    disparity_near_px: float | None = None
 
     def summary(self) -> dict[str, Any]:
         return {"fB": self.fB, "width": self.width, "disparity_far_px": self.disparity_far_px,
-                "disparity_median_px": self.disparity_median_px, "resolved": dict(self.resolved)}
+                "disparity_median_px": self.disparity_median_px, "disparity_near_px": self.disparity_near_px,
+                "resolved": dict(self.resolved)}
 
 
 def _get(cfg: Config, key: str) -> Any:
@@ -120,12 +129,33 @@ def _set(cfg: Config, key: str, value: float) -> None:
 
 def needs_observation(cfg: Config) -> bool:
     """True when a field that needs the first frame's disparities is ``auto``."""
-    return any(_get(cfg, k) == AUTO for k in ("depth.max_depth", "align.threshold", "align.max_depth"))
+    return any(_get(cfg, k) == AUTO for k in ("depth.min_depth", "depth.max_depth", "align.threshold",
+                                              "align.max_depth", "align.min_depth"))
 
 
 def wide_disparity_range(fB: float, width: int) -> tuple[float, float]:
-    """``(min_depth, max_depth)`` m of the wide search the first frame is observed with: 1 px .. width / 4."""
-    return fB / max(width / 4.0, 2.0), fB / MIN_DISPARITY_PX
+    """``(min_depth, max_depth)`` m of the wide search the first frame is observed with: 1 px .. width / 3."""
+    return fB / max(width * WIDE_FRACTION, 2.0), fB / MIN_DISPARITY_PX
+
+
+def search_mismatch(info: "ScaleInfo", d_min: int, d_max: int) -> str | None:
+    """A one-line warning when the first frame's observed disparities lie outside the searched ``d_min..d_max``.
+
+    None when there was no observation or the observed far..near (2nd..98th percentile) is inside the search.
+    """
+    lo, hi = info.disparity_far_px, info.disparity_near_px
+    if lo is None or hi is None:
+        return None
+    out = []
+    if hi > d_max:
+        out.append(f"nearer than searched (up to {hi:.0f} px > {d_max} px)")
+    if lo < d_min:
+        out.append(f"farther than searched (down to {lo:.0f} px < {d_min} px)")
+    if not out:
+        return None
+    return (f"the first frame's disparities {lo:.0f}..{hi:.0f} px (far..near) fall outside the {d_min}..{d_max} px "
+            f"searched: {' and '.join(out)}; that tissue gets no depth (depth.min_depth / depth.max_depth, or "
+            "`auto` to derive them)")
 
 
 def resolve_scale(cfg: Config, fB: float, width: int, disparity: Any = None) -> tuple[Config, ScaleInfo]:
@@ -150,13 +180,8 @@ def resolve_scale(cfg: Config, fB: float, width: int, disparity: Any = None) -> 
     if not (math.isfinite(fB) and fB > 0) or int(width) < 2:
         raise InputError(f"resolve_scale: need fB > 0 px*m and a width >= 2 px, got {fB}, {width}")
     out = copy.deepcopy(cfg)
-    d_far = d_med = None
-    if disparity is not None:
-        d = np.asarray(disparity, np.float64).ravel()
-        ok = d[np.isfinite(d) & (d > 0)]
-        if ok.size >= max(16, MIN_VALID_FRACTION * d.size):
-            d_far, d_med = float(np.percentile(ok, FAR_PERCENTILE)), float(np.median(ok))
-    d_near = max(math.floor(int(width) * NEAR_FRACTION), 2.0 * MIN_DISPARITY_PX)
+    d_far, d_med, d_obs_near = _observed(disparity)
+    d_near = _nearest_searched(d_obs_near, int(width))
     # (1 + 1e-9): fB / min_depth must round back to d_near, not to d_near + 1 (one more SGBM block of 16)
     derived = {"depth.min_depth": fB / d_near * (1.0 + 1e-9),
                "depth.max_depth": fB / max(d_far / FAR_FACTOR if d_far else MIN_DISPARITY_PX, MIN_DISPARITY_PX)}
@@ -183,7 +208,28 @@ def resolve_scale(cfg: Config, fB: float, width: int, disparity: Any = None) -> 
         if not _get(out, lo) < _get(out, hi):
             raise InputError(f"{lo} = {_get(out, lo):.4g} m and {hi} = {_get(out, hi):.4g} m (one of them derived "
                              f"from f*B = {fB:.4g} px*m and the first frame): need {lo} < {hi}; set both")
-    return out, ScaleInfo(float(fB), int(width), d_far, d_med, resolved)
+    return out, ScaleInfo(float(fB), int(width), d_far, d_med, resolved, d_obs_near)
+
+
+def _observed(disparity: Any) -> tuple[float | None, float | None, float | None]:
+    """The first frame's far (2nd percentile), median and near (98th) disparity, px; Nones without enough."""
+    if disparity is None:
+        return None, None, None
+    d = np.asarray(disparity, np.float64).ravel()
+    ok = d[np.isfinite(d) & (d > 0)]
+    if ok.size < max(16, MIN_VALID_FRACTION * d.size):
+        return None, None, None
+    return (float(np.percentile(ok, FAR_PERCENTILE)), float(np.median(ok)),
+            float(np.percentile(ok, NEAR_PERCENTILE)))
+
+
+def _nearest_searched(d_obs_near: float | None, width: int) -> float:
+    """The largest disparity the search reaches, px: the observed nearest with a margin, else the width bound."""
+    if d_obs_near is not None:  # within half the width
+        d_near = min(math.ceil(NEAR_MARGIN * d_obs_near), math.floor(width * MAX_NEAR_FRACTION))
+    else:  # nothing observed
+        d_near = math.floor(width * NEAR_FRACTION)
+    return max(d_near, 2.0 * MIN_DISPARITY_PX)
 
 
 def mesh_scale(voxel: Any, trunc: Any, depth: Any) -> tuple[float, float]:
