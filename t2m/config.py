@@ -134,6 +134,12 @@ class GateConfig:
     weighting: GateWeighting = "uniform"  # weights of the flow directions (uniform: eq. 1 as printed)
     min_flow_px: float = 0.1  # median flow below this: directions undefined, camera static (gate closed), px
     min_tracks: int = 10  # fewer correspondences than this: gate closed (pose held, warning)
+    # camera motion accumulates, tissue motion returns (TissueReturn): an excursion from the rest frame whose
+    # displacement comes back below return_fraction of its peak within return_window frames is tissue motion
+    return_window: int = 60  # frames (0 = off)
+    return_fraction: float = 0.35
+    envelope_margin: float = 1.5  # later excursions below this x the largest returned one stay closed
+    return_min_tracks: int = 20  # tracks alive since the rest frame needed to measure the return
 
 
 @dataclass
@@ -555,6 +561,10 @@ LIMITS: dict[str, Limit] = {
     "gate.open_angle": POS,  # rad
     "gate.hysteresis": Limit(0.0, 1.0, lo_open=True),  # 1 = off
     "gate.significance": NONNEG,  # chi-square, 6 dof
+    "gate.return_window": NONNEG,  # frames
+    "gate.return_fraction": Limit(0.0, 1.0, lo_open=True, hi_open=True),
+    "gate.envelope_margin": Limit(1.0, math.inf),
+    "gate.return_min_tracks": AT_LEAST_1,
     "align.max_iterations": Limit(1, 10_000_000),
     "align.confidence_level": Limit(0.0, 1.0, lo_open=True, hi_open=True),
     "align.irls_iterations": Limit(0, 10_000),

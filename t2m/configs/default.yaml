@@ -59,6 +59,10 @@ gate:
   weighting: uniform        # uniform | magnitude | confidence | magnitude_confidence
   min_flow_px: 0.1          # median flow below this: camera static, px
   min_tracks: 10            # fewer correspondences: gate closed, pose held
+  return_window: 60         # frames an excursion from rest may take to return and count as tissue motion (0 = off)
+  return_fraction: 0.35     # returned: the displacement against the rest frame back below this share of its peak
+  envelope_margin: 1.5      # later excursions below margin * the largest returned one stay closed
+  return_min_tracks: 20     # tracks alive since the rest frame needed to measure a return
 
 align:
   threshold: auto           # inlier distance, m (auto: 0.7 px of disparity at the first frame's median depth)

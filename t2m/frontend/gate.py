@@ -71,6 +71,7 @@ __all__ = [
     "GATE_WEIGHTINGS",
     "circular_std",
     "motion_gate",
+    "TissueReturn",
 ]
 
 log = logging.getLogger(__name__)
@@ -105,6 +106,10 @@ class GateResult:
         motion_chi2: rigid mode: χ² of the fitted motion against identity; NaN in 2D.
         threshold_px: rigid mode: the flow the gate needed this frame, px (with hysteresis).
         flow_direction: rigid mode: (2,) mean camera-induced flow, px (the hysteresis' direction test).
+        gate_online: the decision when the frame was processed (None: ``gate``); ``gate`` is the final one,
+            which differs where :class:`TissueReturn` found afterwards that an excursion returned.
+        return_px: median displacement of the tracks alive since the rest frame, px (NaN: not measured).
+        envelope_px: the tissue-excursion envelope in force, px (NaN: none learned yet).
     """
 
     sigma_theta: float
@@ -121,13 +126,18 @@ class GateResult:
     motion_chi2: float = float("nan")
     threshold_px: float = float("nan")
     flow_direction: Any = field(default=None, compare=False, repr=False)
+    gate_online: bool | None = None
+    return_px: float = float("nan")
+    envelope_px: float = float("nan")
 
     def row(self) -> dict[str, Any]:
         """A ``WS/gate.csv`` row (:func:`t2m.io.gate.write_gate_csv`)."""
         return {"frame": self.frame, "sigma_theta": self.sigma_theta, "gate": int(self.gate),
                 "median_flow_px": self.median_flow_px, "n_tracks": self.n_tracks, "rigid_flow_px": self.rigid_flow_px,
                 "residual_flow_px": self.residual_flow_px, "motion_chi2": self.motion_chi2,
-                "threshold_px": self.threshold_px}
+                "threshold_px": self.threshold_px,
+                "gate_online": int(self.gate if self.gate_online is None else self.gate_online),
+                "return_px": self.return_px, "envelope_px": self.envelope_px}
 
 
 def circular_std(theta: Any, weights: Any = None) -> tuple[float, float]:
@@ -375,6 +385,10 @@ class MotionGate:
         self._open = False
         self._direction = None
 
+    def close(self) -> None:
+        """The caller closed this frame's gate after all (no hysteresis from it)."""
+        self._open = False
+
     def decide(self, prev: Any, cur: Any, weights: Any = None, P_prev: Any = None, P_cur: Any = None,
                frame: int | None = None) -> GateResult:
         """The gate of the next frame (shapes as :func:`rigid_motion_gate`; P_* ignored by sigma_theta)."""
@@ -394,3 +408,124 @@ class MotionGate:
                           and result.rigid_flow_px >= g.open_angle * self.K[0, 0])
         self._direction = result.flow_direction
         return result
+
+
+class TissueReturn:
+    """Camera motion accumulates; the motion of a beating or breathing tissue returns.
+
+    A heart under a still endoscope moves coherently, by several millimetres, and a
+    rigid fit explains most of its flow: frame by frame it looks like camera motion
+    (docs/frontend-motion.md, "Camera or tissue"). What tells the two apart is time:
+    within a beat the tissue comes back to where it was, while a camera that moved
+    stays moved. This keeps the **rest frame** r — the last frame the camera is
+    known to rest at, with the pixels of its live tracks — and per frame the median
+    displacement of the tracks alive since r (``return_px``). An **excursion** is the
+    run of frames since r on which the gate opened. It has *returned* when
+    ``return_px`` falls back to at most ``return_fraction`` of its peak (and to at
+    least ``open_angle · f`` of the peak) within ``return_window`` frames of its start:
+    its frames were tissue motion, the odometry pins them to r (static factors) and
+    re-labels them, and the **envelope** — ``envelope_margin`` × the largest returned
+    peak — keeps later excursions of that size closed as they happen.
+
+    Failure modes: a camera that moves and comes back to within ``return_fraction``
+    of its excursion inside the window is taken for tissue; a camera motion that
+    stays inside the learned envelope is held until it leaves it (the displacement
+    up to the envelope is lost, not drifted into); without tracks that live from r
+    (fewer than ``return_min_tracks``) nothing is learned and the frame gate alone
+    decides.
+
+    Args:
+        gate_cfg: :class:`~t2m.config.GateConfig` (``return_window`` 0 switches this off).
+        focal: focal length of the tracked images, px (the floor ``open_angle · f``).
+    """
+
+    def __init__(self, gate_cfg: Any, focal: float):
+        self.cfg = gate_cfg
+        self.floor_px = float(gate_cfg.open_angle * focal)
+        self.enabled = int(gate_cfg.return_window) > 0
+        self.envelope_px = float("nan")
+        self._rest: tuple[int, dict[int, np.ndarray]] | None = None
+        self._excursion: list[int] = []  # frames since the rest frame (the first one opened the gate)
+        self._peak = 0.0
+        self._accepted = False  # the current excursion outlived the window: camera motion
+
+    @property
+    def rest_frame(self) -> int | None:
+        """The rest frame r (None before the first frame)."""
+        return None if self._rest is None else self._rest[0]
+
+    def measure(self, ids: Any, uv: Any) -> float:
+        """``return_px`` of the current frame: median displacement of the tracks alive since r (NaN: too few)."""
+        if self._rest is None or not self.enabled:
+            return float("nan")
+        ref = self._rest[1]
+        keep = [k for k, i in enumerate(np.asarray(ids).tolist()) if i in ref]
+        if len(keep) < int(self.cfg.return_min_tracks):
+            return float("nan")
+        cur = np.asarray(uv, np.float64)[keep]
+        old = np.array([ref[int(np.asarray(ids)[k])] for k in keep])
+        return float(np.median(np.hypot(*(cur - old).T)))
+
+    def within_envelope(self, return_px: float) -> bool:
+        """The frame's displacement from rest is inside the learned envelope (no excursion under way)."""
+        return bool(not self._excursion and np.isfinite(self.envelope_px) and np.isfinite(return_px)
+                    and return_px < self.envelope_px)
+
+    def update(self, frame: int, moving: bool, ids: Any, uv: Any, return_px: float) -> list[int]:
+        """Record frame ``frame`` (its final-for-now decision); returns the frames of an excursion that returned.
+
+        The caller pins those frames to :attr:`rest_frame` (read before this call) and re-labels them.
+        """
+        if not self.enabled:
+            return []
+        if self._rest is None:
+            self._set_rest(frame, ids, uv)
+            return []
+        if self._excursion:
+            return self._follow(frame, moving, ids, uv, return_px)
+        if moving:
+            self._excursion, self._peak, self._accepted = [frame], _finite(return_px), False
+            return []
+        # at rest: move the rest frame forward while its tracks run out (never while an excursion is open)
+        alive = np.isfinite(return_px)
+        if not alive or return_px <= self._close_px(self._peak_or_floor()):
+            self._maybe_refresh(frame, ids, uv, alive)
+        return []
+
+    def _follow(self, frame: int, moving: bool, ids: Any, uv: Any, return_px: float) -> list[int]:
+        self._excursion.append(frame)
+        if not np.isfinite(return_px) or frame - self._excursion[0] >= int(self.cfg.return_window):
+            self._accepted = True  # no return measured in time: the excursion stands as camera motion
+        if self._accepted:
+            if not moving:  # the camera rests again: a new rest frame
+                self._excursion, self._peak = [], 0.0
+                self._set_rest(frame, ids, uv)
+            return []
+        self._peak = max(self._peak, return_px)
+        if self._peak >= 2.0 * self.floor_px and return_px <= self._close_px(self._peak):
+            frames = self._excursion
+            peak = self._peak
+            self.envelope_px = max(_finite(self.envelope_px), float(self.cfg.envelope_margin) * peak)
+            self._excursion, self._peak = [], 0.0
+            return frames
+        return []
+
+    def _close_px(self, peak: float) -> float:
+        return max(self.floor_px, float(self.cfg.return_fraction) * peak)
+
+    def _peak_or_floor(self) -> float:
+        return self.envelope_px / float(self.cfg.envelope_margin) if np.isfinite(self.envelope_px) else 0.0
+
+    def _maybe_refresh(self, frame: int, ids: Any, uv: Any, alive: bool) -> None:
+        ref = self._rest[1]
+        n_alive = sum(1 for i in np.asarray(ids).tolist() if i in ref)
+        if not alive or n_alive < max(2 * int(self.cfg.return_min_tracks), len(ref) // 3):
+            self._set_rest(frame, ids, uv)
+
+    def _set_rest(self, frame: int, ids: Any, uv: Any) -> None:
+        pts = np.asarray(uv, np.float64)
+        self._rest = (int(frame), {int(i): pts[k] for k, i in enumerate(np.asarray(ids).tolist())})
+
+
+def _finite(x: float) -> float:
+    return float(x) if np.isfinite(x) else 0.0

@@ -40,7 +40,7 @@ import numpy as np
 from t2m.checks import as_intrinsics, as_pose
 from t2m.config import Config
 from t2m.errors import DegenerateError, InputError
-from t2m.frontend.gate import GateResult, MotionGate
+from t2m.frontend.gate import GateResult, MotionGate, TissueReturn
 from t2m.frontend.posegraph import PoseGraph
 from t2m.frontend.tracking import Correspondences, LKTracker, PointTracker, TrackLog
 from t2m.geometry.align import AlignResult, estimate_rigid_robust, lift_correspondences, refine_reprojection
@@ -142,6 +142,9 @@ class StereoOdometry:
         self.results: list[FrameResult] = []
         self._rng = np.random.default_rng(self.cfg.odometry.seed)
         self.gate = MotionGate(self.cfg.gate, self.cfg.align, self.K, seed=self.cfg.odometry.seed)
+        # tissue excursions that return are not camera motion (gate.return_window; off without the gate)
+        self.returns = TissueReturn(self.cfg.gate, float(self.K[0, 0]))
+        self.returns.enabled &= self.use_gate
         self._prev_index: int | None = None
         self._prev_depth: np.ndarray | None = None
 
@@ -179,6 +182,7 @@ class StereoOdometry:
             self.graph.update()
             seconds["graph"] = time.perf_counter() - t1
             result = self._finish(index, T_init, FrameStatus.FIRST, None, corr, None, 0, seconds, depth)
+            self.returns.update(index, False, *self.tracker.live()[:2], float("nan"))
             self._prev_index, self._prev_depth = index, depth
             return result
 
@@ -186,6 +190,8 @@ class StereoOdometry:
         T_w_ci = self.graph.estimate(i)
         t1 = time.perf_counter()
         gate, lifted = self._gate(j, corr, depth)
+        ids, uv, _ = self.tracker.live()
+        self._judge_return(gate, ids, uv)
         seconds["gate"] = time.perf_counter() - t1
         moving = gate.gate or (not self.use_gate and gate.reason != "too_few_tracks")
 
@@ -207,9 +213,42 @@ class StereoOdometry:
         t3 = time.perf_counter()
         T_init = self._add_to_graph(i, j, status, T_w_ci, T_ci_cj, align, prior_rect)
         seconds["graph"] = time.perf_counter() - t3
+        rest = self.returns.rest_frame
+        returned = self.returns.update(j, status == FrameStatus.MOVING, ids, uv, gate.return_px)
+        if returned:
+            self._pin(rest, returned)
         result = self._finish(j, T_init, status, gate, corr, align, n_lifted, seconds, depth)
+        if returned:
+            self._relabel(returned)
         self._prev_index, self._prev_depth = j, depth
         return result
+
+    def _judge_return(self, gate: GateResult, ids: np.ndarray, uv: np.ndarray) -> None:
+        """Measure the frame's displacement from rest; close a gate opened inside the tissue's envelope."""
+        gate.return_px = self.returns.measure(ids, uv)
+        gate.envelope_px = self.returns.envelope_px
+        if gate.gate and self.use_gate and self.returns.within_envelope(gate.return_px):
+            gate.gate, gate.reason = False, "within_envelope"
+            self.gate.close()
+        gate.gate_online = gate.gate
+
+    def _pin(self, rest: int, frames: list[int]) -> None:
+        """An excursion returned: each of its frames at the rest frame's pose (static factors), graph updated."""
+        log.info("frames %d..%d: the excursion from rest at frame %d returned (tissue motion); pinned to it",
+                 frames[0], frames[-1], rest)
+        for i in frames:
+            self.graph.add_static(rest, i, kind="returned")
+        self.graph.update(extra_iterations=max(2, self.cfg.odometry.extra_iterations))
+
+    def _relabel(self, frames: list[int]) -> None:
+        """The results of a returned excursion's frames: static, the gate closed (reason ``returned``)."""
+        wanted = set(frames)
+        for r in self.results:
+            if r.index in wanted:
+                r.status = FrameStatus.STATIC
+                r.T_w_c = np.ascontiguousarray(self.graph.estimate(r.index))
+                if r.gate is not None:
+                    r.gate.gate, r.gate.reason = False, "returned"
 
     def _align(self, j: int, corr: Correspondences, depth: np.ndarray, lifted: tuple | None
                ) -> tuple[FrameStatus, AlignResult | None, np.ndarray | None, int]:

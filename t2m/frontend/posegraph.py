@@ -245,11 +245,15 @@ class PoseGraph:
         kernel = self.cfg.odometry_kernel if robust else "none"
         self._add_between_record("odometry", i, j, T, C, kernel, float(self.cfg.odometry_kernel_k))
 
-    def add_static(self, i: int, j: int) -> None:
-        """Zero-motion constraint ``T_w_ci = T_w_cj`` (sigma ``static_sigma``, no kernel): g_t = 0."""
+    def add_static(self, i: int, j: int, kind: str = "static") -> None:
+        """Zero-motion constraint ``T_w_ci = T_w_cj`` (sigma ``static_sigma``, no kernel): g_t = 0.
+
+        ``kind`` names it in the factor table and the g2o file (``returned``: a frame of a tissue
+        excursion pinned to the rest frame afterwards, :class:`~t2m.frontend.gate.TissueReturn`).
+        """
         i, j = self._check_node(i, "add_static"), self._check_node(j, "add_static")
         s = float(self.cfg.static_sigma)
-        self._add_between_record("static", i, j, np.eye(4), np.eye(6) * s * s, "none", 0.0)
+        self._add_between_record(kind, i, j, np.eye(4), np.eye(6) * s * s, "none", 0.0)
 
     def add_prior(self, i: int, T_w_c: Any, sigmas: Any = None, robust: bool = True, kind: str = "prior") -> None:
         """Pose prior on frame i (e.g. robot kinematics, clean or noisy).

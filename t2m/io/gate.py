@@ -2,7 +2,9 @@
 
 Header ``frame,sigma_theta,gate,median_flow_px`` followed by the statistics
 behind each decision (``GATE_CSV_EXTRA``: ``n_tracks``, ``rigid_flow_px``,
-``residual_flow_px``, ``motion_chi2``, ``threshold_px``; see
+``residual_flow_px``, ``motion_chi2``, ``threshold_px``, ``gate_online`` — the
+decision when the frame was processed, where ``gate`` is the final one —
+``return_px`` and ``envelope_px``; see
 :class:`t2m.frontend.gate.GateResult`), one row per frame; all numeric
 (``np.loadtxt`` reads the file), floats with 6 significant digits, an undefined
 value (no flow, too few tracks, a statistic the mode does not compute) as
@@ -29,8 +31,9 @@ __all__ = ["GATE_CSV_COLUMNS", "GATE_CSV_EXTRA", "write_gate_csv", "read_gate_cs
 #: The first columns of ``gate.csv`` (every version of the file has them).
 GATE_CSV_COLUMNS = ("frame", "sigma_theta", "gate", "median_flow_px")
 #: The statistics behind each decision, after GATE_CSV_COLUMNS.
-GATE_CSV_EXTRA = ("n_tracks", "rigid_flow_px", "residual_flow_px", "motion_chi2", "threshold_px")
-_INT = ("frame", "gate", "n_tracks")
+GATE_CSV_EXTRA = ("n_tracks", "rigid_flow_px", "residual_flow_px", "motion_chi2", "threshold_px", "gate_online",
+                  "return_px", "envelope_px")
+_INT = ("frame", "gate", "n_tracks", "gate_online")
 
 
 def _cell(key: str, value) -> str:
