@@ -76,6 +76,9 @@ class SynthConfig:
     dent_depth: float = 0.004  # maximum depth of the tool dent, m
     dent_radius: float = 0.008  # Gaussian radius of the dent, m
     dent_period: float = 30.0  # period of the dent depth oscillation (0.2..1 x dent_depth), frames
+    heartbeat_amplitude: float = 0.003  # heartbeat: peak slide of the beating patch along the surface, m
+    heartbeat_period: float = 14.0  # heartbeat: frames per beat (out and back)
+    heartbeat_radius: float = 0.03  # heartbeat: radius of the patch's rigid core, m (an 8 mm rim fades out)
     relief: float = 0.003  # amplitude of the smooth bumps of the rest surface, m
     shading: float = 0.25  # strength of the world-fixed diffuse term (0 = albedo only)
     texture_wavelength_px: float = 6.0  # shortest texture wavelength at rest distance, px (>= 3: no aliasing)
@@ -536,6 +539,9 @@ LIMITS: dict[str, Limit] = {
     "synth.seed": SEED,
     "synth.breathing_period": POS,
     "synth.dent_period": POS,
+    "synth.heartbeat_period": POS,
+    "synth.heartbeat_radius": POS,
+    "synth.heartbeat_amplitude": NONNEG,
     "synth.dent_radius": POS,
     "synth.fps": POS,
     "synth.track_step_px": POS,

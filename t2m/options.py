@@ -65,7 +65,7 @@ FreezeParams = Literal["all", "means"]
 #: switch) or on each optimiser update (a weight).
 FreezeOn = Literal["gradient", "update"]
 #: Tissue deformation of the synthetic scene.
-SynthDeform = Literal["none", "breathing", "tool"]
+SynthDeform = Literal["none", "breathing", "tool", "heartbeat"]
 #: Camera motion of the synthetic scene.
 SynthMotion = Literal["static", "moving", "intermittent"]
 #: Distribution of the pose-prior noise (``t2m perturb``; uniform = the public Track2Map code).

@@ -16,6 +16,9 @@ synth:
   dent_depth: 0.004         # maximum tool dent depth, m
   dent_radius: 0.008        # dent radius, m
   dent_period: 30.0         # period of the dent depth oscillation, frames
+  heartbeat_amplitude: 0.003 # heartbeat: peak slide of the beating patch along the surface, m
+  heartbeat_period: 14.0    # heartbeat: frames per beat (out and back)
+  heartbeat_radius: 0.03    # heartbeat: radius of the patch's rigid core, m (an 8 mm rim fades out)
   relief: 0.003             # amplitude of the largest surface bump, m
   shading: 0.25             # world-fixed diffuse shading strength (0 = albedo only)
   texture_wavelength_px: 6.0  # shortest texture wavelength at rest, px

@@ -25,7 +25,13 @@ moves to ``X0 + d(X0, t)``:
   a smooth spatial gain ``s`` in [0.8, 1] and a 15° tangential tilt, so the
   largest displacement is ``A``;
 * ``tool``: breathing plus a Gaussian dent ``-D(t) exp(-|uv - c|² / 2r²) n0``
-  pressed by the tool tip, ``D(t) = dent_depth (0.6 - 0.4 cos(2π t / period))``.
+  pressed by the tool tip, ``D(t) = dent_depth (0.6 - 0.4 cos(2π t / period))``;
+* ``heartbeat``: a large patch (a rigid core of radius ``R`` around the image
+  centre's material point, fading to rest over ``HEARTBEAT_RIM`` beyond it)
+  slides along the surface and back once a beat,
+  ``d = A (1 - cos(2π t / P)) / 2 · w(|uv|) · (cos β e_u + sin β n0)``: the
+  coherent, returning motion of a heart under a still endoscope, with the rim
+  of the view at rest.
 """
 
 from __future__ import annotations
@@ -41,7 +47,9 @@ CURVE_SIGMA_STEP = 1e-3  # base-parameter step of the arc-length table (< 10 um 
 BREATHING_TILT_DEG = 15.0  # tangential share of the breathing direction
 BREATHING_GAIN_MIN = 0.8  # spatial gain of breathing varies in [min, 1] (~2 % strain at 2 mm)
 BREATHING_GAIN_WAVELENGTH = 0.06  # m, wavelength of the spatial gain variation
-DENT_MIN_FRACTION = 0.2  # the dent depth oscillates between this fraction of dent_depth and 1
+DENT_MIN_FRACTION = 0.2
+HEARTBEAT_RIM = 0.008  # m, width over which the beating patch fades to rest
+HEARTBEAT_LIFT_DEG = 20.0  # share of the beat along the normal (the patch bulges as it slides)  # the dent depth oscillates between this fraction of dent_depth and 1
 
 
 def smooth_ramp(x: np.ndarray | float) -> np.ndarray:
@@ -234,3 +242,24 @@ def dent_displacement(
     """
     r2 = np.sum((uv - center_uv) ** 2, axis=-1)
     return -(depth * np.exp(-r2 / (2.0 * radius * radius)))[..., None] * normal
+
+
+def heartbeat_displacement(uv: np.ndarray, normal: np.ndarray, tangent: np.ndarray, t: float, amplitude: float,
+                           period: float, radius: float) -> np.ndarray:
+    """Heartbeat displacement of material points at frame ``t`` (module docstring), m; ``|d| <= amplitude``.
+
+    Args:
+        uv: (..., 2) material coordinates, m (the patch is centred on (0, 0)).
+        normal, tangent: (..., 3) unit base-surface normals and u-tangents.
+        t: frame index; ``d = 0`` at t = 0 and every ``period`` frames.
+        amplitude: peak slide A, m.
+        period: frames per beat.
+        radius: radius of the rigid core, m.
+    """
+    r = np.hypot(uv[..., 0], uv[..., 1])
+    x = np.clip((r - radius) / HEARTBEAT_RIM, 0.0, 1.0)
+    window = 1.0 - x * x * (3.0 - 2.0 * x)  # 1 in the core, smoothstep to 0 across the rim
+    beat = 0.5 * (1.0 - np.cos(2.0 * np.pi * t / period))
+    lift = np.deg2rad(HEARTBEAT_LIFT_DEG)
+    direction = np.cos(lift) * tangent + np.sin(lift) * normal
+    return (amplitude * beat) * window[..., None] * direction

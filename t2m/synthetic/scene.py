@@ -427,6 +427,9 @@ class SyntheticScene:
             n0, t0 = self._normal0, self._tangent0
         else:
             _, n0, t0 = self._rest_surface(uv)
+        if cfg.deform == "heartbeat":
+            return mo.heartbeat_displacement(uv, n0, t0, float(t), cfg.heartbeat_amplitude, cfg.heartbeat_period,
+                                             cfg.heartbeat_radius)
         d = mo.breathing_displacement(uv, n0, t0, float(t), cfg.breathing_amplitude, cfg.breathing_period,
                                       self._breath_phase)
         if cfg.deform == "tool":
