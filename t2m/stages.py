@@ -137,7 +137,7 @@ def gate_workspace(ws: str | Path, config: Config) -> list[Any]:
     ``t2m odometry``, or ``t2m track`` after ``t2m depth``); frames without them are
     gated on the 2D flow (``reason`` ``*_2d``).
     """
-    from t2m.frontend.gate import MotionGate
+    from t2m.frontend.gate import MotionGate, TissueReturn, judge_return
     from t2m.io.gate import write_gate_csv
     from t2m.io.tracks import consecutive_lifted_pairs, read_tracks
 
@@ -154,8 +154,23 @@ def gate_workspace(ws: str | Path, config: Config) -> list[Any]:
         with np.errstate(divide="ignore", invalid="ignore"):
             config, _ = resolve_scale(config, rect.fB, rect.size[0], np.where(z > 0, rect.fB / z, 0.0))
     gate = MotionGate(config.gate, config.align, data["K"], seed=config.odometry.seed)
-    results = [gate.decide(q0, q1, w, P0, P1, frame=f)
-               for _, f, q0, q1, w, P0, P1 in consecutive_lifted_pairs(data)]
+    # tissue excursions that return (the odometry's rule; its held frames aside, the same decisions)
+    returns = TissueReturn(config.gate, float(np.asarray(data["K"])[0, 0]))
+    # the live tracks of every frame, for the displacement from the rest frame (as the odometry measures it)
+    obs = data["obs_frame"]
+    live = {int(f): (data["obs_track"][obs == f], data["obs_points"][obs == f]) for f in np.unique(obs)}
+    if len(data["frames"]):
+        returns.update(int(data["frames"][0]), False, *live.get(int(data["frames"][0]), ([], [])), float("nan"))
+    results = []
+    for _, f, q0, q1, w, P0, P1 in consecutive_lifted_pairs(data):
+        g = gate.decide(q0, q1, w, P0, P1, frame=f)
+        ids, uv = live.get(int(f), (np.zeros(0, int), np.zeros((0, 2))))
+        judge_return(returns, gate, g, ids, uv)
+        results.append(g)
+        returned = set(returns.update(int(f), g.gate, ids, uv, g.return_px))
+        for r in results if returned else []:
+            if r.frame in returned:
+                r.gate, r.reason = False, "returned"
     write_gate_csv(ws / "gate.csv", results)
     return results
 

@@ -72,6 +72,7 @@ __all__ = [
     "circular_std",
     "motion_gate",
     "TissueReturn",
+    "judge_return",
 ]
 
 log = logging.getLogger(__name__)
@@ -525,6 +526,20 @@ class TissueReturn:
     def _set_rest(self, frame: int, ids: Any, uv: Any) -> None:
         pts = np.asarray(uv, np.float64)
         self._rest = (int(frame), {int(i): pts[k] for k, i in enumerate(np.asarray(ids).tolist())})
+
+
+def judge_return(returns: TissueReturn, gate: MotionGate, result: GateResult, ids: Any, uv: Any,
+                 enabled: bool = True) -> None:
+    """Fill ``result``'s displacement from rest and envelope; close a gate opened inside the envelope.
+
+    ``ids``, ``uv``: the frame's live tracks. Sets ``result.gate_online`` (the decision as it stands now).
+    """
+    result.return_px = returns.measure(ids, uv)
+    result.envelope_px = returns.envelope_px
+    if result.gate and enabled and returns.within_envelope(result.return_px):
+        result.gate, result.reason = False, "within_envelope"
+        gate.close()
+    result.gate_online = result.gate
 
 
 def _finite(x: float) -> float:

@@ -40,7 +40,7 @@ import numpy as np
 from t2m.checks import as_intrinsics, as_pose
 from t2m.config import Config
 from t2m.errors import DegenerateError, InputError
-from t2m.frontend.gate import GateResult, MotionGate, TissueReturn
+from t2m.frontend.gate import GateResult, MotionGate, TissueReturn, judge_return
 from t2m.frontend.posegraph import PoseGraph
 from t2m.frontend.tracking import Correspondences, LKTracker, PointTracker, TrackLog
 from t2m.geometry.align import AlignResult, estimate_rigid_robust, lift_correspondences, refine_reprojection
@@ -191,7 +191,7 @@ class StereoOdometry:
         t1 = time.perf_counter()
         gate, lifted = self._gate(j, corr, depth)
         ids, uv, _ = self.tracker.live()
-        self._judge_return(gate, ids, uv)
+        judge_return(self.returns, self.gate, gate, ids, uv, self.use_gate)
         seconds["gate"] = time.perf_counter() - t1
         moving = gate.gate or (not self.use_gate and gate.reason != "too_few_tracks")
 
@@ -222,15 +222,6 @@ class StereoOdometry:
             self._relabel(returned)
         self._prev_index, self._prev_depth = j, depth
         return result
-
-    def _judge_return(self, gate: GateResult, ids: np.ndarray, uv: np.ndarray) -> None:
-        """Measure the frame's displacement from rest; close a gate opened inside the tissue's envelope."""
-        gate.return_px = self.returns.measure(ids, uv)
-        gate.envelope_px = self.returns.envelope_px
-        if gate.gate and self.use_gate and self.returns.within_envelope(gate.return_px):
-            gate.gate, gate.reason = False, "within_envelope"
-            self.gate.close()
-        gate.gate_online = gate.gate
 
     def _pin(self, rest: int, frames: list[int]) -> None:
         """An excursion returned: each of its frames at the rest frame's pose (static factors), graph updated."""

@@ -47,9 +47,9 @@ CURVE_SIGMA_STEP = 1e-3  # base-parameter step of the arc-length table (< 10 um 
 BREATHING_TILT_DEG = 15.0  # tangential share of the breathing direction
 BREATHING_GAIN_MIN = 0.8  # spatial gain of breathing varies in [min, 1] (~2 % strain at 2 mm)
 BREATHING_GAIN_WAVELENGTH = 0.06  # m, wavelength of the spatial gain variation
-DENT_MIN_FRACTION = 0.2
+DENT_MIN_FRACTION = 0.2  # the dent depth oscillates between this fraction of dent_depth and 1
 HEARTBEAT_RIM = 0.008  # m, width over which the beating patch fades to rest
-HEARTBEAT_LIFT_DEG = 20.0  # share of the beat along the normal (the patch bulges as it slides)  # the dent depth oscillates between this fraction of dent_depth and 1
+HEARTBEAT_LIFT_DEG = 20.0  # share of the beat along the normal (the patch bulges as it slides)
 
 
 def smooth_ramp(x: np.ndarray | float) -> np.ndarray:
