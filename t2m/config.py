@@ -64,6 +64,7 @@ class SynthConfig:
     """Analytic synthetic scene (``t2m synth``); lengths in metres."""
 
     frames: int = 60  # number of stereo frames
+    stride: int = 1  # keep every stride-th frame of a stride-times longer sequence (fast motion between frames)
     width: int = 320  # image width, px
     height: int = 256  # image height, px
     fov_x_deg: float = 70.0  # horizontal field of view of the left camera, degrees
@@ -540,6 +541,7 @@ LIMITS: dict[str, Limit] = {
     "synth.breathing_period": POS,
     "synth.dent_period": POS,
     "synth.heartbeat_period": POS,
+    "synth.stride": AT_LEAST_1,
     "synth.heartbeat_radius": POS,
     "synth.heartbeat_amplitude": NONNEG,
     "synth.dent_radius": POS,

@@ -37,6 +37,9 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--mono", action="store_true", default=None,
                    help="also write a monocular copy under OUT/mono/: the left view, camera.yaml and \"learned\" "
                         "depth maps (metric, relative, inverse-relative) with their per-frame affine maps")
+    p.add_argument("--stride", type=int, default=None, metavar="K",
+                   help="keep every K-th frame of a K-times longer sequence: K times the motion between frames "
+                        "(synth.stride)")
     p.add_argument("--overwrite", action="store_true", help="replace a previous synth output in OUT")
     return p
 
@@ -49,7 +52,7 @@ def run(args: argparse.Namespace) -> int:
     s = cfg.synth
     if args.size is not None:
         s.width, s.height = parse_size(args.size)
-    for name in ("frames", "deform", "motion", "seed", "distort", "pngs", "mono"):
+    for name in ("frames", "stride", "deform", "motion", "seed", "distort", "pngs", "mono"):
         value = getattr(args, name)
         if value is not None:
             setattr(s, name, value)
@@ -59,7 +62,8 @@ def run(args: argparse.Namespace) -> int:
     fps = res.frames / res.render_seconds if res.render_seconds > 0 else float("inf")
     print(
         f"t2m synth: {res.frames} frames {res.image_size[0]}x{res.image_size[1]} "
-        f"(deform={s.deform}, motion={s.motion}, seed={s.seed}{', distorted' if s.distort else ''}) "
+        f"(deform={s.deform}, motion={s.motion}, seed={s.seed}{', distorted' if s.distort else ''}"
+        f"{f', every {s.stride}th frame' if s.stride > 1 else ''}) "
         f"-> {res.out_dir} ({'PNGs' if res.video is None else res.video.name}, {res.tracks} GT tracks"
         f"{', monocular copy in mono/' if s.mono else ''}) "
         f"in {res.seconds:.1f} s ({fps:.1f} rendered frames/s)"

@@ -4,6 +4,7 @@
 
 synth:
   frames: 60                # number of stereo frames
+  stride: 1                # keep every stride-th frame of a stride-times longer sequence
   width: 320                # image width, px
   height: 256               # image height, px
   fov_x_deg: 70.0           # horizontal field of view, degrees

@@ -229,8 +229,11 @@ class SyntheticScene:
         self.rays_right = pixel_rays(self.rig.K_right, self.rig.dist_right, self.width, self.height).astype(np.float32)
         seed = int(cfg.seed)
 
-        # Camera path: progress per frame, then poses.
-        self.progress = mo.camera_progress(cfg.motion, cfg.frames, cfg.speed, cfg.segment_frames)
+        # Camera path: progress per frame, then poses. With a stride k, frame t is the time step k t of a
+        # k-times longer sequence (camera and tissue move k times as far between frames).
+        self.stride = int(cfg.stride)
+        self.progress = mo.camera_progress(cfg.motion, (cfg.frames - 1) * self.stride + 1, cfg.speed,
+                                           cfg.segment_frames)[::self.stride]
         self._path_length = max(PATCH_PATH_LENGTH, float(self.progress[-1]))
         self._curve = mo.CameraCurve(np.random.default_rng([seed, 3]), self._path_length)
         self._T_w_c = self._curve.poses(self.progress)
@@ -427,13 +430,14 @@ class SyntheticScene:
             n0, t0 = self._normal0, self._tangent0
         else:
             _, n0, t0 = self._rest_surface(uv)
+        time_step = float(t) * self.stride  # the frame's time in the un-strided sequence
         if cfg.deform == "heartbeat":
-            return mo.heartbeat_displacement(uv, n0, t0, float(t), cfg.heartbeat_amplitude, cfg.heartbeat_period,
+            return mo.heartbeat_displacement(uv, n0, t0, time_step, cfg.heartbeat_amplitude, cfg.heartbeat_period,
                                              cfg.heartbeat_radius)
-        d = mo.breathing_displacement(uv, n0, t0, float(t), cfg.breathing_amplitude, cfg.breathing_period,
+        d = mo.breathing_displacement(uv, n0, t0, time_step, cfg.breathing_amplitude, cfg.breathing_period,
                                       self._breath_phase)
         if cfg.deform == "tool":
-            depth = mo.dent_depth_at(float(t), cfg.dent_depth, cfg.dent_period)
+            depth = mo.dent_depth_at(time_step, cfg.dent_depth, cfg.dent_period)
             d = d + mo.dent_displacement(uv, n0, DENT_CENTER_UV, cfg.dent_radius, depth)
         return d
 

@@ -443,3 +443,15 @@ def test_distorted_pair_rectifies_with_opencv():
     m2b = cv2.initUndistortRectifyMap(rig.K_right, np.zeros(5), R2b, P2b, (W, H), cv2.CV_32FC1)
     bad = cv2.remap(cv2.remap(fr.right, *m2b, cv2.INTER_LINEAR), xr, ys, cv2.INTER_LINEAR)
     assert np.abs(bad - cv2.remap(fr.left, *m1b, cv2.INTER_LINEAR))[ok].mean() > 2 * mad
+
+
+def test_stride_keeps_every_kth_frame_of_a_longer_sequence():
+    from t2m.synthetic import SyntheticScene
+
+    for deform, motion in (("breathing", "moving"), ("heartbeat", "intermittent")):
+        long = SyntheticScene(SynthConfig(frames=31, width=64, height=48, motion=motion, deform=deform))
+        strided = SyntheticScene(SynthConfig(frames=6, stride=6, width=64, height=48, motion=motion, deform=deform))
+        assert np.array_equal(long.poses_left()[::6], strided.poses_left())
+        uv = np.random.default_rng(0).uniform(-0.01, 0.01, (5, 2))
+        assert np.array_equal(long.displacement(uv, 18), strided.displacement(uv, 3))
+    assert np.linalg.norm(np.diff(strided.poses_left()[:, :3, 3], axis=0), axis=1).max() > 0
