@@ -439,6 +439,10 @@ class Pipeline:
         coverage, _ = self.front.coverage_summary() if getattr(self, "front", None) is not None else (None, None)
         if coverage is not None:
             s["depth_coverage"] = coverage
+        if getattr(self, "odo", None) is not None:
+            from t2m.frontend.odometry import held_summary
+
+            s["held"], _ = held_summary(self.odo.results)
         if self.async_stats is not None:
             s["async"] = dict(self.async_stats)
         return s
@@ -599,9 +603,11 @@ class Pipeline:
                 self.save_checkpoint(self.records[-1].frame)  # the final state, for `t2m export`
             exports = self.export()
             log.debug("exports: %s", exports)
-            low = self.front.coverage_summary()[1]
-            if low:
-                log.warning("%s", low)
+            from t2m.frontend.odometry import held_summary
+
+            for warning in (self.front.coverage_summary()[1], held_summary(self.odo.results)[1]):
+                if warning:
+                    log.warning("%s", warning)
             summary = self.summary()
             # what was derived for this sequence: the auto scale (docs/scale.md) and the border mask
             front = {"scale": self.front.scale.summary() if self.front.scale is not None else None,

@@ -224,6 +224,11 @@ def run_odometry(data: str | Path, ws: str | Path, config: Config, prior: str | 
         coverage, low = fe.coverage_summary()
         if low:
             log.warning("%s", low)
+        from t2m.frontend.odometry import held_summary
+
+        held, held_warning = held_summary(fe.odometry.results)
+        if held_warning:
+            log.warning("%s", held_warning)
     odo = fe.odometry
     write_gate_csv(ws.path("gate.csv"), [r.gate for r in odo.results if r.gate is not None])
     write_tracks(ws.path("tracks.npz"), odo.tracks.arrays(), fe.K)
@@ -241,6 +246,7 @@ def run_odometry(data: str | Path, ws: str | Path, config: Config, prior: str | 
                for k in ("track", "gate", "align", "graph")})
     return {"frames": len(odo.results), "statuses": {s: statuses.count(s) for s in dict.fromkeys(statuses)},
             "use_gate": odo.use_gate, "prior": bool(priors), "ms_median": ms, "depth_coverage": coverage,
+            "held": held,
             **({"depth_fits": fits} if fits is not None else {})}
 
 

@@ -60,4 +60,7 @@ def _print(args: argparse.Namespace, r: dict) -> None:
     print(f"t2m odometry: {r['frames']} frames ({counts}); gate {'on' if r['use_gate'] else 'off'}, "
           f"prior {'from ' + args.prior if r['prior'] else 'none'}{r.get('note', '')}")
     print(f"t2m odometry: median ms/frame: {timing}")
+    if r.get("held"):
+        print("t2m odometry: held (pose kept for want of a measurement): "
+              + ", ".join(f"{k} {n}" for k, n in r["held"].items()))
     print(f"t2m odometry: wrote {Path(args.out)}/odometry.tum, gate.csv, tracks.npz, posegraph.g2o, run.log")

@@ -131,6 +131,9 @@ def _report(s: dict, root: Any, note: str = "") -> None:
           + (f", held-out PSNR {_f(s['psnr_holdout_mean'])} dB ({s['holdout_frames']} frames)"
              if "psnr_holdout_mean" in s else "") + note)
     print("t2m run: median s/frame: " + ", ".join(f"{k} {v:.3f}" for k, v in sec.items()))
+    if s.get("held"):
+        print("t2m run: held (pose kept for want of a measurement): "
+              + ", ".join(f"{k} {n}" for k, n in s["held"].items()))
     written = [n for n in ("trajectory.tum", "gaussians.ply", "mesh.ply", "pointcloud.ply", "metrics.json",
                            "run.log") if (root / n).is_file()]
     print(f"t2m run: wrote {root} ({', '.join(written) or 'no outputs'}, ...)")

@@ -48,7 +48,8 @@ from t2m.geometry.scale import concrete
 from t2m.geometry.trajectory import Trajectory
 from t2m.options import StrEnum
 
-__all__ = ["StereoOdometry", "FrameResult", "FrameStatus", "STATUSES", "lift_pixels"]
+__all__ = ["StereoOdometry", "FrameResult", "FrameStatus", "STATUSES", "lift_pixels", "held_summary",
+           "HELD_WARN_FRACTION"]
 
 log = logging.getLogger(__name__)
 
@@ -93,6 +94,29 @@ class FrameResult:
     align: AlignResult | None = None
     n_lifted: int = 0
     seconds: dict[str, float] = field(default_factory=dict)
+
+
+#: A run with more than this share of its frames held (no depth, no tracks, a failed alignment) ends with a warning.
+HELD_WARN_FRACTION = 0.10
+
+_HELD_WHY = {FrameStatus.HELD_NO_DEPTH: "no depth", FrameStatus.HELD_NO_TRACKS: "too few tracks",
+             FrameStatus.HELD_DEGENERATE: "the alignment failed"}
+
+
+def held_summary(results: list["FrameResult"]) -> tuple[dict[str, int], str | None]:
+    """``({held status: count}, warning or None)`` over a run's frame results.
+
+    A held frame keeps the previous pose because there was nothing to measure; it is not a still camera, and a
+    run with more than :data:`HELD_WARN_FRACTION` of them held says so in one line, with the reasons.
+    """
+    counts = {str(k): sum(1 for r in results if r.status == k) for k in _HELD_WHY}
+    counts = {k: n for k, n in counts.items() if n}
+    n_held, n = sum(counts.values()), len(results)
+    if n == 0 or n_held <= HELD_WARN_FRACTION * n:
+        return counts, None
+    why = ", ".join(f"{n_k} {_HELD_WHY[FrameStatus(k)]}" for k, n_k in counts.items())
+    return counts, (f"{n_held} of {n} frames ({100 * n_held / n:.0f} %) held at the previous pose for want of a "
+                    f"measurement ({why}): those poses are not estimates of a still camera")
 
 
 def lift_pixels(uv: np.ndarray, depth: np.ndarray, K: np.ndarray, cfg: Any) -> np.ndarray:

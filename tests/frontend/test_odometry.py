@@ -185,3 +185,20 @@ def test_prior_with_wrong_columns_is_a_one_line_error(sequence, tmp_path, capsys
     assert main(["odometry", str(sequence), "--out", str(tmp_path / "ws"), "--prior", str(bad), "-q"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "poses.txt" in err[0]
+
+
+def test_held_summary_warns_above_a_tenth():
+    from types import SimpleNamespace
+
+    from t2m.frontend.odometry import FrameStatus, held_summary
+
+    def rs(*statuses):
+        return [SimpleNamespace(status=s) for s in statuses]
+
+    counts, warning = held_summary(rs(FrameStatus.FIRST, *[FrameStatus.MOVING] * 9, FrameStatus.HELD_DEGENERATE))
+    assert counts == {"held_degenerate": 1} and warning is None  # 1 of 11: under a tenth
+    counts, warning = held_summary(rs(FrameStatus.FIRST, FrameStatus.HELD_NO_TRACKS, FrameStatus.HELD_DEGENERATE,
+                                      FrameStatus.STATIC))
+    assert counts == {"held_no_tracks": 1, "held_degenerate": 1}
+    assert warning is not None and "2 of 4 frames (50 %)" in warning and "too few tracks" in warning
+    assert held_summary([]) == ({}, None)
