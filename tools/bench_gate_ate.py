@@ -28,7 +28,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 #: gate variants: name -> config overrides on top of the default configuration
 VARIANTS = {
-    "default (rigid + hysteresis)": [],
+    "default (rigid + hysteresis + tissue return)": [],
+    "rigid + hysteresis, no tissue return": ["gate.return_window=0"],
     "sigma_theta, tau 1.1 magnitude (configs/synthetic.yaml, Table 2 before)": [
         "gate.mode=sigma_theta", "gate.tau=1.1", "gate.weighting=magnitude"],
     "sigma_theta, paper (tau 0.38, uniform)": ["gate.mode=sigma_theta", "gate.tau=0.38", "gate.weighting=uniform"],
