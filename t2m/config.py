@@ -191,6 +191,8 @@ class OdometryConfig:
     hold_sigma_rot: float = 0.1  # the same, rad
     extra_iterations: int = 0  # extra iSAM2 iterations per frame
     seed: int = 0  # seed of the RANSAC sampling
+    relocalise: bool = True  # tracks lost or alignment failed: SIFT matches against recent frames (relocalise.py)
+    relocalise_keep: int = 4  # recent frames with a measured pose kept to relocalise against
 
 
 @dataclass
@@ -583,6 +585,7 @@ LIMITS: dict[str, Limit] = {
     "posegraph.*": POS,  # sigmas (0 makes the system indeterminate) and kernel thresholds
     "odometry.extra_iterations": Limit(0, 10_000),
     "odometry.seed": SEED,
+    "odometry.relocalise_keep": AT_LEAST_1,
     "odometry.*": POS,  # hold sigmas
     "rectify.alpha": UNIT,
     "rectify.auto_mask_frames": Limit(1, 1000),

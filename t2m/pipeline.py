@@ -369,7 +369,8 @@ class Pipeline:
         t3 = time.perf_counter()
         self._moved_since_key |= r.status == "moving"
         held = self._held_out(t)
-        map_it, corr = (False, None) if held else self._keyframe(t, r)
+        lost = r.status == "lost"  # shares nothing with the recent frames: no pose to map it at
+        map_it, corr = (False, None) if held or lost else self._keyframe(t, r)
         # the mapper's gate: did the camera move since the last mapped frame (this frame, without keyframes)
         gate_open = self._moved_since_key if map_it else r.status == "moving"
         m = None
@@ -392,7 +393,7 @@ class Pipeline:
         seconds = {**step.seconds, "mapping": (m.seconds if m is not None else 0.0)}
         seconds["outputs"] = max(0.0, (t5 - t3) - seconds["mapping"])
         seconds["total"] = t5 - t0
-        what = m.status if m is not None else ("held out" if held else "not mapped")
+        what = m.status if m is not None else ("held out" if held else "lost, not mapped" if lost else "not mapped")
         rec = FrameRecord(frame=t, status=f"{r.status}/{what}", psnr_holdout=psnr_holdout,
                           gate=int(gate_open),
                           sigma_theta=float("nan") if r.gate is None else float(r.gate.sigma_theta),

@@ -245,6 +245,8 @@ class AsyncMapping:
     def _due(self, r: Any) -> tuple[bool, Any]:
         """Whether the frame is due as a keyframe, and its pairs against the last keyframe (chained by track id)."""
         p = self.p
+        if r.status == "lost":  # shares nothing with the recent frames: no pose to map it at
+            return False, None
         if p._key is None:
             return True, r.correspondences
         if p.cfg.run.keyframe_min_flow_px > 0:

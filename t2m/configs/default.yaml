@@ -124,6 +124,8 @@ odometry:
   hold_sigma_rot: 0.1       # the same, rad
   extra_iterations: 0       # extra iSAM2 iterations per frame
   seed: 0                   # RANSAC sampling seed
+  relocalise: true          # tracks lost or alignment failed: SIFT matches against recent frames
+  relocalise_keep: 4        # recent frames with a measured pose kept to relocalise against
 
 mapping:
   iterations: 100           # cap on the Adam iterations per frame after the first (converge_window stops earlier)

@@ -22,10 +22,14 @@ caller converts at its edges (files describe the raw camera:
 sits at ``T_w_c0`` (for a t2m run: ``T_raw_rect``, so the world frame is the
 raw left camera of the first frame, as in ``groundtruth.txt``).
 
-Failures are handled, never hidden: a frame whose depth is invalid everywhere,
-whose tracks all died, or whose alignment is degenerate keeps the previous pose
-(with a loose zero-motion factor, so the graph stays connected and a prior can
-still move it), logs a warning and says why in :attr:`FrameResult.status`.
+Failures are handled, never hidden: a frame whose tracks all died or whose
+alignment is degenerate is relocalised (SIFT matches against the last few
+frames with a measured pose, :mod:`t2m.frontend.relocalise`); when that finds
+nothing too, the frame is ``lost``. A lost frame, or one whose depth is invalid
+everywhere, keeps the previous pose with a loose zero-motion factor (so the
+graph stays connected and a prior can still move it), logs a warning and says
+why in :attr:`FrameResult.status`; :func:`held_summary` counts them for the
+end of a run.
 """
 
 from __future__ import annotations
@@ -42,6 +46,7 @@ from t2m.config import Config
 from t2m.errors import DegenerateError, InputError
 from t2m.frontend.gate import GateResult, MotionGate, TissueReturn, judge_return
 from t2m.frontend.posegraph import PoseGraph
+from t2m.frontend.relocalise import Relocalisation, Relocaliser
 from t2m.frontend.tracking import Correspondences, LKTracker, PointTracker, TrackLog
 from t2m.geometry.align import AlignResult, estimate_rigid_robust, lift_correspondences, refine_reprojection
 from t2m.geometry.scale import concrete
@@ -63,6 +68,8 @@ class FrameStatus(StrEnum):
     HELD_NO_DEPTH = "held_no_depth"  # depth invalid everywhere: frame skipped, pose held
     HELD_NO_TRACKS = "held_no_tracks"  # too few tracks survived (tool covers the view, tracking lost): pose held
     HELD_DEGENERATE = "held_degenerate"  # gate open but the alignment is degenerate: pose held
+    RELOCALISED = "relocalised"  # tracks failed; the pose from descriptor matches against a recent frame
+    LOST = "lost"  # tracks failed and relocalisation found nothing: the frame shares nothing with the recent ones
 
 
 #: Every status, in order (members, each equal to its string value).
@@ -96,11 +103,15 @@ class FrameResult:
     seconds: dict[str, float] = field(default_factory=dict)
 
 
+#: Statuses whose pose was measured: frames a later one may be relocalised against.
+_MEASURED = (FrameStatus.FIRST, FrameStatus.MOVING, FrameStatus.STATIC, FrameStatus.RELOCALISED)
+
 #: A run with more than this share of its frames held (no depth, no tracks, a failed alignment) ends with a warning.
 HELD_WARN_FRACTION = 0.10
 
 _HELD_WHY = {FrameStatus.HELD_NO_DEPTH: "no depth", FrameStatus.HELD_NO_TRACKS: "too few tracks",
-             FrameStatus.HELD_DEGENERATE: "the alignment failed"}
+             FrameStatus.HELD_DEGENERATE: "the alignment failed",
+             FrameStatus.LOST: "lost: nothing shared with the recent frames"}
 
 
 def held_summary(results: list["FrameResult"]) -> tuple[dict[str, int], str | None]:
@@ -169,6 +180,8 @@ class StereoOdometry:
         # tissue excursions that return are not camera motion (gate.return_window; off without the gate)
         self.returns = TissueReturn(self.cfg.gate, float(self.K[0, 0]))
         self.returns.enabled &= self.use_gate
+        self.reloc = (Relocaliser(self.K, self.cfg.align, keep=self.cfg.odometry.relocalise_keep,
+                                  seed=self.cfg.odometry.seed) if self.cfg.odometry.relocalise else None)
         self._prev_index: int | None = None
         self._prev_depth: np.ndarray | None = None
 
@@ -197,7 +210,6 @@ class StereoOdometry:
         corr = self.tracker.step(index, image, mask)
         seconds["track"] = time.perf_counter() - t0
         prior_rect = None if prior_T_w_c is None else as_pose(prior_T_w_c, "prior_T_w_c", "StereoOdometry.step")
-        depth_ok = bool((depth > 0).any())
 
         if self._prev_index is None:
             T_init = prior_rect if prior_rect is not None else self.T_w_c0.copy()
@@ -206,6 +218,7 @@ class StereoOdometry:
             self.graph.update()
             seconds["graph"] = time.perf_counter() - t1
             result = self._finish(index, T_init, FrameStatus.FIRST, None, corr, None, 0, seconds, depth)
+            self._remember(index, image, depth, mask, FrameStatus.FIRST)
             self.returns.update(index, False, *self.tracker.live()[:2], float("nan"))
             self._prev_index, self._prev_depth = index, depth
             return result
@@ -219,23 +232,15 @@ class StereoOdometry:
         seconds["gate"] = time.perf_counter() - t1
         moving = gate.gate or (not self.use_gate and gate.reason != "too_few_tracks")
 
-        align, n_lifted, T_ci_cj = None, 0, None
-        if not depth_ok:
-            status = FrameStatus.HELD_NO_DEPTH
-            log.warning("frame %d: depth invalid everywhere; frame skipped, pose held", j)
-        elif gate.reason == "too_few_tracks":
-            # The gate is closed, but rest is not established either: hold loosely.
-            status = FrameStatus.HELD_NO_TRACKS
-            log.warning("frame %d: only %d tracks survived; pose held", j, gate.n_tracks)
-        elif moving:
-            t2 = time.perf_counter()
-            status, align, T_ci_cj, n_lifted = self._align(j, corr, depth, lifted)
-            seconds["align"] = time.perf_counter() - t2
-        else:
-            status = FrameStatus.STATIC
+        status, align, T_ci_cj, n_lifted, reloc = self._measure(j, corr, depth, lifted, gate, moving, image, mask,
+                                                                seconds)
 
         t3 = time.perf_counter()
-        T_init = self._add_to_graph(i, j, status, T_w_ci, T_ci_cj, align, prior_rect)
+        if reloc is not None:
+            T_init = self._add_relocalised(j, reloc, prior_rect)
+            align = reloc.align
+        else:
+            T_init = self._add_to_graph(i, j, status, T_w_ci, T_ci_cj, align, prior_rect)
         seconds["graph"] = time.perf_counter() - t3
         rest = self.returns.rest_frame
         returned = self.returns.update(j, status == FrameStatus.MOVING, ids, uv, gate.return_px)
@@ -244,8 +249,63 @@ class StereoOdometry:
         result = self._finish(j, T_init, status, gate, corr, align, n_lifted, seconds, depth)
         if returned:
             self._relabel(returned)
+        self._remember(j, image, depth, mask, status)
         self._prev_index, self._prev_depth = j, depth
         return result
+
+    def _measure(self, j: int, corr: Correspondences, depth: np.ndarray, lifted: tuple | None, gate: GateResult,
+                 moving: bool, image: np.ndarray, mask: np.ndarray | None, seconds: dict[str, float]) -> tuple:
+        """``(status, align, T_ci_cj, n_lifted, relocalisation)`` of frame j after its gate."""
+        align, n_lifted, T_ci_cj = None, 0, None
+        if not bool((depth > 0).any()):
+            status = FrameStatus.HELD_NO_DEPTH
+            log.warning("frame %d: depth invalid everywhere; frame skipped, pose held", j)
+        elif gate.reason == "too_few_tracks":
+            # The gate is closed, but rest is not established either
+            status = FrameStatus.HELD_NO_TRACKS
+            (log.info if self.reloc is not None else log.warning)("frame %d: only %d tracks survived", j,
+                                                                  gate.n_tracks)
+        elif moving:
+            t2 = time.perf_counter()
+            status, align, T_ci_cj, n_lifted = self._align(j, corr, depth, lifted)
+            seconds["align"] = time.perf_counter() - t2
+        else:
+            status = FrameStatus.STATIC
+        reloc = None
+        if status in (FrameStatus.HELD_NO_TRACKS, FrameStatus.HELD_DEGENERATE) and self.reloc is not None:
+            t2 = time.perf_counter()
+            status, reloc = self._relocalise(j, image, depth, mask, status)
+            seconds["relocalise"] = time.perf_counter() - t2
+        return status, align, T_ci_cj, n_lifted, reloc
+
+    def _remember(self, j: int, image: np.ndarray, depth: np.ndarray, mask: np.ndarray | None,
+                  status: FrameStatus) -> None:
+        """Keep a frame with a measured pose (and depth) as a place to relocalise against."""
+        if self.reloc is not None and status in _MEASURED and bool((depth > 0).any()):
+            self.reloc.remember(j, image, depth, mask, self.graph.estimate(j))
+
+    def _relocalise(self, j: int, image: np.ndarray, depth: np.ndarray, mask: np.ndarray | None,
+                    held: FrameStatus) -> tuple[FrameStatus, Relocalisation | None]:
+        """The tracks failed (``held``): SIFT against the recent frames; (relocalised, answer) or (lost, None)."""
+        found = self.reloc.locate(image, depth, mask)
+        if found is None:
+            log.warning("frame %d: %s, and no recent frame shares enough matches: lost", j,
+                        "too few tracks" if held == FrameStatus.HELD_NO_TRACKS else "the alignment failed")
+            return FrameStatus.LOST, None
+        log.info("frame %d: relocalised against frame %d (%d of %d matches inliers)", j, found.frame,
+                 int(found.align.inliers.sum()), found.n_matches)
+        return FrameStatus.RELOCALISED, found
+
+    def _add_relocalised(self, j: int, found: Relocalisation, prior_rect: np.ndarray | None) -> np.ndarray:
+        """Node j from the relocalisation: an odometry factor from the frame it was located against."""
+        k = found.frame
+        T_init = self.graph.estimate(k) @ found.T_k_j
+        self.graph.add_frame(j, T_init)
+        self.graph.add_odometry(k, j, found.T_k_j, found.align.covariance)
+        if prior_rect is not None:
+            self.graph.add_prior(j, prior_rect)
+        self.graph.update(extra_iterations=self.cfg.odometry.extra_iterations)
+        return T_init
 
     def _pin(self, rest: int, frames: list[int]) -> None:
         """An excursion returned: each of its frames at the rest frame's pose (static factors), graph updated."""
@@ -278,7 +338,7 @@ class StereoOdometry:
                 confidence_level=a.confidence_level, kernel=a.kernel, irls_iterations=a.irls_iterations,
                 min_inliers=a.min_inliers, sampler=a.sampler, seed=self._rng)
         except DegenerateError as exc:
-            log.warning("frame %d: alignment failed (%s); pose held", j, exc)
+            log.warning("frame %d: alignment failed (%s)", j, exc)
             return FrameStatus.HELD_DEGENERATE, None, None, n_lifted
         T_ci_cj = align.T_dst_src
         if a.refine == "reprojection":

@@ -139,7 +139,7 @@ def _odometry(K=None):
     return StereoOdometry(np.array([[200.0, 0, 79.5], [0, 200.0, 63.5], [0, 0, 1]]) if K is None else K, cfg)
 
 
-def test_frames_without_depth_or_tracks_hold_the_pose(caplog):
+def test_frames_without_depth_or_anything_to_see_hold_the_pose(caplog):
     rng = np.random.default_rng(0)
     img = rng.random((128, 160, 3)).astype(np.float32)
     depth = np.full((128, 160), 0.06, np.float32)
@@ -148,7 +148,7 @@ def test_frames_without_depth_or_tracks_hold_the_pose(caplog):
     r1 = odo.step(1, img, np.zeros_like(depth))
     assert r1.status == "held_no_depth" and "depth invalid everywhere" in caplog.text
     r2 = odo.step(2, img, depth, mask=np.zeros((128, 160), bool))  # the tool covers everything
-    assert r2.status == "held_no_tracks" and "tracks survived" in caplog.text
+    assert r2.status == "lost" and "no recent frame shares enough matches: lost" in caplog.text
     for r in (r1, r2):
         np.testing.assert_allclose(r.T_w_c, np.eye(4), atol=1e-9)
 
