@@ -144,6 +144,8 @@ class GateConfig:
     return_fraction: float = 0.35
     envelope_margin: float = 1.5  # later excursions below this x the largest returned one stay closed
     return_min_tracks: int = 20  # tracks alive since the rest frame needed to measure the return
+    return_min_nonrigid: float = 0.1  # a returned excursion is tissue only if its residual / rigid flow is this high
+    return_max_loop: float = 0.2  # ... and its path encloses at most this x peak^2 (a camera circling back: loops)
 
 
 @dataclass
@@ -575,6 +577,8 @@ LIMITS: dict[str, Limit] = {
     "gate.return_fraction": Limit(0.0, 1.0, lo_open=True, hi_open=True),
     "gate.envelope_margin": Limit(1.0, math.inf),
     "gate.return_min_tracks": AT_LEAST_1,
+    "gate.return_min_nonrigid": NONNEG,
+    "gate.return_max_loop": NONNEG,
     "align.max_iterations": Limit(1, 10_000_000),
     "align.confidence_level": Limit(0.0, 1.0, lo_open=True, hi_open=True),
     "align.irls_iterations": Limit(0, 10_000),

@@ -67,6 +67,8 @@ gate:
   return_fraction: 0.35     # returned: the displacement against the rest frame back below this share of its peak
   envelope_margin: 1.5      # later excursions below margin * the largest returned one stay closed
   return_min_tracks: 20     # tracks alive since the rest frame needed to measure a return
+  return_min_nonrigid: 0.1  # returned excursions count as tissue if their residual / rigid flow is this high ...
+  return_max_loop: 0.2      # ... and their path encloses at most this x peak^2 (a camera circling back loops)
 
 align:
   threshold: auto           # inlier distance, m (auto: 0.7 px of disparity at the first frame's median depth)

@@ -424,12 +424,17 @@ class TissueReturn:
     run of frames since r on which the gate opened. It has *returned* when
     ``return_px`` falls back to at most ``return_fraction`` of its peak (and to at
     least ``open_angle · f`` of the peak) within ``return_window`` frames of its start:
+    and it moved like tissue — not rigidly (the median residual / rigid flow of its
+    opened frames at least ``return_min_nonrigid``) and out and back rather than
+    round a loop (its displacement path encloses at most ``return_max_loop`` ×
+    peak²: a camera circling back traces a loop) —
     its frames were tissue motion, the odometry pins them to r (static factors) and
     re-labels them, and the **envelope** — ``envelope_margin`` × the largest returned
     peak — keeps later excursions of that size closed as they happen.
 
-    Failure modes: a camera that moves and comes back to within ``return_fraction``
-    of its excursion inside the window is taken for tissue; a camera motion that
+    Failure modes: a camera that moves out and back along a line to within
+    ``return_fraction`` of its excursion inside the window, over tissue that
+    deforms enough to look non-rigid, is taken for tissue; a camera motion that
     stays inside the learned envelope is held until it leaves it (the displacement
     up to the envelope is lost, not drifted into); without tracks that live from r
     (fewer than ``return_min_tracks``) nothing is learned and the frame gate alone
@@ -448,7 +453,10 @@ class TissueReturn:
         self._rest: tuple[int, dict[int, np.ndarray]] | None = None
         self._excursion: list[int] = []  # frames since the rest frame (the first one opened the gate)
         self._peak = 0.0
-        self._accepted = False  # the current excursion outlived the window: camera motion
+        self._accepted = False  # the current excursion outlived the window (or was rigid, or looped): camera motion
+        self._vector = np.full(2, np.nan)  # the last measured median displacement vector from rest, px
+        self._path: list[np.ndarray] = []  # the excursion's displacement vectors
+        self._nonrigid: list[float] = []  # residual / rigid flow of its opened frames
 
     @property
     def rest_frame(self) -> int | None:
@@ -457,6 +465,7 @@ class TissueReturn:
 
     def measure(self, ids: Any, uv: Any) -> float:
         """``return_px`` of the current frame: median displacement of the tracks alive since r (NaN: too few)."""
+        self._vector = np.full(2, np.nan)
         if self._rest is None or not self.enabled:
             return float("nan")
         ref = self._rest[1]
@@ -465,6 +474,7 @@ class TissueReturn:
             return float("nan")
         cur = np.asarray(uv, np.float64)[keep]
         old = np.array([ref[int(np.asarray(ids)[k])] for k in keep])
+        self._vector = np.median(cur - old, axis=0)
         return float(np.median(np.hypot(*(cur - old).T)))
 
     def within_envelope(self, return_px: float) -> bool:
@@ -472,10 +482,12 @@ class TissueReturn:
         return bool(not self._excursion and np.isfinite(self.envelope_px) and np.isfinite(return_px)
                     and return_px < self.envelope_px)
 
-    def update(self, frame: int, moving: bool, ids: Any, uv: Any, return_px: float) -> list[int]:
+    def update(self, frame: int, moving: bool, ids: Any, uv: Any, return_px: float,
+               nonrigid: float = float("nan")) -> list[int]:
         """Record frame ``frame`` (its final-for-now decision); returns the frames of an excursion that returned.
 
-        The caller pins those frames to :attr:`rest_frame` (read before this call) and re-labels them.
+        ``nonrigid``: the frame's residual / rigid flow (:class:`GateResult`), NaN when not measured. The caller
+        pins the frames returned to :attr:`rest_frame` (read before this call) and re-labels them.
         """
         if not self.enabled:
             return []
@@ -483,9 +495,10 @@ class TissueReturn:
             self._set_rest(frame, ids, uv)
             return []
         if self._excursion:
-            return self._follow(frame, moving, ids, uv, return_px)
+            return self._follow(frame, moving, ids, uv, return_px, nonrigid)
         if moving:
             self._excursion, self._peak, self._accepted = [frame], _finite(return_px), False
+            self._path, self._nonrigid = [self._vector.copy()], [nonrigid]
             return []
         # at rest: move the rest frame forward while its tracks run out (never while an excursion is open)
         alive = np.isfinite(return_px)
@@ -493,8 +506,11 @@ class TissueReturn:
             self._maybe_refresh(frame, ids, uv, alive)
         return []
 
-    def _follow(self, frame: int, moving: bool, ids: Any, uv: Any, return_px: float) -> list[int]:
+    def _follow(self, frame: int, moving: bool, ids: Any, uv: Any, return_px: float, nonrigid: float) -> list[int]:
         self._excursion.append(frame)
+        self._path.append(self._vector.copy())
+        if moving:
+            self._nonrigid.append(nonrigid)
         if not np.isfinite(return_px) or frame - self._excursion[0] >= int(self.cfg.return_window):
             self._accepted = True  # no return measured in time: the excursion stands as camera motion
         if self._accepted:
@@ -504,12 +520,27 @@ class TissueReturn:
             return []
         self._peak = max(self._peak, return_px)
         if self._peak >= 2.0 * self.floor_px and return_px <= self._close_px(self._peak):
+            if not self._tissue_like():  # a rigid motion, or a loop: a camera that came back
+                self._accepted = True
+                return []
             frames = self._excursion
             peak = self._peak
             self.envelope_px = max(_finite(self.envelope_px), float(self.cfg.envelope_margin) * peak)
             self._excursion, self._peak = [], 0.0
             return frames
         return []
+
+    def _tissue_like(self) -> bool:
+        """The returned excursion moved like tissue: not rigid (residual / rigid flow at least
+        ``return_min_nonrigid``, where measured) and out and back, not round a loop (the area its displacement
+        path encloses at most ``return_max_loop`` × its peak²)."""
+        ratios = np.asarray(self._nonrigid, np.float64)
+        ratios = ratios[np.isfinite(ratios)]
+        if ratios.size and float(np.median(ratios)) < float(self.cfg.return_min_nonrigid):
+            return False
+        path = np.array([np.zeros(2)] + [v for v in self._path if np.isfinite(v).all()] + [np.zeros(2)])
+        area = 0.5 * abs(float(np.sum(path[:-1, 0] * path[1:, 1] - path[1:, 0] * path[:-1, 1])))
+        return area <= float(self.cfg.return_max_loop) * self._peak ** 2
 
     def _close_px(self, peak: float) -> float:
         return max(self.floor_px, float(self.cfg.return_fraction) * peak)

@@ -103,6 +103,12 @@ class FrameResult:
     seconds: dict[str, float] = field(default_factory=dict)
 
 
+def _nonrigid(gate: GateResult) -> float:
+    """Residual / rigid flow of a frame's gate (NaN where not measured)."""
+    r = gate.rigid_flow_px
+    return float(gate.residual_flow_px / r) if np.isfinite(r) and r > 0 else float("nan")
+
+
 #: Statuses whose pose was measured: frames a later one may be relocalised against.
 _MEASURED = (FrameStatus.FIRST, FrameStatus.MOVING, FrameStatus.STATIC, FrameStatus.RELOCALISED)
 
@@ -243,7 +249,7 @@ class StereoOdometry:
             T_init = self._add_to_graph(i, j, status, T_w_ci, T_ci_cj, align, prior_rect)
         seconds["graph"] = time.perf_counter() - t3
         rest = self.returns.rest_frame
-        returned = self.returns.update(j, status == FrameStatus.MOVING, ids, uv, gate.return_px)
+        returned = self.returns.update(j, status == FrameStatus.MOVING, ids, uv, gate.return_px, _nonrigid(gate))
         if returned:
             self._pin(rest, returned)
         result = self._finish(j, T_init, status, gate, corr, align, n_lifted, seconds, depth)

@@ -32,12 +32,13 @@ def _grid(n: int = 40) -> tuple[np.ndarray, np.ndarray]:
     return ids, uv
 
 
-def _feed(ret: TissueReturn, shifts: list[float], moving: list[bool]) -> list[list[int]]:
+def _feed(ret: TissueReturn, shifts: list, moving: list[bool], nonrigid: float = 0.3) -> list[list[int]]:
+    """Feed displacements from rest (dx, or (dx, dy)) of every track; what each update returned."""
     ids, uv = _grid()
     out = [ret.update(0, False, ids, uv, float("nan"))]
-    for t, (dx, mv) in enumerate(zip(shifts, moving), 1):
-        cur = uv + [dx, 0.0]
-        out.append(ret.update(t, mv, ids, cur, ret.measure(ids, cur)))
+    for t, (d, mv) in enumerate(zip(shifts, moving), 1):
+        cur = uv + (np.asarray(d, float) if np.ndim(d) else [d, 0.0])
+        out.append(ret.update(t, mv, ids, cur, ret.measure(ids, cur), nonrigid))
     return out
 
 
@@ -49,6 +50,21 @@ def test_an_excursion_that_returns_is_tissue_and_sets_the_envelope():
     assert returned == [[1, 2, 3, 4, 5, 6, 7]]  # back at 3 px (frame 7) <= 0.35 x the 12 px peak: tissue
     assert ret.envelope_px == pytest.approx(1.5 * 12.0)
     assert ret.within_envelope(10.0) and not ret.within_envelope(20.0)
+
+
+def test_a_camera_that_comes_back_is_not_tissue():
+    beat = [2.0, 6.0, 10.0, 12.0, 9.0, 5.0, 3.0, 1.0]
+    # the same out-and-back displacement, but rigid (residual / rigid flow 0.02): a camera moving and returning
+    rigid = TissueReturn(GateConfig(), focal=200.0)
+    assert not any(_feed(rigid, beat, [True] * 8, nonrigid=0.02)) and np.isnan(rigid.envelope_px)
+    # a non-rigid one that goes round a loop back to the start: a camera circling back over breathing tissue
+    loop = TissueReturn(GateConfig(), focal=200.0)
+    angles = np.linspace(0.0, 2 * np.pi, 10)[1:]
+    circle = [(6.0 * (1 - np.cos(a)), 6.0 * np.sin(a)) for a in angles]
+    assert not any(_feed(loop, circle, [True] * len(circle))) and np.isnan(loop.envelope_px)
+    # out and back along a line, non-rigid: tissue
+    line = TissueReturn(GateConfig(), focal=200.0)
+    assert any(_feed(line, [(x, 0.5 * x) for x in beat], [True] * 8))
 
 
 def test_camera_motion_accumulates_and_is_kept():
