@@ -240,11 +240,42 @@ def evaluate_workspace(ws: str | Path, gt: str | Path, delta: int = 1, max_diff:
         "monocular": is_monocular_workspace(ws),
     }
     out["trajectory"] = trajectory_report(T_est[i_est], T_gt[i_gt], delta=delta, sim3=out["monocular"])
+    sources = pose_sources(ws)
+    if sources is not None:
+        out["pose_sources"] = sources
     from t2m.eval.depth_metrics import depth_report
 
     out["images"] = image_report(ws, data) if images else {"skipped": "not requested"}
     out["depth"] = depth_report(ws, gt, data) if depth else {"skipped": "not requested"}
     return out
+
+
+def pose_sources(ws: Path) -> dict[str, int] | None:
+    """``{status: frames}`` of WS/gate.csv's ``status`` column (where each pose came from); None without it."""
+    from t2m.frontend.odometry import STATUSES
+    from t2m.io.gate import read_gate_table
+
+    path = Path(ws) / "gate.csv"
+    if not path.is_file():
+        return None
+    rows = read_gate_table(path)
+    codes = [int(r["status"]) for r in rows if "status" in r and int(r["status"]) >= 0]
+    if not codes:
+        return None
+    names = [str(STATUSES[c]) if c < len(STATUSES) else f"status {c}" for c in codes]
+    return {n: names.count(n) for n in dict.fromkeys(names)}
+
+
+def _sources_lines(sources: dict[str, int] | None) -> list[str]:
+    if not sources:
+        return []
+    n = sum(sources.values())
+    unmeasured = sum(k for s, k in sources.items() if s.startswith("held") or s == "lost")
+    lines = ["pose sources  " + ", ".join(f"{s} {k}" for s, k in sources.items())]
+    if unmeasured > 0.1 * n:
+        lines.append(f"WARNING       {unmeasured} of {n} frames held or lost: their poses were not measured, "
+                     "the figures above include them")
+    return lines
 
 
 def format_table(report: dict[str, Any]) -> str:
@@ -263,6 +294,7 @@ def format_table(report: dict[str, Any]) -> str:
                 f"{'  Sim(3) scale (gt / estimate)':<34}{t['sim3_scale']:>12.4f}"] if "ate_rmse_sim3_mm" in t else []),
              f"{f'RPE trans RMSE, {d} frame [mm]':<34}{t['rpe_trans_rmse_mm']:>12.4f}",
              f"{f'RPE rot RMSE, {d} frame [deg]':<34}{t['rpe_rot_rmse_deg']:>12.4f}"]
+    lines[2:2] = _sources_lines(report.get("pose_sources"))
     im = report.get("images", {})
     if "skipped" in im:
         lines.append(f"{'PSNR / SSIM':<34}{'skipped':>12}  ({im['skipped']})")

@@ -111,6 +111,8 @@ class GateResult:
             which differs where :class:`TissueReturn` found afterwards that an excursion returned.
         return_px: median displacement of the tracks alive since the rest frame, px (NaN: not measured).
         envelope_px: the tissue-excursion envelope in force, px (NaN: none learned yet).
+        status: where the frame's pose came from: the index of its status in
+            :data:`t2m.frontend.odometry.STATUSES` (-1: the gate run alone, no odometry).
     """
 
     sigma_theta: float
@@ -130,6 +132,7 @@ class GateResult:
     gate_online: bool | None = None
     return_px: float = float("nan")
     envelope_px: float = float("nan")
+    status: int = -1
 
     def row(self) -> dict[str, Any]:
         """A ``WS/gate.csv`` row (:func:`t2m.io.gate.write_gate_csv`)."""
@@ -138,7 +141,7 @@ class GateResult:
                 "residual_flow_px": self.residual_flow_px, "motion_chi2": self.motion_chi2,
                 "threshold_px": self.threshold_px,
                 "gate_online": int(self.gate if self.gate_online is None else self.gate_online),
-                "return_px": self.return_px, "envelope_px": self.envelope_px}
+                "return_px": self.return_px, "envelope_px": self.envelope_px, "status": self.status}
 
 
 def circular_std(theta: Any, weights: Any = None) -> tuple[float, float]:

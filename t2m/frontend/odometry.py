@@ -330,6 +330,7 @@ class StereoOdometry:
                 r.T_w_c = np.ascontiguousarray(self.graph.estimate(r.index))
                 if r.gate is not None:
                     r.gate.gate, r.gate.reason = False, "returned"
+                    r.gate.status = STATUSES.index(FrameStatus.STATIC)
 
     def _align(self, j: int, corr: Correspondences, depth: np.ndarray, lifted: tuple | None
                ) -> tuple[FrameStatus, AlignResult | None, np.ndarray | None, int]:
@@ -400,6 +401,8 @@ class StereoOdometry:
         self.tracks.add(index, ids, uv, conf, lift_pixels(uv, depth, self.K, self.cfg.align))
         # C order, as every pose t2m hands on (GTSAM's matrices are column-major; BLAS sums
         # the products of the two layouts in a different order, a last-bit difference downstream)
+        if gate is not None:
+            gate.status = STATUSES.index(status)
         result = FrameResult(index=index, T_w_c=np.ascontiguousarray(self.graph.estimate(index)),
                              T_w_c_init=T_init_rect, status=status, gate=gate,
                              correspondences=corr, align=align, n_lifted=n_lifted, seconds=seconds)

@@ -4,7 +4,10 @@ Header ``frame,sigma_theta,gate,median_flow_px`` followed by the statistics
 behind each decision (``GATE_CSV_EXTRA``: ``n_tracks``, ``rigid_flow_px``,
 ``residual_flow_px``, ``motion_chi2``, ``threshold_px``, ``gate_online`` — the
 decision when the frame was processed, where ``gate`` is the final one —
-``return_px`` and ``envelope_px``; see
+``return_px``, ``envelope_px`` and ``status`` — where the frame's pose came
+from, the index of its status in :data:`t2m.frontend.odometry.STATUSES`: 0
+first, 1 moving (tracks), 2 static, 3 held_no_depth, 4 held_no_tracks, 5
+held_degenerate, 6 relocalised, 7 lost; -1 from ``t2m gate`` alone; see
 :class:`t2m.frontend.gate.GateResult`), one row per frame; all numeric
 (``np.loadtxt`` reads the file), floats with 6 significant digits, an undefined
 value (no flow, too few tracks, a statistic the mode does not compute) as
@@ -32,8 +35,8 @@ __all__ = ["GATE_CSV_COLUMNS", "GATE_CSV_EXTRA", "write_gate_csv", "read_gate_cs
 GATE_CSV_COLUMNS = ("frame", "sigma_theta", "gate", "median_flow_px")
 #: The statistics behind each decision, after GATE_CSV_COLUMNS.
 GATE_CSV_EXTRA = ("n_tracks", "rigid_flow_px", "residual_flow_px", "motion_chi2", "threshold_px", "gate_online",
-                  "return_px", "envelope_px")
-_INT = ("frame", "gate", "n_tracks", "gate_online")
+                  "return_px", "envelope_px", "status")
+_INT = ("frame", "gate", "n_tracks", "gate_online", "status")
 
 
 def _cell(key: str, value) -> str:

@@ -47,7 +47,7 @@ def test_relocalisation_recovers_the_pose_after_every_track_is_lost(sequences):
     assert _relative_error(odo, seq, 8, 7) < 0.2 * step
 
 
-def test_a_sequence_without_texture_is_lost_and_says_so(caplog):
+def test_a_sequence_without_texture_is_lost_and_says_so(caplog, tmp_path):
     K = np.array([[200.0, 0, 79.5], [0, 200.0, 63.5], [0, 0, 1]])
     odo = StereoOdometry(K, load_config())
     flat = np.full((128, 160, 3), 0.5, np.float32)
@@ -59,3 +59,12 @@ def test_a_sequence_without_texture_is_lost_and_says_so(caplog):
     counts, warning = held_summary(odo.results)
     assert counts == {"lost": 5} and warning is not None and "5 of 6 frames" in warning
     assert "lost" in caplog.text
+    # gate.csv says where each pose came from, and t2m eval's table warns
+    from t2m.eval.evaluate import _sources_lines, pose_sources
+    from t2m.io.gate import write_gate_csv
+
+    write_gate_csv(tmp_path / "gate.csv", [r.gate for r in odo.results if r.gate is not None])
+    sources = pose_sources(tmp_path)
+    assert sources == {"lost": 5}
+    lines = _sources_lines(sources)
+    assert lines[0] == "pose sources  lost 5" and "5 of 5 frames held or lost" in lines[1]
