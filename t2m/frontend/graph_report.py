@@ -123,10 +123,31 @@ def _gate_panel(ax: Any, gate_rows: list[tuple[int, float, int]], tau: float, ta
             ax.plot(ft, np.where(v > 0, v, np.nan), label=label, **style)
         ax.set_yscale("log")
         ax.set_ylabel("flow (px)")
+    _status_shading(ax, table)
+    if rigid:
         ax.legend(fontsize=8, loc="upper right")
     elif not gate_rows:
         ax.set_ylabel("σθ (rad)")
     ax.grid(alpha=0.3)
+
+
+#: gate.csv ``status`` codes (indices in t2m.frontend.odometry.STATUSES) of frames whose pose was not measured
+_UNMEASURED = (3, 4, 5, 7)  # held_no_depth, held_no_tracks, held_degenerate, lost
+
+
+def _status_shading(ax: Any, table: list[dict] | None) -> None:
+    """Frames held or lost (red) and tissue excursions opened online then pinned at rest (orange) shaded."""
+    if not table or "status" not in table[0]:
+        return
+    f = np.array([r["frame"] for r in table])
+    status = np.array([r["status"] for r in table])
+    online = np.array([r.get("gate_online", r["gate"]) for r in table])
+    final = np.array([r["gate"] for r in table])
+    for where, colour, label in ((np.isin(status, _UNMEASURED), "tab:red", "held / lost (not measured)"),
+                                 ((online == 1) & (final == 0), "tab:orange", "tissue excursion (returned)")):
+        if where.any():
+            ax.fill_between(f, 0, 1, where=where, step="mid", color=colour, alpha=0.2,
+                            transform=ax.get_xaxis_transform(), label=label)
 
 
 def report_figure(frames: np.ndarray, T_w_c: np.ndarray, gate_rows: list[tuple[int, float, int]],
