@@ -420,7 +420,12 @@ class Pipeline:
         traj = self.front.trajectory("raw")
         if len(traj):
             save_trajectory(self.ws.path("trajectory.tum"), traj)
-            odo = Trajectory.from_poses(self.odometry_poses, "rect")
+            # the front end's own poses, as it gave them, but for the frames of tissue excursions it pinned at
+            # rest afterwards (TissueReturn): those as it revised them
+            poses = dict(self.odometry_poses)
+            poses.update({r.index: r.T_w_c for r in self.odo.results
+                          if r.gate is not None and r.gate.reason == "returned" and r.index in poses})
+            odo = Trajectory.from_poses(poses, "rect")
             save_trajectory(self.ws.path("odometry.tum"), odo.to("raw", self.rect.T_rect_raw))
         write_gate_csv(self.ws.path("gate.csv"), [r.gate for r in self.odo.results if r.gate is not None])
         if hasattr(self.odo, "fits"):  # monocular: the per-frame affine map of the depth
