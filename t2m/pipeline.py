@@ -447,7 +447,8 @@ class Pipeline:
 
         write_tracks(self.ws.path("tracks.npz"), self.odo.tracks.arrays(), self.rect.K)
         write_g2o(self.ws.path("posegraph.g2o"), self.odo.graph)
-        return export_map(self.mapper, self.ws.root, list(self.front.trajectory("rect").T_w_c), self.cfg)
+        return export_map(self.mapper, self.ws.root, list(self.front.trajectory("rect").T_w_c), self.cfg,
+                          progress=getattr(self, "progress", False))
 
     # ------------------------------------------------------------------ checkpoints
     def save_checkpoint(self, last_frame: int) -> None:
@@ -560,6 +561,7 @@ class Pipeline:
     # ------------------------------------------------------------------ the loop
     def run(self, progress: bool = False, on_frame: Callable[[FrameRecord], None] | None = None) -> dict[str, Any]:
         """Process the frames online and export; returns the summary (also in ``metrics.json``)."""
+        self.progress = bool(progress)
         with self.ws.lock(), contextlib.ExitStack() as logs:
             try:
                 self._open()
@@ -665,7 +667,7 @@ def export_gaussians(g: dict[str, np.ndarray], path: str | Path, sh_degree: int 
 
 
 def export_mesh(mapper: Any, path: str | Path, T_w_c_rect: list[np.ndarray], voxel: Any, trunc: Any,
-                min_component: int = 0, depth_max: Any = None) -> dict:
+                min_component: int = 0, depth_max: Any = None, progress: bool = False) -> dict:
     """TSDF fusion of the map rendered at every given pose (rectified left camera) into ``path``.
 
     ``voxel`` / ``trunc``: m, or ``"auto"`` (:func:`t2m.geometry.scale.mesh_scale`: from the map's
@@ -696,7 +698,9 @@ def export_mesh(mapper: Any, path: str | Path, T_w_c_rect: list[np.ndarray], vox
         depth_max = 2.0 * max(float(d.max()) for d in probe)
     fusion = TSDFFusion(mapper.K, mapper.width, mapper.height, voxel=voxel, sdf_trunc=trunc,
                         depth_max=float(depth_max))
-    for T_w_c in T_w_c_rect:
+    from tqdm import tqdm
+
+    for T_w_c in tqdm(T_w_c_rect, desc="t2m export: mesh (TSDF)", unit="pose", disable=not progress):
         d, rgb = view(T_w_c)
         fusion.integrate(d, rgb, T_w_c)
     mesh = fusion.extract_mesh()
@@ -711,8 +715,11 @@ def export_mesh(mapper: Any, path: str | Path, T_w_c_rect: list[np.ndarray], vox
 
 
 def export_map(mapper: Any, out_dir: str | Path, T_w_c_rect: list[np.ndarray], cfg: Config,
-               ply: bool = True, mesh: bool = True, pointcloud: bool = True) -> dict[str, Any]:
-    """``gaussians.ply``, ``mesh.ply`` and ``pointcloud.ply`` + ``qa.json`` of a map into ``out_dir``."""
+               ply: bool = True, mesh: bool = True, pointcloud: bool = True, progress: bool = False) -> dict[str, Any]:
+    """``gaussians.ply``, ``mesh.ply`` and ``pointcloud.ply`` + ``qa.json`` of a map into ``out_dir``.
+
+    ``progress``: a tqdm bar over the poses the mesh fusion renders.
+    """
     from t2m.imageops import sh_to_rgb
     from t2m.qa.pointcloud import pointcloud_qa, write_pointcloud_qa
 
@@ -727,7 +734,7 @@ def export_map(mapper: Any, out_dir: str | Path, T_w_c_rect: list[np.ndarray], c
         return out
     if mesh:
         out["mesh"] = export_mesh(mapper, out_dir / "mesh.ply", T_w_c_rect, cfg.run.mesh_voxel, cfg.run.mesh_trunc,
-                                  cfg.run.mesh_min_component, depth_max=cfg.depth.max_depth)
+                                  cfg.run.mesh_min_component, depth_max=cfg.depth.max_depth, progress=progress)
     if pointcloud:
         cam = T_w_c_rect[0][:3, 3] if len(T_w_c_rect) else None
         cloud, qa = pointcloud_qa(g["means"].astype(np.float64), np.clip(sh_to_rgb(g["f_dc"]), 0, 1),

@@ -330,7 +330,7 @@ def _check_frame_recorded(mapper: Any, frame: int, ws: Path) -> None:
 def export_workspace(ws: str | Path, config: Config, out: str | Path | None = None, ply: bool = True,
                      mesh: bool = True, pointcloud: bool = True, colmap: bool = False,
                      colmap_text: bool = False, frame: int | None = None,
-                     data: str | Path | None = None) -> dict[str, Any]:
+                     data: str | Path | None = None, progress: bool = False) -> dict[str, Any]:
     """``t2m export``: restore a run's map from its checkpoint and export it into ``out`` (default WS).
 
     Only the poses of WS/trajectory.tum up to the checkpoint's last frame are used (the ones
@@ -364,7 +364,8 @@ def export_workspace(ws: str | Path, config: Config, out: str | Path | None = No
     traj = traj.head(int(np.searchsorted(traj.frames, int(state["last_frame"]), side="right")))
     with open_rectified(ws, data) as source, deferred_renames():  # all the exports replace the earlier ones, or none
         T_rect = list(traj.to("rect", source.rectifier.T_rect_raw).T_w_c)
-        done = export_map(mapper, out.root, T_rect, config, ply=ply, mesh=mesh, pointcloud=pointcloud)
+        done = export_map(mapper, out.root, T_rect, config, ply=ply, mesh=mesh, pointcloud=pointcloud,
+                          progress=progress)
         if colmap:
             names, masks = [], []
             for f in traj.frames.tolist():

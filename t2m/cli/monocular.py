@@ -36,6 +36,8 @@ def apply_monocular_arguments(cfg: Config, args: argparse.Namespace) -> dict[str
     """
     origins: dict[str, str] = {}
     mc = cfg.monocular
+    if _endonerf_defaults(cfg, args, origins):
+        return origins
     given = {"depth_dir": args.depth_dir, "depth_kind": args.depth_kind, "depth_scale": args.depth_scale,
              "png_scale": args.depth_png_scale}
     flags = {"depth_dir": "--depth-dir", "depth_kind": "--depth-kind", "depth_scale": "--depth-scale",
@@ -59,3 +61,31 @@ def monocular_note(cfg: Any) -> str:
     """`` (monocular, KIND depth from DIR)`` for a report line, or ``""``."""
     mc = cfg.monocular
     return f" (monocular, {mc.depth_kind} depth from {mc.depth_dir})" if mc.enabled else ""
+
+
+def _endonerf_defaults(cfg: Config, args: argparse.Namespace, origins: dict[str, str]) -> bool:
+    """DATA an EndoNeRF folder (images/, depth/, masks/, poses_bounds.npy): the monocular mode on its depth/.
+
+    Its maps are metric (one PNG count = --depth-png-scale, default 1 mm) unless --depth-kind says
+    otherwise; the other monocular options apply as given. Returns False for any other DATA.
+    """
+    from pathlib import Path
+
+    from t2m.io.endonerf import is_endonerf
+
+    data = getattr(args, "data", None)
+    if data is None or not is_endonerf(data):
+        return False
+    mc = cfg.monocular
+    mc.enabled = True
+    mc.depth_dir = args.depth_dir or str(Path(data) / "depth")
+    origins["monocular.depth_dir"] = f"{data}: EndoNeRF folder"
+    for key, value, flag in (("depth_kind", args.depth_kind, "--depth-kind"), ("depth_scale", args.depth_scale,
+                             "--depth-scale"), ("png_scale", args.depth_png_scale, "--depth-png-scale")):
+        if value is not None:
+            setattr(mc, key, value)
+            origins[f"monocular.{key}"] = f"{flag} {value}"
+    if not Path(mc.depth_dir).is_dir():
+        raise InputError(f"{data}: an EndoNeRF folder without depth/ (the monocular mode needs one depth map "
+                         "per frame; pass --depth-dir DIR)")
+    return True

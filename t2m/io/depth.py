@@ -10,6 +10,9 @@ A folder holds one map per frame, named by the frame index:
 * ``NNNNNN.npy``: (H, W) float32/float64 **metres**; NaN, inf and 0 are invalid.
 * ``NNNNNN.png``: (H, W) 16-bit unsigned **millimetres** (OpenCV/KITTI-style); 0 is invalid.
 
+A folder with no map named by digits alone (an EndoNeRF ``depth/``: ``frame-000000.depth.png``)
+gives frame i the i-th map in name order; the monocular mode also takes 8-bit PNG maps there.
+
 :class:`DepthFolder` reads them as (H, W) float32 metres, 0 = invalid, for
 :class:`t2m.frontend.depth.PrecomputedDepth` (which applies the depth range and
 the tool mask); :func:`open_precomputed` builds that estimator on a folder.
@@ -85,6 +88,8 @@ def read_depth_map(path: str | Path, kind: str | None = None, png_scale: float =
     img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
     if img is None:
         raise InputError(f"{p}: unreadable or corrupt PNG")
+    if kind is not None and img.ndim == 2 and img.dtype == np.uint8:  # 8-bit maps (EndoNeRF's own depth/)
+        return check_mono_map(img.astype(np.float32) * np.float32(png_scale), kind, p)
     if img.ndim != 2 or img.dtype != np.uint16:
         raise InputError(
             f"{p}: expected a single-channel 16-bit PNG of millimetres, got {img.dtype} with shape {img.shape}"
@@ -136,8 +141,11 @@ class DepthFolder:
         self.kind, self.png_scale = kind, float(png_scale)
         if not self.folder.is_dir():
             raise InputError(f"{self.folder}: depth folder not found")
-        if not any(p.suffix.lower() in (".npy", ".png") for p in self.folder.iterdir()):
+        maps = [p for p in self.folder.iterdir() if p.is_file() and p.suffix.lower() in (".npy", ".png")]
+        if not maps:
             raise InputError(f"{self.folder}: no depth maps (expected NNNNNN.npy in metres or 16-bit NNNNNN.png in mm)")
+        # maps not named NNNNNN (an EndoNeRF depth/ folder, frame-000000.depth.png): frame i is the i-th by name
+        self._ordered = None if any(p.stem.isdigit() for p in maps) else sorted(maps)
 
     def path(self, index: int) -> Path:
         """The map file of frame ``index``.
@@ -145,6 +153,11 @@ class DepthFolder:
         Raises:
             InputError: neither ``NNNNNN.npy`` nor ``NNNNNN.png`` exists, or both do.
         """
+        if self._ordered is not None:
+            if not 0 <= int(index) < len(self._ordered):
+                raise InputError(f"{self.folder}: no depth map of frame {index} (the folder holds "
+                                 f"{len(self._ordered)} maps, frame i being the i-th by name)")
+            return self._ordered[int(index)]
         npy, png = self.folder / f"{int(index):06d}.npy", self.folder / f"{int(index):06d}.png"
         if npy.is_file() and png.is_file():
             raise InputError(f"{npy}: both {npy.name} and {png.name} exist; keep one")
@@ -163,6 +176,10 @@ class DepthFolder:
 
     def check_frames(self, indices: Any) -> None:
         """InputError naming the first frame of ``indices`` without a map (before a run writes anything)."""
+        if self._ordered is not None:
+            for i in indices:
+                self.path(int(i))
+            return
         names = {p.name for p in self.folder.iterdir()}
         for i in indices:
             stem = f"{int(i):06d}"

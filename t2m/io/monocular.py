@@ -7,6 +7,8 @@ Layouts (the frames of the left view only)::
     seq/seq.mp4 (or a video path)    a plain video; a StereoMIS stacked video (its calibration is a
                                      stereo one) gives its top half, the left view
     seq/masks/<frame stem>.png       optional; nonzero = tissue
+    seq/images/ + poses_bounds.npy   an EndoNeRF folder (:func:`open_endonerf`): images/, depth/, masks/
+                                     (255 = tool), the camera and poses of poses_bounds.npy
     seq/groundtruth.txt              optional; T_w_c of the camera, one line per frame
 
 Calibrations (:func:`read_mono_calibration`; found in the folder by :data:`MONO_CALIBRATION_NAMES`):
@@ -44,8 +46,8 @@ from t2m.io.sources import (IMAGE_EXTENSIONS, VIDEO_EXTENSIONS, FrameSource, _fi
                             _to_rgb_float, native_image_size, natural_key, read_image_rgb)
 
 __all__ = ["MONO_CALIBRATION_NAMES", "read_mono_calibration", "write_mono_calibration", "find_mono_calibration",
-           "MonoImagesSource", "MonoVideoSource", "open_mono_sequence", "write_depth_fits", "read_depth_fits",
-           "DEPTH_FITS_FILE"]
+           "MonoImagesSource", "MonoVideoSource", "open_mono_sequence", "open_endonerf", "write_depth_fits",
+           "read_depth_fits", "DEPTH_FITS_FILE"]
 
 log = logging.getLogger(__name__)
 
@@ -294,13 +296,15 @@ def _left_images(path: Path) -> tuple[Path, list[Path]] | None:
 
 
 def open_mono_sequence(path: str | Path, calibration: MonoCalibration | str | Path | None = None,
-                       size: tuple[int, int] | None = None) -> FrameSource:
+                       size: tuple[int, int] | None = None, mask_polarity: str | None = None) -> FrameSource:
     """Open the left view of a sequence (layouts in the module docstring).
 
     Args:
         path: a sequence folder or a video file.
         calibration: a :class:`MonoCalibration` or a file; default the folder's (:func:`find_mono_calibration`).
         size: (width, height) to resize frames to, or None.
+        mask_polarity: what a nonzero pixel of ``masks/`` marks; None: the layout's own (``tool`` in an
+            EndoNeRF folder, else ``tissue``).
 
     Raises:
         SequenceError: no frames, unreadable images, missing masks, a pose count that differs.
@@ -309,6 +313,11 @@ def open_mono_sequence(path: str | Path, calibration: MonoCalibration | str | Pa
     path = Path(path)
     if not path.exists():
         raise SequenceError(f"{path}: no such file or folder")
+    from t2m.io.endonerf import is_endonerf
+
+    if is_endonerf(path):
+        return open_endonerf(path, calibration, size, mask_polarity or "tool")
+    mask_polarity = mask_polarity or "tissue"
     if path.is_file():
         if path.suffix.lower() not in VIDEO_EXTENSIONS:
             raise SequenceError(f"{path}: not a sequence folder or a video ({', '.join(VIDEO_EXTENSIONS)})")
@@ -327,7 +336,8 @@ def open_mono_sequence(path: str | Path, calibration: MonoCalibration | str | Pa
         calib, stereo = read_mono_calibration(file)
     masks_dir = folder / "masks"
     kwargs: dict[str, Any] = {
-        "groundtruth": folder / "groundtruth.txt" if (folder / "groundtruth.txt").is_file() else None, "size": size}
+        "groundtruth": folder / "groundtruth.txt" if (folder / "groundtruth.txt").is_file() else None, "size": size,
+        "mask_polarity": mask_polarity}
     if images is not None:
         kwargs["mask_paths"] = _mask_paths(masks_dir, [f"{p.stem}.png" for p in images]) if masks_dir.is_dir() else None
         return MonoImagesSource(folder, images, calib, **kwargs)
@@ -339,6 +349,32 @@ def open_mono_sequence(path: str | Path, calibration: MonoCalibration | str | Pa
                             if masks_dir.is_dir() and stereo else
                             _mask_paths(masks_dir, [f"{i:06d}.png" for i in range(n)]) if masks_dir.is_dir() else None)
     return MonoVideoSource(video, calib, stacked=stereo, **kwargs)
+
+
+def open_endonerf(path: str | Path, calibration: MonoCalibration | str | Path | None = None,
+                  size: tuple[int, int] | None = None, mask_polarity: str = "tool") -> FrameSource:
+    """An EndoNeRF folder (:mod:`t2m.io.endonerf`) as a monocular sequence.
+
+    The frames are ``images/`` in name order, the camera the loaders build from ``poses_bounds.npy``
+    (its ``hwf``; a ``calibration`` given instead wins, ``poses_bounds.npy`` itself names the default),
+    the masks ``masks/`` with EndoNeRF's polarity (255 = tool) unless ``mask_polarity`` says otherwise,
+    and the poses of ``poses_bounds.npy`` the sequence's ground truth (:attr:`FrameSource.poses`).
+    Its ``depth/`` maps are read by :class:`t2m.io.depth.DepthFolder`.
+    """
+    from t2m.io.endonerf import POSES_BOUNDS, EndoNeRFFrames
+
+    files = EndoNeRFFrames(path)
+    if isinstance(calibration, MonoCalibration):
+        calib = calibration
+    elif calibration is None or Path(calibration).name == POSES_BOUNDS:
+        calib = files.calibration()
+    else:
+        calib = read_mono_calibration(calibration)[0]
+    source = MonoImagesSource(Path(path), files.images, calib, mask_paths=files.masks, size=size,
+                              mask_polarity=mask_polarity)
+    source.layout = "endonerf"
+    source._poses = files.T_w_c
+    return source
 
 
 

@@ -273,3 +273,36 @@ def read_gaussians_ply(path: str | Path) -> GaussiansPly:
         opacity_logit=np.asarray(col["opacity"], np.float32).copy(),
         log_scales=stack(["scale_0", "scale_1", "scale_2"]),
         quats_wxyz=stack(["rot_0", "rot_1", "rot_2", "rot_3"]), sh_degree=degree)
+
+
+def write_points_ply(path: str | Path, points: Any, colors: Any = None) -> int:
+    """A coloured point cloud as a binary PLY (``x y z`` float, ``red green blue`` uchar), atomically.
+
+    Open3D (``o3d.io.read_point_cloud``), MeshLab, CloudCompare and ``plyfile`` read it.
+
+    Args:
+        points: (N, 3) positions (metres); non-finite rows are dropped.
+        colors: (N, 3) RGB in [0, 1], or None (no colour properties).
+
+    Returns:
+        The number of points written.
+    """
+    P = np.asarray(points, np.float64).reshape(-1, 3)
+    keep = np.isfinite(P).all(axis=1)
+    fields = [("x", "<f4"), ("y", "<f4"), ("z", "<f4")]
+    if colors is not None:
+        C = np.asarray(colors, np.float64).reshape(-1, 3)
+        if len(C) != len(P):
+            raise InputError(f"write_points_ply: {len(C)} colours for {len(P)} points")
+        fields += [("red", "u1"), ("green", "u1"), ("blue", "u1")]
+    rec = np.zeros(int(keep.sum()), dtype=fields)
+    for k, name in enumerate("xyz"):
+        rec[name] = P[keep, k]
+    if colors is not None:
+        rgb = np.clip(np.rint(C[keep] * 255.0), 0, 255).astype(np.uint8)
+        for k, name in enumerate(("red", "green", "blue")):
+            rec[name] = rgb[:, k]
+    header = "ply\nformat binary_little_endian 1.0\n" + f"element vertex {len(rec)}\n"
+    header += "".join(f"property {'float' if t == '<f4' else 'uchar'} {n}\n" for n, t in fields) + "end_header\n"
+    atomic_write_bytes(path, header.encode("ascii") + rec.tobytes())
+    return int(len(rec))

@@ -11,7 +11,7 @@ Layouts (see ``docs/formats.md``)::
     seq/seq.mp4                        stacked video: left view on top, right below   -> StereoMISVideoSource
     seq/video_frames/000000l.png ...   + 000000r.png                                 -> StereoMISFramesSource
     seq/left/*.png  seq/right/*.png    paired by sorted name                          -> FolderSource
-    seq/masks/000000l.png ...          optional; nonzero = tissue
+    seq/masks/000000l.png ...          optional; nonzero = tissue (``mask_polarity="tool"``: nonzero = tool)
     seq/groundtruth.txt                optional; ``frame tx ty tz qx qy qz qw``, T_w_c of the left camera
 
 Frames are float32 RGB in [0, 1] (OpenCV's BGR is converted here), masks bool
@@ -97,12 +97,24 @@ def native_image_size(path: Path, first: Path | None) -> tuple[int, int]:
     return int(img.shape[1]), int(img.shape[0])
 
 
-def read_mask(path: str | Path) -> np.ndarray:
-    """Read a mask image as (H, W) bool, True where any channel is nonzero (tissue).
+#: What a nonzero mask pixel marks: ``tissue`` (t2m, StereoMIS, nerfstudio) or ``tool`` (EndoNeRF).
+MASK_POLARITIES = ("tissue", "tool")
+#: Frame 0's mask with less tissue than this fraction of its pixels looks inverted (tools cover far less).
+INVERTED_MASK_TISSUE = 0.5
+
+
+def read_mask(path: str | Path, polarity: str = "tissue") -> np.ndarray:
+    """Read a mask image as (H, W) bool, True = tissue.
+
+    Args:
+        polarity: ``tissue``: a pixel is tissue where any channel is nonzero; ``tool``: where all are zero.
 
     Raises:
         SequenceError: the file is missing, unreadable or corrupt.
+        InputError: an unknown ``polarity``.
     """
+    if polarity not in MASK_POLARITIES:
+        raise InputError(f"mask polarity {polarity!r}: expected one of {', '.join(MASK_POLARITIES)}")
     path = Path(path)
     if not path.is_file():
         raise SequenceError(f"{path}: mask file not found")
@@ -111,7 +123,19 @@ def read_mask(path: str | Path) -> np.ndarray:
         raise SequenceError(f"{path}: unreadable or corrupt mask image")
     if m.ndim == 3:
         m = m.max(axis=2)
-    return m != 0
+    return (m != 0) if polarity == "tissue" else (m == 0)
+
+
+def warn_if_inverted(mask: np.ndarray, path: Path, polarity: str) -> bool:
+    """Log one warning when frame 0's tissue mask (True = tissue) is mostly not tissue; True if it did."""
+    frac = float(np.mean(mask)) if mask.size else 1.0
+    if frac >= INVERTED_MASK_TISSUE:
+        return False
+    other = "tool" if polarity == "tissue" else "tissue"
+    log.warning("%s: only %.0f%% of frame 0 is tissue with --mask-polarity %s (nonzero = %s): the masks look "
+                "inverted; if nonzero marks the %s, pass --mask-polarity %s", path, 100 * frac, polarity,
+                polarity, other, other)
+    return True
 
 
 def calibration_for_frames(
@@ -180,9 +204,11 @@ class FrameSource(abc.ABC):
         mask_paths: list[Path] | None = None,
         groundtruth: Path | None = None,
         size: tuple[int, int] | None = None,
+        mask_polarity: str = "tissue",
     ):
         self._path = Path(path)
         self._mask_paths = mask_paths
+        self.mask_polarity = mask_polarity
         native = self.native_size
         calibration = calibration_for_frames(calibration, native, self._path)
         if size is not None:
@@ -197,11 +223,12 @@ class FrameSource(abc.ABC):
             if len(mask_paths) != len(self):
                 raise SequenceError(f"{self._path}: {len(mask_paths)} masks for {len(self)} frames")
             if mask_paths:
-                m = read_mask(mask_paths[0])
+                m = read_mask(mask_paths[0], mask_polarity)
                 if (m.shape[1], m.shape[0]) != tuple(native):
                     raise SequenceError(
                         f"{mask_paths[0]}: mask is {m.shape[1]}x{m.shape[0]} but the frames are {native[0]}x{native[1]}"
                     )
+                warn_if_inverted(m, mask_paths[0], mask_polarity)
         self._poses = None
         if groundtruth is not None:
             _, T_w_c = read_tum(groundtruth)
@@ -262,7 +289,7 @@ class FrameSource(abc.ABC):
         if self._mask_paths is None:
             return None
         p = self._mask_paths[i]
-        m = read_mask(p)
+        m = read_mask(p, self.mask_polarity)
         w, h = self.native_size
         if m.shape != (h, w):
             raise SequenceError(f"{p}: mask is {m.shape[1]}x{m.shape[0]} but the frames are {w}x{h}")
@@ -590,6 +617,7 @@ def open_sequence(
     calibration: StereoCalibration | str | Path | None = None,
     size: tuple[int, int] | None = None,
     units: str = "mm",
+    mask_polarity: str = "tissue",
 ) -> FrameSource:
     """Open a stereo sequence, detecting its layout (see the module docstring).
 
@@ -601,6 +629,7 @@ def open_sequence(
             (:data:`~t2m.io.calibration.CALIBRATION_NAMES`).
         size: (width, height) to resize frames to, or None for the native size.
         units: unit of ``T`` in an OpenCV calibration file (``"mm"`` or ``"m"``).
+        mask_polarity: what a nonzero pixel of ``masks/`` marks (:data:`MASK_POLARITIES`).
 
     Returns:
         A :class:`FrameSource`: nothing is decoded yet beyond the first frame's header.
@@ -650,6 +679,7 @@ def open_sequence(
         "mask_paths": _mask_paths(masks_dir, mask_names) if masks_dir.is_dir() else None,
         "groundtruth": folder / "groundtruth.txt" if (folder / "groundtruth.txt").is_file() else None,
         "size": size,
+        "mask_polarity": mask_polarity,
     }
     if layout == "stereomis-video":
         return StereoMISVideoSource(frames_path, calib, **kwargs)
