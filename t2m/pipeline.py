@@ -603,8 +603,18 @@ class Pipeline:
             front = {"scale": self.front.scale.summary() if self.front.scale is not None else None,
                      "image_mask": self.front.border.summary() if self.front.border is not None else None}
             self._merge_metrics({"summary": summary, "exports": exports, "front_end": front})
+        self._summary_figure()  # from the files just moved into place
         log.info("summary: %s", summary)
         return summary
+
+    def _summary_figure(self) -> None:
+        """``WS/summary.png`` (:mod:`t2m.eval.summary`): trajectory (and the sequence's ground truth), PSNR, gate."""
+        from t2m.eval.summary import workspace_summary_figure
+        from t2m.io.figures import save_figure
+
+        if not self.records:
+            return
+        save_figure(self.ws.path("summary.png"), workspace_summary_figure(self.ws.root, gt_T_w_c=self.raw.poses))
 
     def _loop_sync(self, bar: Any, first: int, on_frame: Callable[[FrameRecord], None] | None) -> None:
         """Map every frame in turn; tables and checkpoint every ``run.checkpoint_every`` frames."""

@@ -77,7 +77,12 @@ def load_ground_truth(gt: str | Path) -> tuple[np.ndarray, np.ndarray, str]:
     """
     from t2m.io.trajectory import read_trajectory
 
+    from t2m.io.groundtruth import is_scared_frame_data, read_scared_poses
+
     gt = Path(gt)
+    if is_scared_frame_data(gt):
+        stamps, T = read_scared_poses(gt)
+        return stamps, T, f"{gt} (SCARED frame_data)"
     if gt.is_file() and gt.suffix.lower() not in (".mp4", ".avi", ".mkv", ".mov"):
         stamps, T = read_trajectory(gt)
         return stamps, T, str(gt)
@@ -200,18 +205,21 @@ def image_report(ws: str | Path, data: str | Path | None = None) -> dict[str, An
             "ssim_mean": float(np.mean([r["ssim"] for r in rows]))}
 
 
-def evaluate_workspace(ws: str | Path, gt: str | Path, delta: int = 1, max_diff: float = MAX_DIFF,
-                       images: bool = True, depth: bool = True, data: str | Path | None = None) -> dict[str, Any]:
+def evaluate_workspace(ws: str | Path, gt: str | Path | None, delta: int = 1, max_diff: float = MAX_DIFF,
+                       images: bool = True, depth: bool = True, data: str | Path | None = None,
+                       gt_depth: Any = None) -> dict[str, Any]:
     """Trajectory and image metrics of a workspace (see the module docstring).
 
     Args:
         ws: the workspace folder.
-        gt: a sequence folder with ``groundtruth.txt``, or a TUM / KITTI file.
+        gt: a sequence folder with ``groundtruth.txt``, a TUM / KITTI file or a SCARED ``frame_data``
+            folder; None: no trajectory metrics (``gt_depth`` only).
         delta: RPE frame offset.
         max_diff: association tolerance on timestamps (frame indices here).
         images: False skips PSNR / SSIM.
         depth: False skips the depth metrics.
         data: the sequence's new place when it moved since the run.
+        gt_depth: a :class:`t2m.io.groundtruth.GTDepthFolder` of ground-truth depth (``--gt-depth``), or None.
 
     Returns:
         JSON-ready dict: ``estimate``, ``ground_truth`` (paths), ``matched``,
@@ -228,28 +236,53 @@ def evaluate_workspace(ws: str | Path, gt: str | Path, delta: int = 1, max_diff:
     if not ws.is_dir():
         raise InputError(f"{ws}: workspace not found")
     est_path = estimate_path(ws)
-    stamps_est, T_est = read_tum(est_path)
-    stamps_gt, T_gt, gt_desc = load_ground_truth(gt)
-    i_est, i_gt = associate(stamps_est, stamps_gt, max_diff)
-    if len(i_est) < 2:
-        raise InputError(f"{est_path}: only {len(i_est)} of its {len(T_est)} poses match a ground-truth timestamp "
-                         f"of {gt_desc} within {max_diff}; need at least 2")
-    out: dict[str, Any] = {
-        "estimate": str(est_path), "ground_truth": gt_desc, "matched": int(len(i_est)),
-        "unmatched": int(len(T_est) - len(i_est)),
-        "monocular": is_monocular_workspace(ws),
-    }
-    out["trajectory"] = trajectory_report(T_est[i_est], T_gt[i_gt], delta=delta, sim3=out["monocular"])
+    out: dict[str, Any] = {"estimate": str(est_path), "monocular": is_monocular_workspace(ws)}
+    if gt is not None:
+        stamps_est, T_est = read_tum(est_path)
+        stamps_gt, T_gt, gt_desc = load_ground_truth(gt)
+        i_est, i_gt = associate(stamps_est, stamps_gt, max_diff)
+        if len(i_est) < 2:
+            raise InputError(f"{est_path}: only {len(i_est)} of its {len(T_est)} poses match a ground-truth "
+                             f"timestamp of {gt_desc} within {max_diff}; need at least 2")
+        out.update({"ground_truth": gt_desc, "matched": int(len(i_est)), "unmatched": int(len(T_est) - len(i_est))})
+        out["trajectory"] = trajectory_report(T_est[i_est], T_gt[i_gt], delta=delta, sim3=out["monocular"])
+        out["per_frame"] = per_frame_errors(stamps_est[i_est], T_est[i_est], T_gt[i_gt], out["monocular"])
+    else:
+        out["trajectory"] = {"skipped": "no --gt"}
     from t2m.eval.depth_metrics import depth_report
 
     out["images"] = image_report(ws, data) if images else {"skipped": "not requested"}
-    out["depth"] = depth_report(ws, gt, data) if depth else {"skipped": "not requested"}
+    out["depth"] = depth_report(ws, gt, data, gt_depth=gt_depth, median_scale=out["monocular"]) if depth \
+        else {"skipped": "not requested"}
     return out
+
+
+def per_frame_errors(stamps: np.ndarray, T_est: np.ndarray, T_gt: np.ndarray, sim3: bool) -> dict[str, list]:
+    """The aligned position error per associated frame (m): ``frames``, ``ate_m``, and the aligned
+    estimated and ground-truth positions ``xyz_est`` / ``xyz_gt`` (for the summary figure).
+
+    Alignment: SE(3) Umeyama (Sim(3) for a monocular run), as the ATE.
+    """
+    from t2m.errors import DegenerateError
+    from t2m.geometry.align import umeyama
+
+    P_est, P_gt = T_est[:, :3, 3], T_gt[:, :3, 3]
+    try:
+        T = umeyama(P_est, P_gt, with_scale=sim3).T_dst_src  # T[:3, :3] = s R
+    except DegenerateError:  # a fixed camera: nothing to align (as trajectory_errors)
+        T = np.eye(4)
+    aligned = P_est @ T[:3, :3].T + T[:3, 3]
+    return {"frames": stamps.astype(int).tolist(), "ate_m": np.linalg.norm(aligned - P_gt, axis=1).tolist(),
+            "xyz_est": aligned.tolist(), "xyz_gt": P_gt.tolist()}
 
 
 def format_table(report: dict[str, Any]) -> str:
     """The printed table of :func:`evaluate_workspace`'s result."""
     t = report["trajectory"]
+    if "skipped" in t:
+        lines = [f"estimate      {report['estimate']}", "", f"{'metric':<34}{'value':>12}",
+                 f"{'ATE / RPE':<34}{'skipped':>12}  ({t['skipped']})"]
+        return "\n".join(lines + _image_depth_lines(report))
     d = t["rpe_delta_frames"]
     lines = [f"estimate      {report['estimate']}  "
              f"({report['matched']} poses matched, {report['unmatched']} unmatched)",
@@ -263,6 +296,11 @@ def format_table(report: dict[str, Any]) -> str:
                 f"{'  Sim(3) scale (gt / estimate)':<34}{t['sim3_scale']:>12.4f}"] if "ate_rmse_sim3_mm" in t else []),
              f"{f'RPE trans RMSE, {d} frame [mm]':<34}{t['rpe_trans_rmse_mm']:>12.4f}",
              f"{f'RPE rot RMSE, {d} frame [deg]':<34}{t['rpe_rot_rmse_deg']:>12.4f}"]
+    return "\n".join(lines + _image_depth_lines(report))
+
+
+def _image_depth_lines(report: dict[str, Any]) -> list[str]:
+    lines: list[str] = []
     im = report.get("images", {})
     if "skipped" in im:
         lines.append(f"{'PSNR / SSIM':<34}{'skipped':>12}  ({im['skipped']})")
@@ -274,9 +312,10 @@ def format_table(report: dict[str, Any]) -> str:
     if "skipped" in dp:
         lines.append(f"{'depth error':<34}{'skipped':>12}  ({dp['skipped']})")
     elif dp:
-        lines += [f"depth against {dp['reference']}",
+        lines += [f"depth against {dp['reference']}" + (" (median-scaled per frame)" if dp.get("median_scaled")
+                                                        else ""),
                   f"{'depth RMSE over tissue [mm]':<34}{dp['rmse_mm_mean']:>12.4f}",
                   f"{'depth abs-rel':<34}{dp['abs_rel_mean']:>12.4f}",
                   f"{'depth delta < 1.25':<34}{dp['delta_1_25_mean']:>12.4f}",
                   f"{'frames with rendered depth':<34}{dp['n']:>12d}"]
-    return "\n".join(lines)
+    return lines

@@ -148,4 +148,44 @@ def test_endonerf_run_of_a_fixed_camera_keeps_the_gate_closed(tmp_path):
     assert len(gates) == N - 1 and all(g == 0 for _, _, g in gates)  # frame 0 has no row
     assert main(["eval", str(ws), "--gt", str(endo), "-q", "--no-images", "--no-depth"]) == 0
     ev = json.loads((ws / "metrics.json").read_text())["eval"]
-    assert ev["matched"] == N and ev["trajectory"]["ate_rmse_unaligned_mm"] < 1.0  # the fixed camera's poses_bounds.npy as GT
+    # the fixed camera's poses_bounds.npy is the ground truth
+    assert ev["matched"] == N and ev["trajectory"]["ate_rmse_unaligned_mm"] < 1.0
+
+
+def test_eval_with_real_dataset_ground_truth(run_ws, tmp_path, capsys):
+    """--gt-depth (16-bit PNG of the raw camera) and SCARED frame_data poses give the figures of t2m's own GT."""
+    from t2m.io.trajectory import read_tum
+
+    ws, seq = run_ws / "ws", run_ws / "seq"
+    assert cv2.imread(str(ws / "summary.png")) is not None  # t2m run's summary figure
+    assert main(["render", str(ws), "-q"]) == 0  # WS/render/depth: what eval reads without WS/renders/depth
+    gtd = tmp_path / "gt_png"
+    gtd.mkdir()
+    for i in range(N):
+        d = np.load(seq / "gt" / "depth" / f"{i:06d}.npy")
+        cv2.imwrite(str(gtd / f"{i:06d}.png"), np.rint(d * 1000).astype(np.uint16))
+    fd = tmp_path / "frame_data"
+    fd.mkdir()
+    _, T = read_tum(seq / "groundtruth.txt")
+    for i, T_i in enumerate(T):
+        T_mm = T_i.copy()
+        T_mm[:3, 3] *= 1000.0
+        (fd / f"frame_data{i:06d}.json").write_text(json.dumps({"camera-pose": T_mm.tolist()}))
+    assert main(["eval", str(ws), "--gt", str(seq), "--no-images", "-q"]) == 0
+    own = json.loads((ws / "metrics.json").read_text())["eval"]
+    assert main(["eval", str(ws), "--gt", str(fd), "--gt-depth", str(gtd), "--no-images", "-q"]) == 0
+    assert "SCARED frame_data" in capsys.readouterr().out
+    ev = json.loads((ws / "metrics.json").read_text())["eval"]
+    assert ev["depth"]["prediction"].endswith("render/depth") and ev["depth"]["n"] == N
+    assert ev["trajectory"]["ate_rmse_mm"] == pytest.approx(own["trajectory"]["ate_rmse_mm"], abs=1e-6)
+    assert ev["depth"]["rmse_mm_mean"] == pytest.approx(own["depth"]["rmse_mm_mean"], abs=0.3)  # 1 mm steps
+    assert len(ev["per_frame"]["ate_m"]) == N
+    assert np.sqrt(np.mean(np.square(ev["per_frame"]["ate_m"]))) * 1e3 == pytest.approx(ev["trajectory"]["ate_rmse_mm"])
+    assert cv2.imread(str(ws / "summary.png")).shape[0] > 500  # rewritten by eval with the errors
+    assert main(["eval", str(ws), "--gt-depth", str(gtd), "--depth-unit", "m", "--no-images", "-q"]) == 0
+    assert json.loads((ws / "metrics.json").read_text())["eval"]["depth"]["rmse_mm_mean"] > 1e4  # metres: 1000x
+
+
+def test_eval_needs_some_ground_truth(run_ws, capsys):
+    assert main(["eval", str(run_ws / "ws")]) == 2
+    assert "--gt or --gt-depth" in capsys.readouterr().err
