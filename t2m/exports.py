@@ -174,7 +174,7 @@ class _NerfstudioWriter:
         self.K, self.size = K, size
 
     def frame(self, t: int, rgb: np.ndarray, depth: np.ndarray, tissue: Any, T: np.ndarray) -> None:
-        from t2m.io.endonerf import depth_to_png
+        from t2m.io.depth import depth_to_png
         from t2m.io.nerfstudio import nerfstudio_names
         from t2m.io.workspace import atomic_write_image
 
@@ -201,7 +201,7 @@ class _DepthPngWriter:
         pass
 
     def frame(self, t: int, rgb: np.ndarray, depth: np.ndarray, tissue: Any, T: np.ndarray) -> None:
-        from t2m.io.endonerf import depth_to_png
+        from t2m.io.depth import depth_to_png
         from t2m.io.workspace import atomic_write_image
 
         atomic_write_image(self.out / "depth_png" / f"{t:06d}.png", depth_to_png(depth))

@@ -413,14 +413,16 @@ def _render_pose(ws: Path, frame: int, pose: str | Path | None, T_rect_raw: np.n
 
 def render_workspace(ws: str | Path, config: Config, frames: list[int] | None = None, pose: str | Path | None = None,
                      out: str | Path | None = None, video: str | Path | None = None,
-                     data: str | Path | None = None, progress: bool = False) -> dict[str, Any]:
+                     data: str | Path | None = None, progress: bool = False,
+                     depth_png: bool = False) -> dict[str, Any]:
     """``t2m render``: the checkpointed map rendered as it was at mapped frames (colour, depth, a video).
 
     Each frame T of ``frames`` (None: every mapped frame) is rendered with the Gaussians added
     up to T, deformed with the anchor state recorded after T, at T's refined pose (or
     ``pose``'s) into ``out`` (default WS/render): ``NNNNNN.png`` (colour) and
-    ``depth/NNNNNN.npy`` (float32 m, 0 = nothing rendered). ``video``: an mp4 with the
-    rectified input on the left and the render on the right, one frame per rendered T.
+    ``depth/NNNNNN.npy`` (float32 m, 0 = nothing rendered; ``depth_png``: also ``depth/NNNNNN.png``,
+    16-bit millimetres). ``video``: a ``.webm`` (VP9) or ``.mp4`` with the rectified input on the
+    left and the render on the right, one frame per rendered T.
 
     Returns ``frames`` (rendered), ``out``, ``video`` (path or None), ``last_frame``.
     """
@@ -452,6 +454,10 @@ def render_workspace(ws: str | Path, config: Config, frames: list[int] | None = 
             rgb = to_uint8(np.clip(r["rgb"], 0, 1))
             atomic_write_image(dest.frame_path("", t, "png"), rgb)
             atomic_save_npy(dest.frame_path("depth", t, "npy"), r["depth"].astype(np.float32))
+            if depth_png:
+                from t2m.io.depth import depth_to_png
+
+                atomic_write_image(dest.frame_path("depth", t, "png"), depth_to_png(r["depth"]))
             if writer is not None:
                 writer.write(np.concatenate([to_uint8(source.frame(t).left, "half_even"), rgb], axis=1))
         done = True

@@ -18,8 +18,9 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
             "Restore the map of WS/checkpoint/state.pt and render it at mapped frames as it was then: the "
             "Gaussians added up to frame T, deformed with the anchor state recorded after T (mapping."
             "record_deformation), at T's refined pose of WS/trajectory.tum or at --pose. Writes OUT/NNNNNN.png "
-            "(colour) and OUT/depth/NNNNNN.npy (float32 m, 0 = empty) per frame (OUT default WS/render); "
-            "--video an mp4 with the rectified input on the left and the render on the right. Without --frame "
+            "(colour) and OUT/depth/NNNNNN.npy (float32 m, 0 = empty) per frame (OUT default WS/render; `t2m eval` "
+            "reads its depth); --video a .webm (VP9) or .mp4 with the rectified input on the left and the render on "
+            "the right. Without --frame "
             "every mapped frame. See docs/exports.md."
         ),
     )
@@ -29,8 +30,11 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--pose", default=None, metavar="FILE",
                    help="render at this raw-left-camera pose instead (TUM / KITTI file; the pose stamped T, "
                         "or its only pose)")
-    p.add_argument("--video", nargs="?", const="", default=None, metavar="FILE.mp4",
-                   help="also write an mp4 of input | render (default OUT/video.mp4)")
+    p.add_argument("--video", nargs="?", const="", default=None, metavar="FILE.webm|FILE.mp4",
+                   help="also write a video of input | render: .webm is VP9 (browsers play it), .mp4 is mp4v "
+                        "(default OUT/video.mp4)")
+    p.add_argument("--depth-png", action="store_true",
+                   help="also OUT/depth/NNNNNN.png: the rendered depth as 16-bit, 1 count = 1 mm, 0 = nothing rendered")
     p.add_argument("--out", default=None, metavar="DIR", help="output folder (default WS/render)")
     p.add_argument("--data", default=None, metavar="DIR",
                    help="the sequence's new place, when it moved since the run (also $T2M_DATA; --video reads it)")
@@ -46,9 +50,10 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else ws / "render"
     video = None if args.video is None else (Path(args.video) if args.video else out / "video.mp4")
     done = render_workspace(ws, cfg, frames=args.frame, pose=args.pose, out=out, video=video, data=args.data,
-                            progress=show_progress(cfg, args))
+                            progress=show_progress(cfg, args), depth_png=args.depth_png)
     n = len(done["frames"])
     first, last = (done["frames"][0], done["frames"][-1]) if n else ("-", "-")
-    print(f"t2m render: {n} frames ({first}..{last}) -> {done['out']} (NNNNNN.png, depth/NNNNNN.npy)"
+    print(f"t2m render: {n} frames ({first}..{last}) -> {done['out']} (NNNNNN.png, depth/NNNNNN.npy"
+          + (", depth/NNNNNN.png" if args.depth_png else "") + ")"
           + (f", {done['video']}" if done["video"] else ""))
     return 0

@@ -38,7 +38,7 @@ from t2m.frontend.depth import PrecomputedDepth
 
 __all__ = ["PNG_DEPTH_UNIT_M", "NPY_IMPLAUSIBLE_M", "DepthFolder", "read_depth_map", "open_precomputed",
            "workspace_depth_path", "write_workspace_depth", "read_workspace_depth", "render_depth_path",
-           "write_render_depth", "check_mono_map"]
+           "write_render_depth", "check_mono_map", "depth_to_png"]
 
 #: Depth per unit of a 16-bit PNG depth map, metres (the files hold millimetres).
 PNG_DEPTH_UNIT_M = 1e-3
@@ -252,3 +252,12 @@ def read_workspace_depth(ws: str | Path, index: int, missing: str = "not found")
     if a.ndim != 2 or not np.issubdtype(a.dtype, np.floating):
         raise InputError(f"{path}: expected an (H, W) float depth map, got {a.dtype} {a.shape}")
     return a
+
+
+def depth_to_png(depth_m: np.ndarray, unit_m: float = PNG_DEPTH_UNIT_M) -> np.ndarray:
+    """(H, W) metres (0 / NaN = none) -> a 16-bit PNG map: uint16 counts of ``unit_m`` (default 1 mm), rounded;
+    beyond 65535 counts (65.5 m) = 0 (none)."""
+    d = np.asarray(depth_m, np.float64)
+    counts = np.where(np.isfinite(d) & (d > 0), np.rint(d / unit_m), 0.0)
+    counts[counts > np.iinfo(np.uint16).max] = 0
+    return counts.astype(np.uint16)

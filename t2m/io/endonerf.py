@@ -33,6 +33,7 @@ import numpy as np
 
 from t2m.errors import CalibrationError, InputError, SequenceError
 from t2m.geometry.rig import MonoCalibration
+from t2m.io.depth import depth_to_png
 
 __all__ = ["POSES_BOUNDS", "ENDONERF_UNIT_M", "is_endonerf", "write_poses_bounds", "read_poses_bounds",
            "endonerf_camera", "resample_to_camera", "write_endonerf_frame", "endonerf_names", "EndoNeRFFrames",
@@ -46,7 +47,6 @@ ENDONERF_UNIT_M = 1e-3
 #: OpenCV camera axes (x right, y down, z forward) -> OpenGL (x right, y up, z backward): negate y and z.
 _FLIP_YZ = np.diag([1.0, -1.0, -1.0, 1.0])
 _INDEX_RE = re.compile(r"(\d+)")
-_PNG_MAX = np.iinfo(np.uint16).max
 
 
 def gl_from_cv(T_w_c: np.ndarray) -> np.ndarray:
@@ -168,14 +168,6 @@ def endonerf_names(index: int) -> dict[str, str]:
     """File names of frame ``index`` in the three folders (EndoNeRF's own naming)."""
     stem = f"frame-{int(index):06d}"
     return {"images": f"{stem}.color.png", "depth": f"{stem}.depth.png", "masks": f"{stem}.mask.png"}
-
-
-def depth_to_png(depth_m: np.ndarray, unit_m: float = ENDONERF_UNIT_M) -> np.ndarray:
-    """(H, W) metres (0 / NaN = none) -> uint16 counts of ``unit_m``, rounded; beyond 65535 counts = 0 (none)."""
-    d = np.asarray(depth_m, np.float64)
-    counts = np.where(np.isfinite(d) & (d > 0), np.rint(d / unit_m), 0.0)
-    counts[counts > _PNG_MAX] = 0
-    return counts.astype(np.uint16)
 
 
 def write_endonerf_frame(folder: str | Path, index: int, rgb: np.ndarray, depth_m: np.ndarray | None,

@@ -189,3 +189,20 @@ def test_eval_with_real_dataset_ground_truth(run_ws, tmp_path, capsys):
 def test_eval_needs_some_ground_truth(run_ws, capsys):
     assert main(["eval", str(run_ws / "ws")]) == 2
     assert "--gt or --gt-depth" in capsys.readouterr().err
+
+
+def test_render_webm_video_and_depth_png(run_ws, tmp_path):
+    from t2m.io.depth import read_depth_map
+
+    out = tmp_path / "r"
+    assert main(["render", str(run_ws / "ws"), "--frame", "0", "--frame", "1", "--out", str(out), "--depth-png",
+                 "--video", str(tmp_path / "v.webm"), "-q"]) == 0
+    head = (tmp_path / "v.webm").read_bytes()[:64]
+    assert head[:4] == b"\x1a\x45\xdf\xa3" and b"webm" in head  # Matroska / WebM
+    cap = cv2.VideoCapture(str(tmp_path / "v.webm"))
+    assert int(cap.get(cv2.CAP_PROP_FOURCC)).to_bytes(4, "little") == b"VP90"
+    assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == 2
+    cap.release()
+    png, npy = read_depth_map(out / "depth" / "000001.png"), np.load(out / "depth" / "000001.npy")
+    assert np.abs(png - np.where(npy < 65.5, npy, 0))[npy > 0].max() <= 0.5e-3 + 1e-7
+    assert main(["render", str(run_ws / "ws"), "--frame", "0", "--video", str(tmp_path / "v.avi"), "-q"]) == 2

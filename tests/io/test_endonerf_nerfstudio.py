@@ -8,8 +8,9 @@ import pytest
 
 from t2m.errors import CalibrationError, InputError
 from t2m.geometry.se3 import se3_exp
-from t2m.io.endonerf import (POSES_BOUNDS, EndoNeRFFrames, depth_to_png, endonerf_camera, read_poses_bounds,
-                             resample_to_camera, write_endonerf_frame, write_poses_bounds)
+from t2m.io.depth import depth_to_png
+from t2m.io.endonerf import (POSES_BOUNDS, EndoNeRFFrames, endonerf_camera, read_poses_bounds, resample_to_camera,
+                             write_endonerf_frame, write_poses_bounds)
 from t2m.io.nerfstudio import read_transforms, write_transforms
 
 POSE_TOL = 1e-9
