@@ -805,7 +805,8 @@ class _UniqueKeyLoader(yaml.SafeLoader):
 def _read_yaml(p: Path) -> Any:
     """The YAML document of a config file, or a ConfigError naming it (a key given twice is an error too)."""
     if not p.is_file():
-        raise ConfigError(f"{p}: configuration file not found")
+        raise ConfigError(f"{p}: configuration file not found (or name a packaged one: "
+                          f"{', '.join(packaged_configs())})")
     try:
         return yaml.load(p.read_bytes().decode("utf-8-sig"), Loader=_UniqueKeyLoader) or {}
     except _DuplicateKey as exc:
@@ -846,11 +847,34 @@ def parse_override(item: str) -> dict[str, Any]:
     return {parts[0]: {parts[1]: value}}
 
 
+def packaged_configs() -> list[str]:
+    """Names of the configurations shipped inside the package (``--config NAME``): ``default``, ``real``, ..."""
+    return sorted(p.stem for p in DEFAULT_CONFIG.parent.glob("*.yaml"))
+
+
+def resolve_config_path(path: str | Path) -> Path:
+    """``--config``'s value as a file: an existing path as given, else a packaged configuration by name.
+
+    ``real``, ``real.yaml`` and ``configs/real.yaml`` (the repository path, which means nothing after
+    ``pip install``) name ``t2m/configs/real.yaml`` when no such file exists where t2m runs. Anything
+    else is returned unchanged (the reader names it as missing, listing the packaged names).
+    """
+    p = Path(path)
+    if p.exists():
+        return p
+    name = p.name[: -len(p.suffix)] if p.suffix in (".yaml", ".yml") else p.name
+    packaged = DEFAULT_CONFIG.parent / f"{name}.yaml"
+    if packaged.is_file() and (p.parent == Path(".") or p.parent.name == "configs"):
+        return packaged
+    return p
+
+
 def load_config(path: str | Path | None = None, overrides: typing.Sequence[str] = ()) -> Config:
     """Defaults, then ``configs/default.yaml`` (if shipped), then ``path``, then overrides; validated.
 
     Args:
-        path: a YAML file with a subset of the sections, or None.
+        path: a YAML file with a subset of the sections, a packaged configuration by name
+            (:func:`resolve_config_path`: ``real``, ``synthetic``, ``default``), or None.
         overrides: ``"section.key=value"`` strings (values parsed as YAML scalars).
 
     Raises:
@@ -861,6 +885,7 @@ def load_config(path: str | Path | None = None, overrides: typing.Sequence[str] 
     if DEFAULT_CONFIG.exists():
         update_from_dict(cfg, _default_yaml(), where=str(DEFAULT_CONFIG))
     if path is not None:
+        path = resolve_config_path(path)
         update_from_dict(cfg, _read_yaml(Path(path)), where=str(path), origins=origins)
     for item in overrides:
         update_from_dict(cfg, parse_override(item), where=f"--set {item}", origins=origins)

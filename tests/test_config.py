@@ -175,3 +175,18 @@ def test_real_footage_profile_is_the_measured_setting_at_every_size():
     assert (default.seed_stride, default.freeze_visits) == (4, 100.0)  # what the profile departs from
     changed = {k for k, v in cfg.mapping.__dict__.items() if v != getattr(Config().mapping, k)}
     assert changed == {"freeze_visits", "max_gaussians"}  # the strides as the defaults, but not scaled
+
+
+def test_packaged_configs_by_name(tmp_path, monkeypatch):
+    """`--config real` (and the repository path configs/real.yaml) work from any folder after pip install."""
+    from t2m.config import DEFAULT_CONFIG, load_config, resolve_config_path
+
+    monkeypatch.chdir(tmp_path)
+    want = DEFAULT_CONFIG.parent / "real.yaml"
+    for name in ("real", "real.yaml", "configs/real.yaml"):
+        assert resolve_config_path(name) == want
+    assert load_config("real") == load_config(want)
+    (tmp_path / "real").write_text("run:\n  sh_degree: 1\n")  # a file of that name where t2m runs wins
+    assert resolve_config_path("real") == Path("real") and load_config("real").run.sh_degree == 1
+    with pytest.raises(ConfigError, match="packaged one: default, real, synthetic"):
+        load_config("nosuch")

@@ -75,3 +75,14 @@ def require_workspace(ws: Path, producer: str) -> Path:
 def show_progress(cfg: Config, args: argparse.Namespace) -> bool:
     """tqdm on only on a terminal, when the config allows it and without --quiet."""
     return bool(cfg.logging.progress and not getattr(args, "quiet", False) and sys.stderr.isatty())
+
+
+def command_line(args: argparse.Namespace, fallback: str) -> str:
+    """The command line as typed (every option: --config, --set, --rerun, --device, ...), shell-quoted.
+
+    ``fallback`` when the arguments did not come through :func:`t2m.cli.main.main` (a direct call).
+    """
+    import shlex
+
+    argv = getattr(args, "argv", None)
+    return shlex.join(["t2m", *argv]) if argv else fallback

@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from t2m.cli.common import require_workspace, workspace_config
+from t2m.cli.common import require_workspace, show_progress, workspace_config
 
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
@@ -56,7 +56,7 @@ def run(args: argparse.Namespace) -> int:
     if args.gt is None and args.gt_depth is None:
         raise InputError("--gt or --gt-depth: give the ground truth to compare with")
     ws = require_workspace(Path(args.ws), f"t2m run DATA --out {args.ws}")
-    workspace_config(args, ws)  # --config / --set (or WS/config.yaml) must load and validate
+    cfg = workspace_config(args, ws)  # --config / --set (or WS/config.yaml) must load and validate
     gt_depth = None
     if args.gt_depth is not None:
         from t2m.io.groundtruth import GTDepthFolder
@@ -65,7 +65,8 @@ def run(args: argparse.Namespace) -> int:
     elif args.depth_unit is not None or args.depth_scale != 1.0:
         raise InputError("--depth-unit / --depth-scale: only with --gt-depth")
     report = evaluate_workspace(ws, args.gt, delta=args.delta, max_diff=args.max_diff, images=not args.no_images,
-                                depth=not args.no_depth, data=args.data, gt_depth=gt_depth)
+                                depth=not args.no_depth, data=args.data, gt_depth=gt_depth,
+                                progress=show_progress(cfg, args))
     path = merge_metrics(ws, "eval", report)
     print(format_table(report))
     from t2m.eval.summary import workspace_summary_figure

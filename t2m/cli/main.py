@@ -102,6 +102,7 @@ def main(argv: list[str] | None = None) -> int:
 def _main(argv: list[str] | None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    args.argv = list(sys.argv[1:] if argv is None else argv)  # the command line as given (WS/run.log)
     setup_logging(args.verbose, args.quiet)
     try:
         check_paths(args)

@@ -6,7 +6,7 @@ import argparse
 import math
 from typing import Any
 
-from t2m.cli.common import parse_size, show_progress
+from t2m.cli.common import command_line, parse_size, show_progress
 from t2m.cli.monocular import add_monocular_arguments, apply_monocular_arguments, monocular_note
 from t2m.config import load_config
 from t2m.errors import ConfigError
@@ -53,8 +53,9 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--mapping-mode", choices=("sync", "async"), default=None,
                    help="run.mapping_mode: sync maps every frame in the loop (deterministic, resumable); async maps "
                         "keyframes in a background worker while the front end runs ahead (docs/architecture.md)")
-    p.add_argument("--rerun", nargs="?", const="spawn", default=None, metavar="FILE.rrd|spawn",
-                   help="log every frame to Rerun: into FILE.rrd, or a spawned viewer (default); needs t2m[viz]")
+    p.add_argument("--rerun", nargs="?", const="spawn", default=None, metavar="FILE.rrd|spawn|serve",
+                   help="log every frame to Rerun: into FILE.rrd, a spawned viewer (default; without a display: "
+                        "WS/rerun.rrd), or serve the web viewer (serve); needs t2m[viz]")
     add_monocular_arguments(p)
     return p
 
@@ -103,7 +104,7 @@ def run(args: argparse.Namespace) -> int:
     size = parse_size(args.size) if args.size is not None else None
     pipe = Pipeline(args.data, args.out, cfg, prior=args.prior, size=size, start=args.start, end=args.end,
                     resume=args.resume, overwrite=args.overwrite,
-                    log_command=f"t2m run {args.data} --out {args.out}")  # WS/run.log once the checks pass
+                    log_command=command_line(args, f"t2m run {args.data} --out {args.out}"))  # WS/run.log
     _report(_run_observed(pipe, args, show_progress(cfg, args)), pipe.ws.root, monocular_note(cfg))
     return 0
 

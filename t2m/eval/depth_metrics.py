@@ -131,7 +131,7 @@ def median_scaled(pred: np.ndarray, ref: np.ndarray, mask: Any) -> tuple[np.ndar
 
 
 def depth_report(ws: str | Path, gt: str | Path | None = None, data: str | Path | None = None,
-                 gt_depth: Any = None, median_scale: bool = False) -> dict[str, Any]:
+                 gt_depth: Any = None, median_scale: bool = False, progress: bool = False) -> dict[str, Any]:
     """Depth metrics of the rendered depth (see the module docstring).
 
     Args:
@@ -140,6 +140,7 @@ def depth_report(ws: str | Path, gt: str | Path | None = None, data: str | Path 
         data: the sequence's new place, if it moved (:func:`t2m.io.rectification.open_rectified`).
         gt_depth: a :class:`t2m.io.groundtruth.GTDepthFolder` (``--gt-depth``), used before anything else.
         median_scale: per-frame median scaling of the prediction (monocular runs).
+        progress: a tqdm bar over the rendered frames.
 
     Returns:
         ``{"reference", "frames": [{"frame", "rmse_mm", "abs_rel", "delta_1_25", "n_pixels"}], "n",
@@ -165,7 +166,9 @@ def depth_report(ws: str | Path, gt: str | Path | None = None, data: str | Path 
     rows = []
     with open_rectified(ws, data) as src:
         native_h = _native_height(src)
-        for index, path in renders:
+        from tqdm import tqdm
+
+        for index, path in tqdm(renders, desc="t2m eval: depth", unit="frame", disable=not progress):
             if index >= len(src):
                 raise InputError(f"{path}: frame {index} is beyond the sequence's {len(src)} frames")
             ref = _reference(index, ws, src, gt_depth, gt_dir, native_h)

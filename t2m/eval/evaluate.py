@@ -159,7 +159,7 @@ def is_monocular_workspace(ws: str | Path) -> bool:
         return False
 
 
-def image_report(ws: str | Path, data: str | Path | None = None) -> dict[str, Any]:
+def image_report(ws: str | Path, data: str | Path | None = None, progress: bool = False) -> dict[str, Any]:
     """PSNR / SSIM of ``WS/renders/*.png`` against the rectified left frames (see the module docstring).
 
     Returns:
@@ -178,10 +178,12 @@ def image_report(ws: str | Path, data: str | Path | None = None) -> dict[str, An
         return {"skipped": f"{ws / 'rectification.json'} not found: the rendered frames' sequence is unknown"}
     from t2m.io.rectification import open_rectified
 
+    from tqdm import tqdm
+
     rows = []
     with open_rectified(ws, data) as src:
         n_frames = len(src)
-        for index, path in renders:
+        for index, path in tqdm(renders, desc="t2m eval: PSNR / SSIM", unit="frame", disable=not progress):
             if index >= n_frames:
                 raise InputError(f"{path}: frame {index} is beyond the sequence's {n_frames} frames")
             frame = src.frame(index)
@@ -207,7 +209,7 @@ def image_report(ws: str | Path, data: str | Path | None = None) -> dict[str, An
 
 def evaluate_workspace(ws: str | Path, gt: str | Path | None, delta: int = 1, max_diff: float = MAX_DIFF,
                        images: bool = True, depth: bool = True, data: str | Path | None = None,
-                       gt_depth: Any = None) -> dict[str, Any]:
+                       gt_depth: Any = None, progress: bool = False) -> dict[str, Any]:
     """Trajectory and image metrics of a workspace (see the module docstring).
 
     Args:
@@ -220,6 +222,7 @@ def evaluate_workspace(ws: str | Path, gt: str | Path | None, delta: int = 1, ma
         depth: False skips the depth metrics.
         data: the sequence's new place when it moved since the run.
         gt_depth: a :class:`t2m.io.groundtruth.GTDepthFolder` of ground-truth depth (``--gt-depth``), or None.
+        progress: tqdm bars over the frames the image and depth metrics read.
 
     Returns:
         JSON-ready dict: ``estimate``, ``ground_truth`` (paths), ``matched``,
@@ -251,9 +254,9 @@ def evaluate_workspace(ws: str | Path, gt: str | Path | None, delta: int = 1, ma
         out["trajectory"] = {"skipped": "no --gt"}
     from t2m.eval.depth_metrics import depth_report
 
-    out["images"] = image_report(ws, data) if images else {"skipped": "not requested"}
-    out["depth"] = depth_report(ws, gt, data, gt_depth=gt_depth, median_scale=out["monocular"]) if depth \
-        else {"skipped": "not requested"}
+    out["images"] = image_report(ws, data, progress=progress) if images else {"skipped": "not requested"}
+    out["depth"] = depth_report(ws, gt, data, gt_depth=gt_depth, median_scale=out["monocular"],
+                                progress=progress) if depth else {"skipped": "not requested"}
     return out
 
 

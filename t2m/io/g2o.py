@@ -1,9 +1,11 @@
 """``WS/posegraph.g2o``: the pose graph of the front end, written and read back.
 
 ``VERTEX_SE3:QUAT`` and ``EDGE_SE3:QUAT`` lines (readable by ``gtsam.readG2o``
-and g2o; information matrices in g2o's [translation, rotation] order), plus
-``# t2m`` comment lines carrying what plain g2o cannot: the kind of each edge
-(odometry / static), robust kernels and the priors. :func:`write_g2o` writes a
+and g2o; information matrices in g2o's [translation, rotation] order), ``FIX`` of
+the first frame (the gauge: g2o leaves a graph without a fixed vertex free to
+drift), each prior as an ``EDGE_SE3_PRIOR`` on the identity ``PARAMS_SE3OFFSET``,
+plus ``# t2m`` comment lines carrying what plain g2o cannot: the kind of each edge
+(odometry / static), robust kernels and the priors' kinds. :func:`write_g2o` writes a
 :class:`~t2m.frontend.posegraph.PoseGraph`; :func:`read_g2o` reads both kinds of
 line back into a :class:`~t2m.frontend.posegraph.G2oGraph`.
 
@@ -42,6 +44,8 @@ __all__ = ["write_g2o", "read_g2o", "G2oGraph", "G2O_INFO_SCALE", "to_g2o_inform
 #: Ω_g2o = S Ω S, S = diag(G2O_INFO_SCALE): g2o's quaternion error is half the rotation vector.
 G2O_INFO_SCALE = np.array([1.0, 1.0, 1.0, 2.0, 2.0, 2.0])
 _INFO_MARKER = "# t2m information: g2o"
+#: Id of the ``PARAMS_SE3OFFSET`` (identity) that the ``EDGE_SE3_PRIOR`` lines refer to.
+PRIOR_PARAM_ID = 0
 
 
 def to_g2o_information(info: np.ndarray) -> np.ndarray:
@@ -65,9 +69,15 @@ def write_g2o(path: str | Path, graph: "PoseGraph") -> None:
     lines = ["# t2m pose graph: VERTEX_SE3:QUAT = T_w_c per frame; EDGE_SE3:QUAT = T_ci_cj;",
              "# information in g2o order [translation, rotation]; '# t2m' lines: edge kinds, kernels, priors",
              f"{_INFO_MARKER} convention (of the error [t, q_xyz]: the rotation block is 4x GTSAM's)"]
-    for i, T in graph.current_poses().items():
+    records = graph.factor_records()
+    if any(len(r.keys) == 1 for r in records):
+        lines.append(f"PARAMS_SE3OFFSET {PRIOR_PARAM_ID} 0 0 0 0 0 0 1")  # EDGE_SE3_PRIOR's identity sensor offset
+    poses = graph.current_poses()
+    for i, T in poses.items():
         lines.append(f"VERTEX_SE3:QUAT {i} {_pose_str(T)}")
-    for r in graph.factor_records():
+    if poses:
+        lines.append(f"FIX {min(poses)}")  # the gauge: the first frame, the world's origin
+    for r in records:
         info = np.linalg.inv(r.cov)
         info = to_g2o_information(0.5 * (info + info.T))
         upper = " ".join(f"{v:.17g}" for v in info[np.triu_indices(6)])
@@ -77,6 +87,7 @@ def write_g2o(path: str | Path, graph: "PoseGraph") -> None:
             lines.append(f"EDGE_SE3:QUAT {r.keys[0]} {r.keys[1]} {_pose_str(r.measured)} {upper}")
         else:
             lines.append(f"# t2m PRIOR {r.kind} {r.keys[0]} {meta} {_pose_str(r.measured)} {upper}")
+            lines.append(f"EDGE_SE3_PRIOR {r.keys[0]} {PRIOR_PARAM_ID} {_pose_str(r.measured)} {upper}")
     atomic_write_text(path, "\n".join(lines) + "\n")
 
 
@@ -124,6 +135,7 @@ def read_g2o(path: str | Path) -> G2oGraph:
         raise InputError(f"{path}: pose graph not found (written by `t2m odometry`)")
     g = G2oGraph()
     pending: tuple[str, str] | None = None  # (kind, kernel) of the next EDGE line
+    prior_comment = False  # the last line was a '# t2m PRIOR' (its EDGE_SE3_PRIOR repeats it for g2o)
     text = path.read_text()
     # t2m files before the g2o convention: header, no marker (their information is GTSAM's)
     g2o_info = not text.startswith("# t2m pose graph") or _INFO_MARKER in text
@@ -133,14 +145,20 @@ def read_g2o(path: str | Path) -> G2oGraph:
         if not parts:
             continue
         try:
+            was_prior, prior_comment = prior_comment, False
             if parts[:2] == ["#", "t2m"] and len(parts) > 2 and parts[2] == "EDGE":
                 pending = (parts[3], parts[6])
             elif parts[:2] == ["#", "t2m"] and len(parts) > 2 and parts[2] == "PRIOR":
                 kind, i, kernel = parts[3], int(parts[4]), parts[5]
                 g.priors.append((kind, i, _pose_from(parts[7:14], where), _info_from(parts[14:], where, g2o_info),
                                  kernel))
-            elif parts[0].startswith("#"):
+                prior_comment = True
+            elif parts[0].startswith("#") or parts[0] in ("FIX", "PARAMS_SE3OFFSET"):
                 continue
+            elif parts[0] == "EDGE_SE3_PRIOR":
+                if not was_prior:  # a foreign file's prior (t2m's own came with its comment line)
+                    g.priors.append(("prior", int(parts[1]), _pose_from(parts[3:10], where),
+                                     _info_from(parts[10:], where, g2o_info), "none"))
             elif parts[0] == "VERTEX_SE3:QUAT":
                 g.poses[int(parts[1])] = _pose_from(parts[2:9], where)
             elif parts[0] == "EDGE_SE3:QUAT":

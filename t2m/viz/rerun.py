@@ -11,18 +11,24 @@ pipeline holds after each frame; nothing in the loop changes. Per processed fram
   render), ``world/camera/depth`` (the rendered depth, ``DepthImage`` in metres) and
   ``world/camera/tracks`` (the live tracks' pixels, ``Points2D``, class = confident);
 - ``world/trajectory``: the camera centres so far (``LineStrips3D``);
-- ``world/gaussians``: the Gaussians' centres and colours (``Points3D``, the current
-  deformed state, every ``every_gaussians``-th frame);
+- ``world/gaussians``: the Gaussians as ellipsoids (``Ellipsoids3D``: centres, 1-sigma half
+  sizes, rotations, colours; the current deformed state, every ``every_gaussians``-th frame);
 - ``gate/sigma_theta`` and ``gate/open`` (``Scalars``): the motion gate's statistic and g_t.
 
 Images are logged only for frames that went to the mapper (all of them by default).
 A ``.rrd`` file is written as the run goes (``rerun FILE.rrd`` opens it; also
-:func:`read_recording`); ``spawn`` starts the viewer. Written against rerun-sdk 0.41
-(``RecordingStream.set_time``, ``Scalars``, ``rerun.chunk.RrdReader``).
+:func:`read_recording`); ``spawn`` starts the native viewer, and where it cannot (no display,
+no viewer binary, the spawn fails) the run records into ``WS/rerun.rrd`` instead, with one
+warning; ``serve`` serves the web viewer from this process (gRPC and the viewer's page on
+localhost; the address is printed), for a machine reached over SSH. Written against
+rerun-sdk 0.41 (``RecordingStream.set_time``, ``Scalars``, ``serve_grpc``, ``rerun.chunk.RrdReader``).
 """
 
 from __future__ import annotations
 
+import logging
+import os
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -30,10 +36,17 @@ import numpy as np
 
 from t2m.errors import InputError
 
-__all__ = ["RerunLogger", "rerun_available", "read_recording", "check_target", "APP_ID"]
+__all__ = ["RerunLogger", "rerun_available", "read_recording", "check_target", "display_available",
+           "gaussian_ellipsoids", "APP_ID", "FALLBACK_RECORDING"]
+
+log = logging.getLogger(__name__)
 
 #: Rerun application id of t2m's recordings.
 APP_ID = "t2m"
+#: Where ``--rerun spawn`` records when no viewer can be started (in the workspace).
+FALLBACK_RECORDING = "rerun.rrd"
+#: ``--rerun`` targets that are not a file.
+LIVE_TARGETS = ("spawn", "serve")
 
 
 def rerun_available() -> bool:
@@ -57,9 +70,16 @@ def _import_rerun() -> Any:
 def check_target(target: str | Path) -> Any:
     """The rerun module, after checking ``--rerun``'s value (``spawn`` or a ``.rrd`` path); InputError otherwise."""
     rr = _import_rerun()
-    if str(target) != "spawn" and Path(target).suffix != ".rrd":
-        raise InputError(f"--rerun {target}: expected a .rrd file or 'spawn'")
+    if str(target) not in LIVE_TARGETS and Path(target).suffix != ".rrd":
+        raise InputError(f"--rerun {target}: expected a .rrd file, 'spawn' or 'serve'")
     return rr
+
+
+def display_available() -> bool:
+    """Whether a native viewer window can open here (Linux: an X11 or Wayland display; elsewhere: assumed)."""
+    if not sys.platform.startswith("linux"):
+        return True
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
 
 
 class RerunLogger:
@@ -67,8 +87,9 @@ class RerunLogger:
 
     Args:
         pipeline: the pipeline, before :meth:`~t2m.pipeline.Pipeline.run`.
-        target: a ``.rrd`` path to write, or ``"spawn"`` (start a viewer).
-        every_gaussians: log the Gaussians' centres every this many frames (they cost the most).
+        target: a ``.rrd`` path to write, ``"spawn"`` (start a viewer; ``WS/rerun.rrd`` when none can
+            start) or ``"serve"`` (the web viewer).
+        every_gaussians: log the Gaussians every this many frames (they cost the most).
     """
 
     def __init__(self, pipeline: Any, target: str | Path, every_gaussians: int = 1):
@@ -78,14 +99,38 @@ class RerunLogger:
         self.rec = rr.RecordingStream(APP_ID)
         self.target = str(target)
         if self.target == "spawn":
-            self.rec.spawn()
+            self._spawn()
+        elif self.target == "serve":
+            url = self.rec.serve_grpc()
+            rr.serve_web_viewer(connect_to=url, open_browser=False)
+            print(f"t2m run: Rerun web viewer on http://localhost:9090/?url={url} (open it in a browser; the "
+                  "viewer stops with the run)")
         else:
-            path = Path(target)
-            path.parent.mkdir(parents=True, exist_ok=True)
-            self.rec.save(str(path))
+            self._save(Path(target))
         self.rec.log("world", rr.ViewCoordinates.RDF, static=True)  # the camera's x right, y down, z forward
         self._centres: list[np.ndarray] = []
         self._n = 0
+
+    def _save(self, path: Path) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self.rec.save(str(path))
+        self.path = path
+
+    def _spawn(self) -> None:
+        """The native viewer, or ``WS/rerun.rrd`` with one warning where it cannot start."""
+        fallback = Path(self.pipe.ws.root) / FALLBACK_RECORDING
+        why = None if display_available() else "no display (DISPLAY / WAYLAND_DISPLAY unset)"
+        if why is None:
+            try:
+                self.rec.spawn()
+                self.path = None
+                return
+            except Exception as exc:  # the viewer binary missing, or it failed to start: rerun's own errors
+                why = f"{exc.__class__.__name__}: {str(exc).strip().splitlines()[0] if str(exc).strip() else ''}"
+        log.warning("--rerun: cannot start the Rerun viewer (%s); recording into %s instead (open it with "
+                    "`rerun %s`, or pass --rerun serve for the web viewer)", why, fallback, fallback)
+        self.target = str(fallback)
+        self._save(fallback)
 
     def on_frame(self, record: Any) -> None:
         """The ``on_frame`` callback of :meth:`Pipeline.run <t2m.pipeline.Pipeline.run>`."""
@@ -103,10 +148,7 @@ class RerunLogger:
         self.rec.log("gate/sigma_theta", rr.Scalars(gate))
         self.rec.log("gate/open", rr.Scalars(float(record.gate)))
         if self._n % self.every_gaussians == 0 and len(p.mapper.gaussians):
-            g = p.mapper.gaussian_arrays()
-            from t2m.imageops import sh_to_rgb
-
-            self.rec.log("world/gaussians", rr.Points3D(g["means"], colors=np.clip(sh_to_rgb(g["f_dc"]), 0, 1)))
+            self.rec.log("world/gaussians", gaussian_ellipsoids(rr, p.mapper.gaussian_arrays()))
         self._n += 1
 
     def _log_images(self, t: int) -> None:
@@ -127,10 +169,26 @@ class RerunLogger:
             self.rec.log("world/camera/tracks", rr.Points2D(np.asarray(uv, np.float32), radii=1.5))
 
     def close(self) -> None:
-        """Flush the recording (the .rrd is complete after this)."""
-        self.rec.flush()
-        if self.target != "spawn":
-            self.rec.disconnect()
+        """Flush the recording (the .rrd is complete after this); a viewer that went away is a warning."""
+        try:
+            self.rec.flush()
+            if self.target not in LIVE_TARGETS:
+                self.rec.disconnect()
+        except Exception as exc:  # a spawned viewer closed, a lost connection: the run's outputs stand
+            log.warning("--rerun: the recording could not be flushed (%s: %s); the run's outputs are complete",
+                        exc.__class__.__name__, exc)
+
+
+def gaussian_ellipsoids(rr: Any, g: dict[str, np.ndarray]) -> Any:
+    """``Mapper.gaussian_arrays()`` as ``rr.Ellipsoids3D``: 1-sigma half sizes, xyzw rotations, colours, opacity."""
+    from t2m.imageops import sh_to_rgb
+
+    q = np.asarray(g["quats_wxyz"], np.float64)
+    q = q / np.maximum(np.linalg.norm(q, axis=1, keepdims=True), 1e-12)
+    alpha = 1.0 / (1.0 + np.exp(-np.asarray(g["opacity_logits"], np.float64).reshape(-1, 1)))
+    rgba = np.concatenate([np.clip(sh_to_rgb(g["f_dc"]), 0, 1), alpha], axis=1)
+    return rr.Ellipsoids3D(centers=g["means"], half_sizes=np.exp(g["log_scales"]), quaternions=q[:, [1, 2, 3, 0]],
+                           colors=(rgba * 255).round().astype(np.uint8), fill_mode="solid")
 
 
 def read_recording(path: str | Path) -> dict[str, dict[str, Any]]:

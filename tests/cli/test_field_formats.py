@@ -206,3 +206,24 @@ def test_render_webm_video_and_depth_png(run_ws, tmp_path):
     png, npy = read_depth_map(out / "depth" / "000001.png"), np.load(out / "depth" / "000001.npy")
     assert np.abs(png - np.where(npy < 65.5, npy, 0))[npy > 0].max() <= 0.5e-3 + 1e-7
     assert main(["render", str(run_ws / "ws"), "--frame", "0", "--video", str(tmp_path / "v.avi"), "-q"]) == 2
+
+
+def test_run_log_holds_the_full_command_line(run_ws):
+    first = (run_ws / "ws" / "run.log").read_text().splitlines()[0]
+    assert "--config" in first and "synthetic.yaml" in first and "--set mapping.iterations=4" in first
+
+
+def test_progress_bars_of_export_and_eval(run_ws, tmp_path, capsys):
+    from t2m.config import load_config
+    from t2m.eval.evaluate import evaluate_workspace
+    from t2m.exports import export_frames
+    from t2m.stages import export_workspace
+
+    ws = run_ws / "ws"
+    cfg = load_config(ws / "config.yaml")
+    export_frames(ws, cfg, tmp_path, depth_png=True, progress=True)
+    export_workspace(ws, cfg, tmp_path, ply=False, mesh=True, pointcloud=False, progress=True)
+    evaluate_workspace(ws, run_ws / "seq", depth=False, progress=True)
+    err = capsys.readouterr().err
+    for bar in ("t2m export: frames", "t2m export: mesh (TSDF)", "t2m eval: PSNR / SSIM"):
+        assert f"{bar}: 100%" in err, bar

@@ -150,7 +150,7 @@ def test_rerun_recording_reads_back(project):
         assert entity in rec, entity
         assert rec[entity]["frames"] == list(range(N)) or entity == "/world/camera/tracks", entity
     assert rec["/world/camera/tracks"]["frames"]
-    n_pts = [len(v) for v in rec["/world/gaussians"]["components"]["Points3D:positions"]]
+    n_pts = [len(v) for v in rec["/world/gaussians"]["components"]["Ellipsoids3D:centers"]]
     assert min(n_pts) > 100
 
 
@@ -158,7 +158,8 @@ def test_rerun_recording_reads_back(project):
 def test_bad_rerun_target_is_one_line_before_the_workspace(tmp_path, capsys, project):
     assert main(["run", str(project / "proj" / "seq"), "--out", str(tmp_path / "ws"), "--rerun", "x.txt", "-q"]) == 2
     err = capsys.readouterr().err.strip()
-    assert err == "t2m: error: --rerun x.txt: expected a .rrd file or 'spawn'" and not (tmp_path / "ws").exists()
+    assert err == "t2m: error: --rerun x.txt: expected a .rrd file, 'spawn' or 'serve'"
+    assert not (tmp_path / "ws").exists()
 
 
 @pytest.mark.skipif(torch.cuda.is_available(), reason="a CUDA GPU exists: the refusal cannot be shown")

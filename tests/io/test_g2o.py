@@ -54,9 +54,33 @@ def test_g2o_round_trip(tmp_path):
     (tmp_path / "bad.g2o").write_text("EDGE_SE3:QUAT 0 1 0 0 0 0 0 0 1 1 2\n")
     with pytest.raises(InputError, match="bad.g2o:1: malformed line"):
         read_g2o(tmp_path / "bad.g2o")
-    (tmp_path / "bad.g2o").write_text("# a comment\nFIX 0\n")
+    (tmp_path / "bad.g2o").write_text("# a comment\nVERTEX_XY 0 1 2\n")
     with pytest.raises(InputError, match="bad.g2o:2: malformed line"):
         read_g2o(tmp_path / "bad.g2o")
+
+
+def test_g2o_fixes_the_gauge_and_carries_the_priors(tmp_path):
+    g = PoseGraph()
+    g.add_frame(0, np.eye(4))
+    g.add_frame(1, step_pose(1))
+    g.add_odometry(0, 1, step_pose(1), np.diag([1e-8] * 3 + [1e-6] * 3))
+    g.add_prior(1, step_pose(1), np.r_[[1e-3] * 3, [1e-2] * 3])
+    g.update()
+    path = tmp_path / "posegraph.g2o"
+    write_g2o(path, g)
+    lines = path.read_text().splitlines()
+    assert "FIX 0" in lines and "PARAMS_SE3OFFSET 0 0 0 0 0 0 0 1" in lines
+    priors = [ln.split() for ln in lines if ln.startswith("EDGE_SE3_PRIOR")]
+    assert [p[1] for p in priors] == ["0", "1"]  # the anchor of frame 0 and the prior of frame 1
+    assert len(priors[1]) == 3 + 7 + 21
+    np.testing.assert_allclose(np.array(priors[1][3:6], float), step_pose(1)[:3, 3], atol=1e-15)
+    back = read_g2o(path)
+    assert [p[0] for p in back.priors] == ["anchor", "prior"]  # once each, not again from EDGE_SE3_PRIOR
+    foreign = tmp_path / "foreign.g2o"
+    foreign.write_text("\n".join(ln for ln in lines if not ln.startswith("#")) + "\n")
+    assert [(p[0], p[1]) for p in read_g2o(foreign).priors] == [("prior", 0), ("prior", 1)]
+    graph, values = gtsam.readG2o(str(path), True)  # GTSAM skips the records it does not know
+    assert values.size() == 2 and graph.size() >= 1
 
 
 def test_foreign_g2o_edges_read_as_between(tmp_path):
@@ -71,7 +95,8 @@ def test_foreign_g2o_edges_read_as_between(tmp_path):
     plain = "\n".join(line for line in path.read_text().splitlines() if not line.startswith("#")) + "\n"
     path.write_text(plain)  # what g2o itself would write: no '# t2m' lines
     back = read_g2o(path)
-    assert [e[0] for e in back.edges] == ["between"] and back.edges[0][5] == "none" and back.priors == []
+    assert [e[0] for e in back.edges] == ["between"] and back.edges[0][5] == "none"
+    assert [(p[0], p[1]) for p in back.priors] == [("prior", 0)]  # the anchor, as EDGE_SE3_PRIOR tells g2o
 
 
 def _g2o_edge_chi2(line: str, poses: dict[int, np.ndarray]) -> float:
