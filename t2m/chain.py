@@ -142,7 +142,7 @@ class FrontEnd:
             return MonoFrontEnd.open(data, config, size=size, **kw)
         from t2m.io.sources import open_sequence
 
-        raw = open_sequence(data, size=size)
+        raw = open_sequence(data, size=size, mask_polarity=mask_polarity(config))
         try:
             return cls(raw, StereoRectifier(raw.calibration, alpha=config.rectify.alpha), config, **kw)
         except BaseException:
@@ -289,7 +289,7 @@ class MonoFrontEnd(FrontEnd):
 
         if kw.get("estimator") is None:
             kw["estimator"] = _depth_folder(config)  # a missing folder fails before the sequence is opened
-        raw = open_mono_sequence(data, size=size)
+        raw = open_mono_sequence(data, size=size, mask_polarity=mask_polarity(config, None))
         try:
             return cls(raw, MonoRectifier(raw.calibration, alpha=config.rectify.alpha), config, **kw)
         except BaseException:
@@ -329,6 +329,12 @@ class MonoFrontEnd(FrontEnd):
         align = result.seconds.get("depth_align", 0.0)
         return FrontEndStep(frame, depth, result, {"read": t1 - t0, "depth": t2 - t1 + align,
                                                    "frontend": t3 - t2 - align})
+
+
+def mask_polarity(config: Config, auto: str | None = "tissue") -> str | None:
+    """``rectify.mask_polarity`` for the sequence readers: ``auto`` becomes ``auto`` (the layout's own)."""
+    p = config.rectify.mask_polarity
+    return auto if p == "auto" else p
 
 
 def _depth_folder(config: Config) -> Any:

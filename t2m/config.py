@@ -38,6 +38,7 @@ from t2m.options import (
     LRCheck,
     MappingMode,
     MappingScaling,
+    MaskPolarity,
     RansacSampler,
     RobustKernel,
     SynthDeform,
@@ -192,6 +193,9 @@ class RectifyConfig:
     # (t2m/frontend/borders.py) and mask them like the tool: no depth, no tracks, no loss there
     auto_mask: bool = True
     auto_mask_frames: int = 8  # the first this many frames the border detection looks at
+    # what a nonzero pixel of the sequence's masks/ marks: tissue (t2m, StereoMIS), tool (EndoNeRF), or auto
+    # (the layout's own: tool in an EndoNeRF folder, else tissue) (--mask-polarity)
+    mask_polarity: MaskPolarity = "auto"
 
     def validate(self) -> "RectifyConfig":
         return validate_section(self)

@@ -36,6 +36,7 @@ __all__ = [
     "MappingMode",
     "AsyncFull",
     "MappingScaling",
+    "MaskPolarity",
     "choices",
     "StrEnum",
 ]
@@ -77,6 +78,8 @@ Device = Literal["auto", "cpu", "cuda"]
 #: What a monocular depth map holds (``t2m run --monocular --depth-kind``): metres, an affine map of the depth,
 #: or an affine map of the inverse depth (disparity-like, as Depth Anything V2's relative output).
 DepthKind = Literal["metric", "relative", "inverse-relative"]
+#: What a nonzero pixel of a sequence's masks/ marks (auto: the layout's own, tool in an EndoNeRF folder).
+MaskPolarity = Literal["auto", "tissue", "tool"]
 #: How ``t2m run`` maps: in the loop, frame after frame (``sync``, deterministic, resumable), or in a
 #: background worker on keyframes while the front end runs ahead (``async``, docs/architecture.md).
 MappingMode = Literal["sync", "async"]

@@ -56,6 +56,9 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--rerun", nargs="?", const="spawn", default=None, metavar="FILE.rrd|spawn|serve",
                    help="log every frame to Rerun: into FILE.rrd, a spawned viewer (default; without a display: "
                         "WS/rerun.rrd), or serve the web viewer (serve); needs t2m[viz]")
+    p.add_argument("--mask-polarity", choices=("tissue", "tool"), default=None,
+                   help="what a nonzero pixel of the sequence's masks/ marks (rectify.mask_polarity; default: "
+                        "tissue, tool in an EndoNeRF folder); a frame 0 that looks inverted is warned about")
     add_monocular_arguments(p)
     return p
 
@@ -84,6 +87,8 @@ def run(args: argparse.Namespace) -> int:
         cfg.mapping.device = args.device
     if args.mapping_mode is not None:
         cfg.run.mapping_mode = args.mapping_mode
+    if args.mask_polarity is not None:
+        cfg.rectify.mask_polarity = args.mask_polarity
     origins = apply_monocular_arguments(cfg, args)
     if args.every is not None:
         origins["run.keyframe_every"] = f"--every {args.every}"

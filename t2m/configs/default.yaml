@@ -91,6 +91,7 @@ rectify:
   alpha: 0.0                # stereoRectify free scaling: 0 = only valid pixels, 1 = all source pixels
   auto_mask: true           # black/constant borders and circular vignette masked like the tool (WS/image_mask.png)
   auto_mask_frames: 8       # first frames the border detection looks at
+  mask_polarity: auto       # nonzero in masks/ = tissue | tool (EndoNeRF) | auto (tool in an EndoNeRF folder)
 
 depth:
   min_depth: auto           # nearest depth searched and kept, m (auto: disparity of 1/6 image width)

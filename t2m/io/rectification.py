@@ -241,7 +241,8 @@ def open_rectified(ws: Workspace | str | Path, data: str | Path | None = None) -
         return _open_mono_rectified(ws, record, data)
     rect = StereoRectifier.from_dict(record, where=path)
     src_path, calib_file = resolve_source(ws, data)
-    source = open_sequence(src_path, calibration=calib_file, size=rect.size)
+    source = open_sequence(src_path, calibration=calib_file, size=rect.size,
+                           mask_polarity=recorded_mask_polarity(ws) or "tissue")
     c, r = source.calibration, rect.calibration
     same = all(
         np.allclose(np.asarray(getattr(c, k)).reshape(-1), np.asarray(getattr(r, k)).reshape(-1), rtol=1e-9, atol=1e-12)
@@ -256,6 +257,17 @@ def open_rectified(ws: Workspace | str | Path, data: str | Path | None = None) -
             f"rerun `t2m rectify {src_path} --out {path.parent}`"
         )
     return _with_recorded_mask(RectifiedSource(source, rect), ws)
+
+
+def recorded_mask_polarity(ws: Workspace | str | Path) -> str | None:
+    """The run's ``rectify.mask_polarity`` (``WS/config.yaml``); None for ``auto`` or without a config."""
+    root = ws.root if isinstance(ws, Workspace) else Path(ws)
+    if not (root / "config.yaml").is_file():
+        return None
+    from t2m.config import load_config
+
+    p = load_config(root / "config.yaml").rectify.mask_polarity
+    return None if p == "auto" else p
 
 
 def _with_recorded_mask(rectified: RectifiedSource, ws: Workspace | str | Path) -> RectifiedSource:
@@ -276,7 +288,8 @@ def _open_mono_rectified(ws: Workspace | str | Path, record: dict[str, Any], dat
     path = rectification_path(ws)
     rect = MonoRectifier.from_dict(record, where=path)
     src_path, calib_file = resolve_source(ws, data)
-    source = open_mono_sequence(src_path, calibration=calib_file, size=rect.size)
+    source = open_mono_sequence(src_path, calibration=calib_file, size=rect.size,
+                                mask_polarity=recorded_mask_polarity(ws))
     c, r = source.calibration, rect.calibration
     same = all(np.asarray(getattr(c, k)).size == np.asarray(getattr(r, k)).size
                and np.allclose(np.asarray(getattr(c, k)).reshape(-1), np.asarray(getattr(r, k)).reshape(-1),

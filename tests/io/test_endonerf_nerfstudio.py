@@ -170,3 +170,25 @@ def test_transforms_json_against_a_known_camera(tmp_path):
         u_ns = np.array([raw["fl_x"] * x / -z + raw["cx"], -raw["fl_y"] * y / -z + raw["cy"]])
         uv, _ = project(transform_points(se3_inverse(T_i), X_w[None]), K)
         assert np.allclose(u_ns, uv[0], atol=1e-9)
+
+
+def test_stereo_mask_polarity_through_the_config(tmp_path, caplog):
+    from t2m.chain import FrontEnd
+    from t2m.config import SynthConfig, load_config
+    from t2m.errors import ConfigError
+    from t2m.io.sources import open_sequence
+    from t2m.synthetic import write_sequence
+
+    write_sequence(SynthConfig(frames=2, width=64, height=48, pngs=True), tmp_path / "seq", progress=False)
+    with open_sequence(tmp_path / "seq") as src:
+        tissue = src.frame(1).mask
+    assert tissue.mean() > 0.5 and not any("inverted" in r.getMessage() for r in caplog.records)
+    cfg = load_config(None, ["rectify.mask_polarity=tool"])
+    front = FrontEnd.open(tmp_path / "seq", cfg)
+    try:
+        assert np.array_equal(front.raw.frame(1).mask, ~tissue)
+    finally:
+        front.close()
+    assert any("look inverted" in r.getMessage() for r in caplog.records)
+    with pytest.raises(ConfigError, match="mask_polarity"):
+        load_config(None, ["rectify.mask_polarity=inverted"])
