@@ -8,7 +8,8 @@ Layout (``docs/formats.md``, "nerfstudio")::
     DIR/masks/frame_NNNNNN.png      uint8, 255 = use (tissue), 0 = ignore (tool)  (``mask_path``)
 
 ``transforms.json``: one shared pinhole camera (``camera_model`` ``PINHOLE``, ``fl_x fl_y cx cy w h``,
-pixels) and per frame ``file_path``, ``transform_matrix``, ``depth_file_path``, ``mask_path``
+pixels, the principal point in nerfstudio's corner-at-0 convention: t2m's ``cx + 0.5``, :data:`PIXEL_CENTRE`)
+and per frame ``file_path``, ``transform_matrix``, ``depth_file_path``, ``mask_path``
 (paths relative to DIR). ``transform_matrix`` is camera-to-world in nerfstudio's (OpenGL's,
 Blender's) camera axes: x right, y up, z backwards (the camera looks down -z), in metres;
 the OpenCV camera-to-world with its y and z columns negated. nerfstudio's dataparser turns
@@ -31,6 +32,9 @@ __all__ = ["TRANSFORMS", "DEPTH_UNIT_SCALE", "nerfstudio_names", "write_transfor
 TRANSFORMS = "transforms.json"
 #: Metres per depth PNG count (nerfstudio's default ``depth_unit_scale_factor``).
 DEPTH_UNIT_SCALE = 1e-3
+#: nerfstudio casts the ray of pixel (u, v) through (u + 0.5, v + 0.5) (``pixel_offset``), the image corner
+#: at 0 as COLMAP; t2m's pixel centres are at integers: its principal point is written + 0.5, read back - 0.5.
+PIXEL_CENTRE = 0.5
 
 
 def nerfstudio_names(index: int) -> dict[str, str]:
@@ -56,8 +60,8 @@ def write_transforms(path: str | Path, K: np.ndarray, size: tuple[int, int], fra
         raise InputError(f"{path}: expected ({len(frames)}, 4, 4) poses, got {T.shape}")
     K = np.asarray(K, np.float64)
     meta: dict[str, Any] = {
-        "camera_model": "PINHOLE", "fl_x": float(K[0, 0]), "fl_y": float(K[1, 1]), "cx": float(K[0, 2]),
-        "cy": float(K[1, 2]), "w": int(size[0]), "h": int(size[1]),
+        "camera_model": "PINHOLE", "fl_x": float(K[0, 0]), "fl_y": float(K[1, 1]),
+        "cx": float(K[0, 2]) + PIXEL_CENTRE, "cy": float(K[1, 2]) + PIXEL_CENTRE, "w": int(size[0]), "h": int(size[1]),
         "k1": 0.0, "k2": 0.0, "p1": 0.0, "p2": 0.0,
         "frames": [],
     }
@@ -91,8 +95,8 @@ def read_transforms(path: str | Path) -> dict[str, Any]:
     if not isinstance(meta, dict) or not isinstance(meta.get("frames"), list) or not meta["frames"]:
         raise InputError(f"{p}: expected an object with a non-empty \"frames\" list")
     try:
-        K = np.array([[float(meta["fl_x"]), 0.0, float(meta["cx"])], [0.0, float(meta["fl_y"]), float(meta["cy"])],
-                      [0.0, 0.0, 1.0]])
+        K = np.array([[float(meta["fl_x"]), 0.0, float(meta["cx"]) - PIXEL_CENTRE],
+                      [0.0, float(meta["fl_y"]), float(meta["cy"]) - PIXEL_CENTRE], [0.0, 0.0, 1.0]])
         size = (int(meta["w"]), int(meta["h"]))
         G = np.array([np.asarray(fr["transform_matrix"], np.float64) for fr in meta["frames"]])
     except (KeyError, TypeError, ValueError) as exc:

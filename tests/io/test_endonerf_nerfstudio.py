@@ -165,11 +165,12 @@ def test_transforms_json_against_a_known_camera(tmp_path):
     X_w = np.array([0.01, -0.004, 0.06])
     for fr, T_i in zip(raw["frames"], T):
         c2w = np.asarray(fr["transform_matrix"])
-        # nerfstudio / OpenGL camera: looks down -z, y up: u = fx x / -z + cx, v = -fy y / -z + cy
+        # nerfstudio / OpenGL camera: looks down -z, y up: u = fx x / -z + cx, v = -fy y / -z + cy, in image
+        # coordinates whose pixel (u, v) has its centre at (u + 0.5, v + 0.5) (nerfstudio's pixel_offset)
         x, y, z = (np.linalg.inv(c2w) @ np.r_[X_w, 1.0])[:3]
         u_ns = np.array([raw["fl_x"] * x / -z + raw["cx"], -raw["fl_y"] * y / -z + raw["cy"]])
         uv, _ = project(transform_points(se3_inverse(T_i), X_w[None]), K)
-        assert np.allclose(u_ns, uv[0], atol=1e-9)
+        assert np.allclose(u_ns - 0.5, uv[0], atol=1e-9)
 
 
 def test_stereo_mask_polarity_through_the_config(tmp_path, caplog):
