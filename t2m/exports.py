@@ -112,7 +112,7 @@ def export_frames(ws: str | Path, config: Config, out: str | Path | None = None,
         K, size = np.asarray(source.rectifier.K, np.float64), tuple(source.rectifier.size)
         T_rect = traj.to("rect", source.rectifier.T_rect_raw)
         for w in writers:
-            w.start(K, size)
+            w.start(K, size, len(traj.frames))
         for t, T in tqdm(list(zip(traj.frames.tolist(), T_rect.T_w_c)), desc="t2m export: frames", unit="frame",
                          disable=not progress):
             fr = source.frame(int(t))
@@ -132,9 +132,16 @@ class _EndoNeRFWriter:
         self.poses: list[np.ndarray] = []
         self.samples: list[np.ndarray] = []
 
-    def start(self, K: np.ndarray, size: tuple[int, int]) -> None:
-        from t2m.io.endonerf import endonerf_camera
+    def start(self, K: np.ndarray, size: tuple[int, int], n: int) -> None:
+        from t2m.io.endonerf import endonerf_camera, endonerf_names
 
+        ours = {endonerf_names(i)["images"] for i in range(n)}
+        images = self.folder / "images"
+        other = sorted(p.name for p in images.iterdir() if p.is_file() and p.name not in ours) \
+            if images.is_dir() else []
+        if other:  # the loaders take every image of the folder: stale frames would join this export's
+            raise InputError(f"--endonerf {self.folder}: images/ holds {len(other)} files this export does not "
+                             f"write ({other[0]}, ...); use an empty folder")
         self.K, self.size = K, size
         self.K_to = endonerf_camera(size[0], size[1], K[0, 0])
         if not np.isclose(K[0, 0], K[1, 1], rtol=1e-6):
@@ -170,7 +177,7 @@ class _NerfstudioWriter:
         self.frames: list[int] = []
         self.poses: list[np.ndarray] = []
 
-    def start(self, K: np.ndarray, size: tuple[int, int]) -> None:
+    def start(self, K: np.ndarray, size: tuple[int, int], n: int) -> None:
         self.K, self.size = K, size
 
     def frame(self, t: int, rgb: np.ndarray, depth: np.ndarray, tissue: Any, T: np.ndarray) -> None:
@@ -197,7 +204,7 @@ class _DepthPngWriter:
     def __init__(self, out: Path):
         self.out, self.n = Path(out), 0
 
-    def start(self, K: np.ndarray, size: tuple[int, int]) -> None:
+    def start(self, K: np.ndarray, size: tuple[int, int], n: int) -> None:
         pass
 
     def frame(self, t: int, rgb: np.ndarray, depth: np.ndarray, tissue: Any, T: np.ndarray) -> None:
@@ -215,7 +222,7 @@ class _PointCloudWriter:
     def __init__(self, out: Path):
         self.out, self.points = Path(out), 0
 
-    def start(self, K: np.ndarray, size: tuple[int, int]) -> None:
+    def start(self, K: np.ndarray, size: tuple[int, int], n: int) -> None:
         self.K = K
 
     def frame(self, t: int, rgb: np.ndarray, depth: np.ndarray, tissue: Any, T: np.ndarray) -> None:
@@ -235,7 +242,7 @@ class _PointCloudWriter:
 
 
 def parse_frames(text: str) -> range:
-    """``A:B[:step]`` (B exclusive, as Python slices; ``A:`` = to the last mapped frame is not allowed) -> a range.
+    """``A:B[:step]`` -> ``range(A, B, step)`` (B exclusive, as a Python slice; both bounds required).
 
     Raises:
         InputError: not two or three whole numbers, A >= B or a step < 1.

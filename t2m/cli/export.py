@@ -19,8 +19,10 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
             "end of `t2m run`) and write, into WS or --out: --ply gaussians.ply (standard 3DGS layout), --mesh "
             "mesh.ply (TSDF fusion of the map rendered at every pose of WS/trajectory.tum), --pointcloud "
             "pointcloud.ply + qa.json, --colmap a COLMAP model (colmap/images/NNNNNN.png: the rectified left "
-            "frames; colmap/sparse/0: their refined poses and the Gaussian centres) for other 3DGS trainers. "
-            "With no flag: --ply --mesh --pointcloud."
+            "frames; colmap/sparse/0: their refined poses and the Gaussian centres) for other 3DGS trainers; "
+            "per frame: --endonerf DIR (EndoNeRF / Deform3DGS layout), --nerfstudio DIR (transforms.json), "
+            "--depth-png, --pointclouds; --frame T (repeatable) or --frames A:B[:STEP]: gaussians_NNNNNN.ply as at "
+            "those frames. With no flag: --ply --mesh --pointcloud. See docs/exports.md."
         ),
     )
     p.add_argument("ws", metavar="WS", help="workspace of `t2m run`")

@@ -227,3 +227,15 @@ def test_progress_bars_of_export_and_eval(run_ws, tmp_path, capsys):
     err = capsys.readouterr().err
     for bar in ("t2m export: frames", "t2m export: mesh (TSDF)", "t2m eval: PSNR / SSIM"):
         assert f"{bar}: 100%" in err, bar
+
+
+def test_endonerf_export_refuses_stale_frames_and_a_file(run_ws, tmp_path, capsys):
+    ws, out = run_ws / "ws", tmp_path / "endo"
+    (out / "images").mkdir(parents=True)
+    (out / "images" / "frame-000099.color.png").write_bytes(b"")
+    assert main(["export", str(ws), "--endonerf", str(out), "-q"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "holds 1 files this export does not write" in err
+    (tmp_path / "afile").write_text("")
+    assert main(["export", str(ws), "--nerfstudio", str(tmp_path / "afile"), "-q"]) == 2
+    assert capsys.readouterr().err.startswith("t2m: error: ")
