@@ -332,7 +332,11 @@ class MonoFrontEnd(FrontEnd):
 
 
 def mask_polarity(config: Config, auto: str | None = "tissue") -> str | None:
-    """``rectify.mask_polarity`` for the sequence readers: ``auto`` becomes ``auto`` (the layout's own)."""
+    """``rectify.mask_polarity`` for a sequence reader; ``auto`` becomes the reader's ``auto`` value.
+
+    The stereo reader takes ``tissue`` for it; the monocular one None, its layout's own polarity
+    (``tool`` in an EndoNeRF folder).
+    """
     p = config.rectify.mask_polarity
     return auto if p == "auto" else p
 

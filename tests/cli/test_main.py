@@ -60,7 +60,8 @@ def test_unknown_command_is_usage_error():
          "t2m: error: run: argument --start: invalid int value: 'abc' (see `t2m run --help`)"),
         (["perturb", "p.txt", "--level", "medium", "--out", "o.txt"],
          "t2m: error: perturb: argument --level: invalid choice: 'medium' (choose from 'light', 'heavy')"),
-        (["eval", "WS"], "t2m: error: eval: the following arguments are required: --gt"),
+        (["eval", "WS", "--depth-unit", "cm"],
+         "t2m: error: eval: argument --depth-unit: invalid choice: 'cm' (choose from 'mm', 'm')"),
     ],
 )
 def test_argparse_errors_are_one_line_exit_2(capsys, argv, message):
