@@ -90,7 +90,6 @@ def workspace_summary_figure(ws: Any, report: dict[str, Any] | None = None, gt_T
     from pathlib import Path
 
     from t2m.io.gate import read_gate_csv
-    from t2m.io.metrics import read_frame_records
     from t2m.io.trajectory import load_trajectory
 
     ws = Path(ws)
@@ -98,8 +97,7 @@ def workspace_summary_figure(ws: Any, report: dict[str, Any] | None = None, gt_T
     traj = load_trajectory(ws / name)
     frames, xyz = traj.frames, traj.T_w_c[:, :3, 3]
     gate = read_gate_csv(ws / "gate.csv") if (ws / "gate.csv").is_file() else None
-    recs = read_frame_records(ws) if (ws / "metrics.json").is_file() else []
-    psnr = (np.array([r["frame"] for r in recs]), np.array([r["psnr"] for r in recs], float)) if recs else None
+    psnr = _psnr_per_frame(ws)
     xyz_gt = ate = depth = None
     per = (report or {}).get("per_frame")
     if per:
@@ -114,3 +112,19 @@ def workspace_summary_figure(ws: Any, report: dict[str, Any] | None = None, gt_T
     if d.get("frames"):
         depth = (np.array([r["frame"] for r in d["frames"]]), np.array([r["rmse_mm"] for r in d["frames"]]))
     return summary_figure(frames, xyz, gate, psnr, xyz_gt, ate, depth, title=title or str(ws))
+
+
+def _psnr_per_frame(ws: Any) -> tuple[np.ndarray, np.ndarray] | None:
+    """(frames, PSNR) of ``t2m run``'s per-frame records in ``WS/metrics.json``; None without such records."""
+    from t2m.io.metrics import read_metrics
+
+    if not (ws / "metrics.json").is_file():
+        return None
+    recs = read_metrics(ws).get("frames")
+    if not isinstance(recs, list):  # another stage's metrics.json (t2m odometry + eval) has no records
+        return None
+    rows = [(r["frame"], r.get("psnr")) for r in recs if isinstance(r, dict) and "frame" in r]
+    if not rows:
+        return None
+    return (np.array([f for f, _ in rows]),
+            np.array([np.nan if p is None else p for _, p in rows], float))

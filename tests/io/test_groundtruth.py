@@ -30,7 +30,7 @@ def test_scared_scene_points_tiff_takes_z_of_the_left_half(tmp_path):
     pts[:H, :, 0], pts[:H, :, 1], pts[:H, :, 2] = 1.0, 2.0, 60.0  # left view: Z = 60 mm
     pts[H:, :, 2] = 99.0  # the right view below
     pts[0, 0] = np.nan  # no measurement
-    tifffile.imwrite(tmp_path / "scene_points000007.tiff", pts)
+    tifffile.imwrite(tmp_path / "scene_points000007.tiff", pts, photometric="rgb")
     d = read_gt_depth(tmp_path / "scene_points000007.tiff", height=H)
     assert d.shape == (H, W) and d[0, 0] == 0 and np.allclose(d.ravel()[1:], 0.06)
     folder = GTDepthFolder(tmp_path)
