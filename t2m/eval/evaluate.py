@@ -99,9 +99,10 @@ def load_ground_truth(gt: str | Path) -> tuple[np.ndarray, np.ndarray, str]:
         seq = open_mono_sequence(gt)
     with seq:
         poses = seq.poses
+        source = "poses_bounds.npy" if getattr(seq, "layout", "") == "endonerf" else "groundtruth.txt"
     if poses is None:
         raise InputError(f"--gt {gt}: the sequence has no groundtruth.txt")
-    return np.arange(len(poses), dtype=np.float64), poses, f"{gt} (groundtruth.txt)"
+    return np.arange(len(poses), dtype=np.float64), poses, f"{gt} ({source})"
 
 
 def associate(
