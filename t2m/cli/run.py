@@ -6,7 +6,7 @@ import argparse
 import math
 from typing import Any
 
-from t2m.cli.common import parse_size, show_progress
+from t2m.cli.common import command_line, parse_size, show_progress
 from t2m.cli.monocular import add_monocular_arguments, apply_monocular_arguments, monocular_note
 from t2m.config import load_config
 from t2m.errors import ConfigError
@@ -53,8 +53,12 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--mapping-mode", choices=("sync", "async"), default=None,
                    help="run.mapping_mode: sync maps every frame in the loop (deterministic, resumable); async maps "
                         "keyframes in a background worker while the front end runs ahead (docs/architecture.md)")
-    p.add_argument("--rerun", nargs="?", const="spawn", default=None, metavar="FILE.rrd|spawn",
-                   help="log every frame to Rerun: into FILE.rrd, or a spawned viewer (default); needs t2m[viz]")
+    p.add_argument("--rerun", nargs="?", const="spawn", default=None, metavar="FILE.rrd|spawn|serve",
+                   help="log every frame to Rerun: into FILE.rrd, a spawned viewer (default; without a display: "
+                        "WS/rerun.rrd), or serve the web viewer (serve); needs t2m[viz]")
+    p.add_argument("--mask-polarity", choices=("tissue", "tool"), default=None,
+                   help="what a nonzero pixel of the sequence's masks/ marks (rectify.mask_polarity; default: "
+                        "tissue, tool in an EndoNeRF folder); a frame 0 that looks inverted is warned about")
     add_monocular_arguments(p)
     return p
 
@@ -83,6 +87,8 @@ def run(args: argparse.Namespace) -> int:
         cfg.mapping.device = args.device
     if args.mapping_mode is not None:
         cfg.run.mapping_mode = args.mapping_mode
+    if args.mask_polarity is not None:
+        cfg.rectify.mask_polarity = args.mask_polarity
     origins = apply_monocular_arguments(cfg, args)
     if args.every is not None:
         origins["run.keyframe_every"] = f"--every {args.every}"
@@ -103,7 +109,7 @@ def run(args: argparse.Namespace) -> int:
     size = parse_size(args.size) if args.size is not None else None
     pipe = Pipeline(args.data, args.out, cfg, prior=args.prior, size=size, start=args.start, end=args.end,
                     resume=args.resume, overwrite=args.overwrite,
-                    log_command=f"t2m run {args.data} --out {args.out}")  # WS/run.log once the checks pass
+                    log_command=command_line(args, f"t2m run {args.data} --out {args.out}"))  # WS/run.log
     _report(_run_observed(pipe, args, show_progress(cfg, args)), pipe.ws.root, monocular_note(cfg))
     return 0
 
