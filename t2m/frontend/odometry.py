@@ -90,6 +90,9 @@ class FrameResult:
         align: the robust alignment when the gate was open and it succeeded.
         n_lifted: correspondences with valid depth in both frames.
         seconds: wall time per stage (``track``, ``gate``, ``align``, ``graph``).
+        survival: tracks left after each stage: the tracker's tests (``tracked``, ``lk``,
+            ``forward_backward``, ``photometric``, ``mask``; an LK tracker's), then ``pairs`` (correspondences),
+            ``lifted`` (valid depth in both frames, when aligned) and ``inliers`` (of the robust fit).
     """
 
     index: int
@@ -101,6 +104,7 @@ class FrameResult:
     align: AlignResult | None = None
     n_lifted: int = 0
     seconds: dict[str, float] = field(default_factory=dict)
+    survival: dict[str, int] = field(default_factory=dict)
 
 
 def _nonrigid(gate: GateResult) -> float:
@@ -403,9 +407,13 @@ class StereoOdometry:
         # the products of the two layouts in a different order, a last-bit difference downstream)
         if gate is not None:
             gate.status = STATUSES.index(status)
+        survival = {**(getattr(self.tracker, "survival", None) or {}), "pairs": int(len(corr))}
+        if align is not None:
+            survival.update(lifted=int(n_lifted), inliers=int(np.asarray(align.inliers).sum()))
         result = FrameResult(index=index, T_w_c=np.ascontiguousarray(self.graph.estimate(index)),
                              T_w_c_init=T_init_rect, status=status, gate=gate,
-                             correspondences=corr, align=align, n_lifted=n_lifted, seconds=seconds)
+                             correspondences=corr, align=align, n_lifted=n_lifted, seconds=seconds,
+                             survival=survival)
         self.results.append(result)
         return result
 

@@ -340,12 +340,22 @@ class LKTracker(PointTracker):
             fb = np.linalg.norm(p0b.reshape(-1, 2).astype(np.float64) - p0, axis=1)
             photo = err1.reshape(-1).astype(np.float64) / 255.0  # mean |I1(x+d) − I0(x)|, grey in [0, 1]
         ok = (st1.reshape(-1) == 1) & (st2.reshape(-1) == 1) & np.isfinite(p1).all(1)
-        ok &= (fb <= c.fb_max_px) & (photo <= c.photo_max)
+        n_lk = int(ok.sum())
+        ok &= fb <= c.fb_max_px
+        n_fb = int(ok.sum())
+        ok &= photo <= c.photo_max
+        n_photo = int(ok.sum())
         ok &= self._on_usable(np.where(np.isfinite(p1), p1, -1.0), usable)
+        self.survival = {"tracked": len(p0), "lk": n_lk, "forward_backward": n_fb, "photometric": n_photo,
+                         "mask": int(ok.sum())}
         fb_c = np.clip(np.nan_to_num(fb, nan=1e3), 0.0, 1e3)  # failed LK can return garbage values
         photo_c = np.clip(np.nan_to_num(photo, nan=1e3), 0.0, 1e3)
         conf = np.exp(-0.5 * (fb_c / c.fb_scale_px) ** 2) * np.exp(-photo_c / c.photo_scale)
         return p1.astype(np.float32), ok, np.where(ok, conf, 0.0).astype(np.float32)
+
+    #: the tracks left after each test of the last frame's tracking (``tracked``: alive before it; ``lk``:
+    #: both LK passes converged; then the forward-backward, photometric and mask tests), empty before a pair
+    survival: dict[str, int] = {}
 
     def _seed(self, grey: np.ndarray, usable: np.ndarray) -> np.ndarray:
         """One new point per grid cell that has no live track (see the class docstring)."""
@@ -396,6 +406,7 @@ class LKTracker(PointTracker):
             raise InputError(f"LKTracker.step: frame {index} is {img.shape[1]}x{img.shape[0]}, the "
                              f"previous frames {self._shape[1]}x{self._shape[0]}; call reset() first")
         grey, pyr, usable = self._prepare(img, m)
+        self.survival = {}
         prev_index = self._index
         n_lost = 0
         empty2 = np.zeros((0, 2), np.float32)

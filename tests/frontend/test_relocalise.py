@@ -33,6 +33,11 @@ def test_relocalisation_recovers_the_pose_after_every_track_is_lost(sequences):
     odo = _run(seq, frames, lose_at=8)
     r = {x.index: x for x in odo.results}
     assert r[8].status == "relocalised"
+    # the tracks left after each stage, never more after a later one
+    counts = [r[5].survival[k] for k in ("tracked", "lk", "forward_backward", "photometric", "mask", "pairs",
+                                         "lifted", "inliers")]
+    assert counts == sorted(counts, reverse=True) and counts[-1] > 0
+    assert "lk" not in r[8].survival  # nothing was tracked into frame 8
     assert all(r[t].status == "moving" for t in frames if t not in (0, 8))  # tracking resumes from the re-seeds
     travel = np.linalg.norm(seq.poses[8][:3, 3] - seq.poses[0][:3, 3])
     assert travel > 3e-3  # the camera really moved by then
