@@ -391,6 +391,11 @@ class RunConfig:
     checkpoint_every: int = 10  # write WS/checkpoint/ every this many processed frames (0 = never)
     refine_sigma_trans: float = 0.0002  # the mapper's refined pose enters the pose graph with this sigma, m
     refine_sigma_rot: float = 0.002  # the same, rad
+    # a lost frame: pose-only alignment of this many Adam steps against the map from the constant-velocity
+    # prediction (0 = off), accepted when the map then explains the frame within map_tracking_margin dB of
+    # the recent mapped frames' PSNR
+    map_tracking_steps: int = 60
+    map_tracking_margin: float = 3.0
     save_renders: bool = True  # write WS/renders/NNNNNN.png
     save_render_depth: bool = False  # also write the rendered depth, WS/renders/depth/NNNNNN.npy (float32 m)
     mesh_voxel: AutoFloat = AUTO  # TSDF voxel of the exported mesh, m (auto: the map's median depth / 60)
@@ -594,6 +599,8 @@ LIMITS: dict[str, Limit] = {
     "odometry.extra_iterations": Limit(0, 10_000),
     "odometry.seed": SEED,
     "odometry.relocalise_keep": AT_LEAST_1,
+    "run.map_tracking_steps": Limit(0, 10_000),
+    "run.map_tracking_margin": NONNEG,
     "odometry.*": POS,  # hold sigmas
     "rectify.alpha": UNIT,
     "rectify.auto_mask_frames": Limit(1, 1000),

@@ -211,6 +211,24 @@ class MappingStage:
         self.last = (t, frame, rgb)
         return rgb, psnr
 
+    def track(self, frame: Any, T_pred: np.ndarray, steps: int, reference_psnr: float, margin: float
+              ) -> tuple[np.ndarray | None, float, float]:
+        """Pose-only alignment of a frame against the map from ``T_pred`` (:meth:`Mapper.align_pose`).
+
+        Returns ``(T_w_c or None, PSNR at T_pred, PSNR after)``: the pose when the alignment did not make the
+        frame's PSNR on tissue worse and brought it within ``margin`` dB of ``reference_psnr`` (what the map
+        gives the recent mapped frames): the test that it converged onto the view, not beside it.
+        """
+        from t2m.eval.image_metrics import masked_psnr
+
+        if len(self.mapper.gaussians) == 0 or steps <= 0 or not np.isfinite(reference_psnr):
+            return None, float("nan"), float("nan")
+        before = masked_psnr(self.mapper.render(T_pred)["rgb"], frame.left, frame.mask)
+        T = self.mapper.align_pose(frame.left, frame.mask, T_pred, int(steps))
+        after = masked_psnr(self.mapper.render(T)["rgb"], frame.left, frame.mask)
+        ok = np.isfinite(after) and after >= before and after >= reference_psnr - margin
+        return (T if ok else None), float(before), float(after)
+
     def render_only(self, t: int, frame: Any, T_w_c: np.ndarray) -> float:
         """Render the map as it is at ``T_w_c`` for a frame the mapper does not map; write it; its PSNR on tissue.
 
@@ -369,7 +387,9 @@ class Pipeline:
         t3 = time.perf_counter()
         self._moved_since_key |= r.status == "moving"
         held = self._held_out(t)
-        lost = r.status == "lost"  # shares nothing with the recent frames: no pose to map it at
+        if r.status == "lost":
+            self._track_on_map(t, step)
+        lost = r.status == "lost"  # shares nothing with the recent frames nor the map: no pose to map it at
         map_it, corr = (False, None) if held or lost else self._keyframe(t, r)
         # the mapper's gate: did the camera move since the last mapped frame (this frame, without keyframes)
         gate_open = self._moved_since_key if map_it else r.status == "moving"
@@ -403,6 +423,26 @@ class Pipeline:
                           seconds=seconds, iterations=int(m.iterations) if m is not None else 0)
         self.records.append(rec)
         return rec
+
+    def _track_on_map(self, t: int, step: Any) -> None:
+        """A frame lost to the front end: align it against the map from the constant-velocity prediction."""
+        c = self.cfg.run
+        done = [r.frame for r in self.records]
+        psnr = [r.psnr for r in self.records[-5:] if np.isfinite(r.psnr)]
+        if c.map_tracking_steps <= 0 or not done or not psnr:
+            return
+        T_last = self.odo.graph.estimate(done[-1])
+        T_pred = T_last
+        if len(done) >= 2:  # constant velocity: the last relative motion once more
+            T_pred = T_last @ np.linalg.inv(self.odo.graph.estimate(done[-2])) @ T_last
+        T, before, after = self.stage.track(step.frame, T_pred, int(c.map_tracking_steps), float(np.median(psnr)),
+                                            float(c.map_tracking_margin))
+        if T is None:
+            log.warning("frame %d: lost, and the map does not place it either (PSNR %.1f -> %.1f dB)", t, before,
+                        after)
+            return
+        self.odo.set_map_tracked(t, T, c.refine_sigma_trans, c.refine_sigma_rot)
+        log.info("frame %d: tracked against the map (PSNR %.1f -> %.1f dB)", t, before, after)
 
     def _held_out(self, t: int) -> bool:
         """Frame ``t`` is in the test split: every ``run.holdout_every``-th processed frame, the first one never."""

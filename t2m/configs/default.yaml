@@ -208,6 +208,8 @@ run:
   checkpoint_every: 10      # checkpoint every this many processed frames (0 = never)
   refine_sigma_trans: 0.0002  # sigma of the mapper's refined pose in the pose graph, m
   refine_sigma_rot: 0.002   # the same, rad
+  map_tracking_steps: 60    # a lost frame: pose-only Adam steps against the map from the constant-velocity guess (0 = off)
+  map_tracking_margin: 3.0  # ... accepted when its PSNR is within this of the recent mapped frames', dB
   save_renders: true        # WS/renders/NNNNNN.png
   save_render_depth: false  # WS/renders/depth/NNNNNN.npy, rendered depth (float32 m) for `t2m eval`'s depth metrics
   mesh_voxel: auto          # TSDF voxel of mesh.ply, m (auto: the map's median depth / 60)

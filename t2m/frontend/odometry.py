@@ -70,6 +70,7 @@ class FrameStatus(StrEnum):
     HELD_DEGENERATE = "held_degenerate"  # gate open but the alignment is degenerate: pose held
     RELOCALISED = "relocalised"  # tracks failed; the pose from descriptor matches against a recent frame
     LOST = "lost"  # tracks failed and relocalisation found nothing: the frame shares nothing with the recent ones
+    MAP_TRACKED = "map_tracked"  # lost to the front end; the pose from a pose-only alignment against the map
 
 
 #: Every status, in order (members, each equal to its string value).
@@ -114,7 +115,8 @@ def _nonrigid(gate: GateResult) -> float:
 
 
 #: Statuses whose pose was measured: frames a later one may be relocalised against.
-_MEASURED = (FrameStatus.FIRST, FrameStatus.MOVING, FrameStatus.STATIC, FrameStatus.RELOCALISED)
+_MEASURED = (FrameStatus.FIRST, FrameStatus.MOVING, FrameStatus.STATIC, FrameStatus.RELOCALISED,
+             FrameStatus.MAP_TRACKED)
 
 #: A run with more than this share of its frames held (no depth, no tracks, a failed alignment) ends with a warning.
 HELD_WARN_FRACTION = 0.10
@@ -436,6 +438,17 @@ class StereoOdometry:
                             kind="refined")
         self.graph.update()
         return self.graph.estimate(index)
+
+    def set_map_tracked(self, index: int, T_w_c: np.ndarray, sigma_trans: float, sigma_rot: float) -> np.ndarray:
+        """A lost frame got its pose from the map (:meth:`t2m.pipeline.MappingStage.track`): enter it as a
+        prior, re-label the frame ``map_tracked`` and remember it for relocalisation; returns its estimate."""
+        T = self.add_measurement(index, T_w_c, sigma_trans, sigma_rot)
+        for r in self.results:
+            if r.index == index:
+                r.status, r.T_w_c = FrameStatus.MAP_TRACKED, np.ascontiguousarray(T)
+                if r.gate is not None:
+                    r.gate.status = STATUSES.index(FrameStatus.MAP_TRACKED)
+        return T
 
     def trajectory(self) -> Trajectory:
         """The current graph estimates (rectified left camera)."""

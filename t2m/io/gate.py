@@ -7,7 +7,8 @@ decision when the frame was processed, where ``gate`` is the final one —
 ``return_px``, ``envelope_px`` and ``status`` — where the frame's pose came
 from, the index of its status in :data:`t2m.frontend.odometry.STATUSES`: 0
 first, 1 moving (tracks), 2 static, 3 held_no_depth, 4 held_no_tracks, 5
-held_degenerate, 6 relocalised, 7 lost; -1 from ``t2m gate`` alone; see
+held_degenerate, 6 relocalised, 7 lost, 8 map_tracked; -1 from ``t2m gate``
+alone; see
 :class:`t2m.frontend.gate.GateResult`), one row per frame; all numeric
 (``np.loadtxt`` reads the file), floats with 6 significant digits, an undefined
 value (no flow, too few tracks, a statistic the mode does not compute) as

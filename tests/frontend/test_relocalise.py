@@ -73,3 +73,26 @@ def test_a_sequence_without_texture_is_lost_and_says_so(caplog, tmp_path):
     assert sources == {"lost": 5}
     lines = _sources_lines(sources)
     assert lines[0] == "pose sources  lost 5" and "5 of 5 frames held or lost" in lines[1]
+
+
+def test_a_frame_from_elsewhere_is_lost_not_mapped_and_tracking_resumes(tmp_path):
+    import json
+    import shutil
+
+    from t2m.cli.main import main
+    from t2m.config import SynthConfig
+    from t2m.synthetic import write_sequence
+
+    seq, other = tmp_path / "seq", tmp_path / "other"
+    for out, seed in ((seq, 0), (other, 7)):
+        write_sequence(SynthConfig(frames=8, width=160, height=128, deform="none", motion="moving", seed=seed,
+                                   pngs=True), out, progress=False)
+    for side in "lr":  # frame 4 shows another scene: nothing in it is shared with the sequence or its map
+        shutil.copy(other / "video_frames" / f"000004{side}.png", seq / "video_frames" / f"000004{side}.png")
+    ws = tmp_path / "ws"
+    assert main(["run", str(seq), "--out", str(ws), "-q", "--set", "mapping.iterations=10"]) == 0
+    m = json.loads((ws / "metrics.json").read_text())
+    status = [f["status"] for f in m["frames"]]
+    assert status[4] == "lost/lost, not mapped"
+    assert status[5] == "relocalised/mapped" and all(s.endswith("/mapped") for s in status[6:])
+    assert m["summary"]["held"] == {"lost": 1}

@@ -338,3 +338,25 @@ def test_rendering_only_the_loss_pixels_changes_nothing(monkeypatch):
     assert _same(scene_a, scene_b)
     for a, b in zip(with_mask, whole):
         assert np.array_equal(a.T_w_c, b.T_w_c) and a.psnr == b.psnr and a.iterations == b.iterations
+
+
+def test_tracking_on_the_map_recovers_a_perturbed_pose_and_refuses_a_wrong_one(rigid, tmp_path):
+    from types import SimpleNamespace
+
+    from t2m.pipeline import MappingStage
+
+    sc, frames, state, r0 = rigid
+    stage = MappingStage(tmp_path, sc.K, (W, H), Config())
+    stage.mapper = _mapper(sc, state)
+    f = frames[1]
+    view = SimpleNamespace(left=f.left, mask=f.mask_left)
+    T_init = _perturb(f.T_w_c)
+    T, before, after = stage.track(view, T_init, 60, float(r0.psnr), 3.0)
+    assert T is not None and after > before
+    e0, e1 = pose_distance(T_init, f.T_w_c), pose_distance(T, f.T_w_c)
+    assert e1[0] < 0.5 * e0[0] and e1[1] < 0.5 * e0[1]
+    # a start far from the view: the alignment does not reach it, and the test says so
+    T_far, _, after_far = stage.track(view, _perturb(f.T_w_c, seed=1, trans=8e-3, rot_deg=8.0), 60,
+                                      float(r0.psnr), 3.0)
+    assert T_far is None and after_far < float(r0.psnr) - 3.0
+    assert stage.track(view, T_init, 0, float(r0.psnr), 3.0)[0] is None  # switched off
