@@ -208,7 +208,8 @@ def test_info_shows_the_disparity_search_and_refuses_an_unsearchable_one(tmp_pat
     assert cli_main.main(["info", str(seq), "--json", "--set", "depth.min_depth=0.01",
                           "--set", "depth.max_depth=0.2"]) == 0
     d = json.loads(capsys.readouterr().out)["disparity"]
-    assert d == {"min_px": 0, "max_px": 15, "min_depth": 0.01, "max_depth": 0.2}  # f*B = 20 px * 5 mm = 0.1 px*m
+    assert d == {"min_px": 0, "max_px": 15, "min_depth": 0.01, "max_depth": 0.2,  # f*B = 20 px * 5 mm = 0.1 px*m
+                 "observed_far_px": None, "observed_near_px": None, "warning": None}  # flat frames: nothing seen
     (seq / "StereoCalibration.ini").write_text(ini().replace("T_0 = -5.0", "T_0 = -5000000.0"))  # 5 km
     # an explicit range the image cannot search, and the auto range of an absurd rig: one error each
     rc = cli_main.main(["info", str(seq), "--set", "depth.min_depth=0.03", "--set", "depth.max_depth=0.2"])
