@@ -276,12 +276,15 @@ class Pipeline:
         log_command: when given, the run logs into ``WS/run.log`` (:func:`t2m.io.runlog.workspace_log`)
             under this command line, from the moment its start-up checks pass (the lock held, the
             workspace and a resume checked): a refused run leaves the log of the run that is there alone.
+        inputs: other files the run reads, by the option that named them (``{"--config": path}``):
+            like ``data``, ``prior`` and the monocular depth folder, refused when inside an output
+            of the workspace (:func:`check_fresh_workspace`).
     """
 
     def __init__(self, data: str | Path, ws: str | Path, config: Config, prior: str | Path | None = None,
                  size: tuple[int, int] | None = None, start: int = 0, end: int | None = None,
                  resume: bool = False, estimator: Any = None, tracker: Any = None, overwrite: bool = False,
-                 log_command: str | None = None):
+                 log_command: str | None = None, inputs: dict[str, Any] | None = None):
         from t2m.io.workspace import Workspace
 
         if resume and overwrite:
@@ -290,6 +293,7 @@ class Pipeline:
         self.start, self.end, self.resume, self.overwrite = int(start), end, bool(resume), bool(overwrite)
         self._plugins = {"estimator": estimator, "tracker": tracker}
         self.log_command = log_command
+        self._inputs = dict(inputs or {})
         self.ws = Workspace(ws)  # InputError naming the folder when it cannot be created
         self.records: list[FrameRecord] = []
         self.refined: dict[int, np.ndarray] = {}  # the mapper's refined poses (rectified camera)
@@ -481,26 +485,14 @@ class Pipeline:
 
     def _check_fresh(self) -> None:
         """A fresh run: refuse a workspace holding a run's outputs, or delete them with ``overwrite``."""
-        import shutil
+        check_fresh_workspace(self.ws.root, self.overwrite, self.inputs())
 
-        found = [name for name in RUN_OUTPUTS if (self.ws.root / name).exists() or (self.ws.root / name).is_symlink()]
-        if not found:
-            return
-        if not self.overwrite:
-            ckpt = self.ws.root / CHECKPOINT
-            if ckpt.is_file() and "exports" not in _quiet_metrics(self.ws.root):  # no final export: interrupted
-                raise InputError(f"{self.ws.root}: holds an interrupted run ({ckpt}); pass --resume to continue it, "
-                                 "or --overwrite to delete it and start afresh")
-            shown = ", ".join(found[:4]) + (", ..." if len(found) > 4 else "")
-            raise InputError(f"{self.ws.root}: already holds the outputs of a run ({shown}); pass --overwrite to "
-                             "replace them, or use a fresh --out folder")
-        for name in found:
-            p = self.ws.root / name
-            try:
-                shutil.rmtree(p) if p.is_dir() and not p.is_symlink() else p.unlink()
-            except OSError as exc:
-                raise InputError(f"{p}: cannot remove it to overwrite the workspace ({exc.strerror or exc})") from None
-        log.info("%s: --overwrite: removed the earlier run's %s", self.ws.root, ", ".join(found))
+    def inputs(self) -> dict[str, Any]:
+        """What this run reads, by the option that named it: kept out of what a fresh run replaces."""
+        mono = self.cfg.monocular
+        return {"DATA": self.data, "--prior": self.prior_path,
+                "--depth-dir": mono.depth_dir if mono.enabled and str(mono.depth_dir).strip() else None,
+                **self._inputs}
 
     def _check_start(self) -> dict[str, Any] | None:
         """Every check that can fail before the first frame; returns the checkpoint to resume (or None)."""
@@ -737,6 +729,65 @@ def export_map(mapper: Any, out_dir: str | Path, T_w_c_rect: list[np.ndarray], c
         write_pointcloud_qa(out_dir, cloud, qa)
         out["pointcloud"] = qa
     return out
+
+
+def _overlapping_input(root: Path, found: list[str], inputs: dict[str, Any]) -> tuple[str, Path, Path] | None:
+    """The first input (option, path) at or under one of the outputs ``found`` in ``root``, with that output."""
+    import os
+
+    for option, value in inputs.items():
+        if value is None or not str(value).strip():
+            continue
+        spots = {os.path.abspath(value), os.path.realpath(value)}
+        for name in found:
+            out = root / name
+            # a symlinked output is unlinked, not emptied: only the link itself is at risk
+            targets = {os.path.abspath(out)} | (set() if out.is_symlink() else {os.path.realpath(out)})
+            if any(p == t or p.startswith(t.rstrip(os.sep) + os.sep) for p in spots for t in targets):
+                return option, Path(value), out
+    return None
+
+
+def check_fresh_workspace(root: str | Path, overwrite: bool, inputs: dict[str, Any] | None = None,
+                          outputs: tuple[str, ...] = RUN_OUTPUTS) -> None:
+    """The fresh-workspace rule of every stage that starts a workspace (``t2m run``, ``odometry``, ``rectify``).
+
+    A workspace holding any of ``outputs`` is refused unless ``overwrite``, which deletes them. An input
+    of the run (``inputs``: option -> path, e.g. ``{"--depth-dir": "WS/depth"}``) at or under one of
+    them is refused in both cases, naming it, before anything is deleted: the run would delete or
+    overwrite what it is about to read. Call it holding the workspace lock.
+
+    Raises:
+        InputError: the workspace holds outputs (no ``overwrite``), an interrupted run's checkpoint
+            (no ``overwrite``), an input lies inside an output, or an output cannot be removed.
+    """
+    import shutil
+
+    root = Path(root)
+    found = [name for name in outputs if (root / name).exists() or (root / name).is_symlink()]
+    if not found:
+        return
+    clash = _overlapping_input(root, found, inputs or {})
+    if clash is not None:
+        option, value, out = clash
+        fate = "--overwrite would delete it" if overwrite else "the run writes its own outputs there"
+        raise InputError(f"{value}: the input of {option} lies inside {out}, a workspace output ({fate}); "
+                         "move it out of the workspace or use another --out")
+    if not overwrite:
+        ckpt = root / CHECKPOINT
+        if ckpt.is_file() and "exports" not in _quiet_metrics(root):  # no final export: interrupted
+            raise InputError(f"{root}: holds an interrupted run ({ckpt}); pass --resume to continue it, "
+                             "or --overwrite to delete it and start afresh")
+        shown = ", ".join(found[:4]) + (", ..." if len(found) > 4 else "")
+        raise InputError(f"{root}: already holds the outputs of a run ({shown}); pass --overwrite to "
+                         "replace them, or use a fresh --out folder")
+    for name in found:
+        p = root / name
+        try:
+            shutil.rmtree(p) if p.is_dir() and not p.is_symlink() else p.unlink()
+        except OSError as exc:
+            raise InputError(f"{p}: cannot remove it to overwrite the workspace ({exc.strerror or exc})") from None
+    log.info("%s: --overwrite: removed the earlier run's %s", root, ", ".join(found))
 
 
 def load_checkpoint(ws: str | Path) -> dict[str, Any]:

@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
+import os
 import re
 import sys
 from pathlib import Path
+from typing import Any, Iterator
 
 from t2m.config import MAX_IMAGE_SIDE, Config, load_config
 from t2m.errors import InputError
@@ -75,3 +78,33 @@ def require_workspace(ws: Path, producer: str) -> Path:
 def show_progress(cfg: Config, args: argparse.Namespace) -> bool:
     """tqdm on only on a terminal, when the config allows it and without --quiet."""
     return bool(cfg.logging.progress and not getattr(args, "quiet", False) and sys.stderr.isatty())
+
+
+@contextlib.contextmanager
+def locked_workspace(ws: str | Path, fresh: bool = False, overwrite: bool = False,
+                     inputs: dict[str, Any] | None = None) -> Iterator[Path]:
+    """Hold ``WS/.t2m.lock`` for a stage that writes into ``ws``; yields the folder (created when missing).
+
+    Every stage that writes into a workspace runs inside this, as ``t2m run`` does: a second
+    process into the same folder fails at once (:class:`~t2m.io.workspace.WorkspaceBusy`), and the
+    temporaries a killed process left are removed. ``fresh`` (a stage that starts a workspace:
+    ``rectify``, ``odometry``) also applies the fresh-workspace rule of ``t2m run``
+    (:func:`t2m.pipeline.check_fresh_workspace`: another run's outputs refused unless ``overwrite``,
+    an input inside an output always refused).
+    """
+    from t2m.io.workspace import Workspace, remove_orphaned_temporaries
+
+    w = Workspace(ws)
+    with w.lock():
+        remove_orphaned_temporaries(w.root)
+        if fresh:
+            from t2m.pipeline import check_fresh_workspace
+
+            check_fresh_workspace(w.root, overwrite, inputs)
+        yield w.root
+
+
+def inside(path: str | Path, folder: str | Path) -> bool:
+    """``path`` is ``folder`` or lies under it (both resolved)."""
+    p, f = os.path.realpath(path), os.path.realpath(folder)
+    return p == f or p.startswith(f.rstrip(os.sep) + os.sep)

@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from t2m.cli.common import require_workspace, show_progress, workspace_config
+from t2m.cli.common import locked_workspace, require_workspace, show_progress, workspace_config
 
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
@@ -36,7 +36,8 @@ def run(args: argparse.Namespace) -> int:
     root = Path(args.ws)
     require_workspace(root, f"t2m rectify DATA --out {root}")
     cfg = workspace_config(args, root)
-    r = depth_workspace(root, cfg, precomputed=args.precomputed, progress=show_progress(cfg, args))
+    with locked_workspace(root):
+        r = depth_workspace(root, cfg, precomputed=args.precomputed, progress=show_progress(cfg, args))
     coverage, empty, seconds = r["coverage"], r["empty"], r["seconds"]
     cov = np.asarray(coverage)
     kind = (

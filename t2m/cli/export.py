@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 from pathlib import Path
 from typing import Any
 
-from t2m.cli.common import require_workspace, workspace_config
+from t2m.cli.common import inside, locked_workspace, require_workspace, workspace_config
 
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
@@ -45,13 +46,18 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 def run(args: argparse.Namespace) -> int:
     """Parse, call :func:`t2m.stages.export_workspace`, print; T2MErrors propagate to ``t2m.cli.main``."""
-    from t2m.stages import export_workspace
-
     ws = require_workspace(Path(args.ws), f"t2m run DATA --out {args.ws}")
     cfg = workspace_config(args, ws)
     if args.sh_degree is not None:
         cfg.run.sh_degree = args.sh_degree
     out = Path(args.out) if args.out else ws
+    with locked_workspace(ws) if inside(out, ws) else contextlib.nullcontext():
+        return _export(args, cfg, ws, out)
+
+
+def _export(args: argparse.Namespace, cfg: Any, ws: Path, out: Path) -> int:
+    from t2m.stages import export_workspace
+
     if args.frame is not None:
         if args.mesh or args.pointcloud or args.colmap:
             from t2m.errors import InputError

@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from t2m.cli.common import require_workspace, workspace_config
+from t2m.cli.common import locked_workspace, require_workspace, workspace_config
 from t2m.options import GateMode, choices
 
 
@@ -43,7 +43,8 @@ def run(args: argparse.Namespace) -> int:
     if args.mode is not None:
         cfg.gate.mode = args.mode
     cfg.validate({"gate.tau": f"--tau {args.tau}"} if args.tau is not None else None)
-    results = gate_workspace(ws, cfg)
+    with locked_workspace(ws):
+        results = gate_workspace(ws, cfg)
     n_open = sum(r.gate for r in results)
     reasons: dict[str, int] = {}
     for r in results:

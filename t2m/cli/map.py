@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from t2m.cli.common import require_workspace, show_progress, workspace_config
+from t2m.cli.common import locked_workspace, require_workspace, show_progress, workspace_config
 from t2m.errors import InputError
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
@@ -51,7 +51,8 @@ def run(args: argparse.Namespace) -> int:
     cfg.run.save_renders &= not args.no_renders
     from t2m.io.runlog import workspace_log
 
-    with workspace_log(ws_path, f"t2m map {ws_path}"):  # appended to the log of `t2m odometry`
+    # the log is appended to the one of `t2m odometry`
+    with locked_workspace(ws_path), workspace_log(ws_path, f"t2m map {ws_path}"):
         summary = map_workspace(ws_path, cfg, frames=args.frames, progress=show_progress(cfg, args))
         _print(args, ws_path, summary)
     return 0

@@ -6,9 +6,10 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from t2m.cli.common import parse_size, show_progress
+from t2m.cli.common import locked_workspace, parse_size, show_progress
 from t2m.cli.monocular import add_monocular_arguments, apply_monocular_arguments, monocular_note
 from t2m.config import load_config
+
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Register ``odometry`` on the ``t2m`` sub-command parser and return its parser."""
@@ -31,6 +32,8 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--no-gate", action="store_true", help="ablation: no motion gate (align on every frame)")
     p.add_argument("--size", default=None, metavar="WxH", help="processing size, e.g. 640x512 (default: native)")
     p.add_argument("--no-depth-files", action="store_true", help="do not keep WS/depth/NNNNNN.npy")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace the outputs of an earlier run in WS (without it a workspace holding any is refused)")
     add_monocular_arguments(p)
     return p
 
@@ -46,7 +49,10 @@ def run(args: argparse.Namespace) -> int:
         cfg.odometry.use_gate = False
     cfg.validate(apply_monocular_arguments(cfg, args))
     size = parse_size(args.size) if args.size is not None else None
-    with workspace_log(args.out, f"t2m odometry {args.data} --out {args.out}"):
+    mono = cfg.monocular.depth_dir if cfg.monocular.enabled else None
+    inputs = {"DATA": args.data, "--prior": args.prior, "--config": args.config, "--depth-dir": mono}
+    with locked_workspace(args.out, fresh=True, overwrite=args.overwrite, inputs=inputs), \
+            workspace_log(args.out, f"t2m odometry {args.data} --out {args.out}"):
         r = run_odometry(args.data, args.out, cfg, prior=args.prior, size=size, save_depth=not args.no_depth_files,
                          progress=show_progress(cfg, args))
         r["note"] = monocular_note(cfg)

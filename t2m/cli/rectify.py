@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from t2m.cli.common import parse_size
+from t2m.cli.common import locked_workspace, parse_size
 from t2m.config import load_config
 
 
@@ -26,6 +26,8 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, metavar="WS", help="workspace folder (created)")
     p.add_argument("--size", default=None, metavar="WxH", help="processing size, e.g. 640x512 (default: native)")
     p.add_argument("--alpha", type=float, default=None, help="free scaling 0..1 (rectify.alpha; 0 = only valid pixels)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace the outputs of an earlier run in WS (without it a workspace holding any is refused)")
     return p
 
 
@@ -38,7 +40,9 @@ def run(args: argparse.Namespace) -> int:
         cfg.rectify.alpha = float(args.alpha)
         cfg.validate()
     size = parse_size(args.size) if args.size is not None else None
-    s = rectify_sequence(args.data, args.out, cfg, size=size)
+    inputs = {"DATA": args.data, "--config": args.config}
+    with locked_workspace(args.out, fresh=True, overwrite=args.overwrite, inputs=inputs):
+        s = rectify_sequence(args.data, args.out, cfg, size=size)
     offset = s["offset"]
     check = (
         f"vertical offset of {offset['matches']} SIFT matches on frame 0: median {offset['median_px']:.3f} px, "

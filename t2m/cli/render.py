@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 from pathlib import Path
 from typing import Any
 
-from t2m.cli.common import require_workspace, show_progress, workspace_config
+from t2m.cli.common import inside, locked_workspace, require_workspace, show_progress, workspace_config
 
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
@@ -45,8 +46,9 @@ def run(args: argparse.Namespace) -> int:
     cfg = workspace_config(args, ws)
     out = Path(args.out) if args.out else ws / "render"
     video = None if args.video is None else (Path(args.video) if args.video else out / "video.mp4")
-    done = render_workspace(ws, cfg, frames=args.frame, pose=args.pose, out=out, video=video, data=args.data,
-                            progress=show_progress(cfg, args))
+    with locked_workspace(ws) if inside(out, ws) else contextlib.nullcontext():
+        done = render_workspace(ws, cfg, frames=args.frame, pose=args.pose, out=out, video=video, data=args.data,
+                                progress=show_progress(cfg, args))
     n = len(done["frames"])
     first, last = (done["frames"][0], done["frames"][-1]) if n else ("-", "-")
     print(f"t2m render: {n} frames ({first}..{last}) -> {done['out']} (NNNNNN.png, depth/NNNNNN.npy)"

@@ -102,7 +102,7 @@ def run(args: argparse.Namespace) -> int:
         check_target(args.rerun)  # a bad --rerun (or no rerun-sdk): before the workspace is made
     size = parse_size(args.size) if args.size is not None else None
     pipe = Pipeline(args.data, args.out, cfg, prior=args.prior, size=size, start=args.start, end=args.end,
-                    resume=args.resume, overwrite=args.overwrite,
+                    resume=args.resume, overwrite=args.overwrite, inputs={"--config": args.config},
                     log_command=f"t2m run {args.data} --out {args.out}")  # WS/run.log once the checks pass
     _report(_run_observed(pipe, args, show_progress(cfg, args)), pipe.ws.root, monocular_note(cfg))
     return 0

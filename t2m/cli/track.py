@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from t2m.cli.common import require_workspace, show_progress, workspace_config
+from t2m.cli.common import locked_workspace, require_workspace, show_progress, workspace_config
 
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
@@ -34,7 +34,8 @@ def run(args: argparse.Namespace) -> int:
 
     root = require_workspace(Path(args.ws), f"t2m rectify DATA --out {args.ws}")
     cfg = workspace_config(args, root)
-    r = track_workspace(root, cfg, progress=show_progress(cfg, args))
+    with locked_workspace(root):
+        r = track_workspace(root, cfg, progress=show_progress(cfg, args))
     pairs = np.asarray(r["pairs"][1:] or [0])
     lifted = "lifted with WS/depth" if r["lifted"] else "not lifted (no WS/depth: run `t2m depth WS`)"
     print(f"t2m track: {len(r['frames'])} frames, median {int(np.median(pairs))} correspondences per frame "
