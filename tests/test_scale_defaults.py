@@ -104,7 +104,7 @@ def test_export_mesh_of_an_empty_map_is_the_guard_not_a_traceback(tmp_path: Path
     assert out["vertices"] > 0 and (tmp_path / "mesh.ply").is_file()
 
 
-def test_room_scale_run_and_export_with_the_defaults(tmp_path: Path):
+def test_room_scale_run_and_export_with_the_defaults(tmp_path: Path, monkeypatch):
     """A rigid scene scaled to room size (x30: 1.8 m away, 15 cm baseline): `t2m run` + `t2m export`, no config.
 
     The images of a synthetic scene do not change when the world and the baseline are scaled together,
@@ -122,6 +122,7 @@ def test_room_scale_run_and_export_with_the_defaults(tmp_path: Path):
     write_sequence(SynthConfig(frames=5, width=160, height=128, deform="none", motion="moving", pngs=True), seq,
                    progress=False)
     calib = read_stereomis_ini(seq / "StereoCalibration.ini")
+    monkeypatch.setenv("T2M_RIG", "any")  # a 15 cm baseline is no endoscope's
     write_stereomis_ini(seq / "StereoCalibration.ini", dataclasses.replace(calib, T=np.asarray(calib.T) * 30.0))
     fast = ["mapping.iterations=4", "mapping.iterations_first=15", "mapping.pose_iterations=2",
             "mapping.max_gaussians=3000"]

@@ -21,15 +21,26 @@ import numpy as np
 from t2m.errors import CalibrationError, InputError
 
 __all__ = ["StereoCalibration", "MonoCalibration", "Frame", "make_calibration", "validate_calibration",
-           "validate_mono_calibration", "ROTATION_ORTHO_TOL", "RECTIFIED_R_TOL"]
+           "validate_mono_calibration", "rig_problems", "calibration_warnings", "ROTATION_ORTHO_TOL",
+           "RECTIFIED_R_TOL"]
 
 #: Largest accepted ``max|R^T R - I|`` (files store R with a few digits only).
 ROTATION_ORTHO_TOL = 1e-4
 #: A focal length above this many times the larger image side (a field of view under 0.06 deg) is no lens: an error.
 MAX_FOCAL_PER_SIDE = 1000.0
-#: What an endoscope's rig looks like; outside, :func:`calibration_warnings` warns (the values are still used).
+#: What an endoscope's rig looks like. Outside the baseline range :func:`rig_problems` reports it (the
+#: readers refuse it unless the rig is declared another kind); outside the field of view range
+#: :func:`calibration_warnings` warns (the values are still used).
 PLAUSIBLE_BASELINE_M = (0.5e-3, 50e-3)
 PLAUSIBLE_FOV_DEG = (10.0, 170.0)
+#: Largest angle between the two cameras of a stereo endoscope, degrees: their axes are parallel or
+#: toed in by a few degrees (a 150 deg "rotation" is a file in another convention or of another rig).
+MAX_STEREO_ANGLE_DEG = 30.0
+#: Largest ratio of the two cameras' focal lengths (either way): the two lenses of one endoscope are a pair.
+MAX_FOCAL_RATIO = 1.5
+#: Largest pixel aspect ratio fx / fy (either way): square pixels give 1, one field of an interlaced
+#: video (half the lines) about 2.
+MAX_ASPECT = 2.5
 #: ``R`` closer than this to the identity (max abs entry difference) and no
 #: distortion make a rig "rectified-looking".
 RECTIFIED_R_TOL = 1e-6
@@ -260,20 +271,63 @@ def _check_intrinsics(name: str, K: np.ndarray, side: int, bad: Any) -> None:
         raise bad(f"{name} must be upper triangular with last row [0, 0, 1], got {K.tolist()}")
 
 
-def calibration_warnings(calib: StereoCalibration) -> list[str]:
-    """What looks wrong for a stereo endoscope in a valid calibration (each a sentence; empty: nothing).
+def _aspect_problem(name: str, K: np.ndarray) -> str | None:
+    aspect = float(K[0, 0] / K[1, 1])
+    if not 1.0 / MAX_ASPECT <= aspect <= MAX_ASPECT:
+        return (f"{name}: fx / fy = {K[0, 0]:.6g} / {K[1, 1]:.6g} = {aspect:.3g}, no camera's pixels are that far "
+                f"from square (limit {1.0 / MAX_ASPECT:.2g}..{MAX_ASPECT:g})")
+    return None
 
-    A baseline outside :data:`PLAUSIBLE_BASELINE_M` (0.5..50 mm: probably the wrong unit), a
-    horizontal field of view outside :data:`PLAUSIBLE_FOV_DEG` (10..170 deg) or a principal
-    point outside the image. The readers log these with the file's name.
+
+def rig_problems(calib: "StereoCalibration | MonoCalibration") -> list[str]:
+    """What no stereo endoscope can be, in a calibration that passed :func:`validate_calibration`.
+
+    Each a sentence naming the number (empty: nothing): the cameras rotated apart by more than
+    :data:`MAX_STEREO_ANGLE_DEG`, focal lengths of the two cameras differing by more than
+    :data:`MAX_FOCAL_RATIO`, a pixel aspect ratio fx / fy beyond :data:`MAX_ASPECT` either way, a
+    baseline outside :data:`PLAUSIBLE_BASELINE_M`. A :class:`MonoCalibration` is checked for its
+    aspect ratio only. The readers (:mod:`t2m.io.calibration`) refuse these for an endoscope and
+    log them as warnings for another rig.
+
+    Example:
+        >>> rig_problems(make_calibration((640, 480), fx=500.0, baseline=0.005))
+        []
+        >>> rig_problems(make_calibration((640, 480), fx=500.0, baseline=6.0))[0][:31]
+        'baseline 6000 mm is outside 0.5'
     """
-    w, h = (int(v) for v in calib.image_size)
-    out = []
+    names = ("K_left", "K_right") if hasattr(calib, "K_right") else ("K",)
+    Ks = {n: np.asarray(getattr(calib, n), np.float64) for n in names}
+    out = [p for p in (_aspect_problem(n, K) for n, K in Ks.items()) if p is not None]
+    if len(Ks) == 1:
+        return out
+    R = np.asarray(calib.R, np.float64)
+    angle = float(np.degrees(np.arccos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0))))
+    if angle > MAX_STEREO_ANGLE_DEG:
+        out.append(f"R turns the right camera {angle:.4g} deg from the left, more than the {MAX_STEREO_ANGLE_DEG:g} "
+                   "deg of any stereo endoscope")
+    for i, axis in ((0, "fx"), (1, "fy")):
+        ratio = float(Ks["K_right"][i, i] / Ks["K_left"][i, i])
+        if not 1.0 / MAX_FOCAL_RATIO <= ratio <= MAX_FOCAL_RATIO:
+            out.append(f"the right camera's {axis} ({Ks['K_right'][i, i]:.6g} px) is {ratio:.3g} x the left's "
+                       f"({Ks['K_left'][i, i]:.6g} px), beyond the {MAX_FOCAL_RATIO:g} x of a lens pair")
+            break
     b = float(np.linalg.norm(np.asarray(calib.T, np.float64)))
     lo, hi = PLAUSIBLE_BASELINE_M
     if not lo <= b <= hi:
-        out.append(f"baseline {b * 1e3:.4g} mm is implausible for an endoscope ({lo * 1e3:g}..{hi * 1e3:g} mm); "
-                   "is T in the file's unit (mm)?")
+        out.append(f"baseline {b * 1e3:.4g} mm is outside {lo * 1e3:g}..{hi * 1e3:g} mm, implausible for a stereo "
+                   "endoscope (is T in mm?)")
+    return out
+
+
+def calibration_warnings(calib: StereoCalibration) -> list[str]:
+    """What looks odd for a stereo endoscope in a valid calibration, yet may be right (each a sentence).
+
+    A horizontal field of view outside :data:`PLAUSIBLE_FOV_DEG` (10..170 deg) or a principal
+    point outside the image. The readers log these with the file's name; what cannot be right
+    is in :func:`rig_problems`.
+    """
+    w, h = (int(v) for v in calib.image_size)
+    out = []
     for name in ("K_left", "K_right"):
         K = np.asarray(getattr(calib, name), np.float64)
         fov = float(np.degrees(2.0 * np.arctan2(w / 2.0, K[0, 0])))

@@ -19,22 +19,63 @@ Formats (see ``docs/formats.md``):
 Every reader validates what it returns (finite values, positive focal lengths,
 3x3 shapes, ``R`` a rotation) and raises :class:`~t2m.errors.CalibrationError`
 with a message that names the file and the bad key or section.
+
+Rig sanity: a file that reads as a valid calibration can still describe no
+stereo endoscope (cameras 150 deg apart, a right focal length 2.7 x the left,
+a 6 m baseline: a file in another convention, unit or of another rig). With the
+rig kind ``endoscope`` (the default) the readers refuse what
+:func:`~t2m.geometry.rig.rig_problems` finds, naming the file and the number;
+``rig="any"`` (or the environment variable ``T2M_RIG=any``, which every
+``t2m`` command honours) logs them as warnings instead, for other stereo rigs
+(EuRoC's 11 cm, a wide-baseline pair).
 """
 
 from __future__ import annotations
 
 import configparser
 import logging
+import os
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from t2m.errors import CalibrationError, InputError
-from t2m.geometry.rig import StereoCalibration, calibration_warnings, validate_calibration
+from t2m.geometry.rig import StereoCalibration, calibration_warnings, rig_problems, validate_calibration
 from t2m.io.workspace import atomic_write_text
 
 log = logging.getLogger(__name__)
+
+#: The environment variable naming the kind of rig the calibrations describe (:data:`RIG_KINDS`).
+RIG_VAR = "T2M_RIG"
+#: endoscope: what no stereo endoscope can be is refused; any: the same is a warning.
+RIG_KINDS = ("endoscope", "any")
+
+
+def rig_kind(rig: str | None = None) -> str:
+    """``rig``, else ``$T2M_RIG``, else ``"endoscope"``; anything else is an InputError naming where it came from."""
+    where = "rig" if rig is not None else RIG_VAR
+    value = rig if rig is not None else (os.environ.get(RIG_VAR, "").strip() or "endoscope")
+    if value not in RIG_KINDS:
+        raise InputError(f"{where}={value!r}: must be one of {', '.join(RIG_KINDS)} (any: no endoscope limits on "
+                         "the calibration, its problems logged as warnings)")
+    return value
+
+
+def check_rig(calib: Any, path: str | Path, rig: str | None = None) -> Any:
+    """Refuse (endoscope) or log (any) the :func:`~t2m.geometry.rig.rig_problems` of ``calib`` read from ``path``.
+
+    Raises:
+        CalibrationError: ``<path>: <the first problem> (...T2M_RIG=any...)`` for an endoscope.
+    """
+    kind = rig_kind(rig)
+    problems = rig_problems(calib)
+    if problems and kind == "endoscope":
+        more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
+        raise CalibrationError(f"{path}: {problems[0]}{more}; for a rig that is no endoscope set {RIG_VAR}=any")
+    for problem in problems:
+        log.warning("%s: %s", path, problem)
+    return calib
 
 #: Names tried, in order, when a sequence folder is searched for its calibration.
 CALIBRATION_NAMES = (
@@ -94,11 +135,12 @@ class _IniNumbers:
         return K, dist
 
 
-def read_stereomis_ini(path: str | Path) -> StereoCalibration:
+def read_stereomis_ini(path: str | Path, rig: str | None = None) -> StereoCalibration:
     """Read a StereoMIS ``StereoCalibration.ini``.
 
     Args:
         path: the ``.ini`` file.
+        rig: the rig kind of :func:`check_rig` (default ``$T2M_RIG``, else endoscope).
 
     Returns:
         The calibration; ``T`` converted from the file's millimetres to metres,
@@ -148,14 +190,13 @@ def read_stereomis_ini(path: str | Path) -> StereoCalibration:
         T=T_mm * _LENGTH_UNITS["mm"],
         source=path,
     )
-    return _warn_implausible(validate_calibration(calib, path), path)
+    return _warn_implausible(check_rig(validate_calibration(calib, path), path, rig), path)
 
 
-def _warn_implausible(calib: StereoCalibration, path: Path, skip_baseline: bool = False) -> StereoCalibration:
+def _warn_implausible(calib: StereoCalibration, path: Path) -> StereoCalibration:
     """Log :func:`~t2m.geometry.rig.calibration_warnings` naming ``path``; return ``calib``."""
     for problem in calibration_warnings(calib):
-        if not (skip_baseline and problem.startswith("baseline")):
-            log.warning("%s: %s", path, problem)
+        log.warning("%s: %s", path, problem)
     return calib
 
 
@@ -323,7 +364,7 @@ def _checked_size(size: tuple[float, float] | None, image_size: Any, path: Path)
 
 
 def read_opencv_calibration(
-    path: str | Path, units: str = "mm", image_size: tuple[int, int] | None = None
+    path: str | Path, units: str = "mm", image_size: tuple[int, int] | None = None, rig: str | None = None
 ) -> StereoCalibration:
     """Read an OpenCV FileStorage YAML/XML stereo calibration (``M1 D1 M2 D2 R T``).
 
@@ -335,14 +376,15 @@ def read_opencv_calibration(
 
     Units rule: ``T`` is in millimetres unless ``units="m"``: OpenCV stores it in
     whatever unit the calibration target was measured in, and the endoscope
-    datasets we read (SCARED, StereoMIS) use mm. A baseline under 0.5 "mm" is
-    logged as a warning that the file is probably in metres.
+    datasets we read (SCARED, StereoMIS) use mm. A baseline under 0.5 "mm" (a
+    file in metres) is one of the rig problems :func:`check_rig` refuses.
 
     Args:
         path: ``.yaml``, ``.yml`` or ``.xml`` file.
         units: ``"mm"`` or ``"m"``, the unit of ``T`` in the file.
         image_size: (width, height) px, used when the file has no size (a size
             in the file wins, and a different one is an error).
+        rig: the rig kind of :func:`check_rig` (default ``$T2M_RIG``, else endoscope).
 
     Returns:
         The calibration with ``T`` in metres.
@@ -364,10 +406,6 @@ def read_opencv_calibration(
         fs.release()
     size = _checked_size(size, image_size, path)
     T = arrays["T"].reshape(3) * _LENGTH_UNITS[units]
-    small = units == "mm" and np.linalg.norm(T) < 0.5e-3
-    if small:
-        log.warning("%s: baseline %.3g mm is implausibly small; is T in metres? (pass units='m')", path,
-                    1e3 * np.linalg.norm(T))
     calib = StereoCalibration(
         image_size=size,
         K_left=arrays["M1"].reshape(3, 3),
@@ -378,7 +416,7 @@ def read_opencv_calibration(
         T=T,
         source=path,
     )
-    return _warn_implausible(validate_calibration(calib, path), path, skip_baseline=small)
+    return _warn_implausible(check_rig(validate_calibration(calib, path), path, rig), path)
 
 
 def write_opencv_calibration(path: str | Path, calib: StereoCalibration, units: str = "mm") -> None:
@@ -409,7 +447,7 @@ def write_opencv_calibration(path: str | Path, calib: StereoCalibration, units: 
 
 
 def read_calibration(
-    path: str | Path, units: str = "mm", image_size: tuple[int, int] | None = None
+    path: str | Path, units: str = "mm", image_size: tuple[int, int] | None = None, rig: str | None = None
 ) -> StereoCalibration:
     """Read a stereo calibration in any supported format.
 
@@ -421,23 +459,26 @@ def read_calibration(
         path: the calibration file.
         units: unit of ``T`` in an OpenCV file (see :func:`read_opencv_calibration`).
         image_size: (width, height) fallback for an OpenCV file without a size.
+        rig: ``"endoscope"`` (refuse what no stereo endoscope can be) or ``"any"`` (warn);
+            default ``$T2M_RIG``, else endoscope (:func:`check_rig`).
 
     Raises:
-        CalibrationError: missing file, unknown format, or any reader error.
+        CalibrationError: missing file, unknown format, any reader error, or (endoscope) a rig
+            problem (:func:`~t2m.geometry.rig.rig_problems`).
     """
     path = Path(path)
     if not path.is_file():
         raise CalibrationError(f"{path}: calibration file not found")
     ext = path.suffix.lower()
     if ext == ".ini":
-        return read_stereomis_ini(path)
+        return read_stereomis_ini(path, rig=rig)
     if ext in (".yaml", ".yml", ".xml"):
-        return read_opencv_calibration(path, units=units, image_size=image_size)
+        return read_opencv_calibration(path, units=units, image_size=image_size, rig=rig)
     head = path.read_bytes()[:4096].decode("utf-8", errors="replace")
     if "[StereoLeft]" in head or "[StereoRight]" in head:
-        return read_stereomis_ini(path)
+        return read_stereomis_ini(path, rig=rig)
     if head.lstrip().startswith(("%YAML", "<?xml", "<opencv_storage")):
-        return read_opencv_calibration(path, units=units, image_size=image_size)
+        return read_opencv_calibration(path, units=units, image_size=image_size, rig=rig)
     raise CalibrationError(
         f"{path}: unknown calibration format (expected a StereoMIS .ini or an OpenCV FileStorage .yaml/.xml)"
     )

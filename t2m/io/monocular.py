@@ -40,6 +40,7 @@ import yaml
 
 from t2m.errors import CalibrationError, SequenceError
 from t2m.geometry.rig import Frame, MonoCalibration, validate_mono_calibration
+from t2m.io.calibration import check_rig
 from t2m.io.sources import (IMAGE_EXTENSIONS, VIDEO_EXTENSIONS, FrameSource, _find_video, _mask_paths,
                             _to_rgb_float, native_image_size, natural_key, read_image_rgb)
 
@@ -137,7 +138,8 @@ def read_mono_calibration(path: str | Path, image_size: tuple[int, int] | None =
         image_size: (width, height) for an OpenCV file without a size.
 
     Raises:
-        CalibrationError: a missing file, an unknown format, a missing key or node, bad values.
+        CalibrationError: a missing file, an unknown format, a missing key or node, bad values, a pixel
+            aspect ratio no camera has (:func:`~t2m.io.calibration.check_rig`; ``T2M_RIG=any``: a warning).
     """
     path = Path(path)
     if not path.is_file():
@@ -160,7 +162,7 @@ def read_mono_calibration(path: str | Path, image_size: tuple[int, int] | None =
     else:
         raise CalibrationError(f"{path}: unknown calibration format (expected a StereoMIS .ini, an OpenCV "
                                "FileStorage .yaml/.xml or a t2m camera .yaml)")
-    return validate_mono_calibration(calib, path), stereo
+    return check_rig(validate_mono_calibration(calib, path), path), stereo
 
 
 def write_mono_calibration(path: str | Path, calib: MonoCalibration) -> None:

@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
 
-from t2m.errors import CalibrationError
+from t2m.errors import CalibrationError, InputError
 from t2m.geometry.rig import make_calibration
 from t2m.io.calibration import (
     find_calibration,
@@ -144,7 +145,10 @@ def test_opencv_size_sequence_and_units(tmp_path: Path):
     c = read_opencv_calibration(path, units="m")
     assert c.image_size == (64, 48) and c.baseline == pytest.approx(0.005, rel=1e-12)
     assert c.looks_rectified
-    assert read_opencv_calibration(path, units="mm").baseline == pytest.approx(5e-6, rel=1e-12)
+    # the same file read in mm: a 0.005 mm baseline, no endoscope's (issue 35.3: refused, was a warning)
+    with pytest.raises(CalibrationError, match=r"baseline 0.005 mm is outside 0.5..50 mm.*\(is T in mm\?\)"):
+        read_opencv_calibration(path, units="mm")
+    assert read_opencv_calibration(path, units="mm", rig="any").baseline == pytest.approx(5e-6, rel=1e-12)
 
 
 def test_opencv_without_size_takes_the_given_size(tmp_path: Path):
@@ -220,8 +224,6 @@ def test_summary_values(tmp_path: Path, kit):
     "fx, baseline, warned",
     [
         (50.0, 0.004, []),
-        (50.0, 5000.0, ["baseline 5e+06 mm is implausible for an endoscope (0.5..50 mm)"]),
-        (50.0, 0.0001, ["baseline 0.1 mm is implausible"]),
         (5000.0, 0.004, ["K_left: fx = 5000 px gives a 0.733 deg field of view", "K_right: fx = 5000 px"]),
     ],
 )
@@ -237,13 +239,83 @@ def test_implausible_rigs_are_warned_about_naming_the_file(tmp_path: Path, caplo
         assert m.startswith(f"{path}: ") and fragment in m, m
 
 
-def test_opencv_reader_warns_on_a_large_baseline(tmp_path: Path, caplog):
+def _rig(R=np.eye(3), fx=(500.0, 500.0), fy=(500.0, 500.0), baseline=0.005) -> object:
+    """A 640x480 rig; ``fx``/``fy``: (left, right) px; ``baseline`` m along -x turned by ``R``."""
+    c = make_calibration((640, 480), fx=500.0, baseline=baseline)
+    K_left, K_right = c.K_left.copy(), c.K_right.copy()
+    K_left[0, 0], K_right[0, 0], K_left[1, 1], K_right[1, 1] = fx[0], fx[1], fy[0], fy[1]
+    return replace(c, K_left=K_left, K_right=K_right, R=np.asarray(R, float), T=np.asarray(R) @ c.T)
+
+
+def _rot_y(deg: float) -> np.ndarray:
+    a = np.radians(deg)
+    return np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+
+
+@pytest.mark.parametrize("ext", [".ini", ".yaml"])
+@pytest.mark.parametrize("calib, message", [
+    # the da Vinci file of issue 35.3: 150 deg apart, right focal length 2.7 x the left, 6 m baseline
+    (_rig(_rot_y(150.0), fx=(1000.0, 2700.0), fy=(1000.0, 2700.0), baseline=6.0),
+     r"R turns the right camera 150 deg from the left, more than the 30 deg .* \(and 2 more\)"),
+    (_rig(_rot_y(150.0), fx=(1000.0, 2700.0), fy=(1000.0, 2700.0), baseline=0.006),  # the baseline / 1000
+     r"R turns the right camera 150 deg"),
+    (_rig(fx=(1000.0, 2700.0), fy=(1000.0, 2700.0)), r"the right camera's fx \(2700 px\) is 2.7 x the left's"),
+    (_rig(fx=(500.0, 500.0), fy=(5000.0, 5000.0)), r"K_left: fx / fy = 500 / 5000 = 0.1, no camera's pixels"),
+    (_rig(baseline=6.0), r"baseline 6000 mm is outside 0.5..50 mm"),
+    (_rig(baseline=0.0001), r"baseline 0.1 mm is outside 0.5..50 mm"),
+])
+def test_what_no_stereo_endoscope_can_be_is_refused_naming_file_and_number(tmp_path, monkeypatch, ext, calib,
+                                                                           message):
+    monkeypatch.delenv("T2M_RIG", raising=False)
+    path = tmp_path / f"calib{ext}"
+    (write_stereomis_ini if ext == ".ini" else write_opencv_calibration)(path, calib)
+    with pytest.raises(CalibrationError, match=rf"^{str(path)}: {message}.*; for a rig that is no endoscope set "
+                                               r"T2M_RIG=any$"):
+        read_calibration(path)
+
+
+@pytest.mark.parametrize("calib", [_rig(_rot_y(40.0)), _rig(baseline=0.11), _rig(fx=(500.0, 800.0)),
+                                   _rig(fy=(250.0, 250.0), fx=(700.0, 700.0))])
+def test_other_rigs_read_with_warnings_under_t2m_rig_any(tmp_path, monkeypatch, caplog, calib):
     path = tmp_path / "calib.yaml"
-    write_opencv_calibration(path, make_calibration((64, 48), fx=50.0, baseline=0.2))
+    write_opencv_calibration(path, calib)
+    with pytest.raises(CalibrationError):
+        read_calibration(path, rig="endoscope")
+    monkeypatch.setenv("T2M_RIG", "any")
     with caplog.at_level("WARNING", logger="t2m.io.calibration"):
-        read_opencv_calibration(path)
-    assert [r.getMessage() for r in caplog.records] == [
-        f"{path}: baseline 200 mm is implausible for an endoscope (0.5..50 mm); is T in the file's unit (mm)?"]
+        c = read_calibration(path)
+    np.testing.assert_allclose(c.R, calib.R, atol=1e-9)
+    warned = [r.getMessage() for r in caplog.records]
+    assert warned and all(m.startswith(f"{path}: ") for m in warned), warned
+
+
+def test_limits_hold_just_inside_and_a_bad_rig_kind_is_named(tmp_path, monkeypatch):
+    monkeypatch.delenv("T2M_RIG", raising=False)
+    path = tmp_path / "calib.yaml"
+    # toed in 25 deg, lenses 1.4 x apart, half-height fields (fx / fy = 2), 0.6 and 45 mm: all an endoscope may be
+    for c in (_rig(_rot_y(25.0)), _rig(fx=(500.0, 700.0), fy=(500.0, 700.0)), _rig(fy=(250.0, 250.0)),
+              _rig(baseline=0.0006), _rig(baseline=0.045)):
+        write_opencv_calibration(path, c)
+        read_calibration(path)
+    monkeypatch.setenv("T2M_RIG", "wide")
+    with pytest.raises(InputError, match=r"^T2M_RIG='wide': must be one of endoscope, any"):
+        read_calibration(path)
+
+
+def test_t2m_info_refuses_a_nonsense_calibration(tmp_path, monkeypatch, capsys):
+    from t2m.cli.main import main
+    from t2m.config import SynthConfig
+    from t2m.synthetic import write_sequence
+
+    monkeypatch.delenv("T2M_RIG", raising=False)
+    seq = tmp_path / "seq"
+    write_sequence(SynthConfig(frames=2, width=64, height=48, pngs=True), seq, progress=False)
+    (seq / "StereoCalibration.ini").unlink()
+    write_stereomis_ini(seq / "StereoCalibration.ini", replace(_rig(_rot_y(150.0)), image_size=(64, 48)))
+    assert main(["info", str(seq)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"t2m: error: {seq / 'StereoCalibration.ini'}: R turns the right camera 150 deg from the left, "
+                   "more than the 30 deg of any stereo endoscope; for a rig that is no endoscope set T2M_RIG=any"]
 
 
 def test_an_absurd_focal_length_is_an_error_naming_the_file(tmp_path: Path, kit):
@@ -251,3 +323,17 @@ def test_an_absurd_focal_length_is_an_error_naming_the_file(tmp_path: Path, kit)
     path = kit.write_ini(tmp_path / "calib.ini", override={("StereoLeft", "fc_x"): "1e300"})
     with pytest.raises(CalibrationError, match=rf"^{str(path)}: K_left: focal length fx=1e\+300.*implausible"):
         read_stereomis_ini(path)
+
+
+def test_the_monocular_reader_refuses_pixels_far_from_square(tmp_path, monkeypatch):
+    from t2m.geometry.rig import MonoCalibration
+    from t2m.io.monocular import read_mono_calibration, write_mono_calibration
+
+    monkeypatch.delenv("T2M_RIG", raising=False)
+    path = tmp_path / "camera.yaml"
+    write_mono_calibration(path, MonoCalibration((64, 48), np.array([[50.0, 0, 32], [0, 500.0, 24], [0, 0, 1]]),
+                                                 np.zeros(0)))
+    with pytest.raises(CalibrationError, match=rf"^{str(path)}: K: fx / fy = 50 / 500 = 0.1"):
+        read_mono_calibration(path)
+    monkeypatch.setenv("T2M_RIG", "any")
+    assert read_mono_calibration(path)[0].K[1, 1] == 500.0

@@ -52,7 +52,7 @@ def test_save_load_and_open_rectified(tmp_path: Path):
         assert rs.calibration.looks_rectified
     # a stale workspace: the sequence's calibration changed since `t2m rectify`
     ini = tmp_path / "seq" / "StereoCalibration.ini"
-    ini.write_text(ini.read_text().replace("fc_x=", "fc_x=1", 1))
+    ini.write_text(ini.read_text().replace("cc_x=", "cc_x=1", 1))
     with pytest.raises(InputError, match="differs from the one recorded"):
         open_rectified(tmp_path / "ws")
 
