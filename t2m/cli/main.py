@@ -3,10 +3,15 @@
 Each stage lives in its own module under ``t2m/cli`` with two functions,
 ``add_parser(subparsers)`` and ``run(args) -> int``; this module only wires them
 up and turns a :class:`~t2m.errors.T2MError` (and an argparse usage error) into
-one line ``t2m: error: ...`` and exit code 2. Ctrl-C (SIGINT) exits 130 and
-SIGTERM (``timeout``, ``docker stop``, SLURM) 143, each with one line and after
-the same clean-up: SIGTERM is raised as :class:`Terminated`, a KeyboardInterrupt,
-so every ``finally`` / ``with`` block runs as it does for Ctrl-C.
+one line ``t2m: error: ...`` and exit code 2. Ctrl-C (SIGINT) exits 130,
+SIGTERM (``timeout``, ``docker stop``, SLURM) 143 and SIGHUP (the terminal
+closed) 129, each with one line and after the same clean-up: SIGTERM and SIGHUP
+are raised as :class:`Terminated`, a KeyboardInterrupt, so every ``finally`` /
+``with`` block runs as it does for Ctrl-C. A native library that puts its own
+handler on them is undone where it is imported (:mod:`t2m.signals`); an
+interrupt that a library's import turned into another exception (pybind11
+modules raise ``ImportError: initialization failed`` from it) still exits as
+the interrupt.
 """
 
 from __future__ import annotations
@@ -29,10 +34,16 @@ STAGES = ("synth", "info", "rectify", "depth", "track", "gate", "odometry", "gra
 EXIT_USAGE = 2
 EXIT_SIGINT = 128 + signal.SIGINT  # 130
 EXIT_SIGTERM = 128 + signal.SIGTERM  # 143
+#: The signals raised as :class:`Terminated` (SIGHUP where the platform has it).
+TERMINATING = tuple(s for s in (signal.SIGTERM, getattr(signal, "SIGHUP", None)) if s is not None)
 
 
 class Terminated(KeyboardInterrupt):
-    """SIGTERM, raised where the program is, so that clean-up runs as for Ctrl-C."""
+    """SIGTERM or SIGHUP, raised where the program is, so that clean-up runs as for Ctrl-C."""
+
+    def __init__(self, signum: int = signal.SIGTERM):
+        super().__init__(signum)
+        self.signum = int(signum)
 
 
 class ArgumentParser(argparse.ArgumentParser):
@@ -45,7 +56,27 @@ class ArgumentParser(argparse.ArgumentParser):
 
 
 def _raise_terminated(signum: int, frame: Any) -> None:
-    raise Terminated()
+    raise Terminated(signum)
+
+
+def _interrupt_in(exc: BaseException) -> KeyboardInterrupt | None:
+    """The KeyboardInterrupt (or :class:`Terminated`) ``exc`` was raised from or during, if any."""
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        if isinstance(exc, KeyboardInterrupt):
+            return exc
+        seen.add(id(exc))
+        exc = exc.__cause__ or exc.__context__
+    return None
+
+
+def _stopped(stop: KeyboardInterrupt) -> int:
+    """The one line and exit code of a stop: Ctrl-C 130, SIGTERM 143, SIGHUP 129."""
+    if isinstance(stop, Terminated):
+        print(f"t2m: terminated ({signal.Signals(stop.signum).name})", file=sys.stderr)
+        return 128 + stop.signum
+    print("t2m: interrupted", file=sys.stderr)
+    return EXIT_SIGINT
 
 
 def add_common(parser: argparse.ArgumentParser) -> None:
@@ -85,18 +116,20 @@ def setup_logging(verbose: bool = False, quiet: bool = False) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Parse ``argv``, run the stage; T2MError -> exit 2, Ctrl-C -> 130, SIGTERM -> 143 (one line each)."""
-    previous = signal.signal(signal.SIGTERM, _raise_terminated)
+    """Parse ``argv``, run the stage; T2MError -> exit 2, Ctrl-C -> 130, SIGTERM -> 143, SIGHUP -> 129."""
+    previous = {s: signal.signal(s, _raise_terminated) for s in TERMINATING}
     try:
         return _main(argv)
-    except Terminated:
-        print("t2m: terminated (SIGTERM)", file=sys.stderr)
-        return EXIT_SIGTERM
-    except KeyboardInterrupt:  # also while the parser is built (imports) or the arguments parsed
-        print("t2m: interrupted", file=sys.stderr)
-        return EXIT_SIGINT
+    except KeyboardInterrupt as stop:  # also while the parser is built (imports) or the arguments parsed
+        return _stopped(stop)
+    except Exception as exc:
+        stop = _interrupt_in(exc)  # an interrupt a library's import or clean-up turned into its own error
+        if stop is None:
+            raise
+        return _stopped(stop)
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        for s, handler in previous.items():
+            signal.signal(s, handler)
 
 
 def _main(argv: list[str] | None) -> int:

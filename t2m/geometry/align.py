@@ -349,7 +349,9 @@ def _ransac_hypothesis(src: np.ndarray, dst: np.ndarray, cand: np.ndarray, conf:
 def _pycolmap_hypothesis(src: np.ndarray, dst: np.ndarray, cand: np.ndarray, threshold: float,
                          max_iterations: int, confidence_level: float,
                          rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, int]:
-    import pycolmap
+    from t2m.signals import import_native
+
+    pycolmap = import_native("pycolmap")  # its glog handler off SIGTERM
 
     opts = pycolmap.RANSACOptions()
     opts.max_error = float(threshold)

@@ -98,7 +98,9 @@ def _check_colours(points_rgb: Any, P: np.ndarray, fn: str) -> np.ndarray:
 def build_reconstruction(K: Any, width: int, height: int, T_w_c: Any, image_names: Sequence[str],
                          points_xyz: Any, points_rgb: Any = None):
     """The ``pycolmap.Reconstruction`` that :func:`write_colmap_model` writes (same arguments)."""
-    import pycolmap
+    from t2m.signals import import_native
+
+    pycolmap = import_native("pycolmap")  # its glog handler off SIGTERM
 
     K, T, P, C = _check_inputs(K, width, height, T_w_c, image_names, points_xyz, points_rgb)
     rec = pycolmap.Reconstruction()
@@ -187,7 +189,9 @@ def read_colmap_model(model_dir: str | Path) -> dict[str, Any]:
     Raises:
         InputError: the folder does not hold a model with exactly one camera.
     """
-    import pycolmap
+    from t2m.signals import import_native
+
+    pycolmap = import_native("pycolmap")  # its glog handler off SIGTERM
 
     path = Path(model_dir)
     if not path.is_dir():
