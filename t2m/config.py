@@ -458,6 +458,7 @@ class Config:
 
 INT32_MAX = 2**31 - 1  # every int field must fit the int32 that OpenCV / torch / GTSAM take
 MAX_IMAGE_SIDE = 8192  # px; also the bound of ``--size`` (t2m/cli/common.py)
+MIN_IMAGE_SIDE = 16  # px, the lower bound of ``--size``: below this no SGBM block, LK window or seeding cell fits
 MAX_ITERATIONS = 100_000  # per-frame iteration counts above this would not finish
 
 

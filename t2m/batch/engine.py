@@ -98,16 +98,9 @@ class BatchResult:
 
 
 def _options_for(manifest: Manifest, opts: BatchOptions) -> Manifest:
-    if not opts.extra_overrides and opts.config is None:
-        return manifest
-    from dataclasses import replace
+    from t2m.batch.manifest import with_options
 
-    from t2m.batch.manifest import _check
-
-    m = replace(manifest, overrides=manifest.overrides + tuple(opts.extra_overrides),
-                config=opts.config if opts.config is not None else manifest.config)
-    _check(m)
-    return m
+    return with_options(manifest, opts.extra_overrides, opts.config)
 
 
 def cell_spec(cell: Cell, out: Path, threads: int, device: str) -> dict[str, Any]:

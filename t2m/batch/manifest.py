@@ -31,14 +31,16 @@ from __future__ import annotations
 import hashlib
 import json
 import re
+import string
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
+from t2m.config import MAX_IMAGE_SIDE, MIN_IMAGE_SIDE
 from t2m.errors import InputError
 
 __all__ = ["PRIOR_LEVELS", "SequenceSpec", "SettingSpec", "Manifest", "Cell", "parse_manifest", "load_manifest",
-           "plan_cells"]
+           "plan_cells", "with_options"]
 
 #: Prior levels: no prior, the prior as given, or perturbed as `t2m perturb --level light|heavy` (seeded).
 PRIOR_LEVELS = ("none", "clean", "light", "heavy")
@@ -126,13 +128,21 @@ def _str_list(value: Any, where: str) -> tuple[str, ...]:
     return tuple(v.strip() for v in value)
 
 
+def _placeholders_ok(value: str) -> bool:
+    """Every ``{...}`` of ``value`` is ``{seed}`` itself (``{{`` / ``}}`` are braces): one folder per seed."""
+    try:
+        fields = [(name, spec, conv) for _, name, spec, conv in string.Formatter().parse(value) if name is not None]
+    except ValueError:  # an unmatched brace
+        return False
+    return all(f == ("seed", "", None) for f in fields)
+
+
 def _path(value: Any, base: Path, where: str) -> str:
     if not isinstance(value, str) or not value.strip():
         raise _err(where, f"expected a non-empty path, got {value!r}")
-    try:
-        value.format(seed=0)
-    except (KeyError, IndexError, ValueError):
-        raise _err(where, f"{value!r}: the only placeholder a path may hold is {{seed}}") from None
+    if not _placeholders_ok(value):
+        raise _err(where, f"{value!r}: the only placeholder a path may hold is {{seed}} (no index, attribute or "
+                          "format: each seed must get its own path)")
     p = Path(value.strip()).expanduser()
     return str(p if p.is_absolute() else (base / p).absolute())
 
@@ -175,6 +185,9 @@ def _sequence(item: Any, base: Path, where: str) -> SequenceSpec:
     size = item.get("size")
     if size is not None and not (isinstance(size, str) and _SIZE.match(size.strip())):
         raise _err(f"{where}.size", f"expected WIDTHxHEIGHT, e.g. 320x256, got {size!r}")
+    if size is not None and not all(MIN_IMAGE_SIDE <= int(v) <= MAX_IMAGE_SIDE for v in size.strip().split("x")):
+        raise _err(f"{where}.size", f"{size!r}: width and height must be {MIN_IMAGE_SIDE}..{MAX_IMAGE_SIDE} px "
+                                    "(as `t2m run --size`)")
     opt = {k: _path(item[k], base, f"{where}.{k}") for k in ("prior", "gt") if item.get(k) is not None}
     return SequenceSpec(name=name, path=path, size=size.strip() if size else None, **opt)
 
@@ -257,12 +270,24 @@ def _check(m: Manifest) -> None:
         if levels and seq.prior is None and seq.gt is None:
             raise _err(f"{m.source}: sequence {seq.name}", f"prior level(s) {', '.join(levels)} need its "
                        "`prior:` (or `gt:`) to start from")
+    # The seed enters a configuration only through seed_keys, and every key's limits are a range with
+    # an optional parity (t2m.config.Limit): the lowest, the highest, an even and an odd seed stand for
+    # all of them (100 000 seeds: at most four loads a setting).
+    seeds = _representative_seeds(m.seeds) if m.seed_keys else [m.seeds[0]]
     for s in m.settings:
-        for seed in m.seeds:
+        for seed in seeds:
             try:
                 load_config(m.config, _overrides(m, s, seed))
             except ConfigError as exc:
                 raise _err(f"{m.source}: setting {s.name}", str(exc)) from None
+
+
+def _representative_seeds(seeds: tuple[int, ...]) -> list[int]:
+    """The lowest, the highest, the first even and the first odd of ``seeds``."""
+    picks = {min(seeds), max(seeds)}
+    for parity in (0, 1):
+        picks.update(next(([s] for s in seeds if s % 2 == parity), []))
+    return sorted(picks)
 
 
 def _label(setting: str, prior: str) -> str:
@@ -278,6 +303,27 @@ def load_manifest(path: str | Path) -> Manifest:
     from t2m.io.batch import read_manifest
 
     return parse_manifest(read_manifest(path), source=path)
+
+
+def with_options(m: Manifest, overrides: tuple[str, ...] | list[str] = (), config: str | Path | None = None
+                 ) -> Manifest:
+    """The manifest under the command line's ``--set`` (after its own) and ``--config`` (instead of its own).
+
+    What ``t2m batch`` runs and what ``t2m batch --plan`` lists are the cells of this manifest, so a
+    cell is "done" in the plan exactly when the batch would skip it.
+
+    Raises:
+        InputError: naming the manifest and the setting: an unknown key, a bad value, a missing
+            ``--config`` file (each cell's configuration is loaded as ``t2m run`` would).
+    """
+    if not overrides and config is None:
+        return m
+    from dataclasses import replace
+
+    m = replace(m, overrides=m.overrides + tuple(overrides),
+                config=str(config) if config is not None else m.config)
+    _check(m)
+    return m
 
 
 def plan_cells(m: Manifest) -> list[Cell]:

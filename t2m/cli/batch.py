@@ -74,13 +74,14 @@ def _hms(sec: float) -> str:
     return f"{sec // 3600}:{sec // 60 % 60:02d}:{sec % 60:02d}" if sec >= 3600 else f"{sec // 60}:{sec % 60:02d}"
 
 
-def _plan(manifest: Any, out: str) -> int:
+def _plan(manifest: Any, args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from t2m.batch.cell import cell_done
-    from t2m.batch.manifest import plan_cells
+    from t2m.batch.manifest import plan_cells, with_options
 
-    cells = plan_cells(manifest)
+    out = args.out
+    cells = plan_cells(with_options(manifest, getattr(args, "overrides", []) or [], getattr(args, "config", None)))
     for c in cells:
         done = cell_done(c.workspace(Path(out).absolute()), c.fingerprint(), c.gt is not None)
         print(f"{'done   ' if done else 'to run '} {c.key}")
@@ -94,7 +95,7 @@ def run(args: argparse.Namespace) -> int:
 
     manifest = load_manifest(args.manifest)
     if args.plan:
-        return _plan(manifest, args.out)
+        return _plan(manifest, args)
     opts = BatchOptions(address=args.address, device=args.device, cpus_per_cell=args.cpus_per_cell,
                         retries=args.retries, python=[args.python] if args.python else None,
                         num_cpus=args.num_cpus, extra_overrides=tuple(getattr(args, "overrides", []) or []),

@@ -10,11 +10,10 @@ import sys
 from pathlib import Path
 from typing import Any, Iterator
 
-from t2m.config import MAX_IMAGE_SIDE, Config, load_config
+from t2m.config import MAX_IMAGE_SIDE, MIN_IMAGE_SIDE, Config, load_config
 from t2m.errors import InputError
 
 _SIZE_RE = re.compile(r"^\s*(\d{1,9})\s*[xX]\s*(\d{1,9})\s*$")
-MIN_IMAGE_SIDE = 16  # px: below this no SGBM block, LK window or seeding cell fits
 
 # Path arguments that must not be empty (``Path("")`` is the current folder): dest -> how the CLI names it.
 PATH_ARGS = {"data": "DATA", "ws": "WS", "poses": "POSES", "out": "--out", "gt": "--gt", "prior": "--prior",

@@ -25,13 +25,42 @@ RESULTS_STEM = "results"
 CELL_LOG = "batch.log"
 
 
+class _DuplicateKey(yaml.YAMLError):
+    def __init__(self, key: Any, line: int):
+        super().__init__(f"duplicate key {key!r}")
+        self.key, self.line = key, line
+
+
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """PyYAML's safe loader refusing a key given twice in one mapping (it keeps the last one silently)."""
+
+    def construct_mapping(self, node: Any, deep: bool = False) -> dict:
+        seen = set()
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=deep)
+            try:
+                repeated = key in seen
+            except TypeError:  # an unhashable key: the base class reports it
+                break
+            if repeated:
+                raise _DuplicateKey(key, key_node.start_mark.line + 1)
+            seen.add(key)
+        return super().construct_mapping(node, deep=deep)
+
+
 def read_manifest(path: str | Path) -> dict[str, Any]:
-    """The parsed manifest, a YAML mapping; an InputError naming the file (and the line) otherwise."""
+    """The parsed manifest, a YAML mapping; an InputError naming the file (and the line) otherwise.
+
+    A key given twice in one mapping (two ``settings:`` blocks, a setting named twice) is an
+    error naming it and its line: YAML parsers keep the last one and drop the rest silently.
+    """
     p = Path(path)
     if not p.is_file():
         raise InputError(f"{p}: manifest not found" if not p.exists() else f"{p}: is not a file")
     try:
-        data = yaml.safe_load(p.read_bytes().decode("utf-8-sig"))
+        data = yaml.load(p.read_bytes().decode("utf-8-sig"), Loader=_UniqueKeyLoader)  # noqa: S506 (a SafeLoader)
+    except _DuplicateKey as exc:
+        raise InputError(f"{p}: key {exc.key!r} given twice (line {exc.line}); each key once") from None
     except UnicodeDecodeError as exc:
         raise InputError(f"{p}: not UTF-8 text (byte {exc.start}); a manifest is a YAML text file") from None
     except yaml.YAMLError as exc:
