@@ -46,6 +46,10 @@ def run(args: argparse.Namespace) -> int:
     cfg = workspace_config(args, ws)
     out = Path(args.out) if args.out else ws / "render"
     video = None if args.video is None else (Path(args.video) if args.video else out / "video.mp4")
+    if video is not None:
+        from t2m.io.workspace import check_output_file
+
+        check_output_file(video, "--video")  # before the frames are rendered, not after
     with locked_workspace(ws) if inside(out, ws) else contextlib.nullcontext():
         done = render_workspace(ws, cfg, frames=args.frame, pose=args.pose, out=out, video=video, data=args.data,
                                 progress=show_progress(cfg, args))

@@ -41,7 +41,7 @@ import yaml
 from t2m.errors import CalibrationError, SequenceError
 from t2m.geometry.rig import Frame, MonoCalibration, validate_mono_calibration
 from t2m.io.calibration import check_rig
-from t2m.io.sources import (IMAGE_EXTENSIONS, VIDEO_EXTENSIONS, FrameSource, _find_video, _mask_paths,
+from t2m.io.sources import (IMAGE_EXTENSIONS, VIDEO_EXTENSIONS, FrameSource, _find_video, _mask_paths, list_folder,
                             _to_rgb_float, native_image_size, natural_key, read_image_rgb)
 
 __all__ = ["MONO_CALIBRATION_NAMES", "read_mono_calibration", "write_mono_calibration", "find_mono_calibration",
@@ -281,13 +281,13 @@ class MonoVideoSource(_MonoSource):
 def _left_images(path: Path) -> tuple[Path, list[Path]] | None:
     """(folder, left image files) of a ``left/`` folder or StereoMIS ``video_frames/``, or None."""
     if (path / "left").is_dir():
-        imgs = sorted((p for p in (path / "left").iterdir() if p.is_file() and p.suffix.lower() in IMAGE_EXTENSIONS),
+        imgs = sorted((p for p in list_folder(path / "left") if p.is_file() and p.suffix.lower() in IMAGE_EXTENSIONS),
                       key=natural_key)
         if not imgs:
             raise SequenceError(f"{path / 'left'}: no images found")
         return path, imgs
     if (path / "video_frames").is_dir():
-        imgs = [p for p in (path / "video_frames").iterdir()
+        imgs = [p for p in list_folder(path / "video_frames")
                 if p.suffix.lower() in IMAGE_EXTENSIONS and p.stem[:-1].isdigit() and p.stem.endswith("l")]
         if not imgs:
             raise SequenceError(f"{path / 'video_frames'}: no NNNNNNl.png left frames found")

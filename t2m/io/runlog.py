@@ -106,8 +106,10 @@ def workspace_log(ws: str | Path, command: str) -> Iterator[Path]:
     out = _Tee(sys.stdout, log.getChild("stdout"))
     old_stdout, sys.stdout = sys.stdout, out
     log.debug("%s (t2m %s, Python %s)", command, __version__, sys.version.split()[0])
+    failed = True
     try:
         yield path
+        failed = False
     except T2MError as exc:
         log.error("t2m: error: %s", exc)
         raise
@@ -119,7 +121,12 @@ def workspace_log(ws: str | Path, command: str) -> Iterator[Path]:
         sys.stdout = old_stdout
         root.removeHandler(handler)
         log.removeHandler(handler)
-        handler.close()
-        root.setLevel(old_level)
-        for h in pinned:
-            h.setLevel(logging.NOTSET)
+        try:
+            handler.close()  # flushes: a full disk fails here
+        except OSError as exc:
+            if not failed:  # else the error already on its way is the one to report
+                raise InputError(f"{path}: cannot write the run log ({exc.strerror or exc})") from None
+        finally:
+            root.setLevel(old_level)
+            for h in pinned:
+                h.setLevel(logging.NOTSET)

@@ -42,6 +42,14 @@ _FRAME_RE = re.compile(r"^(\d+)([lr])$")
 _DIGITS = re.compile(r"(\d+)")
 
 
+def list_folder(folder: Path) -> list[Path]:
+    """The entries of ``folder``; a SequenceError naming it when it cannot be listed (no read permission, I/O error)."""
+    try:
+        return list(Path(folder).iterdir())
+    except OSError as exc:
+        raise SequenceError(f"{folder}: cannot list this folder ({exc.strerror or exc})") from None
+
+
 def natural_key(path: Path) -> tuple:
     """Sort key of a file name with its digit runs compared as numbers: frame2 < frame10 (unpadded names).
 
@@ -456,7 +464,7 @@ class StereoMISFramesSource(_PairedFilesSource):
     def find_pairs(folder: Path) -> list[tuple[Path, Path]]:
         """(left, right) paths of ``folder/NNNNNNl.<ext>`` + ``NNNNNNr.<ext>``, by frame number."""
         views: dict[str, dict[str, Path]] = {"l": {}, "r": {}}
-        for p in sorted(folder.iterdir()):
+        for p in sorted(list_folder(folder)):
             if p.suffix.lower() not in IMAGE_EXTENSIONS:
                 continue
             m = _FRAME_RE.match(p.stem)
@@ -510,7 +518,7 @@ class FolderSource(_PairedFilesSource):
             d = folder / side
             if not d.is_dir():
                 raise SequenceError(f"{d}: folder not found")
-            lists[side] = sorted((p for p in d.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_EXTENSIONS),
+            lists[side] = sorted((p for p in list_folder(d) if p.is_file() and p.suffix.lower() in IMAGE_EXTENSIONS),
                                  key=natural_key)
             if not lists[side]:
                 raise SequenceError(f"{d}: no images found")
@@ -538,7 +546,7 @@ def _mask_paths(masks_dir: Path, names: list[str]) -> list[Path]:
 
 
 def _find_video(folder: Path) -> Path | None:
-    videos = sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in VIDEO_EXTENSIONS)
+    videos = sorted(p for p in list_folder(folder) if p.is_file() and p.suffix.lower() in VIDEO_EXTENSIONS)
     if not videos:
         return None
     named = [p for p in videos if p.stem == folder.name]

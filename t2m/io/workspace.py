@@ -50,6 +50,34 @@ def _file_mode() -> int:
     return 0o666 & ~mask
 
 
+def check_output_file(path: str | Path, option: str) -> Path:
+    """Refuse an output file that cannot be written, before any work starts; returns it as a Path.
+
+    The nearest existing folder above it must be a folder (``afile/out.rrd`` is refused) in which a
+    file can be created: a temporary file is made and removed there, which finds a read-only file
+    system or a missing permission as the real write would (and, unlike ``os.access``, for root too).
+
+    Raises:
+        InputError: ``<option> <path>: <problem>``.
+    """
+    path = Path(path)
+    if path.is_dir():
+        raise InputError(f"{option} {path}: is a folder; name a file")
+    for parent in path.parents:
+        if not parent.exists():
+            continue
+        if not parent.is_dir():
+            raise InputError(f"{option} {path}: {parent} is a file, not a folder")
+        try:
+            fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=parent)
+            os.close(fd)
+            os.unlink(tmp)
+        except OSError as exc:
+            raise InputError(f"{option} {path}: cannot write in {parent} ({exc.strerror or exc})") from None
+        break
+    return path
+
+
 def _mkdir(folder: Path) -> None:
     try:
         folder.mkdir(parents=True, exist_ok=True)
@@ -324,9 +352,13 @@ class WorkspaceLock:
     def _claim(self, previous: int | None) -> None:
         if previous is not None and previous != os.getpid():
             log.info("%s: stale lock of pid %d (no longer running) taken over", self.path, previous)
-        os.ftruncate(self._fd, 0)
-        os.write(self._fd, f"{os.getpid()}\n".encode())
-        os.fsync(self._fd)
+        try:
+            os.ftruncate(self._fd, 0)
+            os.write(self._fd, f"{os.getpid()}\n".encode())
+            os.fsync(self._fd)
+        except OSError as exc:  # a full disk: the lock is held (flock), but say why the run cannot go on
+            self.release()
+            raise write_error(self.path, exc) from None
 
     def release(self) -> None:
         if self._fd is None:

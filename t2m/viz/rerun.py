@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from t2m.errors import InputError
+from t2m.io.workspace import check_output_file
 
 __all__ = ["RerunLogger", "rerun_available", "read_recording", "check_target", "APP_ID"]
 
@@ -57,8 +58,16 @@ def _import_rerun() -> Any:
 def check_target(target: str | Path) -> Any:
     """The rerun module, after checking ``--rerun``'s value (``spawn`` or a ``.rrd`` path); InputError otherwise."""
     rr = _import_rerun()
-    if str(target) != "spawn" and Path(target).suffix != ".rrd":
+    if str(target) == "spawn":
+        import shutil
+
+        if shutil.which("rerun") is None:  # what rr.spawn() runs
+            raise InputError("--rerun spawn: no Rerun viewer (`rerun`) on PATH to spawn; install it, put it on "
+                             "PATH, or record into a file with --rerun FILE.rrd")
+        return rr
+    if Path(target).suffix != ".rrd":
         raise InputError(f"--rerun {target}: expected a .rrd file or 'spawn'")
+    check_output_file(target, "--rerun")
     return rr
 
 
