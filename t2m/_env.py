@@ -92,11 +92,12 @@ def configure_openmp(environ: dict[str, str] | None = None) -> dict[str, str]:
     Must run before torch is imported to have an effect (libgomp reads the
     environment once). ``T2M_THREADS`` (a positive int) gives the thread count
     when ``OMP_NUM_THREADS`` is not set; an invalid value is ignored (the
-    automatic count is used).
+    automatic count is used) and said so in ``"warning"``, which the command line logs.
 
     Returns:
         ``{"OMP_WAIT_POLICY": ..., "OMP_NUM_THREADS": ..., "source": "user" | "T2M_THREADS" | "auto"}``,
-        what the process runs with and where the thread count came from.
+        what the process runs with and where the thread count came from, and ``"warning"`` when
+        ``T2M_THREADS`` was set to something else than a positive integer.
     """
     env = os.environ if environ is None else environ
     if not env.get("OMP_WAIT_POLICY"):
@@ -109,8 +110,12 @@ def configure_openmp(environ: dict[str, str] | None = None) -> dict[str, str]:
     else:
         env["OMP_NUM_THREADS"] = str(usable_cpus())
         source = "auto"
-    return {"OMP_WAIT_POLICY": env["OMP_WAIT_POLICY"], "OMP_NUM_THREADS": env["OMP_NUM_THREADS"],
-            "source": source}
+    out = {"OMP_WAIT_POLICY": env["OMP_WAIT_POLICY"], "OMP_NUM_THREADS": env["OMP_NUM_THREADS"], "source": source}
+    given = env.get(THREADS_VAR)
+    if given is not None and _positive_int(given) is None:
+        out["warning"] = (f"{THREADS_VAR}={given!r}: not a positive integer, ignored (threads: "
+                          f"{env['OMP_NUM_THREADS']}, {'OMP_NUM_THREADS' if source == 'user' else 'the usable CPUs'})")
+    return out
 
 
 def configure_malloc(environ: dict[str, str] | None = None, libc: object | None = None) -> dict[str, object]:

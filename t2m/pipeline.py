@@ -138,6 +138,8 @@ def fingerprint_mismatch(saved: dict[str, Any], now: dict[str, Any]) -> str | No
     if saved["prior"] != now["prior"]:
         def name(fp: dict) -> str:
             return "no prior" if fp["prior"] is None else f"prior {fp['prior_path']}"
+        if saved["prior"] is not None and now["prior"] is not None and saved["prior_path"] == now["prior_path"]:
+            return f"the poses in the prior {now['prior_path']} differ from those the checkpointed run read"
         return f"the pose prior differs (checkpointed run: {name(saved)}; now: {name(now)})"
     old, new = saved["config"], now["config"]
     diff = sorted(k for k in set(old) | set(new) if old.get(k, "<unset>") != new.get(k, "<unset>"))

@@ -136,6 +136,10 @@ def _main(argv: list[str] | None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     setup_logging(args.verbose, args.quiet)
+    from t2m.cli import OPENMP
+
+    if OPENMP.get("warning"):
+        logging.getLogger("t2m.cli").warning("%s", OPENMP["warning"])
     try:
         check_paths(args)
         return int(args._run(args) or 0)

@@ -81,6 +81,8 @@ def workspace_log(ws: str | Path, command: str) -> Iterator[Path]:
     from t2m import __version__
 
     path = Path(ws) / LOG_NAME
+    if Path(ws).exists() and not Path(ws).is_dir():
+        raise InputError(f"{ws}: is a file, not a workspace folder")
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         handler = logging.FileHandler(path, mode="a", encoding="utf-8")

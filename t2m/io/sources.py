@@ -385,12 +385,20 @@ class StereoMISVideoSource(FrameSource):
         return self._view
 
     def _read_pair(self, i: int) -> tuple[np.ndarray, np.ndarray]:
-        if self._cap is None:
+        if self._cap is None or (i == 0 and self._next > 0):  # back to frame 0: reopen (a seek there can fail)
+            self.close()
             self._cap = self._open()
             self._next = 0
-        if i != self._next:
+        seeked = i != self._next
+        if seeked:
             self._cap.set(cv2.CAP_PROP_POS_FRAMES, i)
         ok, img = self._cap.read()
+        if (not ok or img is None) and seeked:  # some containers (a 1- or 2-frame mp4) do not seek: decode up to i
+            self.close()
+            self._cap = self._open()
+            for _ in range(i):
+                self._cap.grab()
+            ok, img = self._cap.read()
         if not ok or img is None:
             self.close()
             raise SequenceError(f"{self._video}: could not decode frame {i} of {self._n}")

@@ -10,9 +10,11 @@ from __future__ import annotations
 
 import contextlib
 import contextvars
+import errno
 import io
 import logging
 import os
+import random
 import re
 import tempfile
 from pathlib import Path
@@ -96,12 +98,11 @@ def _temp_sibling(path: Path, suffix: str = ".tmp") -> Iterator[tuple[int, str]]
     :func:`deferred_renames` the rename waits for the end of the block.
     """
     _mkdir(path.parent)
+    names: list[str] = []  # the name is held before the file exists: a Ctrl-C at its creation removes it
     try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix, dir=path.parent)
-    except OSError as exc:
-        raise write_error(path, exc) from None
-    try:
-        os.fchmod(fd, _file_mode())  # mkstemp's 0600 -> what the umask gives any other new file
+        fd = _create_temporary(path, suffix, names)
+        tmp = names[-1]
+        os.fchmod(fd, _file_mode())  # 0600 -> what the umask gives any other new file
         yield fd, tmp
         pending = _PENDING.get()
         if pending is None:
@@ -112,11 +113,32 @@ def _temp_sibling(path: Path, suffix: str = ".tmp") -> Iterator[tuple[int, str]]
                 os.unlink(earlier)
             pending[path] = tmp
     except BaseException as exc:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
+        if names:
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(names[-1])
         if isinstance(exc, OSError):
             raise write_error(path, exc) from None
         raise
+
+
+_TEMP_CHARS = "abcdefghijklmnopqrstuvwxyz0123456789_"
+_TEMP_RANDOM = random.Random()  # seeded from the OS: names differ between processes
+
+
+def _create_temporary(path: Path, suffix: str, names: list[str]) -> int:
+    """The fd of a new file ``.<name>.<8 random chars><suffix>`` beside ``path`` (mode 0600).
+
+    Unlike ``tempfile.mkstemp`` the name is appended to ``names`` (the caller's) before the file
+    is created: a KeyboardInterrupt that lands as the file is created, before this returns, is
+    caught by the caller's clean-up, which removes ``names[-1]``.
+    """
+    for _ in range(100):
+        names.append(str(path.parent / f".{path.name}.{''.join(_TEMP_RANDOM.choices(_TEMP_CHARS, k=8))}{suffix}"))
+        try:
+            return os.open(names[-1], os.O_RDWR | os.O_CREAT | os.O_EXCL, 0o600)
+        except FileExistsError:  # someone else's: not ours to remove
+            names.pop()
+    raise FileExistsError(errno.EEXIST, f"no unused temporary name beside {path.name}")
 
 
 @contextlib.contextmanager
