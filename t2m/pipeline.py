@@ -329,6 +329,7 @@ class Pipeline:
         self.priors = read_pose_prior(self.prior_path, self.frames, n) if self.prior_path else {}
         if hasattr(self.front, "check_frames"):  # monocular: every frame has a depth map, the first one reads
             self.front.check_frames(self.frames)
+            check_metric_maps(self.front, self.frames[0])
         self.stage = MappingStage(self.ws, self.rect.K, self.rect.size, self.cfg)
         self.mapper = self.stage.mapper
         self.fingerprints = run_fingerprints(self.raw, self.frames, self.cfg, self.priors, self.prior_path)
@@ -596,6 +597,9 @@ class Pipeline:
                      "image_mask": self.front.border.summary() if self.front.border is not None else None}
             self._merge_metrics({"summary": summary, "exports": exports, "front_end": front})
         log.info("summary: %s", summary)
+        if self.records and not summary.get("n_gaussians"):  # written, but no success: say so (exit 2)
+            raise InputError(f"{self.ws.root}: the run mapped nothing (0 Gaussians after {len(self.records)} "
+                             "frames): no frame had usable depth; see WS/run.log and the depth maps")
         return summary
 
     def _loop_sync(self, bar: Any, first: int, on_frame: Callable[[FrameRecord], None] | None) -> None:
@@ -731,6 +735,34 @@ def export_map(mapper: Any, out_dir: str | Path, T_w_c_rect: list[np.ndarray], c
         write_pointcloud_qa(out_dir, cloud, qa)
         out["pointcloud"] = qa
     return out
+
+
+#: A metric monocular map with less than this fraction of its valid pixels inside the depth range is refused:
+#: almost everything would be dropped (a unit or PNG scale off by 10x, inverse maps passed as metric).
+MIN_METRIC_IN_RANGE = 0.05
+
+
+def check_metric_maps(front: Any, frame: int) -> None:
+    """Refuse monocular metric maps whose first map lies (almost) all outside the depth range.
+
+    The range is the one the front end keeps (``depth.min_depth..max_depth``, after
+    ``monocular.depth_scale``); other front ends (stereo, relative maps) pass.
+
+    Raises:
+        InputError: naming the map, the fraction inside, its median and the range.
+    """
+    maps = getattr(front, "estimator", None)
+    if getattr(maps, "depth_range", None) is None or not hasattr(maps, "maps"):
+        return
+    raw = maps.maps.read(frame)
+    z = raw[raw > 0].astype(np.float64) * float(maps.metric_scale)
+    lo, hi = maps.depth_range
+    inside = float(np.mean((z >= lo) & (z <= hi))) if z.size else 0.0
+    if inside < MIN_METRIC_IN_RANGE:
+        raise InputError(f"{maps.maps.path(frame)}: {100 * inside:.1f} % of the map lies within depth.min_depth.."
+                         f"max_depth ({lo:g}..{hi:g} m; median {float(np.median(z)) if z.size else 0:.4g} m): "
+                         "the maps' unit (--depth-scale, --depth-png-scale) or kind (--depth-kind relative / "
+                         "inverse-relative)?")
 
 
 def _overlapping_input(root: Path, found: list[str], inputs: dict[str, Any]) -> tuple[str, Path, Path] | None:

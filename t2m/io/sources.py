@@ -36,6 +36,10 @@ from t2m.io.trajectory import read_tum
 
 log = logging.getLogger(__name__)
 
+#: A mask with less tissue than this fraction of the frame is warned about (once a sequence): most
+#: likely a mask of the other polarity (tool = nonzero), which leaves almost nothing to use.
+MIN_TISSUE_FRACTION = 0.1
+
 VIDEO_EXTENSIONS = (".mp4", ".avi", ".mkv", ".mov", ".m4v")
 IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".ppm", ".pgm")
 _FRAME_RE = re.compile(r"^(\d+)([lr])$")
@@ -274,6 +278,10 @@ class FrameSource(abc.ABC):
         w, h = self.native_size
         if m.shape != (h, w):
             raise SequenceError(f"{p}: mask is {m.shape[1]}x{m.shape[0]} but the frames are {w}x{h}")
+        if not getattr(self, "_mask_warned", False) and m.mean() < MIN_TISSUE_FRACTION:
+            self._mask_warned = True  # once a sequence: an inverted mask folder is inverted throughout
+            log.warning("%s: marks %.0f %% of the frame as tool (0 = tool, nonzero = tissue); an inverted mask? "
+                        "Such frames leave almost nothing to track or map", p, 100.0 * (1.0 - float(m.mean())))
         return m
 
     def _make_frame(self, i: int, left: np.ndarray, right: np.ndarray) -> Frame:
