@@ -117,7 +117,8 @@ def setup_logging(verbose: bool = False, quiet: bool = False) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     """Parse ``argv``, run the stage; T2MError -> exit 2, Ctrl-C -> 130, SIGTERM -> 143, SIGHUP -> 129."""
-    previous = {s: signal.signal(s, _raise_terminated) for s in TERMINATING}
+    # a signal the caller ignores stays ignored (`nohup` ignores SIGHUP so that the run outlives the terminal)
+    previous = {s: signal.signal(s, _raise_terminated) for s in TERMINATING if signal.getsignal(s) != signal.SIG_IGN}
     try:
         return _main(argv)
     except KeyboardInterrupt as stop:  # also while the parser is built (imports) or the arguments parsed

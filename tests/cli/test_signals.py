@@ -121,3 +121,20 @@ def test_the_stop_handlers_are_restored_for_the_caller(monkeypatch):
     monkeypatch.setattr(cli_main, "build_parser", _parser_running(lambda a: 0))
     assert cli_main.main([]) == 0
     assert {s: signal.getsignal(s) for s in cli_main.TERMINATING} == before
+
+
+def test_a_signal_the_caller_ignores_stays_ignored(monkeypatch):
+    # `nohup t2m run ...` ignores SIGHUP so that the run outlives the terminal: t2m keeps it so
+    seen = {}
+
+    def stage(args):
+        seen["hup"] = signal.getsignal(signal.SIGHUP)
+        return 0
+
+    previous = signal.signal(signal.SIGHUP, signal.SIG_IGN)
+    try:
+        monkeypatch.setattr(cli_main, "build_parser", _parser_running(stage))
+        assert cli_main.main([]) == 0
+        assert seen["hup"] == signal.SIG_IGN and signal.getsignal(signal.SIGHUP) == signal.SIG_IGN
+    finally:
+        signal.signal(signal.SIGHUP, previous)
