@@ -203,13 +203,16 @@ def test_info_deep_decodes_a_video_corrupt_in_the_middle(tmp_path: Path, capsys)
     assert_one_error(rc, err, str(seq / "vid.avi"), "could not decode frame 3")
 
 
-def test_info_shows_the_disparity_search_and_refuses_an_unsearchable_one(tmp_path: Path, capsys):
+def test_info_shows_the_disparity_search_and_refuses_an_unsearchable_one(tmp_path: Path, capsys, monkeypatch):
     seq = png_seq(tmp_path / "seq", n=2)
     assert cli_main.main(["info", str(seq), "--json", "--set", "depth.min_depth=0.01",
                           "--set", "depth.max_depth=0.2"]) == 0
     d = json.loads(capsys.readouterr().out)["disparity"]
     assert d == {"min_px": 0, "max_px": 15, "min_depth": 0.01, "max_depth": 0.2}  # f*B = 20 px * 5 mm = 0.1 px*m
     (seq / "StereoCalibration.ini").write_text(ini().replace("T_0 = -5.0", "T_0 = -5000000.0"))  # 5 km
+    monkeypatch.delenv("T2M_RIG", raising=False)
+    assert_one_error(*run_info(capsys, seq), "baseline 5e+06 mm is outside 0.5..50 mm")  # no endoscope's rig
+    monkeypatch.setenv("T2M_RIG", "any")  # taken as another rig: the disparity search is what fails
     # an explicit range the image cannot search, and the auto range of an absurd rig: one error each
     rc = cli_main.main(["info", str(seq), "--set", "depth.min_depth=0.03", "--set", "depth.max_depth=0.2"])
     assert_one_error(rc, capsys.readouterr().err.strip().splitlines(), "beyond the image width (16 px)",
