@@ -40,6 +40,7 @@ import contextlib
 import hashlib
 import io
 import logging
+import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -114,8 +115,10 @@ def run_fingerprints(source: Any, frames: list[int], config: Config, priors: dic
 
     ``sequence`` (:func:`sequence_fingerprint`), ``config`` (:func:`flat_config`, kept in
     full so a refusal can name the keys), ``prior`` (a hash of the prior poses of the
-    processed frames, None without a prior) and ``content`` (a hash of the first and
-    last processed frames' pixels: the same path with other images is caught).
+    processed frames, None without a prior), ``content`` (a hash of the first and
+    last processed frames' pixels: the same path with other images is caught) and
+    ``files`` (per processed frame, a hash of its files' names, sizes and modification
+    times: a frame replaced in between is caught without decoding every frame).
     """
     prior = None
     if prior_path is not None:
@@ -126,7 +129,25 @@ def run_fingerprints(source: Any, frames: list[int], config: Config, priors: dic
         f = source.frame(t)
         pixels += [f.left] if f.right is None else [f.left, f.right]  # monocular frames have no right view
     return {"sequence": sequence_fingerprint(source, frames), "config": flat_config(config), "prior": prior,
-            "prior_path": None if prior_path is None else str(prior_path), "content": _digest(*pixels)}
+            "prior_path": None if prior_path is None else str(prior_path), "content": _digest(*pixels),
+            "files": _frame_files_digests(source, frames)}
+
+
+def _frame_files_digests(source: Any, frames: list[int]) -> dict[int, str] | None:
+    """Per frame, a short hash of (name, size, mtime) of the files it is read from; None for a source without."""
+    if not hasattr(source, "frame_files"):
+        return None
+    out = {}
+    for t in frames:
+        h = hashlib.sha256()
+        for p in source.frame_files(t):
+            try:
+                st = os.stat(p)
+                h.update(f"{Path(p).name}\0{st.st_size}\0{st.st_mtime_ns}\0".encode())
+            except OSError:
+                h.update(f"{Path(p).name}\0missing\0".encode())
+        out[int(t)] = h.hexdigest()[:12]
+    return out
 
 
 def fingerprint_mismatch(saved: dict[str, Any], now: dict[str, Any]) -> str | None:
@@ -135,6 +156,11 @@ def fingerprint_mismatch(saved: dict[str, Any], now: dict[str, Any]) -> str | No
         return "the checkpoint belongs to another sequence, size, calibration or frame range"
     if saved["content"] != now["content"]:
         return "the images differ from those the checkpointed run read (same path, other data)"
+    old_files, new_files = saved.get("files"), now.get("files")  # checkpoints before this record have none
+    if old_files is not None and new_files is not None and old_files != new_files:
+        t = min(t for t in set(old_files) | set(new_files) if old_files.get(t) != new_files.get(t))
+        return (f"the files of frame {t} changed since the checkpointed run read them (size or modification "
+                "time: a frame replaced)")
     if saved["prior"] != now["prior"]:
         def name(fp: dict) -> str:
             return "no prior" if fp["prior"] is None else f"prior {fp['prior_path']}"

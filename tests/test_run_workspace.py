@@ -247,3 +247,18 @@ def test_a_second_concurrent_run_fails_naming_the_holder(sequence, tmp_path, cap
         holder.kill()
         holder.wait()
     assert sorted(p.name for p in ws.iterdir()) == [".t2m.lock"]  # the refused run wrote nothing
+
+
+def test_resume_refuses_a_frame_replaced_between_the_first_and_the_last(sequence, tmp_path, capsys):
+    # Issue 35.8: only the first and last frames' pixels were hashed; a frame replaced in between resumed.
+    import shutil
+
+    seq = tmp_path / "seq"
+    shutil.copytree(sequence, seq)
+    ws = tmp_path / "ws"
+    _interrupted(seq, ws)
+    vf = seq / "video_frames"
+    shutil.copy(vf / "000001l.png", vf / "000002l.png")  # frame 2's left view replaced (frames 0 and 4 untouched)
+    assert main(["run", str(seq), "--out", str(ws), "--resume"] + CLI) == 2
+    err = _one_error(capsys)
+    assert "cannot resume: the files of frame 2 changed since the checkpointed run read them" in err, err

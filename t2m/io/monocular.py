@@ -224,6 +224,9 @@ class MonoImagesSource(_MonoSource):
     def native_size(self) -> tuple[int, int]:
         return self._native
 
+    def _image_files(self, i: int) -> list[Path]:
+        return [self._images[i]]
+
     def _read_left(self, i: int) -> np.ndarray:
         img = read_image_rgb(self._images[i])
         if (img.shape[1], img.shape[0]) != self._native:

@@ -284,6 +284,14 @@ class FrameSource(abc.ABC):
                         "Such frames leave almost nothing to track or map", p, 100.0 * (1.0 - float(m.mean())))
         return m
 
+    def frame_files(self, i: int) -> list[Path]:
+        """The files frame ``i`` is read from: its images (a video: the video) and its mask."""
+        files = self._image_files(self._check_index(i))
+        return files + ([self._mask_paths[i]] if self._mask_paths is not None else [])
+
+    def _image_files(self, i: int) -> list[Path]:
+        return [self._path] if self._path.is_file() else []  # a video source reads its one file
+
     def _make_frame(self, i: int, left: np.ndarray, right: np.ndarray) -> Frame:
         mask = self._mask(i)
         if self._resize is not None:
@@ -438,6 +446,9 @@ class _PairedFilesSource(FrameSource):
     @property
     def native_size(self) -> tuple[int, int]:
         return self._native
+
+    def _image_files(self, i: int) -> list[Path]:
+        return list(self._pairs[i])
 
     @property
     def frame_paths(self) -> list[tuple[Path, Path]]:
