@@ -31,7 +31,7 @@ class _DuplicateKey(yaml.YAMLError):
         self.key, self.line = key, line
 
 
-class _UniqueKeyLoader(yaml.SafeLoader):
+class _UniqueKeyLoader(getattr(yaml, "CSafeLoader", yaml.SafeLoader)):  # libyaml's parser where installed
     """PyYAML's safe loader refusing a key given twice in one mapping (it keeps the last one silently)."""
 
     def construct_mapping(self, node: Any, deep: bool = False) -> dict:
