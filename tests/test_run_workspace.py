@@ -250,7 +250,7 @@ def test_a_second_concurrent_run_fails_naming_the_holder(sequence, tmp_path, cap
 
 
 def test_resume_refuses_a_frame_replaced_between_the_first_and_the_last(sequence, tmp_path, capsys):
-    # Issue 35.8: only the first and last frames' pixels were hashed; a frame replaced in between resumed.
+    # the first and last frames' pixels are hashed; a frame in between is caught by its files
     import shutil
 
     seq = tmp_path / "seq"

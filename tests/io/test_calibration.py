@@ -145,7 +145,7 @@ def test_opencv_size_sequence_and_units(tmp_path: Path):
     c = read_opencv_calibration(path, units="m")
     assert c.image_size == (64, 48) and c.baseline == pytest.approx(0.005, rel=1e-12)
     assert c.looks_rectified
-    # the same file read in mm: a 0.005 mm baseline, no endoscope's (issue 35.3: refused, was a warning)
+    # the same file read in mm: a 0.005 mm baseline, no endoscope's: refused
     with pytest.raises(CalibrationError, match=r"baseline 0.005 mm is outside 0.5..50 mm.*\(is T in mm\?\)"):
         read_opencv_calibration(path, units="mm")
     assert read_opencv_calibration(path, units="mm", rig="any").baseline == pytest.approx(5e-6, rel=1e-12)
@@ -254,7 +254,7 @@ def _rot_y(deg: float) -> np.ndarray:
 
 @pytest.mark.parametrize("ext", [".ini", ".yaml"])
 @pytest.mark.parametrize("calib, message", [
-    # the da Vinci file of issue 35.3: 150 deg apart, right focal length 2.7 x the left, 6 m baseline
+    # a real da Vinci file in another convention: 150 deg apart, right focal length 2.7 x the left, 6 m baseline
     (_rig(_rot_y(150.0), fx=(1000.0, 2700.0), fy=(1000.0, 2700.0), baseline=6.0),
      r"R turns the right camera 150 deg from the left, more than the 30 deg .* \(and 2 more\)"),
     (_rig(_rot_y(150.0), fx=(1000.0, 2700.0), fy=(1000.0, 2700.0), baseline=0.006),  # the baseline / 1000
