@@ -780,12 +780,33 @@ def check_metric_maps(front: Any, frame: int) -> None:
     maps = getattr(front, "estimator", None)
     if getattr(maps, "depth_range", None) is None or not hasattr(maps, "maps"):
         return
-    raw = maps.maps.read(frame)
-    z = raw[raw > 0].astype(np.float64) * float(maps.metric_scale)
-    lo, hi = maps.depth_range
+    check_metric_range(maps.maps, frame, maps.depth_range, maps.metric_scale)
+
+
+def check_metric_config(config: Config, frame: int = 0) -> None:
+    """:func:`check_metric_maps` from a configuration alone (``t2m odometry``, before its front end is built).
+
+    The monocular front end's range: the endoscope constants of ``auto`` (``t2m.geometry.scale.concrete``).
+    """
+    from t2m.geometry.scale import concrete
+    from t2m.io.depth import DepthFolder
+
+    mc = config.monocular
+    if not (mc.enabled and mc.depth_kind == "metric" and str(mc.depth_dir).strip()):
+        return
+    c = concrete(config)
+    check_metric_range(DepthFolder(mc.depth_dir, kind=mc.depth_kind, png_scale=mc.png_scale), frame,
+                       (c.depth.min_depth, c.depth.max_depth), mc.depth_scale if mc.depth_scale > 0 else 1.0)
+
+
+def check_metric_range(maps: Any, frame: int, depth_range: tuple[float, float], metric_scale: float) -> None:
+    """The map of ``frame`` (``maps.read``, ``maps.path``) has >= :data:`MIN_METRIC_IN_RANGE` of it in range."""
+    raw = maps.read(frame)
+    z = raw[raw > 0].astype(np.float64) * float(metric_scale)
+    lo, hi = depth_range
     inside = float(np.mean((z >= lo) & (z <= hi))) if z.size else 0.0
     if inside < MIN_METRIC_IN_RANGE:
-        raise InputError(f"{maps.maps.path(frame)}: {100 * inside:.1f} % of the map lies within depth.min_depth.."
+        raise InputError(f"{maps.path(frame)}: {100 * inside:.1f} % of the map lies within depth.min_depth.."
                          f"max_depth ({lo:g}..{hi:g} m; median {float(np.median(z)) if z.size else 0:.4g} m): "
                          "the maps' unit (--depth-scale, --depth-png-scale) or kind (--depth-kind relative / "
                          "inverse-relative)?")

@@ -35,12 +35,14 @@ def _maps(scene: Path, to: Path, source: str, factor: float) -> Path:
     return to
 
 
+@pytest.mark.parametrize("command", ["run", "odometry"])
 @pytest.mark.parametrize("source, factor", [("depth_metric", 10.0), ("depth_metric", 100.0),
                                             ("depth_metric", 0.1), ("depth_inverse", 1.0)])
-def test_metric_maps_out_of_the_depth_range_are_refused_naming_the_map(scene, tmp_path, capsys, source, factor):
+def test_metric_maps_out_of_the_depth_range_are_refused_naming_the_map(scene, tmp_path, capsys, source, factor,
+                                                                      command):
     maps = _maps(scene, tmp_path / "maps", source, factor)
     ws = tmp_path / "ws"
-    assert main(["run", str(scene / "mono"), "--out", str(ws), "--monocular", "--depth-kind", "metric",
+    assert main([command, str(scene / "mono"), "--out", str(ws), "--monocular", "--depth-kind", "metric",
                  "--depth-dir", str(maps), *FAST]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith(f"t2m: error: {maps / '000000.npy'}: 0.0 % of the map lies within "

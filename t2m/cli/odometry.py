@@ -49,6 +49,9 @@ def run(args: argparse.Namespace) -> int:
         cfg.odometry.use_gate = False
     cfg.validate(apply_monocular_arguments(cfg, args))
     size = parse_size(args.size) if args.size is not None else None
+    from t2m.pipeline import check_metric_config
+
+    check_metric_config(cfg)  # metric maps out of the depth range: refused, not an empty run
     mono = cfg.monocular.depth_dir if cfg.monocular.enabled else None
     inputs = {"DATA": args.data, "--prior": args.prior, "--config": args.config, "--depth-dir": mono}
     with locked_workspace(args.out, fresh=True, overwrite=args.overwrite, inputs=inputs), \
