@@ -95,3 +95,13 @@ def test_an_inverted_mask_folder_is_warned_about_once(scene, tmp_path, caplog):
     with caplog.at_level(logging.WARNING, logger="t2m.io.sources"), open_sequence(scene) as src:
         src.frame(0)  # the scene's own masks: mostly tissue, no warning
     assert not [r for r in caplog.records if "as tool" in r.getMessage()]
+
+
+def test_millimetre_maps_run_with_the_scale_the_docs_give_and_are_refused_without(scene, tmp_path, capsys):
+    maps = _maps(scene, tmp_path / "mm", "depth_metric", 1000.0)  # .npy in millimetres
+    argv = ["odometry", str(scene / "mono"), "--monocular", "--depth-kind", "metric", "--depth-dir", str(maps), *FAST]
+    assert main(argv[:2] + ["--out", str(tmp_path / "a")] + argv[2:]) == 2
+    assert "median 60.35 m" in capsys.readouterr().err
+    assert main(argv[:2] + ["--out", str(tmp_path / "b"), "--depth-scale", "0.001"] + argv[2:]) == 0
+    z = np.load(tmp_path / "b" / "depth" / "000000.npy")
+    assert 0.04 < float(np.median(z[z > 0])) < 0.08  # metres, as the maps / 1000

@@ -172,7 +172,7 @@ def _bad(tmp_path: Path, scene: Path, name: str, edit) -> Path:
     ("size", "relative", "000000.npy: depth map is 80x64 but the frames are 160x128"),
     ("nan", "relative", "000000.npy: 1 NaN or inf values"),
     ("zero", "relative", "000000.npy: the map is zero everywhere"),
-    ("millimetres", "metric", "000000.npy: median"),
+    ("millimetres", "metric", "000000.npy: 0.0 % of the map lies within depth.min_depth..max_depth"),
     ("nodir", "relative", "depth folder not found"),
 ])
 def test_bad_depth_dirs_exit_2(scene, tmp_path, capsys, case, kind, fragment):

@@ -97,10 +97,13 @@ def read_depth_map(path: str | Path, kind: str | None = None, png_scale: float =
 def check_mono_map(a: np.ndarray, kind: str, path: str | Path) -> np.ndarray:
     """A monocular map's values checked (returned unchanged, float32; 0 = invalid).
 
+    Whether a ``metric`` map's values are metres depends on ``monocular.depth_scale``
+    (``0.001`` for millimetres), which this reader does not know: the run checks its first map
+    against the depth range after that scale (:func:`t2m.pipeline.check_metric_range`).
+
     Raises:
         InputError naming ``path``: NaN or inf (a broken export: invalid pixels are 0), negative
-        values, no positive value at all, or a ``metric`` map whose median exceeds
-        :data:`NPY_IMPLAUSIBLE_M` (millimetres, or a relative map passed as metric).
+        values, or no positive value at all.
     """
     if not np.isfinite(a).all():
         raise InputError(f"{path}: {int((~np.isfinite(a)).sum())} NaN or inf values (a monocular map marks "
@@ -110,10 +113,6 @@ def check_mono_map(a: np.ndarray, kind: str, path: str | Path) -> np.ndarray:
     pos = a[a > 0]
     if not pos.size:
         raise InputError(f"{path}: the map is zero everywhere (no valid pixel)")
-    if kind == "metric" and float(np.median(pos)) > NPY_IMPLAUSIBLE_M:
-        raise InputError(f"{path}: median {float(np.median(pos)):.4g} is implausible for metres: with "
-                         "--depth-kind metric the maps hold metres (is it a relative map? pass --depth-kind "
-                         "relative or inverse-relative; millimetres: --depth-scale 0.001)")
     return a
 
 
