@@ -40,6 +40,7 @@ import contextlib
 import hashlib
 import io
 import logging
+import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -114,8 +115,10 @@ def run_fingerprints(source: Any, frames: list[int], config: Config, priors: dic
 
     ``sequence`` (:func:`sequence_fingerprint`), ``config`` (:func:`flat_config`, kept in
     full so a refusal can name the keys), ``prior`` (a hash of the prior poses of the
-    processed frames, None without a prior) and ``content`` (a hash of the first and
-    last processed frames' pixels: the same path with other images is caught).
+    processed frames, None without a prior), ``content`` (a hash of the first and
+    last processed frames' pixels: the same path with other images is caught) and
+    ``files`` (per processed frame, a hash of its files' names, sizes and modification
+    times: a frame replaced in between is caught without decoding every frame).
     """
     prior = None
     if prior_path is not None:
@@ -126,7 +129,25 @@ def run_fingerprints(source: Any, frames: list[int], config: Config, priors: dic
         f = source.frame(t)
         pixels += [f.left] if f.right is None else [f.left, f.right]  # monocular frames have no right view
     return {"sequence": sequence_fingerprint(source, frames), "config": flat_config(config), "prior": prior,
-            "prior_path": None if prior_path is None else str(prior_path), "content": _digest(*pixels)}
+            "prior_path": None if prior_path is None else str(prior_path), "content": _digest(*pixels),
+            "files": _frame_files_digests(source, frames)}
+
+
+def _frame_files_digests(source: Any, frames: list[int]) -> dict[int, str] | None:
+    """Per frame, a short hash of (name, size, mtime) of the files it is read from; None for a source without."""
+    if not hasattr(source, "frame_files"):
+        return None
+    out = {}
+    for t in frames:
+        h = hashlib.sha256()
+        for p in source.frame_files(t):
+            try:
+                st = os.stat(p)
+                h.update(f"{Path(p).name}\0{st.st_size}\0{st.st_mtime_ns}\0".encode())
+            except OSError:
+                h.update(f"{Path(p).name}\0missing\0".encode())
+        out[int(t)] = h.hexdigest()[:12]
+    return out
 
 
 def fingerprint_mismatch(saved: dict[str, Any], now: dict[str, Any]) -> str | None:
@@ -135,9 +156,16 @@ def fingerprint_mismatch(saved: dict[str, Any], now: dict[str, Any]) -> str | No
         return "the checkpoint belongs to another sequence, size, calibration or frame range"
     if saved["content"] != now["content"]:
         return "the images differ from those the checkpointed run read (same path, other data)"
+    old_files, new_files = saved.get("files"), now.get("files")  # checkpoints before this record have none
+    if old_files is not None and new_files is not None and old_files != new_files:
+        t = min(t for t in set(old_files) | set(new_files) if old_files.get(t) != new_files.get(t))
+        return (f"the files of frame {t} changed since the checkpointed run read them (size or modification "
+                "time: a frame replaced)")
     if saved["prior"] != now["prior"]:
         def name(fp: dict) -> str:
             return "no prior" if fp["prior"] is None else f"prior {fp['prior_path']}"
+        if saved["prior"] is not None and now["prior"] is not None and saved["prior_path"] == now["prior_path"]:
+            return f"the poses in the prior {now['prior_path']} differ from those the checkpointed run read"
         return f"the pose prior differs (checkpointed run: {name(saved)}; now: {name(now)})"
     old, new = saved["config"], now["config"]
     diff = sorted(k for k in set(old) | set(new) if old.get(k, "<unset>") != new.get(k, "<unset>"))
@@ -294,12 +322,15 @@ class Pipeline:
         log_command: when given, the run logs into ``WS/run.log`` (:func:`t2m.io.runlog.workspace_log`)
             under this command line, from the moment its start-up checks pass (the lock held, the
             workspace and a resume checked): a refused run leaves the log of the run that is there alone.
+        inputs: other files the run reads, by the option that named them (``{"--config": path}``):
+            like ``data``, ``prior`` and the monocular depth folder, refused when inside an output
+            of the workspace (:func:`check_fresh_workspace`).
     """
 
     def __init__(self, data: str | Path, ws: str | Path, config: Config, prior: str | Path | None = None,
                  size: tuple[int, int] | None = None, start: int = 0, end: int | None = None,
                  resume: bool = False, estimator: Any = None, tracker: Any = None, overwrite: bool = False,
-                 log_command: str | None = None):
+                 log_command: str | None = None, inputs: dict[str, Any] | None = None):
         from t2m.io.workspace import Workspace
 
         if resume and overwrite:
@@ -308,6 +339,7 @@ class Pipeline:
         self.start, self.end, self.resume, self.overwrite = int(start), end, bool(resume), bool(overwrite)
         self._plugins = {"estimator": estimator, "tracker": tracker}
         self.log_command = log_command
+        self._inputs = dict(inputs or {})
         self.ws = Workspace(ws)  # InputError naming the folder when it cannot be created
         self.records: list[FrameRecord] = []
         self.refined: dict[int, np.ndarray] = {}  # the mapper's refined poses (rectified camera)
@@ -341,6 +373,7 @@ class Pipeline:
         self.priors = read_pose_prior(self.prior_path, self.frames, n) if self.prior_path else {}
         if hasattr(self.front, "check_frames"):  # monocular: every frame has a depth map, the first one reads
             self.front.check_frames(self.frames)
+            check_metric_maps(self.front, self.frames[0])
         self.stage = MappingStage(self.ws, self.rect.K, self.rect.size, self.cfg)
         self.mapper = self.stage.mapper
         self.fingerprints = run_fingerprints(self.raw, self.frames, self.cfg, self.priors, self.prior_path)
@@ -535,26 +568,14 @@ class Pipeline:
 
     def _check_fresh(self) -> None:
         """A fresh run: refuse a workspace holding a run's outputs, or delete them with ``overwrite``."""
-        import shutil
+        check_fresh_workspace(self.ws.root, self.overwrite, self.inputs())
 
-        found = [name for name in RUN_OUTPUTS if (self.ws.root / name).exists() or (self.ws.root / name).is_symlink()]
-        if not found:
-            return
-        if not self.overwrite:
-            ckpt = self.ws.root / CHECKPOINT
-            if ckpt.is_file() and "exports" not in _quiet_metrics(self.ws.root):  # no final export: interrupted
-                raise InputError(f"{self.ws.root}: holds an interrupted run ({ckpt}); pass --resume to continue it, "
-                                 "or --overwrite to delete it and start afresh")
-            shown = ", ".join(found[:4]) + (", ..." if len(found) > 4 else "")
-            raise InputError(f"{self.ws.root}: already holds the outputs of a run ({shown}); pass --overwrite to "
-                             "replace them, or use a fresh --out folder")
-        for name in found:
-            p = self.ws.root / name
-            try:
-                shutil.rmtree(p) if p.is_dir() and not p.is_symlink() else p.unlink()
-            except OSError as exc:
-                raise InputError(f"{p}: cannot remove it to overwrite the workspace ({exc.strerror or exc})") from None
-        log.info("%s: --overwrite: removed the earlier run's %s", self.ws.root, ", ".join(found))
+    def inputs(self) -> dict[str, Any]:
+        """What this run reads, by the option that named it: kept out of what a fresh run replaces."""
+        mono = self.cfg.monocular
+        return {"DATA": self.data, "--prior": self.prior_path,
+                "--depth-dir": mono.depth_dir if mono.enabled and str(mono.depth_dir).strip() else None,
+                **self._inputs}
 
     def _check_start(self) -> dict[str, Any] | None:
         """Every check that can fail before the first frame; returns the checkpoint to resume (or None)."""
@@ -663,6 +684,9 @@ class Pipeline:
             self._merge_metrics({"summary": summary, "exports": exports, "front_end": front})
         self._summary_figure()  # from the files just moved into place
         log.info("summary: %s", summary)
+        if self.records and not summary.get("n_gaussians"):  # written, but no success: say so (exit 2)
+            raise InputError(f"{self.ws.root}: the run mapped nothing (0 Gaussians after {len(self.records)} "
+                             "frames): no frame had usable depth; see WS/run.log and the depth maps")
         return summary
 
     def _summary_figure(self) -> None:
@@ -812,6 +836,114 @@ def export_map(mapper: Any, out_dir: str | Path, T_w_c_rect: list[np.ndarray], c
         write_pointcloud_qa(out_dir, cloud, qa)
         out["pointcloud"] = qa
     return out
+
+
+#: A metric monocular map with less than this fraction of its valid pixels inside the depth range is refused:
+#: almost everything would be dropped (a unit or PNG scale off by 10x, inverse maps passed as metric).
+MIN_METRIC_IN_RANGE = 0.05
+
+
+def check_metric_maps(front: Any, frame: int) -> None:
+    """Refuse monocular metric maps whose first map lies (almost) all outside the depth range.
+
+    The range is the one the front end keeps (``depth.min_depth..max_depth``, after
+    ``monocular.depth_scale``); other front ends (stereo, relative maps) pass.
+
+    Raises:
+        InputError: naming the map, the fraction inside, its median and the range.
+    """
+    maps = getattr(front, "estimator", None)
+    if getattr(maps, "depth_range", None) is None or not hasattr(maps, "maps"):
+        return
+    check_metric_range(maps.maps, frame, maps.depth_range, maps.metric_scale)
+
+
+def check_metric_config(config: Config, frame: int = 0) -> None:
+    """:func:`check_metric_maps` from a configuration alone (``t2m odometry``, before its front end is built).
+
+    The monocular front end's range: the endoscope constants of ``auto`` (``t2m.geometry.scale.concrete``).
+    """
+    from t2m.geometry.scale import concrete
+    from t2m.io.depth import DepthFolder
+
+    mc = config.monocular
+    if not (mc.enabled and mc.depth_kind == "metric" and str(mc.depth_dir).strip()):
+        return
+    c = concrete(config)
+    check_metric_range(DepthFolder(mc.depth_dir, kind=mc.depth_kind, png_scale=mc.png_scale), frame,
+                       (c.depth.min_depth, c.depth.max_depth), mc.depth_scale if mc.depth_scale > 0 else 1.0)
+
+
+def check_metric_range(maps: Any, frame: int, depth_range: tuple[float, float], metric_scale: float) -> None:
+    """The map of ``frame`` (``maps.read``, ``maps.path``) has >= :data:`MIN_METRIC_IN_RANGE` of it in range."""
+    raw = maps.read(frame)
+    z = raw[raw > 0].astype(np.float64) * float(metric_scale)
+    lo, hi = depth_range
+    inside = float(np.mean((z >= lo) & (z <= hi))) if z.size else 0.0
+    if inside < MIN_METRIC_IN_RANGE:
+        raise InputError(f"{maps.path(frame)}: {100 * inside:.1f} % of the map lies within depth.min_depth.."
+                         f"max_depth ({lo:g}..{hi:g} m; median {float(np.median(z)) if z.size else 0:.4g} m): "
+                         "the maps' unit (--depth-scale, --depth-png-scale) or kind (--depth-kind relative / "
+                         "inverse-relative)?")
+
+
+def _overlapping_input(root: Path, found: list[str], inputs: dict[str, Any]) -> tuple[str, Path, Path] | None:
+    """The first input (option, path) at or under one of the outputs ``found`` in ``root``, with that output."""
+    import os
+
+    for option, value in inputs.items():
+        if value is None or not str(value).strip():
+            continue
+        spots = {os.path.abspath(value), os.path.realpath(value)}
+        for name in found:
+            out = root / name
+            # a symlinked output is unlinked, not emptied: only the link itself is at risk
+            targets = {os.path.abspath(out)} | (set() if out.is_symlink() else {os.path.realpath(out)})
+            if any(p == t or p.startswith(t.rstrip(os.sep) + os.sep) for p in spots for t in targets):
+                return option, Path(value), out
+    return None
+
+
+def check_fresh_workspace(root: str | Path, overwrite: bool, inputs: dict[str, Any] | None = None,
+                          outputs: tuple[str, ...] = RUN_OUTPUTS) -> None:
+    """The fresh-workspace rule of every stage that starts a workspace (``t2m run``, ``odometry``, ``rectify``).
+
+    A workspace holding any of ``outputs`` is refused unless ``overwrite``, which deletes them. An input
+    of the run (``inputs``: option -> path, e.g. ``{"--depth-dir": "WS/depth"}``) at or under one of
+    them is refused in both cases, naming it, before anything is deleted: the run would delete or
+    overwrite what it is about to read. Call it holding the workspace lock.
+
+    Raises:
+        InputError: the workspace holds outputs (no ``overwrite``), an interrupted run's checkpoint
+            (no ``overwrite``), an input lies inside an output, or an output cannot be removed.
+    """
+    import shutil
+
+    root = Path(root)
+    found = [name for name in outputs if (root / name).exists() or (root / name).is_symlink()]
+    if not found:
+        return
+    clash = _overlapping_input(root, found, inputs or {})
+    if clash is not None:
+        option, value, out = clash
+        fate = "--overwrite would delete it" if overwrite else "the run writes its own outputs there"
+        raise InputError(f"{value}: the input of {option} lies inside {out}, a workspace output ({fate}); "
+                         "move it out of the workspace or use another --out")
+    if not overwrite:
+        ckpt = root / CHECKPOINT
+        if ckpt.is_file() and "exports" not in _quiet_metrics(root):  # no final export: interrupted
+            raise InputError(f"{root}: holds an interrupted run ({ckpt}); pass --resume to continue it, "
+                             "or --overwrite to delete it and start afresh")
+        shown = ", ".join(found[:4]) + (", ..." if len(found) > 4 else "")
+        raise InputError(f"{root}: already holds the outputs of a run ({shown}); pass --overwrite to "
+                         "replace them, or use a fresh --out folder")
+    for name in found:
+        p = root / name
+        try:
+            shutil.rmtree(p) if p.is_dir() and not p.is_symlink() else p.unlink()
+        except OSError as exc:
+            raise InputError(f"{p}: cannot remove it to overwrite the workspace ({exc.strerror or exc})") from None
+    log.info("%s: --overwrite: removed the earlier run's %s", root, ", ".join(found))
 
 
 def load_checkpoint(ws: str | Path) -> dict[str, Any]:

@@ -42,7 +42,8 @@ import yaml
 
 from t2m.errors import CalibrationError, SequenceError
 from t2m.geometry.rig import Frame, MonoCalibration, validate_mono_calibration
-from t2m.io.sources import (IMAGE_EXTENSIONS, VIDEO_EXTENSIONS, FrameSource, _find_video, _mask_paths,
+from t2m.io.calibration import check_rig
+from t2m.io.sources import (IMAGE_EXTENSIONS, VIDEO_EXTENSIONS, FrameSource, _find_video, _mask_paths, list_folder,
                             _to_rgb_float, native_image_size, natural_key, read_image_rgb)
 
 __all__ = ["MONO_CALIBRATION_NAMES", "read_mono_calibration", "write_mono_calibration", "find_mono_calibration",
@@ -139,7 +140,8 @@ def read_mono_calibration(path: str | Path, image_size: tuple[int, int] | None =
         image_size: (width, height) for an OpenCV file without a size.
 
     Raises:
-        CalibrationError: a missing file, an unknown format, a missing key or node, bad values.
+        CalibrationError: a missing file, an unknown format, a missing key or node, bad values, a pixel
+            aspect ratio no camera has (:func:`~t2m.io.calibration.check_rig`; ``T2M_RIG=any``: a warning).
     """
     path = Path(path)
     if not path.is_file():
@@ -162,7 +164,7 @@ def read_mono_calibration(path: str | Path, image_size: tuple[int, int] | None =
     else:
         raise CalibrationError(f"{path}: unknown calibration format (expected a StereoMIS .ini, an OpenCV "
                                "FileStorage .yaml/.xml or a t2m camera .yaml)")
-    return validate_mono_calibration(calib, path), stereo
+    return check_rig(validate_mono_calibration(calib, path), path), stereo
 
 
 def write_mono_calibration(path: str | Path, calib: MonoCalibration) -> None:
@@ -224,6 +226,9 @@ class MonoImagesSource(_MonoSource):
     def native_size(self) -> tuple[int, int]:
         return self._native
 
+    def _image_files(self, i: int) -> list[Path]:
+        return [self._images[i]]
+
     def _read_left(self, i: int) -> np.ndarray:
         img = read_image_rgb(self._images[i])
         if (img.shape[1], img.shape[0]) != self._native:
@@ -281,13 +286,13 @@ class MonoVideoSource(_MonoSource):
 def _left_images(path: Path) -> tuple[Path, list[Path]] | None:
     """(folder, left image files) of a ``left/`` folder or StereoMIS ``video_frames/``, or None."""
     if (path / "left").is_dir():
-        imgs = sorted((p for p in (path / "left").iterdir() if p.is_file() and p.suffix.lower() in IMAGE_EXTENSIONS),
+        imgs = sorted((p for p in list_folder(path / "left") if p.is_file() and p.suffix.lower() in IMAGE_EXTENSIONS),
                       key=natural_key)
         if not imgs:
             raise SequenceError(f"{path / 'left'}: no images found")
         return path, imgs
     if (path / "video_frames").is_dir():
-        imgs = [p for p in (path / "video_frames").iterdir()
+        imgs = [p for p in list_folder(path / "video_frames")
                 if p.suffix.lower() in IMAGE_EXTENSIONS and p.stem[:-1].isdigit() and p.stem.endswith("l")]
         if not imgs:
             raise SequenceError(f"{path / 'video_frames'}: no NNNNNNl.png left frames found")

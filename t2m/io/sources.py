@@ -36,10 +36,22 @@ from t2m.io.trajectory import read_tum
 
 log = logging.getLogger(__name__)
 
+#: A mask with less tissue than this fraction of the frame is warned about (once a sequence): most
+#: likely a mask of the other polarity (tool = nonzero), which leaves almost nothing to use.
+MIN_TISSUE_FRACTION = 0.1
+
 VIDEO_EXTENSIONS = (".mp4", ".avi", ".mkv", ".mov", ".m4v")
 IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".ppm", ".pgm")
 _FRAME_RE = re.compile(r"^(\d+)([lr])$")
 _DIGITS = re.compile(r"(\d+)")
+
+
+def list_folder(folder: Path) -> list[Path]:
+    """The entries of ``folder``; a SequenceError naming it when it cannot be listed (no read permission, I/O error)."""
+    try:
+        return list(Path(folder).iterdir())
+    except OSError as exc:
+        raise SequenceError(f"{folder}: cannot list this folder ({exc.strerror or exc})") from None
 
 
 def natural_key(path: Path) -> tuple:
@@ -293,7 +305,19 @@ class FrameSource(abc.ABC):
         w, h = self.native_size
         if m.shape != (h, w):
             raise SequenceError(f"{p}: mask is {m.shape[1]}x{m.shape[0]} but the frames are {w}x{h}")
+        if not getattr(self, "_mask_warned", False) and m.mean() < MIN_TISSUE_FRACTION:
+            self._mask_warned = True  # once a sequence: an inverted mask folder is inverted throughout
+            log.warning("%s: marks %.0f %% of the frame as tool (0 = tool, nonzero = tissue); an inverted mask? "
+                        "Such frames leave almost nothing to track or map", p, 100.0 * (1.0 - float(m.mean())))
         return m
+
+    def frame_files(self, i: int) -> list[Path]:
+        """The files frame ``i`` is read from: its images (a video: the video) and its mask."""
+        files = self._image_files(self._check_index(i))
+        return files + ([self._mask_paths[i]] if self._mask_paths is not None else [])
+
+    def _image_files(self, i: int) -> list[Path]:
+        return [self._path] if self._path.is_file() else []  # a video source reads its one file
 
     def _make_frame(self, i: int, left: np.ndarray, right: np.ndarray) -> Frame:
         mask = self._mask(i)
@@ -404,12 +428,20 @@ class StereoMISVideoSource(FrameSource):
         return self._view
 
     def _read_pair(self, i: int) -> tuple[np.ndarray, np.ndarray]:
-        if self._cap is None:
+        if self._cap is None or (i == 0 and self._next > 0):  # back to frame 0: reopen (a seek there can fail)
+            self.close()
             self._cap = self._open()
             self._next = 0
-        if i != self._next:
+        seeked = i != self._next
+        if seeked:
             self._cap.set(cv2.CAP_PROP_POS_FRAMES, i)
         ok, img = self._cap.read()
+        if (not ok or img is None) and seeked:  # some containers (a 1- or 2-frame mp4) do not seek: decode up to i
+            self.close()
+            self._cap = self._open()
+            for _ in range(i):
+                self._cap.grab()
+            ok, img = self._cap.read()
         if not ok or img is None:
             self.close()
             raise SequenceError(f"{self._video}: could not decode frame {i} of {self._n}")
@@ -441,6 +473,9 @@ class _PairedFilesSource(FrameSource):
     @property
     def native_size(self) -> tuple[int, int]:
         return self._native
+
+    def _image_files(self, i: int) -> list[Path]:
+        return list(self._pairs[i])
 
     @property
     def frame_paths(self) -> list[tuple[Path, Path]]:
@@ -483,7 +518,7 @@ class StereoMISFramesSource(_PairedFilesSource):
     def find_pairs(folder: Path) -> list[tuple[Path, Path]]:
         """(left, right) paths of ``folder/NNNNNNl.<ext>`` + ``NNNNNNr.<ext>``, by frame number."""
         views: dict[str, dict[str, Path]] = {"l": {}, "r": {}}
-        for p in sorted(folder.iterdir()):
+        for p in sorted(list_folder(folder)):
             if p.suffix.lower() not in IMAGE_EXTENSIONS:
                 continue
             m = _FRAME_RE.match(p.stem)
@@ -537,7 +572,7 @@ class FolderSource(_PairedFilesSource):
             d = folder / side
             if not d.is_dir():
                 raise SequenceError(f"{d}: folder not found")
-            lists[side] = sorted((p for p in d.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_EXTENSIONS),
+            lists[side] = sorted((p for p in list_folder(d) if p.is_file() and p.suffix.lower() in IMAGE_EXTENSIONS),
                                  key=natural_key)
             if not lists[side]:
                 raise SequenceError(f"{d}: no images found")
@@ -565,7 +600,7 @@ def _mask_paths(masks_dir: Path, names: list[str]) -> list[Path]:
 
 
 def _find_video(folder: Path) -> Path | None:
-    videos = sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in VIDEO_EXTENSIONS)
+    videos = sorted(p for p in list_folder(folder) if p.is_file() and p.suffix.lower() in VIDEO_EXTENSIONS)
     if not videos:
         return None
     named = [p for p in videos if p.stem == folder.name]

@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from t2m.errors import InputError
+from t2m.io.workspace import check_output_file
 
 __all__ = ["RerunLogger", "rerun_available", "read_recording", "check_target", "display_available",
            "gaussian_ellipsoids", "APP_ID", "FALLBACK_RECORDING"]
@@ -70,8 +71,19 @@ def _import_rerun() -> Any:
 def check_target(target: str | Path) -> Any:
     """The rerun module, after checking ``--rerun``'s value (``spawn`` or a ``.rrd`` path); InputError otherwise."""
     rr = _import_rerun()
-    if str(target) not in LIVE_TARGETS and Path(target).suffix != ".rrd":
+    if str(target) == "spawn":
+        import shutil
+
+        if shutil.which("rerun") is None:  # what rr.spawn() runs
+            raise InputError("--rerun spawn: no Rerun viewer (`rerun`) on PATH to spawn; install it, put it on "
+                             "PATH, record into a file with --rerun FILE.rrd, or serve the web viewer with "
+                             "--rerun serve")
+        return rr
+    if str(target) in LIVE_TARGETS:
+        return rr
+    if Path(target).suffix != ".rrd":
         raise InputError(f"--rerun {target}: expected a .rrd file, 'spawn' or 'serve'")
+    check_output_file(target, "--rerun")
     return rr
 
 
