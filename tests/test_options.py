@@ -73,7 +73,9 @@ def test_statuses_are_enums_that_read_as_the_old_strings():
     from t2m.frontend.odometry import STATUSES as FRONT_END, FrameStatus
     from t2m.mapping.mapper import STATUSES as MAPPER, MapStatus
 
-    assert FRONT_END == ("first", "moving", "static", "held_no_depth", "held_no_tracks", "held_degenerate")
+    # gate.csv's status column is the index in this tuple: new statuses go at the end
+    assert FRONT_END == ("first", "moving", "static", "held_no_depth", "held_no_tracks", "held_degenerate",
+                         "relocalised", "lost", "map_tracked")
     assert MAPPER == ("first", "mapped", "skipped", "nan")
     for member in (*FrameStatus, *MapStatus):
         value = member.value
