@@ -24,7 +24,7 @@ from t2m.errors import T2MError
 
 # Stage modules, in the order `t2m --help` lists them.
 STAGES = ("synth", "info", "rectify", "depth", "track", "gate", "odometry", "graph", "map", "run", "export", "render",
-          "perturb", "eval", "batch", "demo")
+          "perturb", "eval", "batch", "demo", "report", "view")
 
 EXIT_USAGE = 2
 EXIT_SIGINT = 128 + signal.SIGINT  # 130
