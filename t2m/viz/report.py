@@ -12,9 +12,8 @@ the workspace or opened on a machine without t2m. It holds, in this order:
   centres, SE(3)-aligned to the ground truth when there is one), ``ate`` (the
   aligned position error per frame), ``image`` (PSNR, sharpness = gradient-energy
   ratio render / input on tissue, depth error of the rendered depth per frame),
-  ``gate`` (σθ with τ, the open gate shaded, held frames marked), ``strips``
-  (input | render | depth of the best and the worst frames by PSNR),
-  ``posegraph`` (the graph's vertices and edges by kind, the factors' χ² per
+  ``strips`` (input | render | depth of the best and the worst frames by PSNR),
+  ``gate`` (σθ with τ, the open gate shaded, held frames marked), ``posegraph`` (the graph's vertices and edges by kind, the factors' χ² per
   frame), ``timings`` (seconds per stage and frame, and their medians);
 - **warnings**: held frames by reason, the Gaussian cap reached, failed
   alignments, and the warning / error lines of ``WS/run.log``.
@@ -49,7 +48,7 @@ __all__ = ["FIGURES", "RunData", "collect_run", "build_report", "write_report", 
 #: Default file name of the page in a workspace.
 REPORT_FILE = "report.html"
 #: The figures of the page, in order (each a ``<figure data-figure=NAME>``).
-FIGURES = ("trajectory", "ate", "image", "gate", "strips", "posegraph", "timings")
+FIGURES = ("trajectory", "ate", "image", "strips", "gate", "posegraph", "timings")
 #: How many frames the best / worst strips show each.
 STRIP_FRAMES = 2
 #: Resolution of the page's figures, dots per inch.
