@@ -13,8 +13,9 @@ the workspace or opened on a machine without t2m. It holds, in this order:
   aligned position error per frame), ``image`` (PSNR, sharpness = gradient-energy
   ratio render / input on tissue, depth error of the rendered depth per frame),
   ``strips`` (input | render | depth of the best and the worst frames by PSNR),
-  ``gate`` (σθ with τ, the open gate shaded, held frames marked), ``posegraph`` (the graph's vertices and edges by kind, the factors' χ² per
-  frame), ``timings`` (seconds per stage and frame, and their medians);
+  ``gate`` (σθ with τ or the rigid gate's flows, the open gate shaded, held frames
+  marked), ``posegraph`` (the graph's vertices and edges by kind, the factors' χ²
+  per frame), ``timings`` (seconds per stage and frame, and their medians);
 - **warnings**: held frames by reason, the Gaussian cap reached, failed
   alignments, and the warning / error lines of ``WS/run.log``.
 
@@ -80,6 +81,7 @@ class RunData:
     gt: np.ndarray | None = None  # (M, 4, 4) ground truth indexed by frame
     gt_note: str = ""
     gate_rows: list[tuple[int, float, int]] = field(default_factory=list)
+    gate_table: list[dict[str, Any]] | None = None  # every column of gate.csv (the rigid gate's statistics)
     renders: dict[int, Path] = field(default_factory=dict)
     sharpness: dict[int, float] = field(default_factory=dict)
     inputs: dict[int, np.ndarray] = field(default_factory=dict)  # rectified left views of the strip frames
@@ -274,10 +276,11 @@ def collect_run(ws: str | Path, gt: str | Path | None = None, data: str | Path |
             out.notes["source"] = str(exc)
     _read_ground_truth(out, gt, source)
     if (root / "gate.csv").is_file():
-        from t2m.io.gate import read_gate_csv
+        from t2m.io.gate import read_gate_csv, read_gate_table
 
         try:
             out.gate_rows = read_gate_csv(root / "gate.csv")
+            out.gate_table = read_gate_table(root / "gate.csv")
         except T2MError as exc:
             out.notes["gate"] = str(exc)
     else:
@@ -425,27 +428,20 @@ def _held(data: RunData) -> dict[int, str]:
 
 
 def fig_gate(data: RunData) -> bytes:
-    """σθ per frame with τ, the open gate shaded, held frames marked."""
+    """The gate's statistics per frame (σθ with τ; the rigid gate's flows and threshold), open shaded, held marked."""
+    from t2m.frontend.graph_report import _gate_panel
+
     plt = _plt()
     fig, ax = plt.subplots(figsize=(10, 3))
-    f = np.array([r[0] for r in data.gate_rows])
-    s = np.array([r[1] for r in data.gate_rows], float)
-    g = np.array([r[2] for r in data.gate_rows])
-    tau = float(data.config.gate.tau)
-    ax.plot(f, s, ".-", color="k", ms=3, label="σθ")
-    ax.axhline(tau, color="tab:orange", ls="--", lw=1, label=f"τ = {tau:g}")
-    ax.fill_between(f, 0, 1, where=g == 1, step="mid", color="tab:green", alpha=0.2,
-                    transform=ax.get_xaxis_transform(), label="gate open (moving)")
+    _gate_panel(ax, data.gate_rows, float(data.config.gate.tau), data.gate_table)
     held = _held(data)
     if held:
         ax.vlines(sorted(held), 0, 1, transform=ax.get_xaxis_transform(), color="tab:red", lw=1.5,
-                  label=f"held ({len(held)})")
-    finite = s[np.isfinite(s)]
-    ax.set_ylim(0, max(float(finite.max()) if len(finite) else 0.0, tau) * 1.15 or 1.0)
+                  label=f"pose held ({len(held)})")
+        ax.legend(fontsize=8, loc="upper right")
+    frames = [r["frame"] for r in data.records] or [r[0] for r in data.gate_rows]
+    ax.set_xlim(min(frames) - 0.5, max(frames) + 0.5)
     ax.set_xlabel("frame")
-    ax.set_ylabel("σθ (rad)")
-    ax.legend(fontsize=8, ncol=4, loc="upper right")
-    ax.grid(alpha=0.3)
     fig.tight_layout()
     return _png(fig)
 
@@ -608,8 +604,9 @@ def _figure_plan(data: RunData) -> dict[str, tuple[Callable[[RunData], bytes | s
                   "Per frame: PSNR on tissue (metrics.json), sharpness (gradient-energy ratio render / input on "
                   "tissue; 1 = as sharp as the input), RMSE of the rendered depth.", "no frame records"),
         "gate": (fig_gate if data.gate_rows else None,
-                 "Motion gate: σθ (eq. 1) with τ; green: gate open (camera moving, pose refined); red: frames whose "
-                 "pose was held.", data.notes.get("gate", "")),
+                 "Motion gate per frame: σθ (eq. 1) with τ, or in the rigid mode the fitted motion's flow, the "
+                 "residual flow and the threshold (px); green: gate open (camera moving, pose refined); red: frames "
+                 "whose pose was held.", data.notes.get("gate", "")),
         "strips": (fig_strips if _strip_frames(data) else None,
                    "Input | render | depth of the best and the worst frames by PSNR.",
                    data.notes.get("renders", "no frame with a render and a PSNR")),
@@ -634,7 +631,8 @@ code,pre{font-family:ui-monospace,Menlo,Consolas,monospace;font-size:.85em}
 pre{background:#f6f6f6;padding:.6em;overflow-x:auto;max-height:28em}
 figure{margin:1em 0}figure img{max-width:100%;border:1px solid #eee}figcaption{font-size:.85em;color:#555}
 figure.missing{background:#fff6e5;border:1px dashed #d9a441;padding:.8em}
-table.strips td,table.strips th{border:none;vertical-align:top;font-size:.8em}img.tile{max-width:100%}
+table.strips{width:100%}table.strips td,table.strips th{border:none;vertical-align:top;font-size:.8em}
+table.strips td{width:31%}img.tile{width:100%}
 .warn{color:#8a4b00}.muted{color:#777}ul.warnings li{margin:.2em 0}
 """
 
