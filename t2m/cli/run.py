@@ -55,6 +55,9 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
                         "keyframes in a background worker while the front end runs ahead (docs/architecture.md)")
     p.add_argument("--rerun", nargs="?", const="spawn", default=None, metavar="FILE.rrd|spawn",
                    help="log every frame to Rerun: into FILE.rrd, or a spawned viewer (default); needs t2m[viz]")
+    p.add_argument("--view", nargs="?", type=int, const=8080, default=None, metavar="PORT",
+                   help="serve `t2m view WS` live on http://localhost:PORT (default 8080) while the run goes on "
+                        "(and, on a terminal, after it until Ctrl-C); needs t2m[viz] (docs/viewer.md)")
     add_monocular_arguments(p)
     return p
 
@@ -92,6 +95,25 @@ def run(args: argparse.Namespace) -> int:
     from t2m.mapping.mapper import resolve_device
 
     resolve_device(cfg.mapping.device)  # `cuda` without a GPU: one line, before anything is written
+    _check_observers(cfg, args)
+    size = parse_size(args.size) if args.size is not None else None
+    pipe = Pipeline(args.data, args.out, cfg, prior=args.prior, size=size, start=args.start, end=args.end,
+                    resume=args.resume, overwrite=args.overwrite,
+                    log_command=f"t2m run {args.data} --out {args.out}")  # WS/run.log once the checks pass
+    live = _start_view(pipe, args)
+    try:
+        _report(_run_observed(pipe, args, show_progress(cfg, args)), pipe.ws.root, monocular_note(cfg))
+        _keep_viewing(live, args)
+    finally:
+        if live is not None:
+            from t2m.viz.viewer import stop_live_viewer
+
+            stop_live_viewer(live)
+    return 0
+
+
+def _check_observers(cfg: Any, args: argparse.Namespace) -> None:
+    """``--rerun`` and ``--view``: one line each when they cannot work, before the workspace is made."""
     if args.rerun is not None:
         from t2m.viz.rerun import check_target
 
@@ -100,12 +122,42 @@ def run(args: argparse.Namespace) -> int:
                               "mapper changes it in its own thread)")
 
         check_target(args.rerun)  # a bad --rerun (or no rerun-sdk): before the workspace is made
-    size = parse_size(args.size) if args.size is not None else None
-    pipe = Pipeline(args.data, args.out, cfg, prior=args.prior, size=size, start=args.start, end=args.end,
-                    resume=args.resume, overwrite=args.overwrite,
-                    log_command=f"t2m run {args.data} --out {args.out}")  # WS/run.log once the checks pass
-    _report(_run_observed(pipe, args, show_progress(cfg, args)), pipe.ws.root, monocular_note(cfg))
-    return 0
+    if args.view is not None:
+        from t2m.viz.viewer import check_viewer
+
+        if not 0 < args.view < 65536:
+            raise ConfigError(f"--view {args.view}: expected a port 1..65535")
+        check_viewer()  # no viser: one line, before the workspace is made
+
+
+def _start_view(pipe: Any, args: argparse.Namespace) -> Any:
+    """The live viewer's process (``--view``), or None."""
+    if args.view is None:
+        return None
+    from t2m.viz.viewer import start_live_viewer
+
+    return start_live_viewer(pipe.ws.root, port=args.view)
+
+
+def _keep_viewing(live: Any, args: argparse.Namespace) -> None:
+    """After the run, on a terminal: the viewer serves the finished workspace until Ctrl-C.
+
+    Without a terminal on stdin (a script, a batch job) the viewer stops with the run.
+    """
+    import sys
+
+    if live is None or live.poll() is not None or not sys.stdin.isatty():
+        return
+    from t2m.cli.main import Terminated
+
+    print(f"t2m run: done; the viewer keeps serving {args.out} on port {args.view} (or the next free one) "
+          "until Ctrl-C", flush=True)
+    try:
+        live.wait()
+    except Terminated:
+        raise
+    except KeyboardInterrupt:
+        print("t2m run: viewer stopped", flush=True)
 
 
 def _run_observed(pipe: Any, args: argparse.Namespace, progress: bool) -> dict:

@@ -41,7 +41,7 @@ from t2m.errors import InputError, T2MError
 log = logging.getLogger(__name__)
 
 __all__ = ["WorkspaceView", "MapViewer", "viser_available", "GATE_COLOURS", "DEFAULT_PORT", "DEFAULT_HOST",
-           "covariances"]
+           "covariances", "check_viewer", "start_live_viewer", "stop_live_viewer"]
 
 #: Where the viewer listens by default: this machine only (reach it from elsewhere through an SSH tunnel).
 DEFAULT_HOST = "127.0.0.1"
@@ -567,3 +567,65 @@ def _common_step(frames: list[int]) -> int:
     """The slider's step: the mapped frames' common spacing (1 when they are irregular)."""
     d = np.diff(frames)
     return int(np.gcd.reduce(d)) if len(d) and (d > 0).all() else 1
+
+
+#: Niceness of the viewer ``t2m run --view`` starts beside the run: the run keeps the CPU it needs.
+LIVE_NICE = 10
+
+
+def check_viewer() -> None:
+    """InputError (one line) when the viewer cannot run here (viser missing): before a run starts."""
+    _import_viser()
+
+
+def _lower_priority() -> None:  # pragma: no cover - runs in the child
+    import os
+
+    os.nice(LIVE_NICE)
+
+
+def start_live_viewer(ws: str | Path, port: int = DEFAULT_PORT, host: str = DEFAULT_HOST,
+                      poll_s: float = 2.0) -> Any:
+    """``t2m view WS`` in a child process beside a run (``t2m run --view``); returns the ``Popen``.
+
+    The child runs at niceness :data:`LIVE_NICE` with one thread for OpenMP / BLAS / torch, and
+    only reads the workspace (a checkpoint when one is written), so the run keeps its speed;
+    it stops with the parent (``PR_SET_PDEATHSIG`` where Linux has it, else with the run's
+    ``finally``). Its URL line goes to the terminal.
+    """
+    import os
+    import subprocess
+    import sys
+
+    env = dict(os.environ)
+    for key in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+        env[key] = "1"
+    env["OMP_WAIT_POLICY"] = "PASSIVE"
+    cmd = [sys.executable, "-m", "t2m", "view", str(ws), "--port", str(int(port)), "--host", host,
+           "--poll", str(poll_s), "-q"]
+    return subprocess.Popen(cmd, env=env, stdin=subprocess.DEVNULL, preexec_fn=_child_setup)
+
+
+def _child_setup() -> None:  # pragma: no cover - runs in the child
+    import ctypes
+    import signal
+
+    _lower_priority()
+    try:  # die with the run, however it dies
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except OSError:
+        pass
+
+
+def stop_live_viewer(proc: Any, timeout: float = 10.0) -> None:
+    """SIGTERM the child of :func:`start_live_viewer` and wait for it (SIGKILL after ``timeout``)."""
+    import subprocess
+
+    if proc is None or proc.poll() is not None:
+        return
+    proc.terminate()
+    try:
+        proc.wait(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
