@@ -53,8 +53,10 @@ setup(
             "hypothesis>=6.100,<7",  # property-based fuzzing of the parsers (tests/test_fuzz_parsers.py)
             "ruff>=0.17,<0.18",  # lint and complexity limits (ruff.toml), run by `make test`
         ],
-        # `t2m run --rerun`: the live view (t2m/viz/rerun.py; written against 0.41's API)
-        "viz": ["rerun-sdk>=0.41,<0.42"],
+        # `t2m run --rerun`: the live view (t2m/viz/rerun.py; written against 0.41's API);
+        # `t2m view` / `t2m run --view`: the web viewer (t2m/viz/viewer.py; viser 1.1's API);
+        # playwright drives the system's Chromium in the browser tests (tests/viz/test_browser.py)
+        "viz": ["rerun-sdk>=0.41,<0.42", "viser>=1.1,<1.2", "playwright>=1.65,<1.66"],
         # `t2m batch`: cells as Ray tasks, local or on a cluster (t2m/batch; written against 2.61's API);
         # [client] brings Ray Client for `--address ray://HOST:10001`
         "batch": ["ray[client]>=2.61,<2.62"],

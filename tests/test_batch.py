@@ -229,6 +229,11 @@ def test_batch_two_sequences_two_settings(first_batch):
     assert figs["bad/full/s0"] == ("failed", None)
     md = (out / "results.md").read_text()
     assert "| a | full | 1/1 |" in md and "| bad | rigid | 0/1 |" in md and "Failed cells (2)" in md
+    # one report page per finished cell, linked from the results page
+    assert "Reports (4, one page per cell):" in md
+    for key in good:
+        assert f"- [`{key}`]({key}/report.html)" in md
+        assert "<figure" in (out / key / "report.html").read_text(encoding="utf-8")
     csv_rows = (out / "results.csv").read_text().splitlines()
     assert csv_rows[0].startswith("sequence,setting,seeds,done,failed,psnr_median") and len(csv_rows) == 7
     rows = json.loads((out / "results.json").read_text())["rows"]

@@ -19,6 +19,20 @@ if ! ldconfig -p 2>/dev/null | grep -q 'libusb-1\.0\.so\.0'; then
     fi
 fi
 
+# The browser tests (tests/viz/test_browser.py) drive Debian's Chromium headless through Playwright,
+# which is never let download a browser of its own.
+if ! command -v chromium >/dev/null || ! command -v chromedriver >/dev/null; then
+    if [ "$(id -u)" = "0" ] && command -v apt-get >/dev/null; then
+        echo "setup: installing Debian packages chromium chromium-driver (the browser tests)"
+        apt-get update -qq >/dev/null
+        if ! DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium chromium-driver >/dev/null; then
+            echo "setup: could not install chromium; the browser tests will be skipped" >&2
+        fi
+    else
+        echo "setup: no chromium; the browser tests will be skipped (sudo apt-get install chromium chromium-driver)" >&2
+    fi
+fi
+
 if [ ! -x "$VENV/bin/python" ]; then
     echo "setup: creating $VENV"
     "$PY" -m venv "$VENV"
@@ -29,4 +43,4 @@ if ! "$VENV/bin/python" -c 'import torch, sys; sys.exit(torch.__version__.split(
     "$VENV/bin/pip" install -q torch==2.13.0
 fi
 echo "setup: installing t2m and its dependencies"
-"$VENV/bin/pip" install -q -e '.[dev,viz,batch]'  # viz: rerun-sdk (t2m run --rerun); batch: Ray (t2m batch)
+"$VENV/bin/pip" install -q -e '.[dev,viz,batch]'  # viz: rerun-sdk, viser, playwright; batch: Ray (t2m batch)

@@ -14,7 +14,8 @@ rpe_deg   ``eval.trajectory.rpe_rot_rmse_deg``         1 frame (needs GT)
 s_frame   ``summary.seconds_median.total``             median seconds per frame of the run
 ========= ============================================ =====================================
 
-``DIR/results.md`` (the table and the failed cells with their errors),
+``DIR/results.md`` (the table, the failed cells with their errors and a link to
+each finished cell's ``report.html``, the page of ``t2m report``),
 ``results.csv`` (one row per sequence x setting: median, min, max and the
 number of seeds of each figure) and ``results.json`` (every cell's figures and
 state, and the rows).
@@ -96,8 +97,12 @@ def _cell_text(s: dict[str, Any], fmt: str) -> str:
     return f"{s['median']:{fmt}} [{s['min']:{fmt}}–{s['max']:{fmt}}]"
 
 
-def format_markdown(rows: list[dict[str, Any]], failed: dict[str, str], header: str = "") -> str:
-    """The table (median [min–max] over seeds) and the list of failed cells."""
+def format_markdown(rows: list[dict[str, Any]], failed: dict[str, str], header: str = "",
+                    reports: dict[str, str] | None = None) -> str:
+    """The table (median [min–max] over seeds), the list of failed cells and the links to the cells' reports.
+
+    ``reports``: cell key -> its ``report.html`` relative to the results' folder (``t2m report``).
+    """
     lines = [header, ""] if header else []
     lines += ["| sequence | setting | seeds done | " + " | ".join(h for _, h, _ in COLUMNS) + " |",
               "|---|---|---|" + "---|" * len(COLUMNS)]
@@ -107,6 +112,9 @@ def format_markdown(rows: list[dict[str, Any]], failed: dict[str, str], header: 
     if failed:
         lines += ["", f"Failed cells ({len(failed)}):", ""]
         lines += [f"- `{k}`: {msg}" for k, msg in failed.items()]
+    if reports:
+        lines += ["", f"Reports ({len(reports)}, one page per cell):", ""]
+        lines += [f"- [`{k}`]({path})" for k, path in reports.items()]
     return "\n".join(lines) + "\n"
 
 
@@ -144,6 +152,8 @@ def write_table(manifest: "Manifest", cells: list["Cell"], out: Path, result: "B
 
     figures = collect_figures(cells, out, result.done)
     rows = summarise_rows(cells, figures, result.failed)
+    reports = {c.key: (c.workspace(out) / "report.html").relative_to(out).as_posix() for c in cells
+               if c.key in figures and (c.workspace(out) / "report.html").is_file()}
     state = "interrupted" if result.interrupted else "finished"
     header = (f"# t2m batch: {manifest.source}\n\n{len(figures)} of {len(cells)} cells done, "
               f"{len(result.failed)} failed ({state} {time.strftime('%Y-%m-%d %H:%M:%S')}). "
@@ -153,6 +163,6 @@ def write_table(manifest: "Manifest", cells: list["Cell"], out: Path, result: "B
               "cells": [{"key": c.key, "sequence": c.sequence, "setting": c.setting, "seed": c.seed,
                          "state": ("done" if c.key in figures else "failed" if c.key in result.failed else "pending"),
                          "figures": figures.get(c.key), "error": result.failed.get(c.key),
-                         "run": result.done.get(c.key)} for c in cells]}
-    result.table = format_markdown(rows, result.failed, header)
+                         "run": result.done.get(c.key), "report": reports.get(c.key)} for c in cells]}
+    result.table = format_markdown(rows, result.failed, header, reports)
     return write_results(out, result.table, format_csv(rows), strict_json(record))

@@ -3,7 +3,8 @@
 In order, through t2m's own CLI (``t2m.cli.main.main``, so the cell is exactly
 what a user would type): ``t2m perturb`` (prior level light / heavy, seeded),
 ``t2m run DATA --out WS --overwrite`` and, where the cell has ground truth,
-``t2m eval WS --gt GT``. Its last write marks ``WS/metrics.json`` done (key
+``t2m eval WS --gt GT``, then ``t2m report WS`` (``WS/report.html``, linked
+from the batch's results page). Its last write marks ``WS/metrics.json`` done (key
 ``batch``: the cell's fingerprint, seconds, peak RSS); the exit status is the
 first non-zero one of the commands. One interpreter for the three spares two
 imports of torch, Open3D and GTSAM per cell.
@@ -81,6 +82,9 @@ def run_spec(spec: dict[str, Any]) -> int:
         rc = t2m(["eval", spec["ws"], "--gt", spec["gt"], "-q"])
         if rc:
             return rc
+    # the cell's page (linked from DIR/results.md); a convenience: a failure is logged, not the cell's
+    if t2m(["report", spec["ws"], "-q"] + (["--gt", spec["gt"]] if spec.get("gt") else [])):
+        print("t2m batch: the cell's report.html was not written (the line above says why)", file=sys.stderr)
     merge_metrics(spec["ws"], "batch", {
         "fingerprint": spec["fingerprint"], "cell": spec["key"], "seconds": time.perf_counter() - t0,
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, "threads": spec["threads"],
