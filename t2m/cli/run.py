@@ -123,11 +123,12 @@ def _check_observers(cfg: Any, args: argparse.Namespace) -> None:
 
         check_target(args.rerun)  # a bad --rerun (or no rerun-sdk): before the workspace is made
     if args.view is not None:
-        from t2m.viz.viewer import check_viewer
+        from t2m.viz.viewer import DEFAULT_HOST, check_port_free, check_viewer
 
         if not 0 < args.view < 65536:
             raise ConfigError(f"--view {args.view}: expected a port 1..65535")
         check_viewer()  # no viser: one line, before the workspace is made
+        check_port_free(DEFAULT_HOST, args.view)
 
 
 def _start_view(pipe: Any, args: argparse.Namespace) -> Any:
@@ -136,6 +137,7 @@ def _start_view(pipe: Any, args: argparse.Namespace) -> Any:
         return None
     from t2m.viz.viewer import start_live_viewer
 
+    print(f"t2m run: starting the viewer of {pipe.ws.root} on http://localhost:{args.view}", flush=True)
     return start_live_viewer(pipe.ws.root, port=args.view)
 
 
@@ -150,8 +152,8 @@ def _keep_viewing(live: Any, args: argparse.Namespace) -> None:
         return
     from t2m.cli.main import Terminated
 
-    print(f"t2m run: done; the viewer keeps serving {args.out} on port {args.view} (or the next free one) "
-          "until Ctrl-C", flush=True)
+    print(f"t2m run: done; the viewer keeps serving {args.out} on http://localhost:{args.view} until Ctrl-C",
+          flush=True)
     try:
         live.wait()
     except Terminated:

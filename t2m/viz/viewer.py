@@ -41,7 +41,7 @@ from t2m.errors import InputError, T2MError
 log = logging.getLogger(__name__)
 
 __all__ = ["WorkspaceView", "MapViewer", "viser_available", "GATE_COLOURS", "DEFAULT_PORT", "DEFAULT_HOST",
-           "covariances", "check_viewer", "start_live_viewer", "stop_live_viewer"]
+           "covariances", "check_viewer", "check_port_free", "start_live_viewer", "stop_live_viewer"]
 
 #: Where the viewer listens by default: this machine only (reach it from elsewhere through an SSH tunnel).
 DEFAULT_HOST = "127.0.0.1"
@@ -585,8 +585,11 @@ def _lower_priority() -> None:  # pragma: no cover - runs in the child
 
 
 def start_live_viewer(ws: str | Path, port: int = DEFAULT_PORT, host: str = DEFAULT_HOST,
-                      poll_s: float = 2.0) -> Any:
+                      poll_s: float = 2.0, wait_s: float = 60.0) -> Any:
     """``t2m view WS`` in a child process beside a run (``t2m run --view``); returns the ``Popen``.
+
+    Returns once the child listens on ``port`` (at most ``wait_s``; a warning otherwise), so
+    the URL works when the run starts; ``port`` should be free (:func:`check_port_free`).
 
     The child runs at niceness :data:`LIVE_NICE` with one thread for OpenMP / BLAS / torch, and
     only reads the workspace (a checkpoint when one is written), so the run keeps its speed;
@@ -603,7 +606,38 @@ def start_live_viewer(ws: str | Path, port: int = DEFAULT_PORT, host: str = DEFA
     env["OMP_WAIT_POLICY"] = "PASSIVE"
     cmd = [sys.executable, "-m", "t2m", "view", str(ws), "--port", str(int(port)), "--host", host,
            "--poll", str(poll_s), "-q"]
-    return subprocess.Popen(cmd, env=env, stdin=subprocess.DEVNULL, preexec_fn=_child_setup)
+    proc = subprocess.Popen(cmd, env=env, stdin=subprocess.DEVNULL, preexec_fn=_child_setup)
+    _wait_listening(proc, host, int(port), wait_s)
+    return proc
+
+
+def check_port_free(host: str, port: int, option: str = "--view") -> None:
+    """InputError when ``host:port`` is taken (another viewer?): the live viewer must get that very port."""
+    import socket
+
+    with socket.socket() as s:
+        try:
+            s.bind((host, int(port)))
+        except OSError as exc:
+            raise InputError(f"{option} {port}: {host}:{port} is in use ({exc.strerror or exc}); "
+                             "pick another port") from None
+
+
+def _wait_listening(proc: Any, host: str, port: int, wait_s: float) -> None:
+    """Wait until the child accepts connections (so the URL works before the run starts), at most ``wait_s``."""
+    import socket
+
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < wait_s:
+        if proc.poll() is not None:
+            log.warning("the viewer stopped at start (exit status %s); the run goes on without it", proc.returncode)
+            return
+        with socket.socket() as s:
+            s.settimeout(1.0)
+            if s.connect_ex((host, port)) == 0:
+                return
+        time.sleep(0.2)
+    log.warning("the viewer did not answer on %s:%d within %.0f s; the run goes on", host, port, wait_s)
 
 
 def _child_setup() -> None:  # pragma: no cover - runs in the child

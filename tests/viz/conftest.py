@@ -16,6 +16,12 @@ FAST = ["mapping.iterations=6", "mapping.iterations_first=40", "mapping.pose_ite
 
 
 @pytest.fixture(scope="session")
+def fast_sets() -> list[str]:
+    """The ``--set`` overrides of the shared run (a quick mapper)."""
+    return list(FAST)
+
+
+@pytest.fixture(scope="session")
 def run_ws(tmp_path_factory) -> Path:
     """``root/seq`` (with ground truth) and ``root/ws``, the workspace of ``t2m run`` on it."""
     from t2m.cli.main import main

@@ -79,3 +79,61 @@ def test_view_refuses_bad_input(tmp_path, capsys):
     assert "is not a folder" in capsys.readouterr().err
     assert main(["view", str(tmp_path), "--port", "0"]) == 2
     assert "--port 0" in capsys.readouterr().err
+
+
+def test_core_install_does_not_pull_the_viewer(tmp_path):
+    """viser / playwright are in the extra t2m[viz] only, and `t2m --help`, `t2m report` never import them."""
+    import ast
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    call = next(n for n in ast.walk(ast.parse((root / "setup.py").read_text())) if isinstance(n, ast.Call)
+                and getattr(n.func, "id", "") == "setup")
+    kw = {k.arg: ast.literal_eval(k.value) for k in call.keywords if k.arg in ("install_requires", "extras_require")}
+    assert not any(r.startswith(("viser", "playwright")) for r in kw["install_requires"])
+    assert any(r.startswith("viser") for r in kw["extras_require"]["viz"])
+    assert any(r.startswith("playwright") for r in kw["extras_require"]["viz"])
+    code = ("import sys; from t2m.cli.main import build_parser; build_parser(); import t2m.viz.report, "
+            "t2m.viz.viewer, t2m.cli.view; print(sorted(m for m in ('viser', 'playwright') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         env={**__import__("os").environ, "PYTHONPATH": str(root)})
+    assert out.stdout.strip() == "[]"
+
+
+def test_run_view_serves_beside_the_run_and_stops_with_it(run_ws, fast_sets, tmp_path):
+    """`t2m run --view PORT` from a script: the viewer serves during the run and ends with it."""
+    import os
+    import socket
+    import subprocess
+    import sys
+    import urllib.request
+    from pathlib import Path
+
+    pytest.importorskip("viser")
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    root = Path(__file__).resolve().parents[2]
+    cmd = [sys.executable, "-m", "t2m", "run", str(run_ws.parent / "seq"), "--out", str(tmp_path / "ws"), "-q",
+           "--view", str(port)]
+    for item in fast_sets:
+        cmd += ["--set", item]
+    env = {**os.environ, "PYTHONPATH": str(root), "no_proxy": "*"}
+    run = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL,
+                           env=env)
+    served = False
+    while run.poll() is None and not served:
+        try:
+            with urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=2) as r:
+                served = r.status == 200 and b"<html" in r.read(4096).lower()
+        except OSError:
+            time.sleep(0.2)
+    stdout, stderr = run.communicate(timeout=300)
+    assert run.returncode == 0, stderr[-2000:]
+    assert served, "the viewer never answered while the run went on"
+    assert f"t2m run: starting the viewer of {tmp_path / 'ws'} on http://localhost:{port}" in stdout
+    assert f"t2m view: http://localhost:{port}" in stdout and "t2m run: 12 frames" in stdout
+    with socket.socket() as s:  # nobody listens any more
+        assert s.connect_ex(("127.0.0.1", port)) != 0
