@@ -354,6 +354,7 @@ class MapViewer:
         self._frustums: dict[int, Any] = {}
         self._handles: dict[str, Any] = {}
         self._mapped_max: int | None = None
+        self._pending = False
         self._shown: int | None = None
         self._busy = threading.Lock()
         self._build_gui()
@@ -427,27 +428,39 @@ class MapViewer:
         self.status.content = v.status()
 
     def show_frame(self, t: int) -> None:
-        """Show the map as at the mapped frame nearest ``t``, its frustum highlighted, input | render."""
-        v = self.view
-        f = v.nearest_mapped(t)
-        if f is None or not self._busy.acquire(blocking=False):
+        """Show the map as at the mapped frame nearest ``t``, its frustum highlighted, input | render.
+
+        A call while a frame is being drawn (the slider dragged) is not lost: the drawing
+        goes on to the slider's latest value.
+        """
+        if not self._busy.acquire(blocking=False):
+            self._pending = True
             return
         try:
-            if f == self._shown:
-                return
-            self._shown = f
-            if self.show_map.value:
-                sp = v.splats(f)
-                if sp is not None and len(sp["centers"]):
-                    self._keep("/map", self.server.scene.add_gaussian_splats("/map", **sp))
-            size = v.size or (64, 48)
-            self.image.image = _side_by_side(v.input_frame(f), v.render(f), size)
-            self.frame_text.content = (f"frame **{f}**: gate {v.gate.get(f, '?')}; "
-                                       f"{len(v.mapped)} mapped frames {v.mapped[0]}..{v.mapped[-1]}")
-            self._highlight(f)
-            self.status.content = v.status()
+            while True:
+                self._pending = False
+                self._draw_frame(t)
+                if not self._pending:
+                    break
+                t = int(self.slider.value)
         finally:
             self._busy.release()
+
+    def _draw_frame(self, t: int) -> None:
+        v = self.view
+        f = v.nearest_mapped(t)
+        if f is None or f == self._shown:
+            return
+        self._shown = f
+        if self.show_map.value:
+            sp = v.splats(f)
+            if sp is not None and len(sp["centers"]):
+                self._keep("/map", self.server.scene.add_gaussian_splats("/map", **sp))
+        self.image.image = _side_by_side(v.input_frame(f), v.render(f), v.size or (64, 48))
+        self.frame_text.content = (f"frame **{f}**: gate {v.gate.get(f, '?')}; "
+                                   f"{len(v.mapped)} mapped frames {v.mapped[0]}..{v.mapped[-1]}")
+        self._highlight(f)
+        self.status.content = v.status()
 
     def _scale(self) -> float:
         """Frustum size (scene units): a tenth of the camera's distance to the map's centre or of the path."""

@@ -117,6 +117,10 @@ def test_viewer_in_chromium_draws_the_map_and_the_slider_moves_it(run_ws, browse
         assert changed.mean() > 0.002, f"{changed.mean():.4%} of the canvas changed"
         assert [e for e in errors if not e.startswith(KNOWN_VISER_ERRORS)] == []
         shot = tmp_path / "viewer.png"
+        close = page.locator("button.mantine-Notification-closeButton")  # the headless-only "software WebGL" note
+        for i in range(close.count()):
+            close.nth(i).click()
+        page.wait_for_timeout(800)
         page.screenshot(path=str(shot))
         _keep_screenshot(shot, "viewer.png")
     finally:
