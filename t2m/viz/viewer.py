@@ -357,9 +357,11 @@ class MapViewer:
         self._pending = False
         self._shown: int | None = None
         self._busy = threading.Lock()
+        self._polling = threading.Lock()
         self._build_gui()
         self.server.scene.set_up_direction("-y")
         self.update(self.view.refresh())
+        self.server.on_client_connect(lambda _client: self.poll())
 
     @property
     def url(self) -> str:
@@ -560,16 +562,27 @@ class MapViewer:
         cam.position, cam.look_at, cam.up = tuple(c - 0.8 * d * z - 0.6 * d * y), tuple(c + d * z), tuple(-y)
 
     # ------------------------------------------------------------------ serving
+    def poll(self) -> set[str]:
+        """Look at the workspace once and redraw what changed; returns the parts that changed."""
+        with self._polling:
+            changed = self.view.refresh()
+            if changed:
+                self.update(changed)
+        return changed
+
     def serve(self, stop: threading.Event | None = None, duration_s: float | None = None) -> None:
-        """Look at the workspace every ``poll_s`` and redraw what changed, until ``stop`` is set or ``duration_s``."""
+        """:meth:`poll` every ``poll_s`` while a browser is connected, until ``stop`` is set or ``duration_s``.
+
+        With no browser connected nothing is read (a live run's checkpoints cost the viewer nothing);
+        a browser that connects gets the workspace's state of that moment.
+        """
         t0 = time.monotonic()
         while not (stop is not None and stop.is_set()):
             if duration_s is not None and time.monotonic() - t0 >= duration_s:
                 break
             time.sleep(self.poll_s) if stop is None else stop.wait(self.poll_s)
-            changed = self.view.refresh()
-            if changed:
-                self.update(changed)
+            if self.server.get_clients():
+                self.poll()
 
     def close(self) -> None:
         self.view.close()
