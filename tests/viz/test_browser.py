@@ -135,3 +135,35 @@ def _no_proxy(monkeypatch):
     """The page talks to 127.0.0.1 only: no proxy in between."""
     for k in ("http_proxy", "https_proxy", "HTTP_PROXY", "HTTPS_PROXY", "all_proxy", "ALL_PROXY"):
         monkeypatch.delenv(k, raising=False)
+
+
+def test_viewer_follows_a_workspace_being_written(run_ws, browser, tmp_path):
+    """A page opened before the run's files exist says what is missing, then shows the map once they appear."""
+    from t2m.viz.viewer import MapViewer
+
+    ws = tmp_path / "ws"
+    ws.mkdir()
+    viewer = MapViewer(ws, port=_free_port(), poll_s=0.3)
+    stop = threading.Event()
+    serving = threading.Thread(target=viewer.serve, kwargs={"stop": stop}, daemon=True)
+    serving.start()
+    page = browser.new_page()
+    try:
+        errors = _console(page)
+        page.goto(viewer.url)
+        page.get_by_text("no checkpoint yet", exact=False).first.wait_for(timeout=WAIT_S * 1000)
+        empty = len(np.unique(_canvas(page).reshape(-1, 3), axis=0))
+        for name in ("rectification.json", "config.yaml", "gate.csv", "metrics.json", "trajectory.tum"):
+            shutil.copy2(run_ws / name, ws / name)
+        (ws / "checkpoint").mkdir()
+        shutil.copy2(run_ws / "checkpoint" / "state.pt", ws / "checkpoint" / "state.pt")
+        _wait(lambda: viewer._shown == 11, "the viewer to load the checkpoint")
+        _wait(lambda: len(np.unique(_canvas(page).reshape(-1, 3), axis=0)) > max(500, 4 * empty),
+              "the splats to draw")
+        page.get_by_text("checkpoint of frame 11", exact=False).first.wait_for(timeout=WAIT_S * 1000)
+        assert [e for e in errors if not e.startswith(KNOWN_VISER_ERRORS)] == []
+    finally:
+        page.close()
+        stop.set()
+        serving.join(timeout=10)
+        viewer.close()
