@@ -73,6 +73,7 @@ class RunData:
     config: Any = None
     commands: list[str] = field(default_factory=list)
     source: str | None = None
+    size: tuple[int, int] | None = None  # the rectified (processing) size, (w, h)
     metrics: dict[str, Any] = field(default_factory=dict)
     records: list[dict[str, Any]] = field(default_factory=list)
     frames: np.ndarray | None = None  # (N,) frames of the refined trajectory
@@ -269,7 +270,10 @@ def collect_run(ws: str | Path, gt: str | Path | None = None, data: str | Path |
     if (root / "rectification.json").is_file():
         from t2m.io.rectification import resolve_source
 
+        from t2m.io.rectification import load_rectifier
+
         try:
+            out.size = tuple(int(v) for v in load_rectifier(root).size)
             source = resolve_source(root, data)[0]
             out.source = str(source)
         except T2MError as exc:
@@ -708,12 +712,12 @@ def warnings(data: RunData) -> list[str]:
         for f, status in held.items():
             by.setdefault(status, []).append(f)
         out += [f"{len(fs)} frame(s) {status.replace('_', ' ')}: {_frame_list(fs)}" for status, fs in by.items()]
-    cap = getattr(getattr(data.config, "mapping", None), "max_gaussians", None)
+    cap = _gaussian_cap(data)
     n = [int(r.get("n_gaussians", 0)) for r in data.records]
     if cap and n and max(n) >= cap:
         first = next(r["frame"] for r in data.records if int(r.get("n_gaussians", 0)) >= cap)
-        out.append(f"Gaussian cap reached: mapping.max_gaussians = {cap} hit at frame {first} "
-                   "(new Gaussians were refused after it)")
+        out.append(f"Gaussian cap reached: the budget of {cap} (mapping.max_gaussians at this image size) was hit "
+                   f"at frame {first}; from then on the longest unseen Gaussians were dropped")
     failed = [m for _, _, _, m in data.log_lines if "alignment failed" in m]
     if failed:
         out.append(f"{len(failed)} failed alignment(s) (pose held): " + "; ".join(failed[:5]))
@@ -723,6 +727,17 @@ def warnings(data: RunData) -> list[str]:
     if data.gt is None and data.gt_note:
         out.append(data.gt_note)
     return out
+
+
+def _gaussian_cap(data: RunData) -> int | None:
+    """The mapper's Gaussian budget of this run: ``mapping.max_gaussians`` scaled to its image size."""
+    if data.config is None:
+        return None
+    if data.size is None:
+        return int(data.config.mapping.max_gaussians)
+    from t2m.config import scale_mapping_to_size
+
+    return int(scale_mapping_to_size(data.config, *data.size).mapping.max_gaussians)
 
 
 def _frame_list(frames: list[int], most: int = 20) -> str:

@@ -65,7 +65,8 @@ def test_warnings_list_held_frames_the_gaussian_cap_and_failed_alignments(run_ws
     data.log_lines = [("t", "W", "t2m.frontend.odometry", "frame 2: alignment failed (too few inliers); pose held")]
     w = warnings(data)
     assert "2 frame(s) held no tracks: 1, 3" in w and "1 frame(s) held degenerate: 2" in w
-    assert any(s.startswith("Gaussian cap reached: mapping.max_gaussians = 4000 hit at frame 2") for s in w)
+    assert data.size == (128, 96)  # below 320x256: the budget is mapping.max_gaussians itself
+    assert any(s.startswith("Gaussian cap reached: the budget of 4000 ") and "at frame 2;" in s for s in w)
     assert any(s.startswith("1 failed alignment(s)") for s in w)
     assert not warnings(RunData(ws=run_ws, config=data.config))
 
