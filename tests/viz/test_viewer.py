@@ -137,3 +137,19 @@ def test_run_view_serves_beside_the_run_and_stops_with_it(run_ws, fast_sets, tmp
     assert f"t2m view: http://localhost:{port}" in stdout and "t2m run: 12 frames" in stdout
     with socket.socket() as s:  # nobody listens any more
         assert s.connect_ex(("127.0.0.1", port)) != 0
+
+
+def test_run_view_on_a_busy_port_is_refused_before_anything_is_written(run_ws, tmp_path, capsys):
+    import socket
+
+    pytest.importorskip("viser")
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        assert main(["run", str(run_ws.parent / "seq"), "--out", str(tmp_path / "ws"), "--view", str(port)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"t2m: error: --view {port}: 127.0.0.1:{port} is in use")
+    assert not (tmp_path / "ws").exists()
+    assert main(["run", str(run_ws.parent / "seq"), "--out", str(tmp_path / "ws"), "--view", "70000"]) == 2
+    assert "--view 70000: expected a port 1..65535" in capsys.readouterr().err
