@@ -11,8 +11,13 @@ times (A B C A B C ...) so that the shared machine's load falls on all of them:
   Playwright) showing the page during the run, on the same machine: the worst
   case, since a user of an SSH tunnel runs the browser on their own machine.
 
-Prints the median wall time of each mode and its ratio to ``plain``, and the
-machine's load (``os.getloadavg``); writes JSON. Asserts nothing.
+Prints, per mode, the medians of the wall time, of the loop's time (the
+per-frame seconds of ``metrics.json`` summed) and of the **CPU seconds** of the
+run and its viewer (``getrusage(RUSAGE_CHILDREN)``; with the browser's in the
+last column), each with its ratio to ``plain``, and the machine's load
+(``os.getloadavg``); writes JSON. Asserts nothing. On a shared machine the wall
+times swing with the other load far more than by the viewer; the CPU seconds do
+not, and bound what the viewer can take from a run that has no core to spare.
 
     python tools/bench_view.py --frames 40 --size 320x256 --repeats 2 --out bench_out/view
 """
@@ -41,6 +46,14 @@ def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
+
+
+def _children_cpu() -> float:
+    """User + system CPU seconds of this process's waited-for descendants (``getrusage(RUSAGE_CHILDREN)``)."""
+    import resource
+
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
 
 
 def _browse(port: int, stop: threading.Event) -> None:
@@ -80,9 +93,11 @@ def _run(mode: str, seq: Path, ws: Path, sets: list[str]) -> dict:
     if mode == "view+browser":
         browser = threading.Thread(target=_browse, args=(port, stop), daemon=True)
         browser.start()
+    cpu0 = _children_cpu()
     t0 = time.perf_counter()
     proc = subprocess.run(cmd, stdin=subprocess.DEVNULL, capture_output=True, text=True)
     wall = time.perf_counter() - t0
+    cpu_run = _children_cpu() - cpu0  # the run and its viewer (reaped by the run)
     stop.set()
     if browser is not None:
         browser.join(timeout=30)
@@ -90,7 +105,8 @@ def _run(mode: str, seq: Path, ws: Path, sets: list[str]) -> dict:
         raise SystemExit(f"{mode}: t2m run failed ({proc.returncode}):\n{proc.stderr[-2000:]}")
     m = json.loads((ws / "metrics.json").read_text())
     loop = sum(f["seconds"].get("total", 0.0) for f in m["frames"])
-    return {"mode": mode, "wall_s": wall, "loop_s": loop, "frames": len(m["frames"]),
+    return {"mode": mode, "wall_s": wall, "loop_s": loop, "cpu_s": cpu_run, "cpu_all_s": _children_cpu() - cpu0,
+            "frames": len(m["frames"]),
             "load": os.getloadavg()[0], "viewer_started": "t2m view: http://" in proc.stdout}
 
 
@@ -129,20 +145,26 @@ def main(argv=None) -> int:
             row["repeat"] = r
             rows.append(row)
             print(f"  {mode:<14} repeat {r}: wall {row['wall_s']:7.2f} s, loop {row['loop_s']:7.2f} s, "
+                  f"CPU {row['cpu_s']:7.2f} s (with the browser {row['cpu_all_s']:7.2f} s), "
                   f"load {row['load']:.2f}" + ("" if mode == "plain" or row["viewer_started"] else
                                             ", VIEWER DID NOT START"), flush=True)
     base = float(np.median([x["wall_s"] for x in rows if x["mode"] == "plain"])) if "plain" in modes else None
     base_loop = float(np.median([x["loop_s"] for x in rows if x["mode"] == "plain"])) if "plain" in modes else None
     print(f"\n{args.frames} frames {args.size}, {args.repeats} repeats (median)")
-    print(f"{'mode':<14} {'wall s':>8} {'x plain':>8} {'loop s':>8} {'x plain':>8}")
+    base_cpu = float(np.median([x["cpu_s"] for x in rows if x["mode"] == "plain"])) if "plain" in modes else None
+    print(f"{'mode':<14} {'wall s':>8} {'x plain':>8} {'loop s':>8} {'x plain':>8} {'CPU s':>8} {'x plain':>8} "
+          f"{'CPU+browser s':>14}")
     summary = {}
     for mode in modes:
-        w = float(np.median([x["wall_s"] for x in rows if x["mode"] == mode]))
-        lo = float(np.median([x["loop_s"] for x in rows if x["mode"] == mode]))
-        summary[mode] = {"wall_s": w, "loop_s": lo, "wall_ratio": w / base if base else None,
-                         "loop_ratio": lo / base_loop if base_loop else None}
-        print(f"{mode:<14} {w:8.2f} {w / base if base else float('nan'):8.3f} {lo:8.2f} "
-              f"{lo / base_loop if base_loop else float('nan'):8.3f}")
+        med = {k: float(np.median([x[k] for x in rows if x["mode"] == mode]))
+               for k in ("wall_s", "loop_s", "cpu_s", "cpu_all_s")}
+        ratio = {f"{k}_ratio": (med[k] / b if b else None) for k, b in
+                 (("wall_s", base), ("loop_s", base_loop), ("cpu_s", base_cpu), ("cpu_all_s", base_cpu))}
+        summary[mode] = {**med, **ratio}
+        nan = float("nan")
+        print(f"{mode:<14} {med['wall_s']:8.2f} {ratio['wall_s_ratio'] or nan:8.3f} {med['loop_s']:8.2f} "
+              f"{ratio['loop_s_ratio'] or nan:8.3f} {med['cpu_s']:8.2f} {ratio['cpu_s_ratio'] or nan:8.3f} "
+              f"{med['cpu_all_s']:14.2f}")
     record = {"frames": args.frames, "size": args.size, "repeats": args.repeats, "overrides": args.overrides,
               "cpus": os.cpu_count(), "rows": rows, "summary": summary,
               "date": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime())}
