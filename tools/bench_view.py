@@ -12,12 +12,13 @@ times (A B C A B C ...) so that the shared machine's load falls on all of them:
   case, since a user of an SSH tunnel runs the browser on their own machine.
 
 Prints, per mode, the medians of the wall time, of the loop's time (the
-per-frame seconds of ``metrics.json`` summed) and of the **CPU seconds** of the
-run and its viewer (``getrusage(RUSAGE_CHILDREN)``; with the browser's in the
-last column), each with its ratio to ``plain``, and the machine's load
-(``os.getloadavg``); writes JSON. Asserts nothing. On a shared machine the wall
-times swing with the other load far more than by the viewer; the CPU seconds do
-not, and bound what the viewer can take from a run that has no core to spare.
+per-frame seconds of ``metrics.json`` summed), of the **CPU seconds** of the
+run and its viewer (``getrusage(RUSAGE_CHILDREN)``; with the browser's in
+another column) and of the viewer alone (sampled from ``/proc``), each with its
+ratio to ``plain``, and the machine's load (``os.getloadavg``); writes JSON.
+Asserts nothing. On a shared machine the wall times swing with the other load
+far more than by the viewer; the viewer's own CPU seconds do not, and bound
+what it can take from a run that has no core to spare.
 
     python tools/bench_view.py --frames 40 --size 320x256 --repeats 2 --out bench_out/view
 """
@@ -54,6 +55,21 @@ def _children_cpu() -> float:
 
     r = resource.getrusage(resource.RUSAGE_CHILDREN)
     return r.ru_utime + r.ru_stime
+
+
+def _viewer_cpu(ws: Path, stop: threading.Event, out: dict) -> None:
+    """Sample the CPU seconds of the `t2m view WS` process of this run until ``stop`` (the last sample wins)."""
+    tick = os.sysconf("SC_CLK_TCK")
+    needle = f"\0view\0{ws}\0".encode()
+    while not stop.is_set():
+        for pid in filter(str.isdigit, os.listdir("/proc")):
+            try:
+                if needle in Path(f"/proc/{pid}/cmdline").read_bytes():
+                    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+                    out["cpu_s"] = (int(fields[11]) + int(fields[12])) / tick  # utime, stime
+            except OSError:
+                continue
+        stop.wait(0.25)
 
 
 def _browse(port: int, stop: threading.Event) -> None:
@@ -93,11 +109,17 @@ def _run(mode: str, seq: Path, ws: Path, sets: list[str]) -> dict:
     if mode == "view+browser":
         browser = threading.Thread(target=_browse, args=(port, stop), daemon=True)
         browser.start()
+    viewer: dict = {"cpu_s": 0.0}
+    done = threading.Event()
+    sampler = threading.Thread(target=_viewer_cpu, args=(ws, done, viewer), daemon=True)
+    sampler.start()
     cpu0 = _children_cpu()
     t0 = time.perf_counter()
     proc = subprocess.run(cmd, stdin=subprocess.DEVNULL, capture_output=True, text=True)
     wall = time.perf_counter() - t0
     cpu_run = _children_cpu() - cpu0  # the run and its viewer (reaped by the run)
+    done.set()
+    sampler.join()
     stop.set()
     if browser is not None:
         browser.join(timeout=30)
@@ -106,6 +128,7 @@ def _run(mode: str, seq: Path, ws: Path, sets: list[str]) -> dict:
     m = json.loads((ws / "metrics.json").read_text())
     loop = sum(f["seconds"].get("total", 0.0) for f in m["frames"])
     return {"mode": mode, "wall_s": wall, "loop_s": loop, "cpu_s": cpu_run, "cpu_all_s": _children_cpu() - cpu0,
+            "viewer_cpu_s": viewer["cpu_s"],
             "frames": len(m["frames"]),
             "load": os.getloadavg()[0], "viewer_started": "t2m view: http://" in proc.stdout}
 
@@ -145,7 +168,8 @@ def main(argv=None) -> int:
             row["repeat"] = r
             rows.append(row)
             print(f"  {mode:<14} repeat {r}: wall {row['wall_s']:7.2f} s, loop {row['loop_s']:7.2f} s, "
-                  f"CPU {row['cpu_s']:7.2f} s (with the browser {row['cpu_all_s']:7.2f} s), "
+                  f"CPU {row['cpu_s']:7.2f} s (viewer {row['viewer_cpu_s']:6.2f} s; with the browser "
+                  f"{row['cpu_all_s']:7.2f} s), "
                   f"load {row['load']:.2f}" + ("" if mode == "plain" or row["viewer_started"] else
                                             ", VIEWER DID NOT START"), flush=True)
     base = float(np.median([x["wall_s"] for x in rows if x["mode"] == "plain"])) if "plain" in modes else None
@@ -153,18 +177,19 @@ def main(argv=None) -> int:
     print(f"\n{args.frames} frames {args.size}, {args.repeats} repeats (median)")
     base_cpu = float(np.median([x["cpu_s"] for x in rows if x["mode"] == "plain"])) if "plain" in modes else None
     print(f"{'mode':<14} {'wall s':>8} {'x plain':>8} {'loop s':>8} {'x plain':>8} {'CPU s':>8} {'x plain':>8} "
-          f"{'CPU+browser s':>14}")
+          f"{'CPU+browser s':>14} {'viewer CPU s':>13} {'/ run CPU':>10}")
     summary = {}
     for mode in modes:
         med = {k: float(np.median([x[k] for x in rows if x["mode"] == mode]))
-               for k in ("wall_s", "loop_s", "cpu_s", "cpu_all_s")}
+               for k in ("wall_s", "loop_s", "cpu_s", "cpu_all_s", "viewer_cpu_s")}
         ratio = {f"{k}_ratio": (med[k] / b if b else None) for k, b in
                  (("wall_s", base), ("loop_s", base_loop), ("cpu_s", base_cpu), ("cpu_all_s", base_cpu))}
         summary[mode] = {**med, **ratio}
         nan = float("nan")
         print(f"{mode:<14} {med['wall_s']:8.2f} {ratio['wall_s_ratio'] or nan:8.3f} {med['loop_s']:8.2f} "
               f"{ratio['loop_s_ratio'] or nan:8.3f} {med['cpu_s']:8.2f} {ratio['cpu_s_ratio'] or nan:8.3f} "
-              f"{med['cpu_all_s']:14.2f}")
+              f"{med['cpu_all_s']:14.2f} {med['viewer_cpu_s']:13.2f} "
+              f"{med['viewer_cpu_s'] / max(med['cpu_s'] - med['viewer_cpu_s'], 1e-9):10.3f}")
     record = {"frames": args.frames, "size": args.size, "repeats": args.repeats, "overrides": args.overrides,
               "cpus": os.cpu_count(), "rows": rows, "summary": summary,
               "date": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime())}
