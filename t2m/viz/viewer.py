@@ -15,7 +15,8 @@ The browser page (served by `viser <https://viser.studio>`_ on
 - the **ground truth** (the sequence's ``groundtruth.txt``, SE(3)-aligned to the
   estimate), when there is one;
 - a **time slider** over the mapped frames, and in the side panel the input
-  frame T and the map's render at T side by side (``input | render``).
+  frame T and its render side by side (``input | render``: the run's render of
+  T, ``WS/renders/``, else the checkpoint's map rendered as at T).
 
 :class:`WorkspaceView` reads the workspace (nothing here writes into it) and
 :meth:`WorkspaceView.refresh` re-reads what changed since the last look (file
@@ -273,21 +274,25 @@ class WorkspaceView:
                 "opacities": (1.0 / (1.0 + np.exp(-g["opacity_logits"])))[:, None].astype(np.float32)}
 
     def render(self, t: int) -> np.ndarray | None:
-        """(H, W, 3) uint8 render of the map as at ``t`` from ``t``'s pose; ``WS/renders/t`` without a map."""
+        """(H, W, 3) uint8 render of frame ``t``: the run's own (``WS/renders/t``), else the map as at ``t``.
+
+        The run wrote each processed frame's render when it mapped it: reading it costs a PNG,
+        where rendering the checkpoint's map costs a rasterization (a live viewer must stay cheap).
+        """
         from t2m.imageops import to_uint8
 
-        T = self.pose(t)
-        with self._lock:
-            if self.mapper is not None and T is not None and t in self.mapped and self.mapper.history is not None:
-                return to_uint8(np.clip(self.mapper.render(T, frame=t)["rgb"], 0, 1))
         path = self.ws / "renders" / f"{t:06d}.png"
         if path.is_file():
             from t2m.io.sources import read_image_rgb
 
             try:
                 return to_uint8(read_image_rgb(path))
-            except T2MError:
-                return None
+            except T2MError:  # being written: render the map instead
+                pass
+        T = self.pose(t)
+        with self._lock:
+            if self.mapper is not None and T is not None and t in self.mapped and self.mapper.history is not None:
+                return to_uint8(np.clip(self.mapper.render(T, frame=t)["rgb"], 0, 1))
         return None
 
     def input_frame(self, t: int) -> np.ndarray | None:

@@ -45,6 +45,14 @@ def test_map_as_at_frame_t_is_the_recorded_deformation(run_ws):
     assert len(v.splats(0)["centers"]) < len(v.splats(11)["centers"])  # Gaussians born after frame 0 are not there
     r0, r11 = v.render(0), v.render(11)
     assert r0.shape == (96, 128, 3) and r0.dtype == np.uint8 and np.abs(r0.astype(int) - r11).mean() > 0.5
+    from t2m.io.sources import read_image_rgb
+
+    np.testing.assert_array_equal(r0, np.rint(255 * read_image_rgb(run_ws / "renders" / "000000.png")))  # the run's
+    without = WorkspaceView(run_ws)
+    without.refresh()
+    without.ws = run_ws / "no_such_folder"  # no renders/: the checkpoint's map rendered as at T
+    m0 = without.render(0)
+    assert m0.shape == (96, 128, 3) and np.abs(m0.astype(int) - r0).mean() < 20
     assert v.input_frame(5).shape == (96, 128, 3)
     assert v.nearest_mapped(7.4) == 7 and v.nearest_mapped(-3) == 0
     assert v.refresh() == set()  # nothing changed since
