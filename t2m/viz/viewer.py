@@ -317,7 +317,11 @@ class WorkspaceView:
         lines = [f"**{self.ws.name}**: {len(self.frames)} frames on the trajectory, "
                  f"{len(self.mapped)} with a recorded map state"
                  + (f", checkpoint of frame {self.last_frame}" if self.last_frame is not None else "")]
-        lines += [f"- *{part}*: {why}" for part, why in sorted(self.missing.items())]
+        missing = dict(self.missing)
+        if not (self.ws / "renders").is_dir():
+            missing["renders"] = (f"no renders yet ({self.ws / 'renders'}, written as `t2m run` maps each frame): "
+                                  "the render tile shows the checkpoint's map, or nothing before it")
+        lines += [f"- *{part}*: {why}" for part, why in sorted(missing.items())]
         return "\n".join(lines)
 
     def close(self) -> None:

@@ -64,6 +64,7 @@ def test_follows_a_workspace_being_written(run_ws, tmp_path):
     v = WorkspaceView(ws)
     v.refresh()
     assert v.mapper is None and "no checkpoint yet" in v.status() and v.nearest_mapped(3) is None
+    assert "no renders yet" in v.status()
     for name in ("rectification.json", "config.yaml", "gate.csv", "odometry.tum"):
         shutil.copy2(run_ws / name, ws / name)
     assert "trajectory" in v.refresh()
