@@ -1,7 +1,7 @@
 """`t2m view` and `t2m report` in a real browser: headless Chromium (Debian's) driven by Playwright.
 
 Set ``T2M_UPDATE_SCREENSHOTS=1`` to copy the screenshots these tests take into
-``docs/figures/`` (``viewer.png``, ``report.png``: docs/viewer.md and the README show them).
+``docs/figures/`` (``viewer.png``, ``report.jpg``: docs/viewer.md and the README show them).
 """
 
 from __future__ import annotations
@@ -69,11 +69,11 @@ def test_report_page_in_chromium(run_ws, browser, tmp_path):
     assert len(next(f for f in figs if f["name"] == "strips")["images"]) == 4 * 3  # 2 best + 2 worst, 3 tiles
     assert errors == []
     assert all(u.startswith(("file:", "data:")) for u in fetched), fetched  # nothing from the network
-    shot = tmp_path / "report.png"
+    shot = tmp_path / "report.jpg"  # the whole page: a JPEG is a fifth of the PNG
     page.set_viewport_size({"width": 1100, "height": 900})
-    page.screenshot(path=str(shot), full_page=True)
+    page.screenshot(path=str(shot), full_page=True, type="jpeg", quality=80)
     assert _png_array(shot.read_bytes()).std() > 10
-    _keep_screenshot(shot, "report.png")
+    _keep_screenshot(shot, "report.jpg")
     page.close()
 
 
