@@ -65,10 +65,21 @@ def test_a_bad_rerun_target_fails_before_the_workspace_is_made(sequence, tmp_pat
     ws = tmp_path / "ws"
     assert main(["run", str(sequence), "--out", str(ws), "-q", "--rerun", str(tmp_path / "afile" / "r.rrd")]) == 2
     assert "afile is a file, not a folder" in _one_error(capsys)
-    monkeypatch.setenv("PATH", str(tmp_path / "empty"))  # no viewer to spawn
-    assert main(["run", str(sequence), "--out", str(ws), "-q", "--rerun", "spawn"]) == 2
-    assert "--rerun spawn: no Rerun viewer (`rerun`) on PATH" in _one_error(capsys)
     assert not ws.exists()
+
+
+def test_spawn_without_a_viewer_on_path_records_into_the_workspace(tmp_path, monkeypatch, caplog):
+    pytest.importorskip("rerun")
+    from types import SimpleNamespace
+
+    from t2m.viz.rerun import FALLBACK_RECORDING, RerunLogger
+
+    monkeypatch.setattr("t2m.viz.rerun.display_available", lambda: True)
+    monkeypatch.setenv("PATH", str(tmp_path / "empty"))  # no viewer to spawn: a message and a file, no traceback
+    viz = RerunLogger(SimpleNamespace(ws=SimpleNamespace(root=tmp_path)), "spawn")
+    assert viz.target == str(tmp_path / FALLBACK_RECORDING)
+    assert any("no Rerun viewer (`rerun`) on PATH" in r.getMessage() for r in caplog.records)
+    viz.close()
 
 
 def test_render_checks_its_video_before_rendering(tmp_path, capsys):

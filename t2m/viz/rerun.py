@@ -71,15 +71,7 @@ def _import_rerun() -> Any:
 def check_target(target: str | Path) -> Any:
     """The rerun module, after checking ``--rerun``'s value (``spawn`` or a ``.rrd`` path); InputError otherwise."""
     rr = _import_rerun()
-    if str(target) == "spawn":
-        import shutil
-
-        if shutil.which("rerun") is None:  # what rr.spawn() runs
-            raise InputError("--rerun spawn: no Rerun viewer (`rerun`) on PATH to spawn; install it, put it on "
-                             "PATH, record into a file with --rerun FILE.rrd, or serve the web viewer with "
-                             "--rerun serve")
-        return rr
-    if str(target) in LIVE_TARGETS:
+    if str(target) in LIVE_TARGETS:  # spawn without a viewer to start records into WS/rerun.rrd (_spawn)
         return rr
     if Path(target).suffix != ".rrd":
         raise InputError(f"--rerun {target}: expected a .rrd file, 'spawn' or 'serve'")
@@ -131,7 +123,11 @@ class RerunLogger:
     def _spawn(self) -> None:
         """The native viewer, or ``WS/rerun.rrd`` with one warning where it cannot start."""
         fallback = Path(self.pipe.ws.root) / FALLBACK_RECORDING
+        import shutil
+
         why = None if display_available() else "no display (DISPLAY / WAYLAND_DISPLAY unset)"
+        if why is None and shutil.which("rerun") is None:  # what rr.spawn() starts
+            why = "no Rerun viewer (`rerun`) on PATH"
         if why is None:
             try:
                 self.rec.spawn()
