@@ -135,3 +135,14 @@ def test_stages_that_start_a_workspace_refuse_another_runs_outputs(scene, tmp_pa
     names = {p.name for p in ws.iterdir()}
     assert "trajectory.tum" not in names and {"notes.txt", "rectification.json"} <= names
     assert ".t2m.lock" not in names  # released
+
+
+@pytest.mark.parametrize("command", ["rectify", "odometry"])
+def test_a_wrong_data_path_with_overwrite_keeps_the_earlier_run(scene, tmp_path, capsys, command):
+    ws = tmp_path / "ws"
+    assert main([command, str(scene), "--out", str(ws), *FAST[:3]]) == 0
+    before = _tree(ws)
+    capsys.readouterr()
+    assert main([command, str(tmp_path / "no_such_sequence"), "--out", str(ws), "--overwrite", *FAST[:3]]) == 2
+    assert "no_such_sequence" in _one_error(capsys)
+    assert _tree(ws) == before  # the sequence is opened before --overwrite removes anything

@@ -114,6 +114,19 @@ def locked_workspace(ws: str | Path, fresh: bool = False, overwrite: bool = Fals
         yield w.root
 
 
+def check_sequence(data: str | Path, cfg: Any, size: tuple[int, int] | None = None) -> None:
+    """Open and close the sequence ``data`` (its reader's one-line error when it cannot be read).
+
+    Called before a stage's ``--overwrite`` removes anything: a wrong DATA must not cost the earlier run.
+    """
+    if cfg.monocular.enabled:
+        from t2m.io.monocular import open_mono_sequence as opener
+    else:
+        from t2m.io.sources import open_sequence as opener
+    with opener(data, size=size):
+        pass
+
+
 def inside(path: str | Path, folder: str | Path) -> bool:
     """``path`` is ``folder`` or lies under it (both resolved)."""
     p, f = os.path.realpath(path), os.path.realpath(folder)

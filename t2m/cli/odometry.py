@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from t2m.cli.common import locked_workspace, parse_size, show_progress
+from t2m.cli.common import check_sequence, locked_workspace, parse_size, show_progress
 from t2m.cli.monocular import add_monocular_arguments, apply_monocular_arguments, monocular_note
 from t2m.config import load_config
 
@@ -54,6 +54,7 @@ def run(args: argparse.Namespace) -> int:
     check_metric_config(cfg)  # metric maps out of the depth range: refused, not an empty run
     mono = cfg.monocular.depth_dir if cfg.monocular.enabled else None
     inputs = {"DATA": args.data, "--prior": args.prior, "--config": args.config, "--depth-dir": mono}
+    check_sequence(args.data, cfg, size)  # before --overwrite removes anything
     with locked_workspace(args.out, fresh=True, overwrite=args.overwrite, inputs=inputs), \
             workspace_log(args.out, f"t2m odometry {args.data} --out {args.out}"):
         r = run_odometry(args.data, args.out, cfg, prior=args.prior, size=size, save_depth=not args.no_depth_files,

@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from t2m.cli.common import locked_workspace, parse_size
+from t2m.cli.common import check_sequence, locked_workspace, parse_size
 from t2m.config import load_config
 
 
@@ -41,6 +41,7 @@ def run(args: argparse.Namespace) -> int:
         cfg.validate()
     size = parse_size(args.size) if args.size is not None else None
     inputs = {"DATA": args.data, "--config": args.config}
+    check_sequence(args.data, cfg, size)  # before --overwrite removes anything
     with locked_workspace(args.out, fresh=True, overwrite=args.overwrite, inputs=inputs):
         s = rectify_sequence(args.data, args.out, cfg, size=size)
     offset = s["offset"]
