@@ -28,8 +28,9 @@ from typing import Any
 import numpy as np
 
 from t2m.config import Config
+from t2m.errors import InputError
 from t2m.frontend.borders import BorderMask, detect_image_mask
-from t2m.frontend.depth import DepthEstimator, disparity_range, make_estimator
+from t2m.frontend.depth import MIN_STEREO_WIDTH, DepthEstimator, disparity_range, make_estimator
 from t2m.frontend.odometry import FrameResult, StereoOdometry
 from t2m.frontend.rectify import RectifiedSource, StereoRectifier
 from t2m.geometry.scale import (ScaleInfo, concrete, resolve_scale, search_mismatch,
@@ -93,6 +94,10 @@ def resolve_config(source: RectifiedSource, config: Config) -> tuple[Config, Sca
     see :func:`~t2m.geometry.scale.resolve_scale`. Logs what was derived.
     """
     fB, width = source.fB, source.size[0]
+    if width < MIN_STEREO_WIDTH:  # before f*B (a rectification of such frames is not finite) is used
+        raise InputError(f"{getattr(source, 'path', 'the sequence')}: the frames are {width} px wide, too narrow to "
+                         f"match stereo views (at least {MIN_STEREO_WIDTH} px; is --size or the image size what was "
+                         "meant?)")
     disparity = None
     if len(source):  # observed even when nothing is `auto`: an explicit range that misses the tissue is reported
         lo, hi = wide_disparity_range(fB, width)

@@ -106,6 +106,10 @@ def _check_mask(mask: Any, shape: tuple[int, int], fn: str) -> np.ndarray | None
     return as_mask(mask, "mask", fn, shape, cast=True)
 
 
+#: Frames narrower than this cannot hold a disparity search at all (SGBM matches blocks of 5 px and more).
+MIN_STEREO_WIDTH = 8
+
+
 def disparity_range(fB: float, min_depth: float, max_depth: float, width: int | None = None) -> tuple[int, int]:
     """SGBM ``(minDisparity, numDisparities)`` covering depths ``[min_depth, max_depth]``.
 
@@ -128,6 +132,9 @@ def disparity_range(fB: float, min_depth: float, max_depth: float, width: int | 
         )
     cap = int(width) if width is not None else MAX_IMAGE_SIDE
     d_min_f, d_max_f = fB / max_depth, fB / min_depth
+    if d_min_f >= cap and width is not None and cap < MIN_STEREO_WIDTH:
+        raise InputError(f"depth: the frames are {cap} px wide, too narrow to match stereo views (at least "
+                         f"{MIN_STEREO_WIDTH} px; is --size or the image size what was meant?)")
     if d_min_f >= cap:
         raise InputError(
             f"depth: f*B = {fB:.4g} px*m puts depth.min_depth..max_depth = {min_depth:g}..{max_depth:g} m at "

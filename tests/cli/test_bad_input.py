@@ -292,3 +292,14 @@ def test_run_lists_only_the_outputs_it_wrote(tmp_path: Path, capsys, monkeypatch
     assert cli_main.main(["run", str(png_seq(tmp_path / "seq")), "--out", str(tmp_path / "ws")]) == 0
     last = capsys.readouterr().out.strip().splitlines()[-1]
     assert last == f"t2m run: wrote {tmp_path / 'ws'} (trajectory.tum, gaussians.ply, metrics.json, ...)"
+
+
+def test_frames_too_narrow_for_stereo_say_so(tmp_path: Path, capsys):
+    seq = tmp_path / "seq"
+    (seq / "video_frames").mkdir(parents=True)
+    (seq / "StereoCalibration.ini").write_text(ini(w=1, h=1))  # 1x1 frames: not a baseline problem
+    for i in range(2):
+        for side in "lr":
+            cv2.imwrite(str(seq / "video_frames" / f"{i:06d}{side}.png"), np.full((1, 1, 3), 128, np.uint8))
+    rc = cli_main.main(["odometry", str(seq), "--out", str(tmp_path / "ws"), "-q"])
+    assert_one_error(rc, capsys.readouterr().err.strip().splitlines(), "frames are 1 px wide, too narrow")
