@@ -11,7 +11,7 @@ The browser page (served by `viser <https://viser.studio>`_ on
   mesh and the point cloud of the end of the run;
 - the camera **trajectory** with one frustum per frame (every k-th on long runs),
   coloured by the motion gate: green open (camera moving), grey closed (static),
-  red held (the front end held the pose); frame T's frustum in blue;
+  red held or lost (the front end had no measurement); frame T's frustum in blue;
 - the **ground truth** (the sequence's ``groundtruth.txt``, SE(3)-aligned to the
   estimate), when there is one;
 - a **time slider** over the mapped frames, and in the side panel the input
@@ -213,7 +213,8 @@ class WorkspaceView:
                 gate = {f: "open" if g else "closed" for f, _, g in read_gate_csv(self.ws / "gate.csv")}
             if (self.ws / "metrics.json").is_file():
                 for r in read_frame_records(self.ws):
-                    if str(r.get("status", "")).split("/")[0].startswith("held"):
+                    front = str(r.get("status", "")).split("/")[0]
+                    if front.startswith("held") or front == "lost":
                         gate[int(r["frame"])] = "held"
         except T2MError as exc:
             log.debug("gate not read yet (%s)", exc)
@@ -390,7 +391,7 @@ class MapViewer:
             self.show_gt = gui.add_checkbox("ground truth", True)
             self.show_mesh = gui.add_checkbox("mesh (end of run)", False)
             self.show_cloud = gui.add_checkbox("point cloud (end of run)", False)
-        gui.add_markdown("frustums: green gate open (moving) · grey closed (static) · red pose held · blue frame T")
+        gui.add_markdown("frustums: green gate open (moving) · grey closed (static) · red held or lost · blue frame T")
         self.slider.on_update(lambda _: self.show_frame(int(self.slider.value)))
         self.show_map.on_update(lambda _: self._toggle_map())
         self.show_gt.on_update(lambda _: self._draw_trajectory())
