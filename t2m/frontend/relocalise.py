@@ -2,8 +2,8 @@
 
 The LK tracks of the front end die where the image changes too much between
 frames (fast motion, frames far apart in time, a tool sweeping the view,
-exposure jumps). Then the odometry has nothing to align and used to hold the
-previous pose. :class:`Relocaliser` keeps the last few frames whose pose was
+exposure jumps), and the odometry has nothing to align. :class:`Relocaliser`
+keeps the last few frames whose pose was
 measured (grey image, depth, mask, pose) and, when asked, matches SIFT
 descriptors of the new frame against each of them (Lowe's ratio test and a
 mutual check), lifts the matches with both depth maps and solves the same
