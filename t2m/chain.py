@@ -86,12 +86,13 @@ def auto_image_mask(source: RectifiedSource, config: Config) -> BorderMask | Non
     return found
 
 
-def resolve_config(source: RectifiedSource, config: Config) -> tuple[Config, ScaleInfo]:
+def resolve_config(source: RectifiedSource, config: Config, warn: bool = True) -> tuple[Config, ScaleInfo]:
     """``config`` with its ``auto`` depth range and alignment thresholds derived for the sequence's rig.
 
     The first frame is observed (its disparities) with SGBM over a wide search
     (:func:`~t2m.geometry.scale.wide_disparity_range`; a user's estimator is not called for it);
-    see :func:`~t2m.geometry.scale.resolve_scale`. Logs what was derived.
+    see :func:`~t2m.geometry.scale.resolve_scale`. Logs what was derived and, with ``warn``, first-frame
+    disparities outside the search (:func:`~t2m.geometry.scale.search_mismatch`).
     """
     fB, width = source.fB, source.size[0]
     if width < MIN_STEREO_WIDTH:  # before f*B (a rectification of such frames is not finite) is used
@@ -113,7 +114,7 @@ def resolve_config(source: RectifiedSource, config: Config) -> tuple[Config, Sca
                  ", ".join(f"{k} {v:.4g}" for k, v in info.resolved.items()))
     d_min, n = disparity_range(fB, resolved.depth.min_depth, resolved.depth.max_depth, width)
     problem = search_mismatch(info, d_min, d_min + n - 1)
-    if problem:
+    if problem and warn:  # `t2m info` prints it in its table instead
         log.warning("depth: %s", problem)
     return resolved, info
 

@@ -167,8 +167,7 @@ def gate_workspace(ws: str | Path, config: Config) -> list[Any]:
         ids, uv = live.get(int(f), (np.zeros(0, int), np.zeros((0, 2))))
         judge_return(returns, gate, g, ids, uv)
         results.append(g)
-        ratio = g.residual_flow_px / g.rigid_flow_px if g.rigid_flow_px > 0 else float("nan")
-        returned = set(returns.update(int(f), g.gate, ids, uv, g.return_px, ratio))
+        returned = set(returns.update(int(f), g.gate, ids, uv, g.return_px, g.nonrigid))
         for r in results if returned else []:
             if r.frame in returned:
                 r.gate, r.reason = False, "returned"

@@ -56,7 +56,7 @@ def describe(source: FrameSource, config: Config | None = None) -> dict[str, Any
 
     rect = StereoRectifier(source.calibration)
     # an `auto` depth range is derived from the rig and the first frame (t2m/geometry/scale.py)
-    resolved, scale = resolve_config(RectifiedSource(source, rect), config or Config())
+    resolved, scale = resolve_config(RectifiedSource(source, rect), config or Config(), warn=False)
     depth = resolved.depth
     d_min, n = disparity_range(rect.fB, depth.min_depth, depth.max_depth, rect.size[0])
     calib = source.calibration.summary()

@@ -283,10 +283,12 @@ def pose_sources(ws: Path) -> dict[str, int] | None:
 def _sources_lines(sources: dict[str, int] | None) -> list[str]:
     if not sources:
         return []
+    from t2m.frontend.odometry import HELD_WARN_FRACTION, UNMEASURED
+
     n = sum(sources.values())
-    unmeasured = sum(k for s, k in sources.items() if s.startswith("held") or s == "lost")
+    unmeasured = sum(k for s, k in sources.items() if s in UNMEASURED)
     lines = ["pose sources  " + ", ".join(f"{s} {k}" for s, k in sources.items())]
-    if unmeasured > 0.1 * n:
+    if unmeasured > HELD_WARN_FRACTION * n:
         lines.append(f"WARNING       {unmeasured} of {n} frames held or lost: their poses were not measured, "
                      "the figures above include them")
     return lines

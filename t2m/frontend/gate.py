@@ -134,6 +134,12 @@ class GateResult:
     envelope_px: float = float("nan")
     status: int = -1
 
+    @property
+    def nonrigid(self) -> float:
+        """Residual / rigid flow of the frame's fit (NaN where not measured): how far from rigid the motion was."""
+        r = self.rigid_flow_px
+        return float(self.residual_flow_px / r) if np.isfinite(r) and r > 0 else float("nan")
+
     def row(self) -> dict[str, Any]:
         """A ``WS/gate.csv`` row (:func:`t2m.io.gate.write_gate_csv`)."""
         return {"frame": self.frame, "sigma_theta": self.sigma_theta, "gate": int(self.gate),
@@ -453,7 +459,7 @@ class TissueReturn:
         self.floor_px = float(gate_cfg.open_angle * focal)
         self.enabled = int(gate_cfg.return_window) > 0
         self.envelope_px = float("nan")
-        self._rest: tuple[int, dict[int, np.ndarray]] | None = None
+        self._rest: tuple[int, np.ndarray, np.ndarray] | None = None  # (frame, track ids, their pixels)
         self._excursion: list[int] = []  # frames since the rest frame (the first one opened the gate)
         self._peak = 0.0
         self._accepted = False  # the current excursion outlived the window (or was rigid, or looped): camera motion
@@ -471,14 +477,18 @@ class TissueReturn:
         self._vector = np.full(2, np.nan)
         if self._rest is None or not self.enabled:
             return float("nan")
-        ref = self._rest[1]
-        keep = [k for k, i in enumerate(np.asarray(ids).tolist()) if i in ref]
-        if len(keep) < int(self.cfg.return_min_tracks):
+        i_rest, i_cur = self._alive(ids)
+        if len(i_cur) < int(self.cfg.return_min_tracks):
             return float("nan")
-        cur = np.asarray(uv, np.float64)[keep]
-        old = np.array([ref[int(np.asarray(ids)[k])] for k in keep])
-        self._vector = np.median(cur - old, axis=0)
-        return float(np.median(np.hypot(*(cur - old).T)))
+        d = np.asarray(uv, np.float64)[i_cur] - self._rest[2][i_rest]
+        self._vector = np.median(d, axis=0)
+        return float(np.median(np.hypot(d[:, 0], d[:, 1])))
+
+    def _alive(self, ids: Any) -> tuple[np.ndarray, np.ndarray]:
+        """Indices into the rest frame's tracks and into ``ids`` of the tracks alive in both."""
+        _, i_rest, i_cur = np.intersect1d(self._rest[1], np.asarray(ids, np.int64), assume_unique=True,
+                                          return_indices=True)
+        return i_rest, i_cur
 
     def within_envelope(self, return_px: float) -> bool:
         """The frame's displacement from rest is inside the learned envelope (no excursion under way)."""
@@ -505,7 +515,7 @@ class TissueReturn:
             return []
         # at rest: move the rest frame forward while its tracks run out (never while an excursion is open)
         alive = np.isfinite(return_px)
-        if not alive or return_px <= self._close_px(self._peak_or_floor()):
+        if not alive or return_px <= self._close_px(self._largest_returned()):
             self._maybe_refresh(frame, ids, uv, alive)
         return []
 
@@ -548,29 +558,27 @@ class TissueReturn:
     def _close_px(self, peak: float) -> float:
         return max(self.floor_px, float(self.cfg.return_fraction) * peak)
 
-    def _peak_or_floor(self) -> float:
+    def _largest_returned(self) -> float:
+        """The largest peak of the excursions that returned so far, px (0 before the first)."""
         return self.envelope_px / float(self.cfg.envelope_margin) if np.isfinite(self.envelope_px) else 0.0
 
     def _maybe_refresh(self, frame: int, ids: Any, uv: Any, alive: bool) -> None:
-        ref = self._rest[1]
-        n_alive = sum(1 for i in np.asarray(ids).tolist() if i in ref)
-        if not alive or n_alive < max(2 * int(self.cfg.return_min_tracks), len(ref) // 3):
+        n_alive = len(self._alive(ids)[1])
+        if not alive or n_alive < max(2 * int(self.cfg.return_min_tracks), len(self._rest[1]) // 3):
             self._set_rest(frame, ids, uv)
 
     def _set_rest(self, frame: int, ids: Any, uv: Any) -> None:
-        pts = np.asarray(uv, np.float64)
-        self._rest = (int(frame), {int(i): pts[k] for k, i in enumerate(np.asarray(ids).tolist())})
+        self._rest = (int(frame), np.array(ids, np.int64), np.array(uv, np.float64).reshape(-1, 2))
 
 
-def judge_return(returns: TissueReturn, gate: MotionGate, result: GateResult, ids: Any, uv: Any,
-                 enabled: bool = True) -> None:
+def judge_return(returns: TissueReturn, gate: MotionGate, result: GateResult, ids: Any, uv: Any) -> None:
     """Fill ``result``'s displacement from rest and envelope; close a gate opened inside the envelope.
 
     ``ids``, ``uv``: the frame's live tracks. Sets ``result.gate_online`` (the decision as it stands now).
     """
     result.return_px = returns.measure(ids, uv)
     result.envelope_px = returns.envelope_px
-    if result.gate and enabled and returns.within_envelope(result.return_px):
+    if result.gate and returns.within_envelope(result.return_px):
         result.gate, result.reason = False, "within_envelope"
         gate.close()
     result.gate_online = result.gate

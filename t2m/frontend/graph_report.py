@@ -131,8 +131,6 @@ def _gate_panel(ax: Any, gate_rows: list[tuple[int, float, int]], tau: float, ta
     ax.grid(alpha=0.3)
 
 
-#: gate.csv ``status`` codes (indices in t2m.frontend.odometry.STATUSES) of frames whose pose was not measured
-_UNMEASURED = (3, 4, 5, 7)  # held_no_depth, held_no_tracks, held_degenerate, lost
 
 
 def _status_shading(ax: Any, table: list[dict] | None) -> None:
@@ -143,7 +141,10 @@ def _status_shading(ax: Any, table: list[dict] | None) -> None:
     status = np.array([r["status"] for r in table])
     online = np.array([r.get("gate_online", r["gate"]) for r in table])
     final = np.array([r["gate"] for r in table])
-    for where, colour, label in ((np.isin(status, _UNMEASURED), "tab:red", "held / lost (not measured)"),
+    from t2m.frontend.odometry import STATUSES, UNMEASURED
+
+    unmeasured = [STATUSES.index(s) for s in UNMEASURED]  # gate.csv's status codes of those frames
+    for where, colour, label in ((np.isin(status, unmeasured), "tab:red", "held / lost (not measured)"),
                                  ((online == 1) & (final == 0), "tab:orange", "tissue excursion (returned)")):
         if where.any():
             ax.fill_between(f, 0, 1, where=where, step="mid", color=colour, alpha=0.2,

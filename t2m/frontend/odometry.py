@@ -54,7 +54,7 @@ from t2m.geometry.trajectory import Trajectory
 from t2m.options import StrEnum
 
 __all__ = ["StereoOdometry", "FrameResult", "FrameStatus", "STATUSES", "lift_pixels", "held_summary",
-           "HELD_WARN_FRACTION"]
+           "HELD_WARN_FRACTION", "UNMEASURED"]
 
 log = logging.getLogger(__name__)
 
@@ -108,12 +108,6 @@ class FrameResult:
     survival: dict[str, int] = field(default_factory=dict)
 
 
-def _nonrigid(gate: GateResult) -> float:
-    """Residual / rigid flow of a frame's gate (NaN where not measured)."""
-    r = gate.rigid_flow_px
-    return float(gate.residual_flow_px / r) if np.isfinite(r) and r > 0 else float("nan")
-
-
 #: Statuses whose pose was measured: frames a later one may be relocalised against.
 _MEASURED = (FrameStatus.FIRST, FrameStatus.MOVING, FrameStatus.STATIC, FrameStatus.RELOCALISED,
              FrameStatus.MAP_TRACKED)
@@ -121,9 +115,10 @@ _MEASURED = (FrameStatus.FIRST, FrameStatus.MOVING, FrameStatus.STATIC, FrameSta
 #: A run with more than this share of its frames held (no depth, no tracks, a failed alignment) ends with a warning.
 HELD_WARN_FRACTION = 0.10
 
-_HELD_WHY = {FrameStatus.HELD_NO_DEPTH: "no depth", FrameStatus.HELD_NO_TRACKS: "too few tracks",
-             FrameStatus.HELD_DEGENERATE: "the alignment failed",
-             FrameStatus.LOST: "lost: nothing shared with the recent frames"}
+#: The statuses of frames whose pose was not measured (held at the previous one), with why.
+UNMEASURED = {FrameStatus.HELD_NO_DEPTH: "no depth", FrameStatus.HELD_NO_TRACKS: "too few tracks",
+            FrameStatus.HELD_DEGENERATE: "the alignment failed",
+            FrameStatus.LOST: "lost: nothing shared with the recent frames"}
 
 
 def held_summary(results: list["FrameResult"]) -> tuple[dict[str, int], str | None]:
@@ -132,12 +127,12 @@ def held_summary(results: list["FrameResult"]) -> tuple[dict[str, int], str | No
     A held frame keeps the previous pose because there was nothing to measure; it is not a still camera, and a
     run with more than :data:`HELD_WARN_FRACTION` of them held says so in one line, with the reasons.
     """
-    counts = {str(k): sum(1 for r in results if r.status == k) for k in _HELD_WHY}
+    counts = {str(k): sum(1 for r in results if r.status == k) for k in UNMEASURED}
     counts = {k: n for k, n in counts.items() if n}
     n_held, n = sum(counts.values()), len(results)
     if n == 0 or n_held <= HELD_WARN_FRACTION * n:
         return counts, None
-    why = ", ".join(f"{n_k} {_HELD_WHY[FrameStatus(k)]}" for k, n_k in counts.items())
+    why = ", ".join(f"{n_k} {UNMEASURED[FrameStatus(k)]}" for k, n_k in counts.items())
     return counts, (f"{n_held} of {n} frames ({100 * n_held / n:.0f} %) held at the previous pose for want of a "
                     f"measurement ({why}): those poses are not estimates of a still camera")
 
@@ -240,7 +235,7 @@ class StereoOdometry:
         t1 = time.perf_counter()
         gate, lifted = self._gate(j, corr, depth)
         ids, uv, _ = self.tracker.live()
-        judge_return(self.returns, self.gate, gate, ids, uv, self.use_gate)
+        judge_return(self.returns, self.gate, gate, ids, uv)
         seconds["gate"] = time.perf_counter() - t1
         moving = gate.gate or (not self.use_gate and gate.reason != "too_few_tracks")
 
@@ -255,7 +250,7 @@ class StereoOdometry:
             T_init = self._add_to_graph(i, j, status, T_w_ci, T_ci_cj, align, prior_rect)
         seconds["graph"] = time.perf_counter() - t3
         rest = self.returns.rest_frame
-        returned = self.returns.update(j, status == FrameStatus.MOVING, ids, uv, gate.return_px, _nonrigid(gate))
+        returned = self.returns.update(j, status == FrameStatus.MOVING, ids, uv, gate.return_px, gate.nonrigid)
         if returned:
             self._pin(rest, returned)
         result = self._finish(j, T_init, status, gate, corr, align, n_lifted, seconds, depth)
@@ -294,7 +289,7 @@ class StereoOdometry:
                   status: FrameStatus) -> None:
         """Keep a frame with a measured pose (and depth) as a place to relocalise against."""
         if self.reloc is not None and status in _MEASURED and bool((depth > 0).any()):
-            self.reloc.remember(j, image, depth, mask, self.graph.estimate(j))
+            self.reloc.remember(j, image, depth, mask)
 
     def _relocalise(self, j: int, image: np.ndarray, depth: np.ndarray, mask: np.ndarray | None,
                     held: FrameStatus) -> tuple[FrameStatus, Relocalisation | None]:
@@ -329,8 +324,10 @@ class StereoOdometry:
 
     def _relabel(self, frames: list[int]) -> None:
         """The results of a returned excursion's frames: static, the gate closed (reason ``returned``)."""
-        wanted = set(frames)
-        for r in self.results:
+        wanted, first = set(frames), min(frames)
+        for r in reversed(self.results):  # the excursion is the latest run of frames
+            if r.index < first:
+                break
             if r.index in wanted:
                 r.status = FrameStatus.STATIC
                 r.T_w_c = np.ascontiguousarray(self.graph.estimate(r.index))
@@ -441,13 +438,14 @@ class StereoOdometry:
 
     def set_map_tracked(self, index: int, T_w_c: np.ndarray, sigma_trans: float, sigma_rot: float) -> np.ndarray:
         """A lost frame got its pose from the map (:meth:`t2m.pipeline.MappingStage.track`): enter it as a
-        prior, re-label the frame ``map_tracked`` and remember it for relocalisation; returns its estimate."""
+        prior and re-label the frame ``map_tracked``; returns its estimate."""
         T = self.add_measurement(index, T_w_c, sigma_trans, sigma_rot)
-        for r in self.results:
+        for r in reversed(self.results):  # the frame just stepped, as a rule
             if r.index == index:
                 r.status, r.T_w_c = FrameStatus.MAP_TRACKED, np.ascontiguousarray(T)
                 if r.gate is not None:
                     r.gate.status = STATUSES.index(FrameStatus.MAP_TRACKED)
+                break
         return T
 
     def trajectory(self) -> Trajectory:

@@ -4,17 +4,17 @@ The LK tracks of the front end die where the image changes too much between
 frames (fast motion, frames far apart in time, a tool sweeping the view,
 exposure jumps), and the odometry has nothing to align. :class:`Relocaliser`
 keeps the last few frames whose pose was
-measured (grey image, depth, mask, pose) and, when asked, matches SIFT
+measured (image, depth, mask) and, when asked, matches SIFT
 descriptors of the new frame against each of them (Lowe's ratio test and a
 mutual check), lifts the matches with both depth maps and solves the same
 RANSAC + confidence-weighted Umeyama fit as the odometry (eq. 2), refined on
 the 2D error. The frame with the most inliers wins; below ``min_inliers`` there
 is no answer, and the caller reports the frame as lost.
 
-SIFT (OpenCV's, scale and rotation invariant, float descriptors) is used rather
-than ORB or AKAZE: on t2m's synthetic tissue and on the Hamlyn frames its
-matches survive the large viewpoint and exposure changes that kill the tracks,
-and its cost (a few tens of ms at 320×256) is paid only on the frames that need it.
+SIFT (OpenCV's, float descriptors) is used rather than ORB or AKAZE: it locates
+the most frame pairs where the views differ most (``tools/bench_relocalise.py``,
+docs/frontend-motion.md: hamlyn6 frames 6 s apart, 17 of 22 pairs against ORB's
+13 and AKAZE's 11), at 4–8× ORB's cost, paid only on the frames that need it.
 """
 
 from __future__ import annotations
@@ -57,14 +57,20 @@ class Relocalisation:
 
 
 class _Remembered:
-    def __init__(self, index: int, grey: np.ndarray, depth: np.ndarray, mask: np.ndarray | None, T_w_c: np.ndarray):
-        self.index, self.grey, self.depth, self.mask, self.T_w_c = index, grey, depth, mask, T_w_c
+    """A frame kept to relocalise against; its features are computed the first time they are needed."""
+
+    def __init__(self, index: int, image: np.ndarray, depth: np.ndarray, mask: np.ndarray | None):
+        self.index, self.image, self.depth, self.mask = index, image, depth, mask
         self._features: tuple[np.ndarray, np.ndarray] | None = None
 
     def features(self, sift: Any) -> tuple[np.ndarray, np.ndarray]:
         if self._features is None:
-            self._features = _detect(sift, self.grey, self.mask)
+            self._features = _detect(sift, _grey(self.image), self.mask)
         return self._features
+
+
+def _grey(image: np.ndarray) -> np.ndarray:
+    return to_uint8(rgb_to_grey(np.asarray(image, np.float32)))
 
 
 def _detect(sift: Any, grey: np.ndarray, mask: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
@@ -95,25 +101,18 @@ class Relocaliser:
     def __len__(self) -> int:
         return len(self._frames)
 
-    def remember(self, index: int, image: np.ndarray, depth: np.ndarray, mask: np.ndarray | None,
-                 T_w_c: np.ndarray) -> None:
-        """Keep frame ``index`` (its pose measured) as a place to relocalise against; the oldest is dropped."""
-        grey = to_uint8(rgb_to_grey(np.asarray(image, np.float32)))
-        self._frames.append(_Remembered(int(index), grey, np.asarray(depth), mask, np.asarray(T_w_c).copy()))
+    def remember(self, index: int, image: np.ndarray, depth: np.ndarray, mask: np.ndarray | None) -> None:
+        """Keep frame ``index`` (its pose measured) as a place to relocalise against; the oldest is dropped.
 
-    def pose_of(self, index: int) -> np.ndarray | None:
-        """The remembered pose of frame ``index`` (None when it is not remembered)."""
-        for f in self._frames:
-            if f.index == index:
-                return f.T_w_c
-        return None
+        Nothing is computed here (most frames are never relocalised against): the arrays are kept as given.
+        """
+        self._frames.append(_Remembered(int(index), image, np.asarray(depth), mask))
 
     def locate(self, image: np.ndarray, depth: np.ndarray, mask: np.ndarray | None) -> Relocalisation | None:
         """The new frame's pose against the remembered frame with the most inliers, or None."""
         if not self._frames:
             return None
-        grey = to_uint8(rgb_to_grey(np.asarray(image, np.float32)))
-        uv_j, desc_j = _detect(self._sift, grey, mask)
+        uv_j, desc_j = _detect(self._sift, _grey(image), mask)
         if len(uv_j) < int(self.cfg.min_inliers):
             return None
         best: Relocalisation | None = None

@@ -44,7 +44,7 @@ from t2m.config import AUTO, Config
 from t2m.errors import InputError
 
 __all__ = ["ScaleInfo", "resolve_scale", "mesh_scale", "concrete", "ENDOSCOPE_FALLBACK", "wide_disparity_range",
-           "needs_observation", "search_mismatch", "NEAR_MARGIN", "MAX_NEAR_FRACTION",
+           "search_mismatch", "NEAR_MARGIN", "MAX_NEAR_FRACTION",
            "NEAR_FRACTION", "FAR_FACTOR", "MIN_DISPARITY_PX", "THRESHOLD_PX", "VOXEL_DEPTH_RATIO", "TRUNC_VOXELS"]
 
 #: The rule's constants (module docstring): the largest disparity searched as a fraction of the width when
@@ -125,12 +125,6 @@ def _get(cfg: Config, key: str) -> Any:
 def _set(cfg: Config, key: str, value: float) -> None:
     section, name = key.split(".")
     setattr(getattr(cfg, section), name, float(value))
-
-
-def needs_observation(cfg: Config) -> bool:
-    """True when a field that needs the first frame's disparities is ``auto``."""
-    return any(_get(cfg, k) == AUTO for k in ("depth.min_depth", "depth.max_depth", "align.threshold",
-                                              "align.max_depth", "align.min_depth"))
 
 
 def wide_disparity_range(fB: float, width: int) -> tuple[float, float]:

@@ -428,7 +428,9 @@ def fig_image(data: RunData) -> bytes:
 def _held(data: RunData) -> dict[int, str]:
     """frame -> front-end status of the frames whose pose was not measured (``held_no_tracks``, ``lost``, ...)."""
     front = {int(r["frame"]): str(r.get("status", "")).split("/")[0] for r in data.records}
-    return {f: s for f, s in front.items() if s.startswith("held") or s == "lost"}
+    from t2m.frontend.odometry import UNMEASURED
+
+    return {f: s for f, s in front.items() if s in UNMEASURED}
 
 
 def fig_gate(data: RunData) -> bytes:

@@ -204,6 +204,7 @@ class WorkspaceView:
         self._load_ground_truth()
 
     def _load_gate(self) -> None:
+        from t2m.frontend.odometry import UNMEASURED
         from t2m.io.gate import read_gate_csv
         from t2m.io.metrics import read_frame_records
 
@@ -213,8 +214,7 @@ class WorkspaceView:
                 gate = {f: "open" if g else "closed" for f, _, g in read_gate_csv(self.ws / "gate.csv")}
             if (self.ws / "metrics.json").is_file():
                 for r in read_frame_records(self.ws):
-                    front = str(r.get("status", "")).split("/")[0]
-                    if front.startswith("held") or front == "lost":
+                    if str(r.get("status", "")).split("/")[0] in UNMEASURED:
                         gate[int(r["frame"])] = "held"
         except T2MError as exc:
             log.debug("gate not read yet (%s)", exc)
