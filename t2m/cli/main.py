@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import os
 import signal
 import sys
 from typing import Any, NoReturn
@@ -123,6 +124,9 @@ def main(argv: list[str] | None = None) -> int:
         return _main(argv)
     except KeyboardInterrupt as stop:  # also while the parser is built (imports) or the arguments parsed
         return _stopped(stop)
+    except BrokenPipeError:  # the reader of stdout went away (`t2m odometry ... | head`): what was written stands
+        _silence_stdout()
+        return 128 + signal.SIGPIPE
     except Exception as exc:
         stop = _interrupt_in(exc)  # an interrupt a library's import or clean-up turned into its own error
         if stop is None:
@@ -131,6 +135,15 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         for s, handler in previous.items():
             signal.signal(s, handler)
+
+
+def _silence_stdout() -> None:
+    """Point stdout at /dev/null, so that the interpreter's last flush does not fail on the closed pipe again."""
+    try:
+        fd = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(fd, sys.stdout.fileno())
+    except (OSError, ValueError):  # not a file descriptor (a replaced sys.stdout): nothing to redirect
+        pass
 
 
 def _main(argv: list[str] | None) -> int:

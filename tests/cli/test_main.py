@@ -29,6 +29,27 @@ def test_t2m_error_is_one_line_and_exit_2(monkeypatch, capsys):
     assert err == ["t2m: error: seq/StereoCalibration.ini: [StereoRight] is missing key T_2"]
 
 
+def test_a_closed_stdout_pipe_is_exit_141_without_a_traceback(tmp_path):
+    # `t2m odometry ... | head -1`: head exits after the first line, the next print meets a closed pipe
+    script = tmp_path / "chatty.py"
+    script.write_text(
+        "import argparse, sys\n"
+        "from t2m.cli import main as m\n"
+        "def run(args):\n"
+        "    for _ in range(100_000):\n"
+        "        print('line ' * 20)\n"
+        "def build():\n"
+        "    p = argparse.ArgumentParser()\n"
+        "    p.set_defaults(_run=run, verbose=False, quiet=True)\n"
+        "    return p\n"
+        "m.build_parser = build\n"
+        "sys.exit(m.main([]))\n")
+    proc = subprocess.run(f"{sys.executable} {script} | head -1; exit ${{PIPESTATUS[0]}}", shell=True,
+                          capture_output=True, text=True, timeout=120, executable="/bin/bash")
+    assert proc.stdout.startswith("line ") and proc.returncode == 141, proc
+    assert "Traceback" not in proc.stderr and "BrokenPipeError" not in proc.stderr, proc.stderr
+
+
 def test_other_exceptions_are_bugs_and_propagate(monkeypatch):
     def bug(args):
         raise KeyError("not a user error")
